@@ -1,0 +1,189 @@
+"""Rotations, quaternions and frame conventions: the one place for them.
+
+Conventions (the PX4 / ArduPilot / MAVLink ones):
+
+- World frame ``W`` is NED (x north, y east, z down). Body frame ``B`` is FRD
+  (x forward, y right, z down).
+- ``R_WB`` maps body-frame vectors to world-frame vectors: ``v_W = R_WB @ v_B``. The
+  paper's ``R`` is ``R_WB``.
+- Quaternions are Hamilton, scalar first ``(w, x, y, z)``, exactly as MAVLink's
+  ``ATTITUDE_QUATERNION.q1..q4`` and ``SET_ATTITUDE_TARGET.q``; they rotate body to
+  world (``q_WB``). Conversions to and from SciPy's scalar-last order live here too.
+- Euler angles are the aerospace ZYX sequence (yaw, then pitch, then roll), as in
+  MAVLink ``ATTITUDE``: ``R_WB = Rz(yaw) @ Ry(pitch) @ Rx(roll)``.
+- Camera frame ``C`` is OpenCV's: x right, y down, z along the optical axis.
+  ``R_BC`` maps camera vectors to body vectors.
+
+Everything here is pure numpy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+Vec3 = NDArray[np.float64]
+Mat3 = NDArray[np.float64]
+
+E3: Vec3 = np.array([0.0, 0.0, 1.0])
+
+
+def sk(w: Vec3) -> Mat3:
+    """Skew-symmetric matrix: ``sk(w) @ x == np.cross(w, x)``."""
+    return np.array(
+        [[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]], dtype=float
+    )
+
+
+def vee(S: Mat3) -> Vec3:
+    """Inverse of :func:`sk` (takes the skew part of ``S``)."""
+    return 0.5 * np.array([S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]])
+
+
+def rot_x(a_rad: float) -> Mat3:
+    c, s = np.cos(a_rad), np.sin(a_rad)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def rot_y(a_rad: float) -> Mat3:
+    c, s = np.cos(a_rad), np.sin(a_rad)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rot_z(a_rad: float) -> Mat3:
+    c, s = np.cos(a_rad), np.sin(a_rad)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def euler_to_R_WB(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Mat3:
+    """ZYX Euler angles (MAVLink ATTITUDE) to ``R_WB``."""
+    return rot_z(yaw_rad) @ rot_y(pitch_rad) @ rot_x(roll_rad)
+
+
+def R_WB_to_euler(R_WB: Mat3) -> tuple[float, float, float]:
+    """``R_WB`` to ZYX Euler ``(roll_rad, pitch_rad, yaw_rad)``."""
+    pitch = float(-np.arcsin(np.clip(R_WB[2, 0], -1.0, 1.0)))
+    roll = float(np.arctan2(R_WB[2, 1], R_WB[2, 2]))
+    yaw = float(np.arctan2(R_WB[1, 0], R_WB[0, 0]))
+    return roll, pitch, yaw
+
+
+def exp_so3(phi: Vec3) -> Mat3:
+    """Rodrigues: rotation matrix ``exp(sk(phi))``."""
+    th = float(np.sqrt(phi @ phi))
+    K = sk(phi)
+    if th < 1e-8:
+        return np.eye(3) + K + 0.5 * (K @ K)
+    return np.eye(3) + (np.sin(th) / th) * K + ((1.0 - np.cos(th)) / th**2) * (K @ K)
+
+
+def log_so3(R: Mat3) -> Vec3:
+    """Inverse of :func:`exp_so3` (rotation vector, angle in [0, pi])."""
+    c = np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0)
+    th = float(np.arccos(c))
+    if th < 1e-8:
+        return vee(R - R.T)
+    if np.pi - th < 1e-6:
+        # near pi: axis from the symmetric part
+        B = 0.5 * (R + np.eye(3))
+        axis = np.sqrt(np.clip(np.diag(B), 0.0, None))
+        i = int(np.argmax(axis))
+        axis = B[:, i] / np.sqrt(B[i, i])
+        return th * axis / np.linalg.norm(axis)
+    return th / (2.0 * np.sin(th)) * np.array(
+        [R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]
+    )
+
+
+def quat_wxyz_to_R(q_wxyz: NDArray[np.float64]) -> Mat3:
+    """Hamilton quaternion ``(w, x, y, z)`` (normalised here) to rotation matrix."""
+    q = np.asarray(q_wxyz, dtype=float)
+    n = float(np.sqrt(q @ q))
+    if not np.isfinite(n) or n < 1e-9:
+        raise ValueError(f"quaternion {q!r} has no valid norm")
+    w, x, y, z = q / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def R_to_quat_wxyz(R: Mat3) -> NDArray[np.float64]:
+    """Rotation matrix to Hamilton quaternion ``(w, x, y, z)`` with ``w >= 0``."""
+    tr = float(np.trace(R))
+    if tr > 0.0:
+        s = 2.0 * np.sqrt(tr + 1.0)
+        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s,
+                      (R[1, 0] - R[0, 1]) / s])
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
+        q = np.array([(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s,
+                      (R[0, 2] + R[2, 0]) / s])
+    elif R[1, 1] > R[2, 2]:
+        s = 2.0 * np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
+        q = np.array([(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s,
+                      (R[1, 2] + R[2, 1]) / s])
+    else:
+        s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
+        q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s,
+                      (R[1, 2] + R[2, 1]) / s, 0.25 * s])
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0.0 else -q
+
+
+def quat_wxyz_to_xyzw(q_wxyz: NDArray[np.float64]) -> NDArray[np.float64]:
+    """MAVLink/Hamilton scalar-first to SciPy scalar-last order."""
+    q = np.asarray(q_wxyz, dtype=float)
+    return np.array([q[1], q[2], q[3], q[0]])
+
+
+def quat_xyzw_to_wxyz(q_xyzw: NDArray[np.float64]) -> NDArray[np.float64]:
+    """SciPy scalar-last to MAVLink/Hamilton scalar-first order."""
+    q = np.asarray(q_xyzw, dtype=float)
+    return np.array([q[3], q[0], q[1], q[2]])
+
+
+def slerp_R(R0: Mat3, R1: Mat3, s: float) -> Mat3:
+    """Geodesic interpolation ``R0 -> R1``, ``s`` in [0, 1] (extrapolates outside)."""
+    return R0 @ exp_so3(s * log_so3(R0.T @ R1))
+
+
+def wrap_pi(a_rad: float) -> float:
+    """Wrap an angle to (-pi, pi]."""
+    return float((a_rad + np.pi) % (2.0 * np.pi) - np.pi)
+
+
+def is_rotation(R: Mat3, tol: float = 1e-6) -> bool:
+    """True when ``R`` is finite, orthonormal and right-handed (to ``tol``)."""
+    R = np.asarray(R, dtype=float)
+    return bool(
+        R.shape == (3, 3)
+        and np.all(np.isfinite(R))
+        and np.allclose(R.T @ R, np.eye(3), atol=tol)
+        and abs(np.linalg.det(R) - 1.0) < tol
+    )
+
+
+# --- camera mounting -------------------------------------------------------------
+
+#: Forward-looking camera (the paper's): optical axis along body x, image right along
+#: body y, image down along body z. Columns are the camera axes in the body frame.
+R_BC_FORWARD: Mat3 = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+
+#: Downward-looking camera: optical axis along body z (down), image right along body
+#: y, image down along body -x (image top points forward).
+R_BC_DOWNWARD: Mat3 = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+def camera_mount_R_BC(mount: str, roll_deg: float = 0.0, pitch_deg: float = 0.0,
+                      yaw_deg: float = 0.0) -> Mat3:
+    """``R_BC`` for a named mount (``forward`` or ``downward``), optionally followed by
+    a small extra body-frame rotation (ZYX Euler, degrees) for a tilted mount."""
+    base = {"forward": R_BC_FORWARD, "downward": R_BC_DOWNWARD}.get(mount)
+    if base is None:
+        raise ValueError(f"camera mount {mount!r} is not 'forward' or 'downward'")
+    extra = euler_to_R_WB(np.radians(roll_deg), np.radians(pitch_deg), np.radians(yaw_deg))
+    return extra @ base

@@ -1,0 +1,62 @@
+"""`sim-bridge` command line: thin wrappers over library functions.
+
+Subcommands:
+- ``simulate CONFIG --out DIR``: in-process closed loop (no MAVLink), metrics + plots.
+- ``basin CONFIG --out DIR``: basin-of-attraction map (the paper's Fig. 2).
+- ``serve [CONFIG] [--autopilot px4|ardupilot]``: the MAVLink plant emulator.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sim-bridge", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    s = sub.add_parser("simulate", help="in-process closed loop, writes metrics.json and plots")
+    s.add_argument("config", help="scenario YAML, e.g. configs/paper.yaml")
+    s.add_argument("--out", required=True, help="output directory")
+    s.add_argument("--duration", type=float, default=None, help="override duration [s]")
+    s.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+
+    b = sub.add_parser("basin", help="basin-of-attraction map over a grid of initial positions")
+    b.add_argument("config", help="scenario YAML, e.g. configs/paper.yaml")
+    b.add_argument("--out", required=True, help="output directory")
+    b.add_argument("--grid", type=int, default=50, help="grid points per axis")
+    b.add_argument("--duration", type=float, default=None, help="simulated time per run [s]")
+    b.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+
+    from sim_bridge import serve_cli  # the emulator's own argument section
+
+    serve_cli.add_parser(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _build_parser().parse_args(argv)
+    try:
+        if args.cmd == "simulate":
+            from sim_bridge.simulate import simulate_to_dir
+
+            simulate_to_dir(args.config, args.out, duration_s=args.duration,
+                            plots=not args.no_plots)
+        elif args.cmd == "basin":
+            from sim_bridge.basin import basin_to_dir
+
+            basin_to_dir(args.config, args.out, grid=args.grid, duration_s=args.duration,
+                         workers=args.workers)
+        elif args.cmd == "serve":
+            from sim_bridge import serve_cli
+
+            return serve_cli.run(args)
+    except (ValueError, FileNotFoundError) as exc:
+        print(f"sim-bridge: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
