@@ -1,0 +1,251 @@
+"""The companion's configuration: the ``controller:`` section of a YAML file, loaded once
+into frozen dataclasses and validated at load (see :mod:`companion.configtools`).
+
+The observer gains are checked against the paper's conditions (12) for the configured
+``sigma`` (the lower bound of Q assumed by the proof). A violation is refused with the
+condition that failed, unless ``allow_unproven_gains: true``; then
+:attr:`ControllerConfig.unproven` lists the violations so that the daemon warns at start
+and logs that it runs outside the proof.
+
+Example (the paper's section 4)::
+
+    controller:
+      vehicle_mass_kg: 5.0
+      sigma: 0.3
+      gains: {k1: 0.1, k2: 0.1, k3: 0.1, kappa_rho: 0.01, kappa_a: 0.01, kappa0: 0.1}
+      observer: {k: 1.0, gamma1: 1.0, gamma2: 1.0, lam: 0.015}
+      desired:
+        normal_W: [1, 0, 0]
+        marks_W_m: [[0, 0.5, -3.5], [0, -0.5, -3.5], [0, -0.5, -2.5], [0, 0.5, -2.5]]
+        xi_star_W_m: [-3, 0, -3]
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from companion.configtools import ConfigError, build, load_yaml
+from companion.ibvs.backstepping import ControlGains
+from companion.ibvs.features import FeatureError, image_length_scale
+from companion.ibvs.law import LawParams, Limits, Projection, b_star_from_pose
+from companion.ibvs.observer import ObserverGains, check_conditions_12
+
+
+def _positive(**kv: float) -> None:
+    for k, v in kv.items():
+        if not v > 0.0:
+            raise ValueError(f"{k} = {v} must be > 0")
+
+
+@dataclass(frozen=True)
+class GainsConfig:
+    """Backstepping gains (eqs. 23, 33, 38, 29, 39, 38)."""
+
+    k1: float
+    k2: float
+    k3: float
+    kappa_rho: float
+    kappa_a: float
+    kappa0: float
+
+    def __post_init__(self) -> None:
+        _positive(k1=self.k1, k2=self.k2, k3=self.k3, kappa0=self.kappa0)
+        if self.kappa_rho < 0.0 or self.kappa_a < 0.0:
+            raise ValueError("kappa_rho and kappa_a must be >= 0 (0 disables adaptation)")
+
+
+@dataclass(frozen=True)
+class ObserverConfig:
+    """Observer gains of eq. (11): ``k``, ``gamma1``, ``gamma2``, ``lam`` (lambda)."""
+
+    k: float
+    gamma1: float
+    gamma2: float
+    lam: float
+
+    def __post_init__(self) -> None:
+        _positive(k=self.k, gamma1=self.gamma1, gamma2=self.gamma2, lam=self.lam)
+        if self.gamma1**2 + self.gamma2**2 >= 8.0:
+            raise ValueError("gamma1^2 + gamma2^2 must be < 8 (eq. 11's denominator)")
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    """Command saturation. Rates in rad/s; thrust as a ratio of the hover thrust."""
+
+    rate_max_rad_s: float = 1.0
+    yaw_rate_max_rad_s: float = 0.5
+    thrust_min_over_hover: float = 0.3
+    thrust_max_over_hover: float = 1.8
+    thrust_rate_max_over_hover_1_s: float = 2.0  # |dT/dt| / T_hover [1/s]
+
+    def __post_init__(self) -> None:
+        _positive(rate_max_rad_s=self.rate_max_rad_s, yaw_rate_max_rad_s=self.yaw_rate_max_rad_s,
+                  thrust_min_over_hover=self.thrust_min_over_hover,
+                  thrust_rate_max_over_hover_1_s=self.thrust_rate_max_over_hover_1_s)
+        if not self.thrust_min_over_hover < 1.0 < self.thrust_max_over_hover:
+            raise ValueError("need thrust_min_over_hover < 1 < thrust_max_over_hover")
+
+
+@dataclass(frozen=True)
+class EstimatesConfig:
+    """Initial adaptive estimates from a guess of the target size ``l = sqrt(area)``
+    (``a^0 = 1/(m l)``, ``rho^0 = m l``), with projection onto
+    ``[a^0 / ratio, a^0 ratio]`` and ``[rho^0 / ratio, rho^0 ratio]``."""
+
+    target_size_guess_m: float | None = None  # None: from desired.marks_W_m
+    projection_ratio: float = 5.0
+
+    def __post_init__(self) -> None:
+        if self.target_size_guess_m is not None:
+            _positive(target_size_guess_m=self.target_size_guess_m)
+        if not self.projection_ratio > 1.0:
+            raise ValueError("projection_ratio must be > 1")
+
+
+@dataclass(frozen=True)
+class DesiredConfig:
+    """The desired image: ``b_star_W`` directly (e.g. from ``companion teach``), or the
+    target's known geometry and the desired position ``xi_star_W_m``."""
+
+    normal_W: tuple[float, float, float]
+    marks_W_m: tuple[tuple[float, float, float], ...] | None = None
+    xi_star_W_m: tuple[float, float, float] | None = None
+    b_star_W: tuple[float, float, float] | None = None
+    yaw_deg: float | None = None  # heading to hold; None: facing the target
+
+    def __post_init__(self) -> None:
+        n = np.asarray(self.normal_W, dtype=float)
+        if abs(float(np.linalg.norm(n)) - 1.0) > 1e-6:
+            raise ValueError(f"normal_W = {self.normal_W} must be a unit vector")
+        if self.b_star_W is None and (self.marks_W_m is None or self.xi_star_W_m is None):
+            raise ValueError("give b_star_W, or marks_W_m and xi_star_W_m")
+        if self.marks_W_m is not None and len(self.marks_W_m) < 3:
+            raise ValueError("marks_W_m needs at least 3 marks")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """The ``controller:`` section."""
+
+    vehicle_mass_kg: float
+    gains: GainsConfig
+    observer: ObserverConfig
+    desired: DesiredConfig
+    sigma: float = 0.3  # lower bound of Q assumed by (9) and (12)
+    allow_unproven_gains: bool = False
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
+    estimates: EstimatesConfig = field(default_factory=EstimatesConfig)
+    gravity_m_s2: float = 9.81
+    rate_hz: float = 50.0  # setpoint tick (the law integrates at every tick)
+    yaw_gain_1_s: float = 1.0
+    unproven: tuple[str, ...] = field(default=(), init=False)
+
+    def __post_init__(self) -> None:
+        _positive(vehicle_mass_kg=self.vehicle_mass_kg, sigma=self.sigma,
+                  gravity_m_s2=self.gravity_m_s2, rate_hz=self.rate_hz,
+                  yaw_gain_1_s=self.yaw_gain_1_s)
+        o = self.observer
+        bad = check_conditions_12(ObserverGains(o.k, o.gamma1, o.gamma2, o.lam), self.sigma)
+        if bad and not self.allow_unproven_gains:
+            raise ValueError(
+                "observer gains break the paper's conditions (12): " + "; ".join(bad)
+                + " (set allow_unproven_gains: true to run outside the proof)"
+            )
+        object.__setattr__(self, "unproven", tuple(bad))
+
+    @property
+    def hover_thrust_N(self) -> float:
+        return self.vehicle_mass_kg * self.gravity_m_s2
+
+    def target_size_m(self) -> float:
+        """The guess of ``l = sqrt(area)`` used for the initial estimates."""
+        if self.estimates.target_size_guess_m is not None:
+            return self.estimates.target_size_guess_m
+        if self.desired.marks_W_m is None:
+            raise ValueError("estimates.target_size_guess_m is needed without marks_W_m")
+        return image_length_scale(np.asarray(self.desired.marks_W_m, dtype=float))
+
+    def initial_estimates(self) -> tuple[float, float]:
+        """``(rho^0, a^0)``."""
+        ml = self.vehicle_mass_kg * self.target_size_m()
+        return ml, 1.0 / ml
+
+    def b_star_W(self) -> np.ndarray:
+        d = self.desired
+        if d.b_star_W is not None:
+            return np.asarray(d.b_star_W, dtype=float)
+        return b_star_from_pose(np.asarray(d.marks_W_m, dtype=float),
+                                np.asarray(d.normal_W, dtype=float),
+                                np.asarray(d.xi_star_W_m, dtype=float))
+
+    def law_params(self, T_hover_N: float | None = None) -> LawParams:
+        """The law's parameters; thrust limits scale with the hover thrust (measured
+        before engaging when given, else ``m g``)."""
+        Th = self.hover_thrust_N if T_hover_N is None else T_hover_N
+        rho0, a0 = self.initial_estimates()
+        r = self.estimates.projection_ratio
+        lim = self.limits
+        eta = np.asarray(self.desired.normal_W, dtype=float)
+        yaw = self.desired.yaw_deg
+        yaw_sp = np.radians(yaw) if yaw is not None else float(np.arctan2(eta[1], eta[0]))
+        g, o = self.gains, self.observer
+        return LawParams(
+            observer=ObserverGains(k=o.k, gamma1=o.gamma1, gamma2=o.gamma2, lam=o.lam),
+            control=ControlGains(k1=g.k1, k2=g.k2, k3=g.k3, kappa_rho=g.kappa_rho,
+                                 kappa_a=g.kappa_a, kappa0=g.kappa0),
+            limits=Limits(rate_max_rad_s=lim.rate_max_rad_s,
+                          yaw_rate_max_rad_s=lim.yaw_rate_max_rad_s,
+                          thrust_min_N=lim.thrust_min_over_hover * Th,
+                          thrust_max_N=lim.thrust_max_over_hover * Th,
+                          thrust_rate_max_N_s=lim.thrust_rate_max_over_hover_1_s * Th),
+            projection=Projection(rho_min=rho0 / r, rho_max=rho0 * r, a_min=a0 / r,
+                                  a_max=a0 * r),
+            mass_kg=self.vehicle_mass_kg,
+            gravity_m_s2=self.gravity_m_s2,
+            b_star_W=self.b_star_W(),
+            eta_W=eta,
+            yaw_gain_1_s=self.yaw_gain_1_s,
+            yaw_sp_rad=yaw_sp,
+        )
+
+
+def load_controller(path_or_dict: str | os.PathLike[str] | dict[str, Any],
+                    overrides: dict[str, Any] | None = None) -> ControllerConfig:
+    """Load and validate the ``controller:`` section; ``overrides`` maps dotted keys
+    (``gains.k1``) to values, applied before validation (``--set key=value``)."""
+    if isinstance(path_or_dict, dict):
+        src, data = "<dict>", path_or_dict
+    else:
+        src, data = os.fspath(path_or_dict), load_yaml(path_or_dict)
+    raw = data.get("controller")
+    if raw is None:
+        raise ConfigError(src, "controller", "required section is missing")
+    raw = _apply_overrides(raw, overrides or {}, src)
+    cfg = build(ControllerConfig, raw, src, "controller")
+    try:
+        cfg.b_star_W()
+        cfg.target_size_m()
+    except (FeatureError, ValueError) as exc:
+        raise ConfigError(src, "controller.desired", str(exc)) from None
+    return cfg
+
+
+def _apply_overrides(raw: dict[str, Any], overrides: dict[str, Any], src: str) -> dict[str, Any]:
+    import copy
+
+    out = copy.deepcopy(raw)
+    for dotted, value in overrides.items():
+        node = out
+        parts = dotted.split(".")
+        for p in parts[:-1]:
+            nxt = node.setdefault(p, {})
+            if not isinstance(nxt, dict):
+                raise ConfigError(src, f"controller.{dotted}", "is not a section")
+            node = nxt
+        node[parts[-1]] = value
+    return out

@@ -1,0 +1,120 @@
+"""YAML -> frozen dataclasses, validated once: the project's one way to load config.
+
+:func:`build` fills a frozen dataclass from a mapping using the field type hints
+(``float``, ``int``, ``bool``, ``str``, ``tuple[float, ...]``, fixed-length tuples,
+``X | None``, nested dataclasses). Unknown keys, missing required keys, wrong types
+and non-finite numbers are refused with a :class:`ConfigError` that names the file, the
+key path and the reason. Range checks belong to the dataclass's ``__post_init__``
+(raise ``ValueError``: it is re-raised as a ``ConfigError`` with the key path).
+Defaults live only in the dataclass fields.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import types
+import typing
+from collections.abc import Mapping
+from typing import Any, TypeVar
+
+import yaml
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A configuration file is malformed: ``file: key: reason``."""
+
+    def __init__(self, src: str, key: str, reason: str) -> None:
+        self.src, self.key, self.reason = src, key, reason
+        super().__init__(f"{src}: {key}: {reason}")
+
+
+def load_yaml(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Read a YAML mapping; refuse a missing file, bad YAML, or a non-mapping document."""
+    src = os.fspath(path)
+    try:
+        with open(src, encoding="utf-8") as fh:
+            data = yaml.safe_load(fh)
+    except FileNotFoundError:
+        raise ConfigError(src, "<file>", "no such file") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(src, "<file>", f"invalid YAML: {exc}") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(src, "<file>", "the top level must be a mapping")
+    return data
+
+
+def _coerce(src: str, key: str, tp: Any, v: Any) -> Any:
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        if v is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _coerce(src, key, inner[0], v)
+    if dataclasses.is_dataclass(tp):
+        return build(tp, v, src, key)  # type: ignore[arg-type]
+    if tp is bool:
+        if not isinstance(v, bool):
+            raise ConfigError(src, key, f"expected true/false, got {v!r}")
+        return v
+    if tp is int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise ConfigError(src, key, f"expected an integer, got {v!r}")
+        return v
+    if tp is float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ConfigError(src, key, f"expected a number, got {v!r}")
+        if not math.isfinite(float(v)):
+            raise ConfigError(src, key, f"must be finite, got {v!r}")
+        return float(v)
+    if tp is str:
+        if not isinstance(v, str):
+            raise ConfigError(src, key, f"expected a string, got {v!r}")
+        return v
+    if origin is tuple:
+        if not isinstance(v, (list, tuple)):
+            raise ConfigError(src, key, f"expected a list, got {v!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(src, f"{key}[{i}]", args[0], x) for i, x in enumerate(v))
+        if len(v) != len(args):
+            raise ConfigError(src, key, f"expected {len(args)} values, got {len(v)}")
+        return tuple(_coerce(src, f"{key}[{i}]", a, x) for i, (a, x) in enumerate(zip(args, v)))
+    if origin is typing.Literal:
+        if v not in args:
+            raise ConfigError(src, key, f"must be one of {list(args)}, got {v!r}")
+        return v
+    raise ConfigError(src, key, f"unsupported field type {tp!r}")  # pragma: no cover
+
+
+def build(cls: type[T], raw: Any, src: str, where: str = "") -> T:
+    """Build the frozen dataclass ``cls`` from the mapping ``raw`` (see module doc)."""
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, Mapping):
+        raise ConfigError(src, where or "<top>", f"expected a mapping, got {raw!r}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]
+    unknown = sorted(set(raw) - set(fields))
+    if unknown:
+        raise ConfigError(src, f"{where}.{unknown[0]}" if where else unknown[0],
+                          f"unknown key (known: {', '.join(sorted(fields))})")
+    kwargs: dict[str, Any] = {}
+    for name, f in fields.items():
+        key = f"{where}.{name}" if where else name
+        if name not in raw:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise ConfigError(src, key, "required key is missing")
+            continue
+        kwargs[name] = _coerce(src, key, hints[name], raw[name])
+    try:
+        return cls(**kwargs)
+    except ConfigError:
+        raise
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(src, where or "<top>", str(exc)) from None

@@ -1,0 +1,150 @@
+"""Adaptive backstepping with nonlinear damping: the paper's section 3 (eqs. 21-40) and
+the appendix (eqs. 54-56), as corrected in ERRATA.md section 3.
+
+Given the features, the filter states and the adaptive estimates ``rho^`` (of
+``rho = 1/a``) and ``a^``, this computes every term of the law:
+
+- ``delta1 = q - q*`` (sec. 1), ``eps1 = W1 - k1 (q1 - q*)``, ``eps2 = W2 - k1 q2`` (24)
+- ``delta2 = eps2 + rho^ eps1`` (27), ``drho^/dt = -kappa_rho delta1^T Q eps1`` (29)
+- ``Delta2`` (54, right as printed), ``F2^d = -Delta2 + Q delta1 - k2 delta2`` (33),
+  ``delta3 = F2 - F2^d`` (34)
+- ``Delta3`` and ``M3`` of eq. (37) ``dd3/dt = -sk(Omega) d3 + Delta3 + M3 W + u``,
+  re-derived (docs/derivation.md): the printed (55)/(56) have sign errors and missing
+  terms (ERRATA section 3). With ``z = rho^ (q - q1) - q2``, ``w = rho^ W1 + W2``,
+  ``B = k1 A1 - A2 = b0 I + alpha2 Q`` (``alpha2`` of the appendix),
+  ``s = delta1^T Q eps1``, ``y_eps1 = B (q - q1) + F1 + k1 Q W1``:
+
+  ``M3 = Q^2 - rho^ B Q + M1(alpha2 z + k1 w - delta1)
+  - kappa_rho eps1 (eps1^T M1(delta1) - eps1^T Q^2)``
+
+  ``Delta3 = A3 q2 + k2 (Delta2 + F2) - kappa_rho (delta1^T Q y_eps1) eps1
+  - kappa_rho s y_eps1 + B (rho_dot e + A1 z + Q w) + k1 Q (rho_dot W1 - A2 z
+  + rho^ F1 + F2) + rho_dot F1 - rho^ A3 (q - q1)``
+
+- ``u = -delta2 - k3 delta3 - Delta3 - M3 (W1 + a^ W2) - kappa0 M3 M3^T delta3`` (38,
+  with the ERRATA's ``M3 M3^T`` damping term)
+- ``da^/dt = +kappa_a delta3^T M3 W2`` (39, ERRATA: the printed minus does not cancel).
+
+Pure numpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.ibvs.features import M1, Features
+from companion.ibvs.observer import FilterState, GainCoefficients
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ControlGains:
+    """Backstepping gains: ``k1, k2, k3`` (eqs. 23, 33, 38), ``kappa_rho`` (29),
+    ``kappa_a`` (39) and ``kappa0`` (nonlinear damping, 38)."""
+
+    k1: float
+    k2: float
+    k3: float
+    kappa_rho: float
+    kappa_a: float
+    kappa0: float
+
+
+@dataclass(frozen=True)
+class LawTerms:
+    """Every intermediate of the law at one instant (body frame)."""
+
+    delta1: Array
+    eps1: Array
+    eps2: Array
+    delta2: Array
+    Delta2: Array
+    F2d: Array
+    delta3: Array
+    Delta3: Array
+    M3: Array
+    u: Array  # (3,) eq. (38) [N/s]
+    rho_dot: float  # eq. (29)
+    a_dot: float  # eq. (39) corrected
+
+
+def law_terms(
+    f: Features,
+    st: FilterState,
+    q_star: Array,
+    rho_hat: float,
+    a_hat: float,
+    A: tuple[Array, Array, Array],
+    c: GainCoefficients,
+    g: ControlGains,
+) -> LawTerms:
+    """All terms of the adaptive backstepping law (see the module docstring)."""
+    A1, A2, A3 = A
+    Q, q = f.Q, f.q
+    k1, k2, kr = g.k1, g.k2, g.kappa_rho
+    q1, q2, W1, W2, F1, F2 = st.x
+    b1 = k1 * c.beta1 - c.beta2  # = alpha2 of the appendix
+    B = k1 * A1 - A2
+
+    e = q - q1
+    delta1 = q - q_star
+    eps1 = W1 - k1 * (q1 - q_star)  # (24)
+    eps2 = W2 - k1 * q2  # (24)
+    delta2 = eps2 + rho_hat * eps1  # (27)
+    Qeps1 = Q @ eps1
+    s = float(delta1 @ Qeps1)
+    rho_dot = -kr * s  # (29)
+    z = rho_hat * e - q2
+    w = rho_hat * W1 + W2
+    QW1 = Q @ W1
+    Qw = Q @ w
+    Delta2 = -kr * s * eps1 + B @ z + k1 * Qw + rho_hat * F1  # (54)
+    F2d = -Delta2 + Q @ delta1 - k2 * delta2  # (33)
+    delta3 = F2 - F2d  # (34)
+
+    # --- eq. (37): d/dt F2^d = -sk F2^d + D0 + DW W ; Delta3 = A3 q2 - D0, M3 = -DW
+    y_eps1 = B @ e + F1 + k1 * QW1
+    A2z = A2 @ z
+    y_w = rho_dot * W1 - A2z + rho_hat * F1 + F2
+    D0_Delta2 = (
+        -kr * float(delta1 @ (Q @ y_eps1)) * eps1
+        - kr * s * y_eps1
+        + B @ (rho_dot * e + A1 @ z + Qw)
+        + k1 * (Q @ y_w)
+        + rho_dot * F1
+        - rho_hat * (A3 @ e)
+    )
+    Delta3 = A3 @ q2 + D0_Delta2 + k2 * (Delta2 + F2)
+    QQ = Q @ Q
+    M1_d1 = M1(f, delta1)
+    M1_c = M1(f, b1 * z + k1 * w)
+    M3 = QQ - rho_hat * (B @ Q) + M1_c - M1_d1 - kr * np.outer(eps1, eps1 @ M1_d1 - eps1 @ QQ)
+
+    M3T_d3 = M3.T @ delta3
+    u = (
+        -delta2
+        - g.k3 * delta3
+        - Delta3
+        - M3 @ (W1 + a_hat * W2)
+        - g.kappa0 * (M3 @ M3T_d3)
+    )  # (38)
+    a_dot = g.kappa_a * float(M3T_d3 @ W2)  # (39), sign per ERRATA
+    return LawTerms(
+        delta1=delta1, eps1=eps1, eps2=eps2, delta2=delta2, Delta2=Delta2, F2d=F2d,
+        delta3=delta3, Delta3=Delta3, M3=M3, u=u, rho_dot=rho_dot, a_dot=a_dot,
+    )
+
+
+def u_from_rates_thrust(omega_B_rad_s: Array, T_N: float, T_dot_N_s: float) -> Array:
+    """The paper's input realised by body rates and thrust:
+    ``u = (-Omega2 T, Omega1 T, -dT/dt)`` (eq. 5)."""
+    return np.array([-omega_B_rad_s[1] * T_N, omega_B_rad_s[0] * T_N, -T_dot_N_s])
+
+
+def rates_thrust_from_u(u: Array, T_N: float) -> tuple[float, float, float]:
+    """Inverse of eq. (5): ``(Omega1, Omega2, dT/dt) = (u2 / T, -u1 / T, -u3)``."""
+    return float(u[1] / T_N), float(-u[0] / T_N), float(-u[2])

@@ -1,0 +1,270 @@
+"""One step of the IBVS law: measurement + state -> rate/thrust setpoint + new state.
+
+Sections 2-3 of the paper: the partial observer (``observer.py``) and the adaptive
+backstepping law (``backstepping.py``), closed by the input mapping of eq. (5)
+``u = (-Omega2 T, Omega1 T, -dT/dt)`` with the thrust ``T`` a controller state.
+
+Timing (see docs/derivation.md, "Discrete implementation"): each call first advances the
+controller states over ``[t_prev, t]`` with the previous measurement and the previously
+*applied* input held (zero-order hold, as the autopilot holds a setpoint until the next
+one), in the previous body frame; it then re-expresses them in the current body frame
+with the measured attitude change ``R_WB(t)^T R_WB(t_prev)`` (this realises the
+``-sk(Omega) x`` terms exactly), and finally evaluates the law at ``t``.
+
+Saturation and anti-windup: body rates and thrust (and its rate) are limited. The filter
+always integrates the input that was really applied (eq. 5 evaluated at the saturated
+commands), so it stays consistent with the vehicle; ``T`` integrates the applied ``dT/dt``
+and stays inside its limits; the adaptation of ``rho^`` and ``a^`` is frozen while a
+command saturates; parameter projection keeps ``rho^`` and ``a^`` in configured positive
+intervals (``a^`` crossing zero was seen to break the law on a realistic plant).
+
+Pure numpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.frames import E3, R_WB_to_euler, wrap_pi
+from companion.ibvs.backstepping import (
+    ControlGains,
+    LawTerms,
+    law_terms,
+    rates_thrust_from_u,
+    u_from_rates_thrust,
+)
+from companion.ibvs.features import Features
+from companion.ibvs.observer import (
+    FilterState,
+    GainCoefficients,
+    ObserverGains,
+    gain_coefficients,
+    gain_matrices,
+    held_body_input,
+    initial_filter_state,
+    propagate_filter,
+)
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Command limits. Rates in rad/s, thrust in N, thrust rate in N/s."""
+
+    rate_max_rad_s: float  # |Omega1|, |Omega2| (the pair is scaled together)
+    yaw_rate_max_rad_s: float
+    thrust_min_N: float
+    thrust_max_N: float
+    thrust_rate_max_N_s: float
+
+
+@dataclass(frozen=True)
+class Projection:
+    """Parameter projection intervals for the adaptive estimates."""
+
+    rho_min: float
+    rho_max: float
+    a_min: float
+    a_max: float
+
+
+@dataclass(frozen=True)
+class LawParams:
+    """Everything the law needs, already validated (see companion.config)."""
+
+    observer: ObserverGains
+    control: ControlGains
+    limits: Limits
+    projection: Projection
+    mass_kg: float
+    gravity_m_s2: float
+    b_star_W: Array  # desired feature vector in the world frame (q* = R^T b*)
+    eta_W: Array  # target normal in the world frame, camera -> target
+    yaw_gain_1_s: float = 1.0
+    yaw_sp_rad: float | None = None  # None: no yaw loop (Omega3 = 0)
+    max_dt_s: float = 0.25  # a longer gap between steps is a fault, not a step
+    coeffs: GainCoefficients = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "coeffs", gain_coefficients(self.observer))
+
+    @property
+    def hover_thrust_N(self) -> float:
+        return self.mass_kg * self.gravity_m_s2
+
+
+@dataclass(frozen=True)
+class LawInput:
+    """One measurement for the law (body frame)."""
+
+    t_s: float
+    features: Features
+    R_WB: Array  # attitude estimate
+    omega_B_rad_s: Array  # gyro (used only for the yaw loop's damping and diagnostics)
+
+
+@dataclass(frozen=True)
+class RateThrustSetpoint:
+    """Body-rate and collective-thrust setpoint (SET_ATTITUDE_TARGET, attitude ignored)."""
+
+    t_s: float
+    omega_B_rad_s: Array  # (3,) FRD body rates
+    thrust_N: float  # collective thrust along -body z
+
+
+@dataclass(frozen=True)
+class LawState:
+    """Controller state between steps (body frame of the previous step)."""
+
+    t_s: float
+    R_WB: Array
+    filt: FilterState
+    rho_hat: float
+    a_hat: float
+    T_N: float
+    # held over the next interval (zero-order hold)
+    q: Array
+    Q: Array
+    q_star: Array
+    omega_applied_B_rad_s: Array  # saturated rate command held over the next interval
+    T_dot_N_s: float
+    rho_dot: float
+    a_dot: float
+
+
+@dataclass(frozen=True)
+class LawOutput:
+    setpoint: RateThrustSetpoint
+    state: LawState
+    terms: LawTerms
+    saturated: bool
+    W_hat: Array  # W1 + a^ W2
+    F_hat: Array  # F1 + a^ F2
+
+
+class LawError(ValueError):
+    """The step cannot produce a valid command (the reason is named)."""
+
+
+def init_state(
+    inp: LawInput, params: LawParams, T0_N: float, rho_hat0: float, a_hat0: float,
+    v_B_m_s: Array | None = None,
+) -> LawState:
+    """Controller state at engage: small observer errors (paper section 4), thrust ``T0``
+    (the measured hover thrust), and the initial adaptive estimates."""
+    R = inp.R_WB
+    f_B = -T0_N * E3 + params.mass_kg * params.gravity_m_s2 * (R.T @ E3)
+    mV = None if v_B_m_s is None else params.mass_kg * np.asarray(v_B_m_s, dtype=float)
+    filt = initial_filter_state(inp.features.q, f_B, mV)
+    return LawState(
+        t_s=inp.t_s, R_WB=R.copy(), filt=filt, rho_hat=rho_hat0, a_hat=a_hat0, T_N=T0_N,
+        q=inp.features.q, Q=inp.features.Q, q_star=R.T @ params.b_star_W,
+        omega_applied_B_rad_s=np.zeros(3), T_dot_N_s=0.0, rho_dot=0.0, a_dot=0.0,
+    )
+
+
+def _propagate(s: LawState, dt: float, p: LawParams) -> tuple[FilterState, float, float, float]:
+    """Advance the controller states over ``dt`` in the previous body frame."""
+    A = gain_matrices(p.coeffs, s.Q)
+    # the input really applied over the interval (eq. 5): held rates, thrust ramping at
+    # the held dT/dt, taken at the interval's midpoint (exact for u3, O(dt^2) for u1, u2)
+    u = u_from_rates_thrust(s.omega_applied_B_rad_s, s.T_N + 0.5 * dt * s.T_dot_N_s,
+                            s.T_dot_N_s)
+    u = held_body_input(u, s.omega_applied_B_rad_s, dt)
+    filt = propagate_filter(s.filt, s.q, s.Q, A, u, dt)
+    # rho^: Heun (trapezoid) with delta1 held, eps1 at both ends (eq. 29)
+    if s.rho_dot != 0.0:
+        delta1 = s.q - s.q_star
+        eps1_end = filt.W1 - p.control.k1 * (filt.q1 - s.q_star)
+        rho_dot_end = -p.control.kappa_rho * float(delta1 @ (s.Q @ eps1_end))
+        rho = s.rho_hat + 0.5 * dt * (s.rho_dot + rho_dot_end)
+    else:
+        rho = s.rho_hat
+    a = s.a_hat + dt * s.a_dot  # eq. (39), slow: explicit Euler
+    pr = p.projection
+    rho = min(max(rho, pr.rho_min), pr.rho_max)
+    a = min(max(a, pr.a_min), pr.a_max)
+    T = min(max(s.T_N + dt * s.T_dot_N_s, p.limits.thrust_min_N), p.limits.thrust_max_N)
+    return filt, rho, a, T
+
+
+def step(s: LawState, inp: LawInput, p: LawParams) -> LawOutput:
+    """Advance the state to ``inp.t_s`` and compute the setpoint there.
+
+    Raises :class:`LawError` on a time step that is negative, non-finite or longer than
+    ``max_dt_s``, on non-finite inputs, and on a non-finite result: the caller must then
+    command the safe output (:func:`safe_setpoint`) and hand over to the autopilot.
+    """
+    dt = inp.t_s - s.t_s
+    if not np.isfinite(dt) or dt < 0.0:
+        raise LawError(f"time went backwards or is not finite (dt = {dt})")
+    if dt > p.max_dt_s:
+        raise LawError(f"gap of {dt:.3f} s since the last step exceeds {p.max_dt_s} s")
+    R = inp.R_WB
+    if not np.all(np.isfinite(R)):
+        raise LawError("attitude contains NaN or inf")
+    f = inp.features
+    if dt > 0.0:
+        filt, rho, a, T = _propagate(s, dt, p)
+        filt = filt.rotated(R.T @ s.R_WB)
+    else:
+        filt, rho, a, T = s.filt, s.rho_hat, s.a_hat, s.T_N
+
+    q_star = R.T @ p.b_star_W
+    A = gain_matrices(p.coeffs, f.Q)
+    terms = law_terms(f, filt, q_star, rho, a, A, p.coeffs, p.control)
+
+    # input mapping (eq. 5) and saturation
+    lim = p.limits
+    om1, om2, T_dot = rates_thrust_from_u(terms.u, T)
+    rate_norm = float(np.hypot(om1, om2))
+    sat = False
+    if rate_norm > lim.rate_max_rad_s:
+        scale = lim.rate_max_rad_s / rate_norm
+        om1, om2, sat = om1 * scale, om2 * scale, True
+    if abs(T_dot) > lim.thrust_rate_max_N_s:
+        T_dot, sat = float(np.copysign(lim.thrust_rate_max_N_s, T_dot)), True
+    if (T >= lim.thrust_max_N and T_dot > 0.0) or (T <= lim.thrust_min_N and T_dot < 0.0):
+        T_dot, sat = 0.0, True
+    om3 = 0.0
+    if p.yaw_sp_rad is not None:
+        yaw = R_WB_to_euler(R)[2]
+        om3 = float(np.clip(p.yaw_gain_1_s * wrap_pi(p.yaw_sp_rad - yaw),
+                            -lim.yaw_rate_max_rad_s, lim.yaw_rate_max_rad_s))
+    omega_sp = np.array([om1, om2, om3])
+    if not (np.all(np.isfinite(omega_sp)) and np.isfinite(T) and np.all(np.isfinite(terms.u))):
+        raise LawError("the law produced a non-finite command")
+
+    new_state = LawState(
+        t_s=inp.t_s, R_WB=R, filt=filt, rho_hat=rho, a_hat=a, T_N=T,
+        q=f.q, Q=f.Q, q_star=q_star, omega_applied_B_rad_s=omega_sp, T_dot_N_s=T_dot,
+        rho_dot=0.0 if sat else terms.rho_dot, a_dot=0.0 if sat else terms.a_dot,
+    )
+    return LawOutput(
+        setpoint=RateThrustSetpoint(t_s=inp.t_s, omega_B_rad_s=omega_sp, thrust_N=T),
+        state=new_state,
+        terms=terms,
+        saturated=sat,
+        W_hat=filt.W1 + a * filt.W2,
+        F_hat=filt.F1 + a * filt.F2,
+    )
+
+
+def safe_setpoint(t_s: float, hover_thrust_N: float) -> RateThrustSetpoint:
+    """The defined safe output: zero body rates, hover thrust."""
+    return RateThrustSetpoint(t_s=t_s, omega_B_rad_s=np.zeros(3), thrust_N=hover_thrust_N)
+
+
+def b_star_from_pose(marks_W_m: Array, eta_W: Array, xi_star_W_m: Array) -> Array:
+    """Desired feature vector in the world frame for a desired position ``xi*``:
+    ``b* = sum_i (P_i - xi*)/|P_i - xi*| - eta ln L*`` (then ``q* = R^T b*``)."""
+    from companion.ibvs.features import compute_features
+
+    d = np.asarray(marks_W_m, dtype=float) - np.asarray(xi_star_W_m, dtype=float)
+    p = d / np.linalg.norm(d, axis=1, keepdims=True)
+    f = compute_features(p, np.asarray(eta_W, dtype=float))
+    return f.q

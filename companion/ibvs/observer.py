@@ -1,0 +1,226 @@
+"""Partial nonlinear observer of the paper's section 2 (eqs. 8, 10a-f, 11, 12, 14-17).
+
+The filter states ``(q1, q2, W1, W2, F1, F2)`` give the partial estimates
+``q^ = q1 + a q2``, ``W^ = W1 + a W2``, ``F^ = F1 + a F2`` (eq. 8) of ``(q, W, F)`` for
+the unknown scale ``a``.
+
+Gains: eq. (11) as corrected in ERRATA.md section 2 (denominator
+``D = 2 (8 - gamma1^2 - gamma2^2)``, and ``k`` replaced by ``2k``), so that with
+``A_i = alpha_i I + beta_i Q`` the Lyapunov derivative (16) collapses to (17) for the
+Lyapunov function ``L0 = 1/2(|q~|^2 + g1 q~.W~ + 2|W~|^2 - g2 W~.F~ + |F~|^2)`` (ERRATA
+eq. 15).
+
+Integration: the rotation terms ``-sk(Omega) x`` are handled by a frame change (the
+caller re-expresses the states in the new body frame from the measured attitude), and
+the remaining dynamics over one step, with ``Q``, ``q`` and ``u`` held, are linear and
+time invariant: ``d/dt X = M X + B`` with ``M = [[A1, -Q, 0], [A2, 0, I], [A3, 0, 0]]``
+for both filter halves. We step them with the 4th-order Taylor polynomial of
+``expm(M h)`` (equal to RK4 on a linear system), sub-stepping so that ``|M| h <= 0.25``:
+accurate to ~1e-7 per step and unconditionally stable from 20 Hz to 500 Hz and with
+irregular ``dt``.
+
+Pure numpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.frames import exp_so3
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ObserverGains:
+    """Observer gains: ``k`` (rate of ``q~``), ``gamma1``, ``gamma2``, ``lam`` (lambda)."""
+
+    k: float
+    gamma1: float
+    gamma2: float
+    lam: float
+
+
+@dataclass(frozen=True)
+class GainCoefficients:
+    """``A_i = alpha_i I + beta_i Q`` (eq. 11 corrected)."""
+
+    alpha1: float
+    beta1: float
+    alpha2: float
+    beta2: float
+    alpha3: float
+    beta3: float
+
+
+def gain_coefficients(g: ObserverGains) -> GainCoefficients:
+    """Coefficients of eq. (11) as corrected (ERRATA section 2)."""
+    g1, g2, lam, k = g.gamma1, g.gamma2, g.lam, g.k
+    D = 2.0 * (8.0 - g1 * g1 - g2 * g2)
+    if D <= 0.0:
+        raise ValueError(f"gamma1^2 + gamma2^2 = {g1 * g1 + g2 * g2:.4g} must be < 8")
+    return GainCoefficients(
+        alpha1=(2.0 * k * (g2 * g2 - 8.0) + lam * g1 * g1 * g2) / D,
+        beta1=-4.0 * g1 / D,
+        alpha2=(4.0 * k * g1 - 2.0 * lam * g1 * g2) / D,
+        beta2=8.0 / D,
+        alpha3=lam * (lam * g1**3 + 2.0 * k * g1 * g2 - 8.0 * lam * g1) / D,
+        beta3=lam * 4.0 * g2 / D,
+    )
+
+
+def gain_matrices(c: GainCoefficients, Q: Array) -> tuple[Array, Array, Array]:
+    """``(A1, A2, A3)`` for the current ``Q``."""
+    eye = np.eye(3)
+    return (c.alpha1 * eye + c.beta1 * Q, c.alpha2 * eye + c.beta2 * Q,
+            c.alpha3 * eye + c.beta3 * Q)
+
+
+def check_conditions_12(g: ObserverGains, sigma: float) -> list[str]:
+    """Return the list of violated conditions of eq. (12) (empty when all hold).
+
+    (12): ``(gamma1, gamma2) in (0, 2)^2``, ``lambda < sigma / 4`` and
+    ``16 lambda - gamma1 gamma2 sigma < 0``; plus ``k > 0``, ``lambda > 0`` and
+    ``sigma > 0``, which the proof assumes.
+    """
+    bad: list[str] = []
+    if not g.k > 0.0:
+        bad.append(f"k = {g.k} must be > 0")
+    if not 0.0 < g.gamma1 < 2.0:
+        bad.append(f"gamma1 = {g.gamma1} is not in (0, 2)")
+    if not 0.0 < g.gamma2 < 2.0:
+        bad.append(f"gamma2 = {g.gamma2} is not in (0, 2)")
+    if not sigma > 0.0:
+        bad.append(f"sigma = {sigma} must be > 0")
+    if not g.lam > 0.0:
+        bad.append(f"lambda = {g.lam} must be > 0")
+    if not g.lam < sigma / 4.0:
+        bad.append(f"lambda = {g.lam} is not < sigma/4 = {sigma / 4.0:.4g}")
+    if not 16.0 * g.lam - g.gamma1 * g.gamma2 * sigma < 0.0:
+        bad.append(
+            f"16 lambda - gamma1 gamma2 sigma = "
+            f"{16.0 * g.lam - g.gamma1 * g.gamma2 * sigma:.4g} is not < 0"
+        )
+    return bad
+
+
+@dataclass(frozen=True)
+class FilterState:
+    """The six filter vectors of eq. (10), body frame, stacked as rows:
+    ``x[0..5] = q1, q2, W1, W2, F1, F2``."""
+
+    x: Array  # (6, 3)
+
+    @property
+    def q1(self) -> Array:
+        return self.x[0]
+
+    @property
+    def q2(self) -> Array:
+        return self.x[1]
+
+    @property
+    def W1(self) -> Array:
+        return self.x[2]
+
+    @property
+    def W2(self) -> Array:
+        return self.x[3]
+
+    @property
+    def F1(self) -> Array:
+        return self.x[4]
+
+    @property
+    def F2(self) -> Array:
+        return self.x[5]
+
+    def rotated(self, R_new_old: Array) -> FilterState:
+        """The same vectors expressed in another body frame (``v_new = R v_old``)."""
+        return FilterState(self.x @ R_new_old.T)
+
+
+def filter_derivative(
+    st: FilterState, q: Array, Q: Array, A: tuple[Array, Array, Array], u: Array,
+    omega: Array,
+) -> FilterState:
+    """Right-hand side of eqs. (10a-f) (with the rotation terms)."""
+    A1, A2, A3 = A
+    q1, q2, W1, W2, F1, F2 = st.x
+    e = q - q1
+    d = np.empty((6, 3))
+    d[0] = -np.cross(omega, q1) - A1 @ e - Q @ W1  # (10a)
+    d[1] = -np.cross(omega, q2) + A1 @ q2 - Q @ W2  # (10b)
+    d[2] = -np.cross(omega, W1) - A2 @ e + F1  # (10c)
+    d[3] = -np.cross(omega, W2) + A2 @ q2 + F2  # (10d)
+    d[4] = -np.cross(omega, F1) - A3 @ e  # (10e)
+    d[5] = -np.cross(omega, F2) + A3 @ q2 + u  # (10f)
+    return FilterState(d)
+
+
+def _system_matrix(Q: Array, A: tuple[Array, Array, Array]) -> Array:
+    A1, A2, A3 = A
+    M = np.zeros((9, 9))
+    M[0:3, 0:3] = A1
+    M[0:3, 3:6] = -Q
+    M[3:6, 0:3] = A2
+    M[3:6, 6:9] = np.eye(3)
+    M[6:9, 0:3] = A3
+    return M
+
+
+def propagate_filter(
+    st: FilterState, q: Array, Q: Array, A: tuple[Array, Array, Array], u: Array,
+    dt_s: float,
+) -> FilterState:
+    """Advance the non-rotational part of (10a-f) by ``dt_s`` with ``q``, ``Q`` and ``u``
+    held, in a frame fixed over the step (see the module docstring)."""
+    A1, A2, A3 = A
+    M = _system_matrix(Q, A)
+    norm = float(np.abs(M).sum(axis=1).max())
+    n_sub = max(1, int(np.ceil(norm * dt_s / 0.25)))
+    h = dt_s / n_sub
+    # Taylor-4 of expm(M h) and of int_0^h expm(M s) ds
+    Mh = M * h
+    Mh2 = Mh @ Mh
+    Mh3 = Mh2 @ Mh
+    Mh4 = Mh3 @ Mh
+    eye9 = np.eye(9)
+    Phi = eye9 + Mh + Mh2 / 2.0 + Mh3 / 6.0 + Mh4 / 24.0
+    Gam = h * (eye9 + Mh / 2.0 + Mh2 / 6.0 + Mh3 / 24.0 + Mh4 / 120.0)
+    # half 1 (q1, W1, F1): input -[A1; A2; A3] q ; half 2 (q2, W2, F2): input [0; 0; u]
+    b1 = -np.concatenate([A1 @ q, A2 @ q, A3 @ q])
+    b2 = np.concatenate([np.zeros(6), u])
+    X = np.stack([st.x[0::2].reshape(9), st.x[1::2].reshape(9)], axis=1)  # (9, 2)
+    Bv = np.stack([b1, b2], axis=1)
+    G = Gam @ Bv
+    for _ in range(n_sub):
+        X = Phi @ X + G
+    out = np.empty((6, 3))
+    out[0::2] = X[:, 0].reshape(3, 3)
+    out[1::2] = X[:, 1].reshape(3, 3)
+    return FilterState(out)
+
+
+def held_body_input(u_B: Array, omega_B_rad_s: Array, dt_s: float) -> Array:
+    """The body-fixed input ``u`` (thrust along body z) held over a step, expressed in
+    the frame fixed at the step's start: it turns with the body, so its average over the
+    step is ``exp(sk(Omega) dt/2) u`` to O(dt^2) (holding it fixed would leave an O(dt)
+    drift in F2)."""
+    return exp_so3(0.5 * dt_s * np.asarray(omega_B_rad_s, dtype=float)) @ u_B
+
+
+def initial_filter_state(q: Array, f_B_N: Array, m_V_B: Array | None = None) -> FilterState:
+    """Filter initialisation with small estimation errors (paper section 4):
+    ``q1 = q, q2 = 0`` so ``q~ = 0``; ``W1 = 0, W2 = m V`` so ``W^ = a m V = W``;
+    ``F1 = 0, F2 = f`` (the body-frame force ``-T e3 + m g R^T e3`` that the controller
+    commands), so ``F^ = a f = F`` whatever the unknown ``a``."""
+    x = np.zeros((6, 3))
+    x[0] = q
+    if m_V_B is not None:
+        x[3] = m_V_B
+    x[5] = f_B_N
+    return FilterState(x)

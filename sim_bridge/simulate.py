@@ -1,0 +1,250 @@
+"""In-process closed loop (no MAVLink): the plant of ``sim_bridge.plant`` and the
+companion's IBVS core (``companion.ibvs``), fed the features that the true geometry
+implies through the configured sensing model. This reproduces the paper's section 4.
+
+Timing: physics at ``sensing.physics_rate_hz``; the camera samples the true bearings at
+``sensing.camera_rate_hz`` and delivers them ``camera_latency_s`` later (with bearing
+noise); the law runs at ``controller.rate_hz`` from the newest delivered frame, with the
+frame's bearings re-expressed in the current body frame from the attitude estimate (as
+the daemon does), and the autopilot holds each setpoint until the next one.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.config import ControllerConfig, load_controller
+from companion.configtools import build, load_yaml
+from companion.daemon import failsafe
+from companion.frames import E3, R_WB_to_euler, euler_to_R_WB
+from companion.ibvs.features import (
+    FeatureError,
+    bearings_from_points,
+    compute_features,
+    derotate_bearings,
+    image_length_scale,
+)
+from companion.ibvs.law import LawInput, LawParams, init_state, step
+from sim_bridge import plant
+from sim_bridge.sim_metrics import SimMetrics, compute_metrics, lyapunov_41
+from sim_bridge.wind import wind_at
+from sim_bridge.world_config import WorldConfig, load_world
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    """The ``simulation:`` section of a scenario."""
+
+    duration_s: float = 150.0
+    hover_thrust_error: float = 0.0  # initial T = (1 + e) x the true hover thrust
+    a_hat0_scale: float = 1.0  # initial a^ = scale x the configured estimate
+    rho_hat0_scale: float = 1.0
+    seed: int = 0
+    settle_threshold_m: float = 0.1
+    stop_on_failsafe: bool = False
+    failsafe: failsafe.FailsafeParams = field(default_factory=failsafe.FailsafeParams)
+
+    def __post_init__(self) -> None:
+        if not self.duration_s > 0.0:
+            raise ValueError("duration_s must be > 0")
+        if not -0.5 < self.hover_thrust_error < 0.5:
+            raise ValueError("hover_thrust_error must be within +-0.5")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    world: WorldConfig
+    controller: ControllerConfig
+    simulation: SimulationConfig
+    source: str = "<dict>"
+
+
+def load_scenario(path_or_dict: str | os.PathLike[str] | dict[str, Any],
+                  overrides: dict[str, Any] | None = None) -> Scenario:
+    """Load the world, controller and simulation sections of a scenario YAML."""
+    if isinstance(path_or_dict, dict):
+        data, src = path_or_dict, "<dict>"
+    else:
+        src = os.fspath(path_or_dict)
+        data = load_yaml(src)
+    return Scenario(
+        world=load_world(path_or_dict),
+        controller=load_controller(data if src == "<dict>" else src, overrides),
+        simulation=build(SimulationConfig, data.get("simulation"), src, "simulation"),
+        source=src,
+    )
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """Time series of one closed-loop run, at the law's rate (rows = ticks)."""
+
+    t_s: Array
+    p_W_m: Array  # (K, 3) true position
+    v_W_m_s: Array
+    euler_rad: Array  # (K, 3) true roll, pitch, yaw
+    omega_B_rad_s: Array  # true body rates
+    omega_sp_B_rad_s: Array
+    thrust_sp_N: Array
+    thrust_N: Array  # true collective thrust
+    bearings_B: Array  # (K, N, 3) true bearings (for the image plot)
+    delta1: Array
+    W: Array  # true W = V_B / l
+    W_hat: Array  # W1 + a W2 with the true a (paper Fig. 4)
+    F: Array  # true F = a f
+    F_hat: Array
+    a_hat: Array
+    rho_hat: Array
+    lambda_min_Q: Array
+    saturated: Array
+    lyapunov: Array  # eq. (41), NaN where not defined
+    xi_star_W_m: Array
+    a_true: float
+    failsafe_cause: str | None
+    failsafe_t_s: float | None
+    fault: str | None  # a law fault (feature error, non-finite), which ends the run
+
+
+def _noisy(p: Array, std: float, rng: np.random.Generator) -> Array:
+    if std <= 0.0:
+        return p
+    q = p + std * rng.standard_normal(p.shape)
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def run(sc: Scenario, duration_s: float | None = None,
+        xi0_W_m: Array | None = None) -> SimResult:
+    """Simulate one closed loop; ``xi0_W_m`` overrides the initial position."""
+    w, c, sim = sc.world, sc.controller, sc.simulation
+    T_end = sim.duration_s if duration_s is None else duration_s
+    rng = np.random.default_rng(sim.seed)
+    vp = w.vehicle
+    marks, eta = w.target.marks_W_m, w.target.normal_W
+    l_true = image_length_scale(marks)
+    a_true = 1.0 / (vp.mass_kg * l_true)
+    sens = w.sensing
+    R_bias = euler_to_R_WB(*np.radians(sens.attitude_bias_deg))
+    p0 = np.asarray(w.initial.p_W_m if xi0_W_m is None else xi0_W_m, dtype=float)
+    ps = plant.initial_state(p0, w.initial.R_WB, np.asarray(w.initial.v_W_m_s), params=vp)
+
+    hover_true = plant.hover_thrust_N(vp)
+    T0 = (1.0 + sim.hover_thrust_error) * hover_true
+    lp: LawParams = c.law_params(T_hover_N=T0)
+    rho0, a0 = c.initial_estimates()
+
+    dt_p = sens.physics_dt_s
+    n_steps = int(round(T_end / dt_p))
+    cam_every = max(1, int(round(1.0 / (sens.camera_rate_hz * dt_p))))
+    ctl_every = max(1, int(round(1.0 / (c.rate_hz * dt_p))))
+    lat_steps = int(round(sens.camera_latency_s / dt_p))
+    frames: list[tuple[int, Array, Array]] = []  # (deliver step, bearings, R_est at capture)
+    latest: tuple[Array, Array] | None = None
+
+    rec: dict[str, list[Any]] = {k: [] for k in SimResult.__dataclass_fields__}
+    ls = None
+    fs = failsafe.FailsafeState()
+    cmd = plant.PlantCommand(np.zeros(3), T0)
+    fault = None
+    for k in range(n_steps + 1):
+        t = k * dt_p
+        R_est = ps.R_WB @ R_bias
+        if k % cam_every == 0:
+            p_cap = _noisy(bearings_from_points(marks, ps.p_W_m, ps.R_WB), sens.feature_noise_rad,
+                           rng)
+            frames.append((k + lat_steps, p_cap, R_est))
+        while frames and frames[0][0] <= k:
+            _, pc, Rc = frames.pop(0)
+            latest = (pc, Rc)
+        if k % ctl_every == 0 and latest is not None:
+            try:
+                f = compute_features(derotate_bearings(latest[0], latest[1], R_est),
+                                     R_est.T @ eta)
+                inp = LawInput(t, f, R_est, ps.omega_B_rad_s)
+                if ls is None:
+                    ls = init_state(inp, lp, T0, rho0 * sim.rho_hat0_scale,
+                                    a0 * sim.a_hat0_scale)
+                out = step(ls, inp, lp)
+            except (FeatureError, ValueError) as exc:
+                fault = f"t={t:.2f} s: {exc}"
+                break
+            ls = out.state
+            sp = out.setpoint
+            cmd = plant.PlantCommand(sp.omega_B_rad_s, sp.thrust_N)
+            d1n = float(np.linalg.norm(out.terms.delta1))
+            fs = failsafe.update(fs, sim.failsafe, t, f.lambda_min_Q, out.saturated, d1n)
+            _record(rec, ps, vp, w, t, sp, out, f, a_true, l_true, lp, c)
+            if fs.tripped is not None and sim.stop_on_failsafe:
+                break
+        if k < n_steps:
+            ps = plant.step(ps, cmd, dt_p, vp, wind_at(t, w.wind))
+    arrays = {k: np.asarray(v, dtype=float) for k, v in rec.items() if v}
+    return SimResult(
+        **arrays, xi_star_W_m=np.asarray(c.desired.xi_star_W_m if c.desired.xi_star_W_m
+                                         is not None else np.full(3, np.nan)),
+        a_true=a_true, failsafe_cause=fs.tripped, failsafe_t_s=fs.tripped_at_s, fault=fault,
+    )
+
+
+def _record(rec: dict[str, list[Any]], ps: plant.PlantState, vp: plant.VehicleParams,
+            w: WorldConfig, t: float, sp: Any, out: Any, f: Any, a: float, l: float,
+            lp: LawParams, c: ControllerConfig) -> None:
+    R = ps.R_WB
+    T_true = float(np.sum(ps.motor_thrust_N))
+    v_rel = ps.v_W_m_s - wind_at(t, w.wind)
+    f_B = -T_true * E3 + vp.mass_kg * vp.gravity_m_s2 * (R.T @ E3) \
+        - vp.mass_kg * vp.drag_1_s * (R.T @ v_rel)
+    W = R.T @ ps.v_W_m_s / l
+    F = a * f_B
+    st = out.state.filt
+    rec["t_s"].append(t)
+    rec["p_W_m"].append(ps.p_W_m)
+    rec["v_W_m_s"].append(ps.v_W_m_s)
+    rec["euler_rad"].append(R_WB_to_euler(R))
+    rec["omega_B_rad_s"].append(ps.omega_B_rad_s)
+    rec["omega_sp_B_rad_s"].append(sp.omega_B_rad_s)
+    rec["thrust_sp_N"].append(sp.thrust_N)
+    rec["thrust_N"].append(T_true)
+    rec["bearings_B"].append(bearings_from_points(w.target.marks_W_m, ps.p_W_m, R))
+    rec["delta1"].append(out.terms.delta1)
+    rec["W"].append(W)
+    rec["W_hat"].append(st.W1 + a * st.W2)
+    rec["F"].append(F)
+    rec["F_hat"].append(st.F1 + a * st.F2)
+    rec["a_hat"].append(out.state.a_hat)
+    rec["rho_hat"].append(out.state.rho_hat)
+    rec["lambda_min_Q"].append(f.lambda_min_Q)
+    rec["saturated"].append(float(out.saturated))
+    rec["lyapunov"].append(lyapunov_41(out, f, W, F, a, lp, c.sigma))
+
+
+def simulate_to_dir(config: str, out_dir: str, duration_s: float | None = None,
+                    plots: bool = True) -> SimMetrics:
+    """`sim-bridge simulate`: run, write ``metrics.json`` and the plots."""
+    sc = load_scenario(config)
+    if sc.controller.unproven:
+        print("sim-bridge: warning: gains outside the paper's proof (12): "
+              + "; ".join(sc.controller.unproven))
+    res = run(sc, duration_s)
+    m = compute_metrics(res, sc.simulation.settle_threshold_m)
+    os.makedirs(out_dir, exist_ok=True)
+    with open(os.path.join(out_dir, "metrics.json"), "w", encoding="utf-8") as fh:
+        json.dump(m.to_json(), fh, indent=2)
+    if plots:
+        from sim_bridge.plots import plot_all
+
+        plot_all(res, out_dir, title=os.path.basename(config))
+    print(json.dumps(m.to_json(), indent=2))
+    return m
+
+
+def with_simulation(sc: Scenario, **changes: Any) -> Scenario:
+    """A copy of the scenario with fields of its ``simulation`` section changed."""
+    return replace(sc, simulation=replace(sc.simulation, **changes))
