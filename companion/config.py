@@ -60,17 +60,29 @@ class GainsConfig:
 
 @dataclass(frozen=True)
 class ObserverConfig:
-    """Observer gains of eq. (11): ``k``, ``gamma1``, ``gamma2``, ``lam`` (lambda)."""
+    """Observer gains of eq. (11): ``k``, ``gamma1``, ``gamma2``, ``lam`` (lambda); or
+    ``design: pole_placement`` with ``bandwidth_rad_s`` (all observer poles at
+    ``-bandwidth``; outside the proof, see docs/derivation.md)."""
 
-    k: float
-    gamma1: float
-    gamma2: float
-    lam: float
+    k: float = 1.0
+    gamma1: float = 1.0
+    gamma2: float = 1.0
+    lam: float = 0.015
+    design: str = "paper"
+    bandwidth_rad_s: float = 0.0
 
     def __post_init__(self) -> None:
         _positive(k=self.k, gamma1=self.gamma1, gamma2=self.gamma2, lam=self.lam)
         if self.gamma1**2 + self.gamma2**2 >= 8.0:
             raise ValueError("gamma1^2 + gamma2^2 must be < 8 (eq. 11's denominator)")
+        if self.design not in ("paper", "pole_placement"):
+            raise ValueError(f"design must be 'paper' or 'pole_placement', got {self.design!r}")
+        if self.design == "pole_placement" and not self.bandwidth_rad_s > 0.0:
+            raise ValueError("design pole_placement needs bandwidth_rad_s > 0")
+
+    def gains(self) -> ObserverGains:
+        return ObserverGains(k=self.k, gamma1=self.gamma1, gamma2=self.gamma2, lam=self.lam,
+                             design=self.design, bandwidth_rad_s=self.bandwidth_rad_s)
 
 
 @dataclass(frozen=True)
@@ -149,8 +161,7 @@ class ControllerConfig:
         _positive(vehicle_mass_kg=self.vehicle_mass_kg, sigma=self.sigma,
                   gravity_m_s2=self.gravity_m_s2, rate_hz=self.rate_hz,
                   yaw_gain_1_s=self.yaw_gain_1_s)
-        o = self.observer
-        bad = check_conditions_12(ObserverGains(o.k, o.gamma1, o.gamma2, o.lam), self.sigma)
+        bad = check_conditions_12(self.observer.gains(), self.sigma)
         if bad and not self.allow_unproven_gains:
             raise ValueError(
                 "observer gains break the paper's conditions (12): " + "; ".join(bad)
@@ -195,7 +206,7 @@ class ControllerConfig:
         yaw_sp = np.radians(yaw) if yaw is not None else float(np.arctan2(eta[1], eta[0]))
         g, o = self.gains, self.observer
         return LawParams(
-            observer=ObserverGains(k=o.k, gamma1=o.gamma1, gamma2=o.gamma2, lam=o.lam),
+            observer=o.gains(),
             control=ControlGains(k1=g.k1, k2=g.k2, k3=g.k3, kappa_rho=g.kappa_rho,
                                  kappa_a=g.kappa_a, kappa0=g.kappa0),
             limits=Limits(rate_max_rad_s=lim.rate_max_rad_s,
@@ -211,6 +222,7 @@ class ControllerConfig:
             eta_W=eta,
             yaw_gain_1_s=self.yaw_gain_1_s,
             yaw_sp_rad=yaw_sp,
+            nominal_dt_s=1.0 / self.rate_hz,
         )
 
 

@@ -84,7 +84,8 @@ def _coerce(src: str, key: str, tp: Any, v: Any) -> Any:
             return tuple(_coerce(src, f"{key}[{i}]", args[0], x) for i, x in enumerate(v))
         if len(v) != len(args):
             raise ConfigError(src, key, f"expected {len(args)} values, got {len(v)}")
-        return tuple(_coerce(src, f"{key}[{i}]", a, x) for i, (a, x) in enumerate(zip(args, v)))
+        return tuple(_coerce(src, f"{key}[{i}]", a, x)
+                     for i, (a, x) in enumerate(zip(args, v, strict=True)))
     if origin is typing.Literal:
         if v not in args:
             raise ConfigError(src, key, f"must be one of {list(args)}, got {v!r}")

@@ -44,7 +44,9 @@ class SimulationConfig:
     """The ``simulation:`` section of a scenario."""
 
     duration_s: float = 150.0
-    hover_thrust_error: float = 0.0  # initial T = (1 + e) x the true hover thrust
+    # the controller's hover thrust (its T0 and thrust scale) is off by this ratio: the
+    # vehicle's real thrust is (1 + e) x the commanded one
+    hover_thrust_error: float = 0.0
     a_hat0_scale: float = 1.0  # initial a^ = scale x the configured estimate
     rho_hat0_scale: float = 1.0
     seed: int = 0
@@ -126,7 +128,7 @@ def run(sc: Scenario, duration_s: float | None = None,
     w, c, sim = sc.world, sc.controller, sc.simulation
     T_end = sim.duration_s if duration_s is None else duration_s
     rng = np.random.default_rng(sim.seed)
-    vp = w.vehicle
+    vp = replace(w.vehicle, thrust_scale=w.vehicle.thrust_scale * (1.0 + sim.hover_thrust_error))
     marks, eta = w.target.marks_W_m, w.target.normal_W
     l_true = image_length_scale(marks)
     a_true = 1.0 / (vp.mass_kg * l_true)
@@ -135,16 +137,17 @@ def run(sc: Scenario, duration_s: float | None = None,
     p0 = np.asarray(w.initial.p_W_m if xi0_W_m is None else xi0_W_m, dtype=float)
     ps = plant.initial_state(p0, w.initial.R_WB, np.asarray(w.initial.v_W_m_s), params=vp)
 
-    hover_true = plant.hover_thrust_N(vp)
-    T0 = (1.0 + sim.hover_thrust_error) * hover_true
+    # the controller believes its hover thrust is m g (in its own newtons); the plant's
+    # thrust scale carries the error
+    T0 = c.hover_thrust_N
     lp: LawParams = c.law_params(T_hover_N=T0)
     rho0, a0 = c.initial_estimates()
 
     dt_p = sens.physics_dt_s
-    n_steps = int(round(T_end / dt_p))
-    cam_every = max(1, int(round(1.0 / (sens.camera_rate_hz * dt_p))))
-    ctl_every = max(1, int(round(1.0 / (c.rate_hz * dt_p))))
-    lat_steps = int(round(sens.camera_latency_s / dt_p))
+    n_steps = round(T_end / dt_p)
+    cam_every = max(1, round(1.0 / (sens.camera_rate_hz * dt_p)))
+    ctl_every = max(1, round(1.0 / (c.rate_hz * dt_p)))
+    lat_steps = round(sens.camera_latency_s / dt_p)
     frames: list[tuple[int, Array, Array]] = []  # (deliver step, bearings, R_est at capture)
     latest: tuple[Array, Array] | None = None
 
@@ -177,10 +180,11 @@ def run(sc: Scenario, duration_s: float | None = None,
                 break
             ls = out.state
             sp = out.setpoint
+            T_before = cmd.thrust_sp_N
             cmd = plant.PlantCommand(sp.omega_B_rad_s, sp.thrust_N)
             d1n = float(np.linalg.norm(out.terms.delta1))
             fs = failsafe.update(fs, sim.failsafe, t, f.lambda_min_Q, out.saturated, d1n)
-            _record(rec, ps, vp, w, t, sp, out, f, a_true, l_true, lp, c)
+            _record(rec, ps, vp, w, t, sp, out, f, a_true, l_true, lp, c, T_before)
             if fs.tripped is not None and sim.stop_on_failsafe:
                 break
         if k < n_steps:
@@ -195,9 +199,12 @@ def run(sc: Scenario, duration_s: float | None = None,
 
 def _record(rec: dict[str, list[Any]], ps: plant.PlantState, vp: plant.VehicleParams,
             w: WorldConfig, t: float, sp: Any, out: Any, f: Any, a: float, l: float,
-            lp: LawParams, c: ControllerConfig) -> None:
+            lp: LawParams, c: ControllerConfig, T_before: float) -> None:
     R = ps.R_WB
-    T_true = float(np.sum(ps.motor_thrust_N))
+    # Without motor lag the thrust is a staircase that steps at the tick: take the mean
+    # of its two one-sided values (the ramp the filter models passes through it).
+    T_true = (0.5 * (T_before + sp.thrust_N) * vp.thrust_scale if vp.motor_tau_s == 0.0
+              else float(np.sum(ps.motor_thrust_N)))
     v_rel = ps.v_W_m_s - wind_at(t, w.wind)
     f_B = -T_true * E3 + vp.mass_kg * vp.gravity_m_s2 * (R.T @ E3) \
         - vp.mass_kg * vp.drag_1_s * (R.T @ v_rel)

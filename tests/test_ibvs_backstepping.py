@@ -41,10 +41,12 @@ FD_REL = 1e-6
 H = 1e-3
 
 
-def params(k=0.1, kappa_rho=0.01, kappa_a=0.01, kappa0=0.1, lam=0.015) -> LawParams:
+def params(k=0.1, kappa_rho=0.01, kappa_a=0.01, kappa0=0.1, lam=0.015, design="paper",
+           bw=0.0) -> LawParams:
     m = PAPER_MASS_KG
     return LawParams(
-        observer=ObserverGains(k=1.0, gamma1=1.0, gamma2=1.0, lam=lam),
+        observer=ObserverGains(k=1.0, gamma1=1.0, gamma2=1.0, lam=lam, design=design,
+                               bandwidth_rad_s=bw),
         control=ControlGains(k1=k, k2=k, k3=k, kappa_rho=kappa_rho, kappa_a=kappa_a,
                              kappa0=kappa0),
         limits=Limits(rate_max_rad_s=5.0, yaw_rate_max_rad_s=1.0, thrust_min_N=0.1 * m * G,
@@ -93,7 +95,8 @@ def _terms_at(p, xi, R, filt, rho, a_hat):
     return law_terms(f, filt, R.T @ p.b_star_W, rho, a_hat, A, p.coeffs, p.control), f, A
 
 
-@pytest.mark.parametrize("gains", [dict(k=0.1), dict(k=0.5, lam=0.15), dict(k=0.3, kappa_rho=0.2)])
+@pytest.mark.parametrize("gains", [dict(k=0.1), dict(k=0.5, lam=0.15), dict(k=0.3, kappa_rho=0.2),
+                                   dict(k=0.5, design="pole_placement", bw=1.0)])
 def test_identities_32_and_37_along_closed_loop(gains):
     p = params(**gains)
     snaps, l = closed_loop_snapshots(p)
@@ -104,7 +107,7 @@ def test_identities_32_and_37_along_closed_loop(gains):
         u = u_from_rates_thrust(om, T, 0.37)  # any input: the identities hold for all u
         dfilt = filter_derivative(filt, f.q, f.Q, A, u, om)
 
-        def along(sig, xi=xi, R=R, V_W=V_W, filt=filt, dfilt=dfilt, s=s, terms=terms):
+        def along(sig, xi=xi, R=R, V_W=V_W, filt=filt, dfilt=dfilt, s=s, terms=terms, om=om):
             fs = FilterState(filt.x + sig * dfilt.x)
             t_, _, _ = _terms_at(p, xi + sig * V_W, R @ exp_so3(sig * om), fs,
                                  s.rho_hat + sig * terms.rho_dot, s.a_hat)
@@ -118,11 +121,12 @@ def test_identities_32_and_37_along_closed_loop(gains):
         assert np.linalg.norm(fd[3:] - d3_model) <= FD_REL * np.linalg.norm(d3_model)
 
 
-def test_M3_is_the_W_jacobian_of_delta3_rate():
+@pytest.mark.parametrize("design,bw", [("paper", 0.0), ("pole_placement", 1.5)])
+def test_M3_is_the_W_jacobian_of_delta3_rate(design, bw):
     """Varying only the velocity changes dd3/dt by exactly M3 dW (M3 = -DW)."""
-    p = params(k=0.5, lam=0.15)
+    p = params(k=0.5, lam=0.15, design=design, bw=bw)
     snaps, l = closed_loop_snapshots(p, n_snap=2)
-    xi, V_W, R, s, om, _ = snaps[-1]
+    xi, V_W, R, s, _om, _ = snaps[-1]
     terms, f, A = _terms_at(p, xi, R, s.filt, s.rho_hat, s.a_hat)
     dfilt = filter_derivative(s.filt, f.q, f.Q, A, np.zeros(3), np.zeros(3))
 

@@ -37,7 +37,7 @@ def feats(xi, R, marks=PAPER_MARKS_W_M, eta=PAPER_ETA_W):
 def test_image_length_and_a_closed_form():
     # L d = l: at 3 m from a 1 m square, L = 1/3; a = 1/(m l) = 0.2 (paper sec. 4)
     f = feats(PAPER_XI_STAR_W_M, np.eye(3))
-    assert f.L == pytest.approx(1.0 / 3.0, rel=1e-12)
+    assert pytest.approx(1.0 / 3.0, rel=1e-12) == f.L
     l = image_length_scale(PAPER_MARKS_W_M)
     assert l == pytest.approx(1.0, rel=1e-12)
     assert 1.0 / (PAPER_MASS_KG * l) == pytest.approx(0.2, rel=1e-12)
@@ -125,7 +125,7 @@ def test_mark_order_does_not_change_features():
     f1 = compute_features(p, R.T @ PAPER_ETA_W)
     f2 = compute_features(p[[2, 0, 3, 1]], R.T @ PAPER_ETA_W)
     np.testing.assert_allclose(f1.q, f2.q, atol=1e-14)
-    assert f1.L == pytest.approx(f2.L, rel=1e-14)
+    assert pytest.approx(f2.L, rel=1e-14) == f1.L
 
 
 def test_bad_input_is_refused_with_a_reason():

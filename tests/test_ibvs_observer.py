@@ -107,7 +107,7 @@ def _excited_run(g: ObserverGains, dt_ctrl: float, t_end: float, jitter: float =
     l = image_length_scale(PAPER_MARKS_W_M)
     a = 1 / (M * l)
     phi0, th0, w1, w2, eps, wT = 0.04, 0.03, 0.9, 0.7, 0.03, 0.5
-    xi, V = PAPER_XI0_W_M.copy() + [1.0, 1.0, 0.8], np.zeros(3)
+    xi, V = [*PAPER_XI0_W_M.copy(), 1.0, 1.0, 0.8], np.zeros(3)
     R = euler_to_R_WB(phi0, th0, 0.0)
 
     def feats(xi, R):
@@ -131,7 +131,8 @@ def _excited_run(g: ObserverGains, dt_ctrl: float, t_end: float, jitter: float =
     while t < t_end:
         h_ctrl = dt_ctrl * (1 + jitter * rng.uniform(-1, 1))
         om, T, Tdot = cmd(t)  # held over the interval, thrust ramps at Tdot (ZOH)
-        u = held_body_input(u_from_rates_thrust(om, T + 0.5 * h_ctrl * Tdot, Tdot), om, h_ctrl)
+        u = u_from_rates_thrust(om, T + 0.5 * h_ctrl * Tdot, Tdot)
+        u = held_body_input(u, om, h_ctrl)
         f = feats(xi, R)
         W, F = a * M * (R.T @ V), a * (-T * E3 + M * G * (R.T @ E3))
         qt = f.q - (filt.q1 + a * filt.q2)
@@ -140,12 +141,12 @@ def _excited_run(g: ObserverGains, dt_ctrl: float, t_end: float, jitter: float =
         e = np.concatenate([qt, Wt, Ft])
         ts.append(t)
         L0s.append(0.5 * e @ P @ e)
-        errs.append((np.linalg.norm(Wt), np.linalg.norm(W), np.linalg.norm(F - (filt.F1 + a * filt.F2)),
-                     np.linalg.norm(F)))
+        F_err = np.linalg.norm(F - (filt.F1 + a * filt.F2))
+        errs.append((np.linalg.norm(Wt), np.linalg.norm(W), F_err, np.linalg.norm(F)))
         A = gain_matrices(c, f.Q)
         # plant over the control interval (fine steps, exact thrust ramp and rates)
         R_prev = R
-        n = max(1, int(round(h_ctrl / 1e-3)))
+        n = max(1, round(h_ctrl / 1e-3))
         hp = h_ctrl / n
         filt_new = propagate_filter(filt, f.q, f.Q, A, u, h_ctrl)
         for i in range(n):

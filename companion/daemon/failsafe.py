@@ -45,10 +45,7 @@ def update(s: FailsafeState, p: FailsafeParams, t_s: float, lambda_min_Q: float,
     if s.tripped is not None:
         return s
     q_since = s.q_low_since_s
-    if lambda_min_Q < p.sigma_min:
-        q_since = t_s if q_since is None else q_since
-    else:
-        q_since = None
+    q_since = (t_s if q_since is None else q_since) if lambda_min_Q < p.sigma_min else None
     sat_since = (t_s if s.saturated_since_s is None else s.saturated_since_s) if saturated \
         else None
     cause = None

@@ -123,6 +123,11 @@ def law_terms(
     M1_d1 = M1(f, delta1)
     M1_c = M1(f, b1 * z + k1 * w)
     M3 = QQ - rho_hat * (B @ Q) + M1_c - M1_d1 - kr * np.outer(eps1, eps1 @ M1_d1 - eps1 @ QQ)
+    cB = k1 * c.c1 - c.c2  # Q^-1 part of B (pole-placement observer gains)
+    if cB != 0.0:
+        # d(Q^-1 z)/dt contains -Q^-1 M1(Q^-1 z) W
+        Qi = np.linalg.inv(Q)
+        M3 = M3 - cB * (Qi @ M1(f, Qi @ z))
 
     M3T_d3 = M3.T @ delta3
     u = (

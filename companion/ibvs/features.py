@@ -139,7 +139,7 @@ def image_length_scale(P_W_m: Array) -> float:
     """``l = sqrt(A)`` of a planar convex target (its area's square root) [m]."""
     P = np.asarray(P_W_m, dtype=float)
     c = P.mean(axis=0)
-    u, s, vt = np.linalg.svd(P - c)
+    _u, _s, vt = np.linalg.svd(P - c)
     n = vt[2]
     return float(np.sqrt(_polygon_area_on_plane(P, n)))
 

@@ -87,6 +87,7 @@ class LawParams:
     yaw_gain_1_s: float = 1.0
     yaw_sp_rad: float | None = None  # None: no yaw loop (Omega3 = 0)
     max_dt_s: float = 0.25  # a longer gap between steps is a fault, not a step
+    nominal_dt_s: float = 0.02  # expected setpoint period (the thrust is sent mid-ramp)
     coeffs: GainCoefficients = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -228,7 +229,7 @@ def step(s: LawState, inp: LawInput, p: LawParams) -> LawOutput:
         om1, om2, sat = om1 * scale, om2 * scale, True
     if abs(T_dot) > lim.thrust_rate_max_N_s:
         T_dot, sat = float(np.copysign(lim.thrust_rate_max_N_s, T_dot)), True
-    if (T >= lim.thrust_max_N and T_dot > 0.0) or (T <= lim.thrust_min_N and T_dot < 0.0):
+    if (lim.thrust_max_N <= T and T_dot > 0.0) or (lim.thrust_min_N >= T and T_dot < 0.0):
         T_dot, sat = 0.0, True
     om3 = 0.0
     if p.yaw_sp_rad is not None:
@@ -244,8 +245,12 @@ def step(s: LawState, inp: LawInput, p: LawParams) -> LawOutput:
         q=f.q, Q=f.Q, q_star=q_star, omega_applied_B_rad_s=omega_sp, T_dot_N_s=T_dot,
         rho_dot=0.0 if sat else terms.rho_dot, a_dot=0.0 if sat else terms.a_dot,
     )
+    # The autopilot holds the thrust until the next setpoint while the law's T ramps at
+    # dT/dt: sending the ramp's midpoint over the coming period makes the thrust that
+    # acts match the model's on average (the filter integrates the ramp).
+    T_send = min(max(T + 0.5 * p.nominal_dt_s * T_dot, lim.thrust_min_N), lim.thrust_max_N)
     return LawOutput(
-        setpoint=RateThrustSetpoint(t_s=inp.t_s, omega_B_rad_s=omega_sp, thrust_N=T),
+        setpoint=RateThrustSetpoint(t_s=inp.t_s, omega_B_rad_s=omega_sp, thrust_N=T_send),
         state=new_state,
         terms=terms,
         saturated=sat,

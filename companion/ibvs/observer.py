@@ -34,19 +34,35 @@ from companion.frames import exp_so3
 Array = NDArray[np.float64]
 
 
+#: observer gain designs: the paper's eq. (11), or pole placement (outside the proof)
+DESIGNS = ("paper", "pole_placement")
+
+
 @dataclass(frozen=True)
 class ObserverGains:
-    """Observer gains: ``k`` (rate of ``q~``), ``gamma1``, ``gamma2``, ``lam`` (lambda)."""
+    """Observer gains: ``k`` (rate of ``q~``), ``gamma1``, ``gamma2``, ``lam`` (lambda)
+    for the paper's design (11); for ``design="pole_placement"`` only
+    ``bandwidth_rad_s`` (omega) matters.
+
+    Pole placement (our departure from the paper, docs/derivation.md): the error
+    dynamics (14) are linear in ``(q~, W~, F - F^)`` for any gain matrices; along each
+    eigen-direction of ``Q`` (eigenvalue ``s``) their characteristic polynomial is
+    ``p^3 - a1 p^2 + s a2 p + s a3``. ``A1 = -3 omega I``, ``A2 = 3 omega^2 Q^-1``,
+    ``A3 = omega^3 Q^-1`` place all three poles at ``-omega`` whatever ``Q``, where (11)
+    leaves the depth direction with poles near -0.01..-0.1 1/s (minutes).
+    """
 
     k: float
     gamma1: float
     gamma2: float
     lam: float
+    design: str = "paper"
+    bandwidth_rad_s: float = 0.0
 
 
 @dataclass(frozen=True)
 class GainCoefficients:
-    """``A_i = alpha_i I + beta_i Q`` (eq. 11 corrected)."""
+    """``A_i = alpha_i I + beta_i Q + c_i Q^-1`` (eq. 11 corrected has ``c_i = 0``)."""
 
     alpha1: float
     beta1: float
@@ -54,10 +70,26 @@ class GainCoefficients:
     beta2: float
     alpha3: float
     beta3: float
+    c1: float = 0.0
+    c2: float = 0.0
+    c3: float = 0.0
+
+    @property
+    def uses_Q_inverse(self) -> bool:
+        return self.c1 != 0.0 or self.c2 != 0.0 or self.c3 != 0.0
 
 
 def gain_coefficients(g: ObserverGains) -> GainCoefficients:
-    """Coefficients of eq. (11) as corrected (ERRATA section 2)."""
+    """Coefficients of eq. (11) as corrected (ERRATA section 2), or of the
+    pole-placement design (see :class:`ObserverGains`)."""
+    if g.design == "pole_placement":
+        w = g.bandwidth_rad_s
+        if not w > 0.0:
+            raise ValueError("pole_placement needs bandwidth_rad_s > 0")
+        return GainCoefficients(alpha1=-3.0 * w, beta1=0.0, alpha2=0.0, beta2=0.0,
+                                alpha3=0.0, beta3=0.0, c2=3.0 * w * w, c3=w**3)
+    if g.design != "paper":
+        raise ValueError(f"observer design must be one of {DESIGNS}, got {g.design!r}")
     g1, g2, lam, k = g.gamma1, g.gamma2, g.lam, g.k
     D = 2.0 * (8.0 - g1 * g1 - g2 * g2)
     if D <= 0.0:
@@ -75,8 +107,13 @@ def gain_coefficients(g: ObserverGains) -> GainCoefficients:
 def gain_matrices(c: GainCoefficients, Q: Array) -> tuple[Array, Array, Array]:
     """``(A1, A2, A3)`` for the current ``Q``."""
     eye = np.eye(3)
-    return (c.alpha1 * eye + c.beta1 * Q, c.alpha2 * eye + c.beta2 * Q,
-            c.alpha3 * eye + c.beta3 * Q)
+    A1 = c.alpha1 * eye + c.beta1 * Q
+    A2 = c.alpha2 * eye + c.beta2 * Q
+    A3 = c.alpha3 * eye + c.beta3 * Q
+    if c.uses_Q_inverse:
+        Qi = np.linalg.inv(Q)
+        A1, A2, A3 = A1 + c.c1 * Qi, A2 + c.c2 * Qi, A3 + c.c3 * Qi
+    return A1, A2, A3
 
 
 def check_conditions_12(g: ObserverGains, sigma: float) -> list[str]:
@@ -87,6 +124,8 @@ def check_conditions_12(g: ObserverGains, sigma: float) -> list[str]:
     ``sigma > 0``, which the proof assumes.
     """
     bad: list[str] = []
+    if g.design != "paper":
+        return [f"observer design {g.design!r} is not the paper's (11): outside the proof"]
     if not g.k > 0.0:
         bad.append(f"k = {g.k} must be > 0")
     if not 0.0 < g.gamma1 < 2.0:
