@@ -107,7 +107,7 @@ def _excited_run(g: ObserverGains, dt_ctrl: float, t_end: float, jitter: float =
     l = image_length_scale(PAPER_MARKS_W_M)
     a = 1 / (M * l)
     phi0, th0, w1, w2, eps, wT = 0.04, 0.03, 0.9, 0.7, 0.03, 0.5
-    xi, V = [*PAPER_XI0_W_M.copy(), 1.0, 1.0, 0.8], np.zeros(3)
+    xi, V = PAPER_XI0_W_M + np.array([1.0, 1.0, 0.8]), np.zeros(3)
     R = euler_to_R_WB(phi0, th0, 0.0)
 
     def feats(xi, R):
