@@ -29,10 +29,13 @@ E3: Vec3 = np.array([0.0, 0.0, 1.0])
 
 
 def sk(w: Vec3) -> Mat3:
-    """Skew-symmetric matrix: ``sk(w) @ x == np.cross(w, x)``."""
-    return np.array(
-        [[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]], dtype=float
-    )
+    """Skew-symmetric matrix: ``sk(w) @ x == np.cross(w, x)`` (``w`` may be (..., 3))."""
+    w = np.asarray(w, dtype=float)
+    K = np.zeros(w.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2] = -w[..., 2], w[..., 1]
+    K[..., 1, 0], K[..., 1, 2] = w[..., 2], -w[..., 0]
+    K[..., 2, 0], K[..., 2, 1] = -w[..., 1], w[..., 0]
+    return K
 
 
 def vee(S: Mat3) -> Vec3:
@@ -69,12 +72,17 @@ def R_WB_to_euler(R_WB: Mat3) -> tuple[float, float, float]:
 
 
 def exp_so3(phi: Vec3) -> Mat3:
-    """Rodrigues: rotation matrix ``exp(sk(phi))``."""
-    th = float(np.sqrt(phi @ phi))
+    """Rodrigues: rotation matrix ``exp(sk(phi))`` (``phi`` may be (..., 3))."""
+    phi = np.asarray(phi, dtype=float)
+    th2 = np.einsum("...i,...i->...", phi, phi)
+    th = np.sqrt(th2)
+    small = th < 1e-4
+    ths = np.where(small, 1.0, th)
+    # series below 1e-4 rad (error < th^4 / 120 < 1e-18)
+    A = np.where(small, 1.0 - th2 / 6.0, np.sin(ths) / ths)
+    B = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / ths**2)
     K = sk(phi)
-    if th < 1e-8:
-        return np.eye(3) + K + 0.5 * (K @ K)
-    return np.eye(3) + (np.sin(th) / th) * K + ((1.0 - np.cos(th)) / th**2) * (K @ K)
+    return np.eye(3) + A[..., None, None] * K + B[..., None, None] * (K @ K)
 
 
 def log_so3(R: Mat3) -> Vec3:

@@ -39,3 +39,11 @@ controller:
 
 simulation:
   duration_s: 150.0
+
+basin:                             # sim-bridge basin: the paper's Fig. 2 cross-section
+  m_delta: 2.5
+  x_range_m: [-12.0, -0.5]
+  y_range_m: [-12.0, 12.0]
+  grid: 50
+  duration_s: 80.0
+  converged_error_m: 0.3

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.ibvs.features import M1, Features
+from companion.ibvs.features import M1, Features, mv
 from companion.ibvs.observer import FilterState, GainCoefficients
 
 Array = NDArray[np.float64]
@@ -68,8 +68,8 @@ class LawTerms:
     Delta3: Array
     M3: Array
     u: Array  # (3,) eq. (38) [N/s]
-    rho_dot: float  # eq. (29)
-    a_dot: float  # eq. (39) corrected
+    rho_dot: Array | float  # eq. (29)
+    a_dot: Array | float  # eq. (39) corrected
 
 
 def law_terms(
@@ -82,11 +82,13 @@ def law_terms(
     c: GainCoefficients,
     g: ControlGains,
 ) -> LawTerms:
-    """All terms of the adaptive backstepping law (see the module docstring)."""
+    """All terms of the adaptive backstepping law (see the module docstring). Vectors
+    are (..., 3), matrices (..., 3, 3) and ``rho_hat``, ``a_hat`` scalars or (...)."""
     A1, A2, A3 = A
     Q, q = f.Q, f.q
     k1, k2, kr = g.k1, g.k2, g.kappa_rho
-    q1, q2, W1, W2, F1, F2 = st.x
+    q1, q2, W1, W2, F1, F2 = st.q1, st.q2, st.W1, st.W2, st.F1, st.F2
+    rho = np.asarray(rho_hat, dtype=float)[..., None]  # broadcasts against vectors
     b1 = k1 * c.beta1 - c.beta2  # = alpha2 of the appendix
     B = k1 * A1 - A2
 
@@ -94,62 +96,70 @@ def law_terms(
     delta1 = q - q_star
     eps1 = W1 - k1 * (q1 - q_star)  # (24)
     eps2 = W2 - k1 * q2  # (24)
-    delta2 = eps2 + rho_hat * eps1  # (27)
-    Qeps1 = Q @ eps1
-    s = float(delta1 @ Qeps1)
+    delta2 = eps2 + rho * eps1  # (27)
+    s = _dot(delta1, mv(Q, eps1))[..., None]
     rho_dot = -kr * s  # (29)
-    z = rho_hat * e - q2
-    w = rho_hat * W1 + W2
-    QW1 = Q @ W1
-    Qw = Q @ w
-    Delta2 = -kr * s * eps1 + B @ z + k1 * Qw + rho_hat * F1  # (54)
-    F2d = -Delta2 + Q @ delta1 - k2 * delta2  # (33)
+    z = rho * e - q2
+    w = rho * W1 + W2
+    Qw = mv(Q, w)
+    Delta2 = -kr * s * eps1 + mv(B, z) + k1 * Qw + rho * F1  # (54)
+    F2d = -Delta2 + mv(Q, delta1) - k2 * delta2  # (33)
     delta3 = F2 - F2d  # (34)
 
     # --- eq. (37): d/dt F2^d = -sk F2^d + D0 + DW W ; Delta3 = A3 q2 - D0, M3 = -DW
-    y_eps1 = B @ e + F1 + k1 * QW1
-    A2z = A2 @ z
-    y_w = rho_dot * W1 - A2z + rho_hat * F1 + F2
+    y_eps1 = mv(B, e) + F1 + k1 * mv(Q, W1)
+    y_w = rho_dot * W1 - mv(A2, z) + rho * F1 + F2
     D0_Delta2 = (
-        -kr * float(delta1 @ (Q @ y_eps1)) * eps1
+        -kr * _dot(delta1, mv(Q, y_eps1))[..., None] * eps1
         - kr * s * y_eps1
-        + B @ (rho_dot * e + A1 @ z + Qw)
-        + k1 * (Q @ y_w)
+        + mv(B, rho_dot * e + mv(A1, z) + Qw)
+        + k1 * mv(Q, y_w)
         + rho_dot * F1
-        - rho_hat * (A3 @ e)
+        - rho * mv(A3, e)
     )
-    Delta3 = A3 @ q2 + D0_Delta2 + k2 * (Delta2 + F2)
+    Delta3 = mv(A3, q2) + D0_Delta2 + k2 * (Delta2 + F2)
     QQ = Q @ Q
     M1_d1 = M1(f, delta1)
     M1_c = M1(f, b1 * z + k1 * w)
-    M3 = QQ - rho_hat * (B @ Q) + M1_c - M1_d1 - kr * np.outer(eps1, eps1 @ M1_d1 - eps1 @ QQ)
+    row = mv(np.swapaxes(M1_d1, -1, -2), eps1) - mv(QQ, eps1)  # eps1^T (M1(d1) - Q^2)
+    M3 = (QQ - rho[..., None] * (B @ Q) + M1_c - M1_d1
+          - kr * eps1[..., :, None] * row[..., None, :])
     cB = k1 * c.c1 - c.c2  # Q^-1 part of B (pole-placement observer gains)
     if cB != 0.0:
         # d(Q^-1 z)/dt contains -Q^-1 M1(Q^-1 z) W
         Qi = np.linalg.inv(Q)
-        M3 = M3 - cB * (Qi @ M1(f, Qi @ z))
+        M3 = M3 - cB * (Qi @ M1(f, mv(Qi, z)))
 
-    M3T_d3 = M3.T @ delta3
+    M3T_d3 = mv(np.swapaxes(M3, -1, -2), delta3)
     u = (
         -delta2
         - g.k3 * delta3
         - Delta3
-        - M3 @ (W1 + a_hat * W2)
-        - g.kappa0 * (M3 @ M3T_d3)
+        - mv(M3, W1 + np.asarray(a_hat, dtype=float)[..., None] * W2)
+        - g.kappa0 * mv(M3, M3T_d3)
     )  # (38)
-    a_dot = g.kappa_a * float(M3T_d3 @ W2)  # (39), sign per ERRATA
+    a_dot = g.kappa_a * _dot(M3T_d3, W2)  # (39), sign per ERRATA
+    rd = rho_dot[..., 0]
+    if rd.ndim == 0:
+        rd, a_dot = float(rd), float(a_dot)
     return LawTerms(
         delta1=delta1, eps1=eps1, eps2=eps2, delta2=delta2, Delta2=Delta2, F2d=F2d,
-        delta3=delta3, Delta3=Delta3, M3=M3, u=u, rho_dot=rho_dot, a_dot=a_dot,
+        delta3=delta3, Delta3=Delta3, M3=M3, u=u, rho_dot=rd, a_dot=a_dot,
     )
+
+
+def _dot(x: Array, y: Array) -> Array:
+    return np.einsum("...i,...i->...", x, y)
 
 
 def u_from_rates_thrust(omega_B_rad_s: Array, T_N: float, T_dot_N_s: float) -> Array:
     """The paper's input realised by body rates and thrust:
     ``u = (-Omega2 T, Omega1 T, -dT/dt)`` (eq. 5)."""
-    return np.array([-omega_B_rad_s[1] * T_N, omega_B_rad_s[0] * T_N, -T_dot_N_s])
+    om = np.asarray(omega_B_rad_s, dtype=float)
+    return np.stack([-om[..., 1] * T_N, om[..., 0] * T_N,
+                     -np.broadcast_to(T_dot_N_s, np.shape(om[..., 0]))], axis=-1)
 
 
-def rates_thrust_from_u(u: Array, T_N: float) -> tuple[float, float, float]:
+def rates_thrust_from_u(u: Array, T_N: Array | float) -> tuple[Array, Array, Array]:
     """Inverse of eq. (5): ``(Omega1, Omega2, dT/dt) = (u2 / T, -u1 / T, -u3)``."""
-    return float(u[1] / T_N), float(-u[0] / T_N), float(-u[2])
+    return u[..., 1] / T_N, -u[..., 0] / T_N, -u[..., 2]

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.frames import E3, R_WB_to_euler, wrap_pi
+from companion.frames import E3
 from companion.ibvs.backstepping import (
     ControlGains,
     LawTerms,
@@ -36,7 +36,7 @@ from companion.ibvs.backstepping import (
     rates_thrust_from_u,
     u_from_rates_thrust,
 )
-from companion.ibvs.features import Features
+from companion.ibvs.features import Features, mv
 from companion.ibvs.observer import (
     FilterState,
     GainCoefficients,
@@ -151,24 +151,36 @@ class LawError(ValueError):
     """The step cannot produce a valid command (the reason is named)."""
 
 
+def _T(R: Array) -> Array:
+    return np.swapaxes(R, -1, -2)
+
+
+def _scalar(x: Array) -> Array | float:
+    return float(x) if np.ndim(x) == 0 else x
+
+
 def init_state(
     inp: LawInput, params: LawParams, T0_N: float, rho_hat0: float, a_hat0: float,
     v_B_m_s: Array | None = None,
 ) -> LawState:
     """Controller state at engage: small observer errors (paper section 4), thrust ``T0``
-    (the measured hover thrust), and the initial adaptive estimates."""
+    (the measured hover thrust), and the initial adaptive estimates. Batched inputs
+    (leading dimensions on the features and attitude) give a batched state."""
     R = inp.R_WB
-    f_B = -T0_N * E3 + params.mass_kg * params.gravity_m_s2 * (R.T @ E3)
+    batch = R.shape[:-2]
+    f_B = -T0_N * E3 + params.mass_kg * params.gravity_m_s2 * (_T(R) @ E3)
     mV = None if v_B_m_s is None else params.mass_kg * np.asarray(v_B_m_s, dtype=float)
     filt = initial_filter_state(inp.features.q, f_B, mV)
+    full = (lambda v: _scalar(np.full(batch, v, dtype=float)))  # noqa: E731
     return LawState(
-        t_s=inp.t_s, R_WB=R.copy(), filt=filt, rho_hat=rho_hat0, a_hat=a_hat0, T_N=T0_N,
-        q=inp.features.q, Q=inp.features.Q, q_star=R.T @ params.b_star_W,
-        omega_applied_B_rad_s=np.zeros(3), T_dot_N_s=0.0, rho_dot=0.0, a_dot=0.0,
+        t_s=inp.t_s, R_WB=R.copy(), filt=filt, rho_hat=full(rho_hat0), a_hat=full(a_hat0),
+        T_N=full(T0_N), q=inp.features.q, Q=inp.features.Q, q_star=_T(R) @ params.b_star_W,
+        omega_applied_B_rad_s=np.zeros(batch + (3,)), T_dot_N_s=full(0.0), rho_dot=full(0.0),
+        a_dot=full(0.0),
     )
 
 
-def _propagate(s: LawState, dt: float, p: LawParams) -> tuple[FilterState, float, float, float]:
+def _propagate(s: LawState, dt: float, p: LawParams) -> tuple[FilterState, Array, Array, Array]:
     """Advance the controller states over ``dt`` in the previous body frame."""
     A = gain_matrices(p.coeffs, s.Q)
     # the input really applied over the interval (eq. 5): held rates, thrust ramping at
@@ -178,27 +190,27 @@ def _propagate(s: LawState, dt: float, p: LawParams) -> tuple[FilterState, float
     u = held_body_input(u, s.omega_applied_B_rad_s, dt)
     filt = propagate_filter(s.filt, s.q, s.Q, A, u, dt)
     # rho^: Heun (trapezoid) with delta1 held, eps1 at both ends (eq. 29)
-    if s.rho_dot != 0.0:
-        delta1 = s.q - s.q_star
-        eps1_end = filt.W1 - p.control.k1 * (filt.q1 - s.q_star)
-        rho_dot_end = -p.control.kappa_rho * float(delta1 @ (s.Q @ eps1_end))
-        rho = s.rho_hat + 0.5 * dt * (s.rho_dot + rho_dot_end)
-    else:
-        rho = s.rho_hat
+    delta1 = s.q - s.q_star
+    eps1_end = filt.W1 - p.control.k1 * (filt.q1 - s.q_star)
+    rho_dot_end = -p.control.kappa_rho * np.einsum("...i,...i->...", delta1,
+                                                   mv(s.Q, eps1_end))
+    rho_dot_end = np.where(np.asarray(s.rho_dot) != 0.0, rho_dot_end, 0.0)  # frozen stays
+    rho = s.rho_hat + 0.5 * dt * (s.rho_dot + rho_dot_end)
     a = s.a_hat + dt * s.a_dot  # eq. (39), slow: explicit Euler
     pr = p.projection
-    rho = min(max(rho, pr.rho_min), pr.rho_max)
-    a = min(max(a, pr.a_min), pr.a_max)
-    T = min(max(s.T_N + dt * s.T_dot_N_s, p.limits.thrust_min_N), p.limits.thrust_max_N)
+    rho = np.clip(rho, pr.rho_min, pr.rho_max)
+    a = np.clip(a, pr.a_min, pr.a_max)
+    T = np.clip(s.T_N + dt * s.T_dot_N_s, p.limits.thrust_min_N, p.limits.thrust_max_N)
     return filt, rho, a, T
 
 
-def step(s: LawState, inp: LawInput, p: LawParams) -> LawOutput:
+def step(s: LawState, inp: LawInput, p: LawParams, check: bool = True) -> LawOutput:
     """Advance the state to ``inp.t_s`` and compute the setpoint there.
 
     Raises :class:`LawError` on a time step that is negative, non-finite or longer than
-    ``max_dt_s``, on non-finite inputs, and on a non-finite result: the caller must then
-    command the safe output (:func:`safe_setpoint`) and hand over to the autopilot.
+    ``max_dt_s``, on non-finite inputs, and (with ``check``) on a non-finite result: the
+    caller must then command the safe output (:func:`safe_setpoint`) and hand over to
+    the autopilot. Batch users pass ``check=False`` and screen non-finite entries.
     """
     dt = inp.t_s - s.t_s
     if not np.isfinite(dt) or dt < 0.0:
@@ -206,56 +218,62 @@ def step(s: LawState, inp: LawInput, p: LawParams) -> LawOutput:
     if dt > p.max_dt_s:
         raise LawError(f"gap of {dt:.3f} s since the last step exceeds {p.max_dt_s} s")
     R = inp.R_WB
-    if not np.all(np.isfinite(R)):
+    if check and not np.all(np.isfinite(R)):
         raise LawError("attitude contains NaN or inf")
     f = inp.features
     if dt > 0.0:
         filt, rho, a, T = _propagate(s, dt, p)
-        filt = filt.rotated(R.T @ s.R_WB)
+        filt = filt.rotated(_T(R) @ s.R_WB)
     else:
         filt, rho, a, T = s.filt, s.rho_hat, s.a_hat, s.T_N
 
-    q_star = R.T @ p.b_star_W
+    q_star = _T(R) @ p.b_star_W
     A = gain_matrices(p.coeffs, f.Q)
     terms = law_terms(f, filt, q_star, rho, a, A, p.coeffs, p.control)
 
-    # input mapping (eq. 5) and saturation
+    # input mapping (eq. 5) and saturation (the rate pair is scaled together)
     lim = p.limits
     om1, om2, T_dot = rates_thrust_from_u(terms.u, T)
-    rate_norm = float(np.hypot(om1, om2))
-    sat = False
-    if rate_norm > lim.rate_max_rad_s:
-        scale = lim.rate_max_rad_s / rate_norm
-        om1, om2, sat = om1 * scale, om2 * scale, True
-    if abs(T_dot) > lim.thrust_rate_max_N_s:
-        T_dot, sat = float(np.copysign(lim.thrust_rate_max_N_s, T_dot)), True
-    if (lim.thrust_max_N <= T and T_dot > 0.0) or (lim.thrust_min_N >= T and T_dot < 0.0):
-        T_dot, sat = 0.0, True
-    om3 = 0.0
+    rate_norm = np.hypot(om1, om2)
+    sat_rate = rate_norm > lim.rate_max_rad_s
+    scale = np.where(sat_rate, lim.rate_max_rad_s / np.maximum(rate_norm, 1e-300), 1.0)
+    om1, om2 = om1 * scale, om2 * scale
+    sat_trate = np.abs(T_dot) > lim.thrust_rate_max_N_s
+    T_dot = np.clip(T_dot, -lim.thrust_rate_max_N_s, lim.thrust_rate_max_N_s)
+    at_bound = ((lim.thrust_max_N <= T) & (T_dot > 0.0)) | ((lim.thrust_min_N >= T)
+                                                           & (T_dot < 0.0))
+    T_dot = np.where(at_bound, 0.0, T_dot)
+    sat = sat_rate | sat_trate | at_bound
     if p.yaw_sp_rad is not None:
-        yaw = R_WB_to_euler(R)[2]
-        om3 = float(np.clip(p.yaw_gain_1_s * wrap_pi(p.yaw_sp_rad - yaw),
-                            -lim.yaw_rate_max_rad_s, lim.yaw_rate_max_rad_s))
-    omega_sp = np.array([om1, om2, om3])
-    if not (np.all(np.isfinite(omega_sp)) and np.isfinite(T) and np.all(np.isfinite(terms.u))):
+        yaw = np.arctan2(R[..., 1, 0], R[..., 0, 0])
+        err = (p.yaw_sp_rad - yaw + np.pi) % (2.0 * np.pi) - np.pi
+        om3 = np.clip(p.yaw_gain_1_s * err, -lim.yaw_rate_max_rad_s, lim.yaw_rate_max_rad_s)
+    else:
+        om3 = np.zeros_like(om1)
+    omega_sp = np.stack(np.broadcast_arrays(om1, om2, om3), axis=-1)
+    if check and not (np.all(np.isfinite(omega_sp)) and np.all(np.isfinite(T))
+                      and np.all(np.isfinite(terms.u))):
         raise LawError("the law produced a non-finite command")
 
     new_state = LawState(
-        t_s=inp.t_s, R_WB=R, filt=filt, rho_hat=rho, a_hat=a, T_N=T,
-        q=f.q, Q=f.Q, q_star=q_star, omega_applied_B_rad_s=omega_sp, T_dot_N_s=T_dot,
-        rho_dot=0.0 if sat else terms.rho_dot, a_dot=0.0 if sat else terms.a_dot,
+        t_s=inp.t_s, R_WB=R, filt=filt, rho_hat=_scalar(rho), a_hat=_scalar(a),
+        T_N=_scalar(T), q=f.q, Q=f.Q, q_star=q_star, omega_applied_B_rad_s=omega_sp,
+        T_dot_N_s=_scalar(T_dot), rho_dot=_scalar(np.where(sat, 0.0, terms.rho_dot)),
+        a_dot=_scalar(np.where(sat, 0.0, terms.a_dot)),
     )
     # The autopilot holds the thrust until the next setpoint while the law's T ramps at
     # dT/dt: sending the ramp's midpoint over the coming period makes the thrust that
     # acts match the model's on average (the filter integrates the ramp).
-    T_send = min(max(T + 0.5 * p.nominal_dt_s * T_dot, lim.thrust_min_N), lim.thrust_max_N)
+    T_send = np.clip(T + 0.5 * p.nominal_dt_s * T_dot, lim.thrust_min_N, lim.thrust_max_N)
+    a_v = np.asarray(a)[..., None]
     return LawOutput(
-        setpoint=RateThrustSetpoint(t_s=inp.t_s, omega_B_rad_s=omega_sp, thrust_N=T_send),
+        setpoint=RateThrustSetpoint(t_s=inp.t_s, omega_B_rad_s=omega_sp,
+                                    thrust_N=_scalar(T_send)),
         state=new_state,
         terms=terms,
-        saturated=sat,
-        W_hat=filt.W1 + a * filt.W2,
-        F_hat=filt.F1 + a * filt.F2,
+        saturated=bool(sat) if np.ndim(sat) == 0 else sat,
+        W_hat=filt.W1 + a_v * filt.W2,
+        F_hat=filt.F1 + a_v * filt.F2,
     )
 
 

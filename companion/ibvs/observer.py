@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.frames import exp_so3
+from companion.ibvs.features import mv
 
 Array = NDArray[np.float64]
 
@@ -151,35 +152,35 @@ class FilterState:
     """The six filter vectors of eq. (10), body frame, stacked as rows:
     ``x[0..5] = q1, q2, W1, W2, F1, F2``."""
 
-    x: Array  # (6, 3)
+    x: Array  # (..., 6, 3)
 
     @property
     def q1(self) -> Array:
-        return self.x[0]
+        return self.x[..., 0, :]
 
     @property
     def q2(self) -> Array:
-        return self.x[1]
+        return self.x[..., 1, :]
 
     @property
     def W1(self) -> Array:
-        return self.x[2]
+        return self.x[..., 2, :]
 
     @property
     def W2(self) -> Array:
-        return self.x[3]
+        return self.x[..., 3, :]
 
     @property
     def F1(self) -> Array:
-        return self.x[4]
+        return self.x[..., 4, :]
 
     @property
     def F2(self) -> Array:
-        return self.x[5]
+        return self.x[..., 5, :]
 
     def rotated(self, R_new_old: Array) -> FilterState:
         """The same vectors expressed in another body frame (``v_new = R v_old``)."""
-        return FilterState(self.x @ R_new_old.T)
+        return FilterState(self.x @ np.swapaxes(R_new_old, -1, -2))
 
 
 def filter_derivative(
@@ -188,26 +189,27 @@ def filter_derivative(
 ) -> FilterState:
     """Right-hand side of eqs. (10a-f) (with the rotation terms)."""
     A1, A2, A3 = A
-    q1, q2, W1, W2, F1, F2 = st.x
+    q1, q2, W1, W2, F1, F2 = st.q1, st.q2, st.W1, st.W2, st.F1, st.F2
     e = q - q1
-    d = np.empty((6, 3))
-    d[0] = -np.cross(omega, q1) - A1 @ e - Q @ W1  # (10a)
-    d[1] = -np.cross(omega, q2) + A1 @ q2 - Q @ W2  # (10b)
-    d[2] = -np.cross(omega, W1) - A2 @ e + F1  # (10c)
-    d[3] = -np.cross(omega, W2) + A2 @ q2 + F2  # (10d)
-    d[4] = -np.cross(omega, F1) - A3 @ e  # (10e)
-    d[5] = -np.cross(omega, F2) + A3 @ q2 + u  # (10f)
+    d = np.stack([
+        -np.cross(omega, q1) - mv(A1, e) - mv(Q, W1),  # (10a)
+        -np.cross(omega, q2) + mv(A1, q2) - mv(Q, W2),  # (10b)
+        -np.cross(omega, W1) - mv(A2, e) + F1,  # (10c)
+        -np.cross(omega, W2) + mv(A2, q2) + F2,  # (10d)
+        -np.cross(omega, F1) - mv(A3, e),  # (10e)
+        -np.cross(omega, F2) + mv(A3, q2) + u,  # (10f)
+    ], axis=-2)
     return FilterState(d)
 
 
 def _system_matrix(Q: Array, A: tuple[Array, Array, Array]) -> Array:
     A1, A2, A3 = A
-    M = np.zeros((9, 9))
-    M[0:3, 0:3] = A1
-    M[0:3, 3:6] = -Q
-    M[3:6, 0:3] = A2
-    M[3:6, 6:9] = np.eye(3)
-    M[6:9, 0:3] = A3
+    M = np.zeros(Q.shape[:-2] + (9, 9))
+    M[..., 0:3, 0:3] = A1
+    M[..., 0:3, 3:6] = -Q
+    M[..., 3:6, 0:3] = A2
+    M[..., 3:6, 6:9] = np.eye(3)
+    M[..., 6:9, 0:3] = A3
     return M
 
 
@@ -219,28 +221,27 @@ def propagate_filter(
     held, in a frame fixed over the step (see the module docstring)."""
     A1, A2, A3 = A
     M = _system_matrix(Q, A)
-    norm = float(np.abs(M).sum(axis=1).max())
+    norm = float(np.abs(M).sum(axis=-1).max())
     n_sub = max(1, int(np.ceil(norm * dt_s / 0.25)))
     h = dt_s / n_sub
-    # Taylor-4 of expm(M h) and of int_0^h expm(M s) ds
+    # Taylor-4 of expm(M h) and of int_0^h expm(M s) ds (Horner form)
     Mh = M * h
-    Mh2 = Mh @ Mh
-    Mh3 = Mh2 @ Mh
-    Mh4 = Mh3 @ Mh
     eye9 = np.eye(9)
-    Phi = eye9 + Mh + Mh2 / 2.0 + Mh3 / 6.0 + Mh4 / 24.0
-    Gam = h * (eye9 + Mh / 2.0 + Mh2 / 6.0 + Mh3 / 24.0 + Mh4 / 120.0)
+    Phi = eye9 + Mh @ (eye9 + Mh @ (eye9 + Mh @ (eye9 + Mh / 4.0) / 3.0) / 2.0)
+    Gam = h * (eye9 + Mh @ (eye9 + Mh @ (eye9 + Mh @ (eye9 + Mh / 5.0) / 4.0) / 3.0) / 2.0)
     # half 1 (q1, W1, F1): input -[A1; A2; A3] q ; half 2 (q2, W2, F2): input [0; 0; u]
-    b1 = -np.concatenate([A1 @ q, A2 @ q, A3 @ q])
-    b2 = np.concatenate([np.zeros(6), u])
-    X = np.stack([st.x[0::2].reshape(9), st.x[1::2].reshape(9)], axis=1)  # (9, 2)
-    Bv = np.stack([b1, b2], axis=1)
-    G = Gam @ Bv
+    b1 = -np.concatenate([mv(A1, q), mv(A2, q), mv(A3, q)], axis=-1)
+    b2 = np.concatenate([np.zeros(u.shape[:-1] + (6,)), u], axis=-1)
+    batch = st.x.shape[:-2]
+    x1 = st.x[..., 0::2, :].reshape(batch + (9,))
+    x2 = st.x[..., 1::2, :].reshape(batch + (9,))
+    X = np.stack([x1, x2], axis=-1)  # (..., 9, 2)
+    G = Gam @ np.stack([b1, b2], axis=-1)
     for _ in range(n_sub):
         X = Phi @ X + G
-    out = np.empty((6, 3))
-    out[0::2] = X[:, 0].reshape(3, 3)
-    out[1::2] = X[:, 1].reshape(3, 3)
+    out = np.empty(batch + (6, 3))
+    out[..., 0::2, :] = X[..., 0].reshape(batch + (3, 3))
+    out[..., 1::2, :] = X[..., 1].reshape(batch + (3, 3))
     return FilterState(out)
 
 
@@ -249,7 +250,7 @@ def held_body_input(u_B: Array, omega_B_rad_s: Array, dt_s: float) -> Array:
     the frame fixed at the step's start: it turns with the body, so its average over the
     step is ``exp(sk(Omega) dt/2) u`` to O(dt^2) (holding it fixed would leave an O(dt)
     drift in F2)."""
-    return exp_so3(0.5 * dt_s * np.asarray(omega_B_rad_s, dtype=float)) @ u_B
+    return mv(exp_so3(0.5 * dt_s * np.asarray(omega_B_rad_s, dtype=float)), u_B)
 
 
 def initial_filter_state(q: Array, f_B_N: Array, m_V_B: Array | None = None) -> FilterState:
@@ -257,9 +258,9 @@ def initial_filter_state(q: Array, f_B_N: Array, m_V_B: Array | None = None) -> 
     ``q1 = q, q2 = 0`` so ``q~ = 0``; ``W1 = 0, W2 = m V`` so ``W^ = a m V = W``;
     ``F1 = 0, F2 = f`` (the body-frame force ``-T e3 + m g R^T e3`` that the controller
     commands), so ``F^ = a f = F`` whatever the unknown ``a``."""
-    x = np.zeros((6, 3))
-    x[0] = q
+    x = np.zeros(np.shape(q)[:-1] + (6, 3))
+    x[..., 0, :] = q
     if m_V_B is not None:
-        x[3] = m_V_B
-    x[5] = f_B_N
+        x[..., 3, :] = m_V_B
+    x[..., 5, :] = f_B_N
     return FilterState(x)
