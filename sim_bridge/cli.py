@@ -3,6 +3,7 @@
 Subcommands:
 - ``simulate CONFIG --out DIR``: in-process closed loop (no MAVLink), metrics + plots.
 - ``basin CONFIG --out DIR``: basin-of-attraction map (the paper's Fig. 2).
+- ``sweep CONFIG --out DIR``: hover-thrust offset sweep (convergence, failsafes).
 - ``serve [CONFIG] [--autopilot px4|ardupilot]``: the MAVLink plant emulator.
 """
 
@@ -29,6 +30,13 @@ def _build_parser() -> argparse.ArgumentParser:
     b.add_argument("--duration", type=float, default=None, help="simulated time per run [s]")
     b.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
 
+    w = sub.add_parser("sweep", help="hover-thrust offset sweep (convergence and failsafes)")
+    w.add_argument("config", help="scenario YAML, e.g. configs/realistic.yaml")
+    w.add_argument("--out", required=True, help="output directory")
+    w.add_argument("--offsets", default="-0.3:0.3:0.05",
+                   help="start:stop:step or a comma list of ratios (default %(default)s)")
+    w.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+
     from sim_bridge import serve_cli  # the emulator's own argument section
 
     serve_cli.add_parser(sub)
@@ -48,6 +56,10 @@ def main(argv: list[str] | None = None) -> int:
 
             basin_to_dir(args.config, args.out, grid=args.grid, duration_s=args.duration,
                          workers=args.workers)
+        elif args.cmd == "sweep":
+            from sim_bridge.sweep import sweep_to_dir
+
+            sweep_to_dir(args.config, args.out, args.offsets, workers=args.workers)
         elif args.cmd == "serve":
             from sim_bridge import serve_cli
 

@@ -44,9 +44,12 @@ from companion.frames import is_rotation
 from sim_bridge._plant_kernels import (
     S2,
     Derived,
+    body_torque,
     exp_mat,
     matmul3,
     mix_quad_x,
+    omega_dot,
+    pid_motor_cmds,
     rhs,
 )
 
@@ -353,10 +356,16 @@ def step(state: PlantState, cmd: PlantCommand, dt_s: float, params: VehicleParam
     y = _y0(state)
     h = dt_s
     h2 = 0.5 * h
-    k1 = rhs(c, y, R0, wsp, Tc, wind)
-    k2 = rhs(c, [a + h2 * b for a, b in zip(y, k1, strict=True)], R0, wsp, Tc, wind)
-    k3 = rhs(c, [a + h2 * b for a, b in zip(y, k2, strict=True)], R0, wsp, Tc, wind)
-    k4 = rhs(c, [a + h * b for a, b in zip(y, k3, strict=True)], R0, wsp, Tc, wind)
+    held = None
+    if c.mode == 2:
+        # discrete rate controller: sampled once per physics step, held over it
+        w0 = y[9:12]
+        alpha = omega_dot(c, w0, body_torque(c, y[12:16]))
+        held = pid_motor_cmds(c, wsp, w0, y[16:19], alpha, Tc / c.tot_max)
+    k1 = rhs(c, y, R0, wsp, Tc, wind, held)
+    k2 = rhs(c, [a + h2 * b for a, b in zip(y, k1, strict=True)], R0, wsp, Tc, wind, held)
+    k3 = rhs(c, [a + h2 * b for a, b in zip(y, k2, strict=True)], R0, wsp, Tc, wind, held)
+    k4 = rhs(c, [a + h * b for a, b in zip(y, k3, strict=True)], R0, wsp, Tc, wind, held)
     h6 = h / 6.0
     yn = [a + h6 * (b1 + 2.0 * (b2 + b3) + b4)
           for a, b1, b2, b3, b4 in zip(y, k1, k2, k3, k4, strict=True)]
@@ -372,7 +381,7 @@ def step(state: PlantState, cmd: PlantCommand, dt_s: float, params: VehicleParam
     else:
         mt = [0.25 * Tc] * 4
     out = _fast_state(state.t_s + h, yn[0:3], yn[3:6], R1, w, mt, ri)
-    if not all(math.isfinite(x) for x in yn):
+    if not math.isfinite(sum(yn)):  # a NaN or inf anywhere makes the sum non-finite
         raise ValueError(f"plant state became non-finite after step to t={out.t_s}")
     return out
 

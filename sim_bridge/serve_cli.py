@@ -77,5 +77,8 @@ def run(args: argparse.Namespace) -> int:
 
     from sim_bridge.serve import ServeOptions, serve
 
-    return serve(world, cfg, ServeOptions(speed=speed, duration_s=args.duration,
-                                          quiet=args.quiet))
+    try:
+        return serve(world, cfg, ServeOptions(speed=speed, duration_s=args.duration,
+                                              quiet=args.quiet))
+    except OSError as exc:  # port in use, no such device, unwritable log ...
+        raise ValueError(f"{cfg.url}: {exc}") from exc

@@ -23,6 +23,7 @@ Pure numpy.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -159,6 +160,45 @@ def _scalar(x: Array) -> Array | float:
     return float(x) if np.ndim(x) == 0 else x
 
 
+def _frozen(sat: Array | bool, rate: Array | float) -> Array | float:
+    """The adaptation rate, frozen (zero) while a command saturates."""
+    if np.ndim(sat) == 0:
+        return 0.0 if sat else float(rate)
+    return np.where(sat, 0.0, rate)
+
+
+def _saturate(om1: Array, om2: Array, T_dot: Array, T: Array,
+              lim: Limits) -> tuple[Array, Array, Array, Array]:
+    """Limit the rate pair (scaled together), |dT/dt| and T at its bounds; returns the
+    limited commands and the saturation flag. Plain floats for one vehicle (fast)."""
+    if np.ndim(T) == 0:
+        o1, o2, td, t = float(om1), float(om2), float(T_dot), float(T)
+        n = math.hypot(o1, o2)
+        sat = n > lim.rate_max_rad_s
+        if sat:
+            o1, o2 = o1 * lim.rate_max_rad_s / n, o2 * lim.rate_max_rad_s / n
+        if abs(td) > lim.thrust_rate_max_N_s:
+            td, sat = math.copysign(lim.thrust_rate_max_N_s, td), True
+        if (t >= lim.thrust_max_N and td > 0.0) or (t <= lim.thrust_min_N and td < 0.0):
+            td, sat = 0.0, True
+        return o1, o2, td, sat  # type: ignore[return-value]
+    rate_norm = np.hypot(om1, om2)
+    sat_rate = rate_norm > lim.rate_max_rad_s
+    scale = np.where(sat_rate, lim.rate_max_rad_s / np.maximum(rate_norm, 1e-300), 1.0)
+    sat_trate = np.abs(T_dot) > lim.thrust_rate_max_N_s
+    T_dot = np.clip(T_dot, -lim.thrust_rate_max_N_s, lim.thrust_rate_max_N_s)
+    at_bound = ((lim.thrust_max_N <= T) & (T_dot > 0.0)) | ((lim.thrust_min_N >= T)
+                                                           & (T_dot < 0.0))
+    return (om1 * scale, om2 * scale, np.where(at_bound, 0.0, T_dot),
+            sat_rate | sat_trate | at_bound)
+
+
+def _clip(x: Array | float, lo: float, hi: float) -> Array | float:
+    if np.ndim(x) == 0:
+        return min(max(float(x), lo), hi)
+    return np.clip(x, lo, hi)
+
+
 def init_state(
     inp: LawInput, params: LawParams, T0_N: float, rho_hat0: float, a_hat0: float,
     v_B_m_s: Array | None = None,
@@ -195,12 +235,14 @@ def _propagate(s: LawState, dt: float, p: LawParams) -> tuple[FilterState, Array
     rho_dot_end = -p.control.kappa_rho * np.einsum("...i,...i->...", delta1,
                                                    mv(s.Q, eps1_end))
     rho_dot_end = np.where(np.asarray(s.rho_dot) != 0.0, rho_dot_end, 0.0)  # frozen stays
+    if np.ndim(rho_dot_end) == 0:
+        rho_dot_end = float(rho_dot_end)
     rho = s.rho_hat + 0.5 * dt * (s.rho_dot + rho_dot_end)
     a = s.a_hat + dt * s.a_dot  # eq. (39), slow: explicit Euler
     pr = p.projection
-    rho = np.clip(rho, pr.rho_min, pr.rho_max)
-    a = np.clip(a, pr.a_min, pr.a_max)
-    T = np.clip(s.T_N + dt * s.T_dot_N_s, p.limits.thrust_min_N, p.limits.thrust_max_N)
+    rho = _clip(rho, pr.rho_min, pr.rho_max)
+    a = _clip(a, pr.a_min, pr.a_max)
+    T = _clip(s.T_N + dt * s.T_dot_N_s, p.limits.thrust_min_N, p.limits.thrust_max_N)
     return filt, rho, a, T
 
 
@@ -221,6 +263,13 @@ def step(s: LawState, inp: LawInput, p: LawParams, check: bool = True) -> LawOut
     if check and not np.all(np.isfinite(R)):
         raise LawError("attitude contains NaN or inf")
     f = inp.features
+    if check:
+        if not (np.all(np.isfinite(f.q)) and np.all(np.isfinite(f.Q))):
+            raise LawError("features contain NaN or inf")
+        if not np.all(np.asarray(f.lambda_min_Q) > 0.0):
+            raise LawError(f"Q is not positive definite (lambda_min = {f.lambda_min_Q:.3g})")
+        if not np.all(np.isfinite(inp.omega_B_rad_s)):
+            raise LawError("gyro rates contain NaN or inf")
     if dt > 0.0:
         filt, rho, a, T = _propagate(s, dt, p)
         filt = filt.rotated(_T(R) @ s.R_WB)
@@ -232,25 +281,21 @@ def step(s: LawState, inp: LawInput, p: LawParams, check: bool = True) -> LawOut
     terms = law_terms(f, filt, q_star, rho, a, A, p.coeffs, p.control)
 
     # input mapping (eq. 5) and saturation (the rate pair is scaled together)
+    om1, om2, T_dot, sat = _saturate(*rates_thrust_from_u(terms.u, T), T, p.limits)
     lim = p.limits
-    om1, om2, T_dot = rates_thrust_from_u(terms.u, T)
-    rate_norm = np.hypot(om1, om2)
-    sat_rate = rate_norm > lim.rate_max_rad_s
-    scale = np.where(sat_rate, lim.rate_max_rad_s / np.maximum(rate_norm, 1e-300), 1.0)
-    om1, om2 = om1 * scale, om2 * scale
-    sat_trate = np.abs(T_dot) > lim.thrust_rate_max_N_s
-    T_dot = np.clip(T_dot, -lim.thrust_rate_max_N_s, lim.thrust_rate_max_N_s)
-    at_bound = ((lim.thrust_max_N <= T) & (T_dot > 0.0)) | ((lim.thrust_min_N >= T)
-                                                           & (T_dot < 0.0))
-    T_dot = np.where(at_bound, 0.0, T_dot)
-    sat = sat_rate | sat_trate | at_bound
-    if p.yaw_sp_rad is not None:
+    if p.yaw_sp_rad is not None and np.ndim(T) == 0:
+        err = (p.yaw_sp_rad - math.atan2(R[1, 0], R[0, 0]) + math.pi) % (2.0 * math.pi) - math.pi
+        om3 = min(max(p.yaw_gain_1_s * err, -lim.yaw_rate_max_rad_s), lim.yaw_rate_max_rad_s)
+    elif p.yaw_sp_rad is not None:
         yaw = np.arctan2(R[..., 1, 0], R[..., 0, 0])
         err = (p.yaw_sp_rad - yaw + np.pi) % (2.0 * np.pi) - np.pi
         om3 = np.clip(p.yaw_gain_1_s * err, -lim.yaw_rate_max_rad_s, lim.yaw_rate_max_rad_s)
     else:
         om3 = np.zeros_like(om1)
-    omega_sp = np.stack(np.broadcast_arrays(om1, om2, om3), axis=-1)
+    if np.ndim(T) == 0:
+        omega_sp = np.array([om1, om2, om3])
+    else:
+        omega_sp = np.stack(np.broadcast_arrays(om1, om2, om3), axis=-1)
     if check and not (np.all(np.isfinite(omega_sp)) and np.all(np.isfinite(T))
                       and np.all(np.isfinite(terms.u))):
         raise LawError("the law produced a non-finite command")
@@ -258,13 +303,13 @@ def step(s: LawState, inp: LawInput, p: LawParams, check: bool = True) -> LawOut
     new_state = LawState(
         t_s=inp.t_s, R_WB=R, filt=filt, rho_hat=_scalar(rho), a_hat=_scalar(a),
         T_N=_scalar(T), q=f.q, Q=f.Q, q_star=q_star, omega_applied_B_rad_s=omega_sp,
-        T_dot_N_s=_scalar(T_dot), rho_dot=_scalar(np.where(sat, 0.0, terms.rho_dot)),
-        a_dot=_scalar(np.where(sat, 0.0, terms.a_dot)),
+        T_dot_N_s=_scalar(T_dot), rho_dot=_frozen(sat, terms.rho_dot),
+        a_dot=_frozen(sat, terms.a_dot),
     )
     # The autopilot holds the thrust until the next setpoint while the law's T ramps at
     # dT/dt: sending the ramp's midpoint over the coming period makes the thrust that
     # acts match the model's on average (the filter integrates the ramp).
-    T_send = np.clip(T + 0.5 * p.nominal_dt_s * T_dot, lim.thrust_min_N, lim.thrust_max_N)
+    T_send = _clip(T + 0.5 * p.nominal_dt_s * T_dot, lim.thrust_min_N, lim.thrust_max_N)
     a_v = np.asarray(a)[..., None]
     return LawOutput(
         setpoint=RateThrustSetpoint(t_s=inp.t_s, omega_B_rad_s=omega_sp,

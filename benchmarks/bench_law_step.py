@@ -1,0 +1,55 @@
+"""One control step of the IBVS law: features from bearings, then observer + law
+(`companion.ibvs.law.step`), on the realistic scenario's gains (pole-placement
+observer) and on the paper's. Prints the median and 90th percentile in microseconds.
+
+    .venv/bin/python benchmarks/bench_law_step.py
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+from companion.config import load_controller
+from companion.ibvs.features import bearings_from_points, compute_features
+from companion.ibvs.law import LawInput, init_state, step
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+MARKS = np.array([[0.0, 0.5, -3.5], [0.0, -0.5, -3.5], [0.0, -0.5, -2.5], [0.0, 0.5, -2.5]])
+ETA = np.array([1.0, 0.0, 0.0])
+
+
+def bench(config: str, n: int = 4000) -> tuple[float, float, float]:
+    cfg = load_controller(os.path.join(REPO, "configs", config))
+    lp = cfg.law_params()
+    R = np.eye(3)
+    rng = np.random.default_rng(0)
+    xis = np.array([-4.5, -2.0, -4.0]) + 0.01 * rng.normal(size=(n, 3))
+    feats = [compute_features(bearings_from_points(MARKS, x, R), ETA) for x in xis[:50]]
+    rho0, a0 = cfg.initial_estimates()
+    s = init_state(LawInput(0.0, feats[0], R, np.zeros(3)), lp, cfg.hover_thrust_N, rho0, a0)
+    t_law, t_feat = [], []
+    for k in range(1, n):
+        t0 = time.perf_counter()
+        f = compute_features(bearings_from_points(MARKS, xis[k], R), ETA)
+        t1 = time.perf_counter()
+        s = step(s, LawInput(k * 0.02, feats[k % 50], R, np.zeros(3)), lp).state
+        t2 = time.perf_counter()
+        t_feat.append(t1 - t0)
+        t_law.append(t2 - t1)
+        del f
+    law = np.array(t_law[100:]) * 1e6
+    return float(np.median(law)), float(np.percentile(law, 90)), float(np.median(t_feat) * 1e6)
+
+
+def main() -> None:
+    for cfg in ("realistic.yaml", "paper.yaml"):
+        med, p90, feat = bench(cfg)
+        print(f"{cfg:16s} observer + law step: median {med:6.1f} us, p90 {p90:6.1f} us; "
+              f"features from 4 bearings: median {feat:5.1f} us (target: step <= 100 us)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,275 @@
+"""The emulated vehicle without its sockets: plant + autopilot personality + outer loops +
+faults + camera schedule, advanced one physics step at a time (no I/O, no clocks).
+
+:class:`Emulator` is what ``sim-bridge serve`` (:mod:`sim_bridge.serve`) drives: it feeds
+decoded MAVLink messages to :meth:`Emulator.handle`, calls :meth:`Emulator.step` once per
+physics step (``sensing.physics_rate_hz``, >= 1 kHz by default) and sends what they
+return; :meth:`Emulator.frame_due` says when a camera frame is captured. Everything is in
+simulated time ``t_s`` (seconds since boot, the MAVLink ``time_boot``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.frames import R_to_quat_wxyz, R_WB_to_euler, euler_to_R_WB, rot_x, rot_y, rot_z
+from sim_bridge import plant
+from sim_bridge.emulator_config import EmulatorConfig
+from sim_bridge.faults import NO_FAULTS, ActiveFaults
+from sim_bridge.personality.ardupilot import ArduCopterPersonality
+from sim_bridge.personality.base import M, Personality, is_landed
+from sim_bridge.personality.common import IDLE, ControlDemand, Msg, VehicleView
+from sim_bridge.personality.control import OuterLoops
+from sim_bridge.personality.px4 import Px4Personality
+from sim_bridge.wind import wind_at
+from sim_bridge.world_config import WorldConfig
+
+CONTROL_RATE_HZ = 250.0  # attitude / position loops (PX4 mc_att_control rate)
+HOME = {"px4": (47.397742, 8.545594, 488.0), "ardupilot": (-35.363261, 149.165230, 584.0)}
+GROUND_Z_W_M = 0.0
+
+
+@dataclass(frozen=True)
+class FrameJob:
+    """One camera capture: the true pose at mid-exposure and what faults do to it."""
+
+    seq: int
+    t_capture_s: float
+    t_publish_s: float
+    p_W_m: tuple[float, float, float]
+    R_WB: tuple[float, ...]  # row-major 3x3
+    v_W_m_s: tuple[float, float, float]
+    omega_B_rad_s: tuple[float, float, float]
+    drop: bool
+    freeze: bool
+    hidden_marks: frozenset[int]
+    out_of_view: bool
+
+    @property
+    def time_usec(self) -> int:
+        return round(self.t_capture_s * 1e6)
+
+
+def make_personality(cfg: EmulatorConfig, view0: VehicleView) -> Personality:
+    a = cfg.autopilot
+    kw = dict(start_mode=cfg.start_mode, armed=a.start_armed,
+              hover_reported=a.hover_throttle_reported, params=a.params,
+              stream_rates_hz=a.stream_rates_hz, max_rate_rad_s=a.max_rate_rad_s, view0=view0)
+    if a.flavour == "px4":
+        return Px4Personality(a.system_id, a.component_id, **kw)  # type: ignore[arg-type]
+    return ArduCopterPersonality(a.system_id, a.component_id, **kw)  # type: ignore[arg-type]
+
+
+class Emulator:
+    """See the module docstring."""
+
+    def __init__(self, world: WorldConfig, cfg: EmulatorConfig) -> None:
+        self.world = world
+        self.cfg = cfg
+        self.flavour = cfg.autopilot.flavour
+        self.base_params = world.vehicle
+        self.vparams = world.vehicle
+        self.dt_s = world.sensing.physics_dt_s
+        ini = world.initial
+        self.state = plant.initial_state(ini.p_W_m, R_WB=ini.R_WB, v_W_m_s=ini.v_W_m_s,
+                                         params=world.vehicle)
+        self.rng = np.random.default_rng(cfg.faults.seed)
+        self.att_bias_rad = np.radians(world.sensing.attitude_bias_deg)
+        self.home = cfg.autopilot.home_lat_lon_alt or HOME[self.flavour]
+        self.faults: ActiveFaults = cfg.faults.at(0.0)
+        self._fault_changes = list(cfg.faults.change_times())
+        self._fault_ramps = cfg.faults.has_ramps
+        self.wind_W_m_s = self._wind(0.0)
+        self._sensor_errors()
+        self.throttle = plant.thrust_to_throttle(plant.hover_thrust_N(world.vehicle),
+                                                 world.vehicle)
+        self._view: VehicleView | None = None
+        self.personality = make_personality(cfg, self.view())
+        if not self.personality.armed:
+            self.throttle = 0.0
+        self.loops = OuterLoops(self.personality.hover_throttle_belief)
+        self.loops.last_throttle = self.throttle
+        self.demand: ControlDemand = IDLE
+        self.omega_sp = np.zeros(3)
+        self.cmd = plant.PlantCommand(np.zeros(3), plant.throttle_to_thrust_N(
+            self.throttle, world.vehicle))
+        self.next_control_s = 0.0
+        self.camera_period_s = 1.0 / world.sensing.camera_rate_hz
+        self.camera_latency_s = world.sensing.camera_latency_s
+        self.frame_seq = 0
+        self.next_frame_s = 0.0
+        self.steps = 0
+
+    # --- views ---------------------------------------------------------------------
+
+    @property
+    def t_s(self) -> float:
+        return self.state.t_s
+
+    def _wind(self, t_s: float) -> tuple[float, float, float]:
+        w = wind_at(t_s, self.world.wind)
+        g = self.faults.gust_W_m_s
+        return (float(w[0] + g[0]), float(w[1] + g[1]), float(w[2] + g[2]))
+
+    def view(self) -> VehicleView:
+        """The vehicle as the autopilot reports it (cached until the next step)."""
+        if self._view is not None:
+            return self._view
+        s = self.state
+        R = s.R_WB
+        R_est = self._R_yaw_off @ R @ self._R_rp_off if self._att_biased else R
+        gyro = s.omega_B_rad_s + self._gyro_bias
+        if self._gyro_noise > 0.0:
+            gyro = gyro + self.rng.normal(0.0, self._gyro_noise, 3)
+        vp = self.vparams
+        w = self.wind_W_m_s
+        v = s.v_W_m_s
+        dr = vp.drag_1_s
+        acc = R.T @ np.array([-dr * (v[0] - w[0]), -dr * (v[1] - w[1]), -dr * (v[2] - w[2])])
+        acc[2] -= float(s.motor_thrust_N.sum()) / vp.mass_kg
+        self._view = VehicleView(s.t_s, s.p_W_m, v, R_est, gyro, acc, self._armed(),
+                                 is_landed_state(s), self.throttle, *self.home)
+        return self._view
+
+    def _armed(self) -> bool:
+        p = getattr(self, "personality", None)
+        return True if p is None else p.armed
+
+    def _sensor_errors(self) -> None:
+        """Cache the attitude-estimate offset and the gyro bias/noise (sensing + faults)."""
+        b = self.att_bias_rad
+        self._att_biased = bool(np.any(b != 0.0))
+        self._R_yaw_off = rot_z(float(b[2]))
+        self._R_rp_off = rot_y(float(b[1])) @ rot_x(float(b[0]))
+        sens = self.world.sensing
+        self._gyro_bias = np.asarray(sens.gyro_bias_rad_s) + np.asarray(
+            self.faults.gyro_bias_B_rad_s)
+        self._gyro_noise = math.hypot(sens.gyro_noise_rad_s, self.faults.gyro_noise_std_rad_s)
+
+    # --- protocol ------------------------------------------------------------------
+
+    def handle(self, msg: Msg) -> list[Msg]:
+        out = self.personality.handle(msg, self.view())
+        if self.personality.demand_changed:
+            self.next_control_s = self.t_s  # apply at this step, not at the next tick
+        return out
+
+    def sends_camera_trigger(self) -> bool:
+        p = self.personality
+        if p.flavour == "px4":
+            return True
+        return M.MAVLINK_MSG_ID_CAMERA_TRIGGER in p.streams.interval_s
+
+    # --- time ------------------------------------------------------------------------
+
+    def _control(self) -> None:
+        p = self.personality
+        view = self.view()
+        self.demand = p.demand(view)
+        p.demand_changed = False
+        if abs(self.loops.hover - p.hover_throttle_belief) > 1e-9:
+            self.loops.hover = p.hover_throttle_belief
+        w, thr = self.loops.command(self.demand, view, 1.0 / CONTROL_RATE_HZ)
+        self.throttle = thr
+        self.omega_sp = w
+        # the rate loop regulates the *measured* rate: a gyro bias shifts the true rate
+        self.cmd = plant.PlantCommand(w - self._gyro_bias,
+                                      plant.throttle_to_thrust_N(thr, self.vparams))
+        self.wind_W_m_s = self._wind(self.t_s)
+
+    def _update_faults(self) -> None:
+        t = self.t_s
+        changed = False
+        while self._fault_changes and self._fault_changes[0] <= t + 1e-12:
+            self._fault_changes.pop(0)
+            changed = True
+        if changed or self._fault_ramps:
+            old = self.faults.thrust_scale
+            self.faults = self.cfg.faults.at(t) if self.cfg.faults.events else NO_FAULTS
+            self._sensor_errors()
+            if self.faults.thrust_scale != old:
+                self.vparams = dataclasses.replace(
+                    self.base_params, thrust_scale=self.base_params.thrust_scale
+                    * self.faults.thrust_scale)
+
+    def step(self) -> list[Msg]:
+        """Telemetry due now, then one physics step (``dt_s``)."""
+        p = self.personality
+        out: list[Msg] = []
+        if self.t_s + 1e-9 >= p.next_event_s():
+            out = p.tick(self.view())
+        if p.demand_changed or self.t_s + 1e-9 >= self.next_control_s:
+            self._control()
+            self.next_control_s = self.t_s + 1.0 / CONTROL_RATE_HZ
+        s = plant.step(self.state, self.cmd, self.dt_s, self.vparams, self.wind_W_m_s)
+        if s.p_W_m[2] > GROUND_Z_W_M:
+            s = _ground_contact(s, self.personality.armed)
+        self.state = s
+        self._view = None
+        self.steps += 1
+        if self._fault_changes or self._fault_ramps:
+            self._update_faults()  # faults of the new instant (frames, next step)
+        return out
+
+    def frame_due(self) -> FrameJob | None:
+        """A capture at this step's time, if one is due (call once per step)."""
+        t = self.t_s
+        if t + 1e-9 < self.next_frame_s:
+            return None
+        seq = self.frame_seq
+        self.frame_seq += 1
+        self.next_frame_s = (seq + 1) * self.camera_period_s
+        s, f = self.state, self.faults
+        drop = f.camera_drop_probability > 0.0 and self.rng.random() < f.camera_drop_probability
+        return FrameJob(
+            seq, t, t + self.camera_latency_s, tuple(s.p_W_m.tolist()),  # type: ignore[arg-type]
+            tuple(s.R_WB.ravel().tolist()), tuple(s.v_W_m_s.tolist()),  # type: ignore[arg-type]
+            tuple(s.omega_B_rad_s.tolist()), bool(drop), f.camera_freeze,  # type: ignore[arg-type]
+            f.occluded_marks, f.out_of_view)
+
+    def camera_trigger(self, job: FrameJob) -> Msg:
+        return M.MAVLink_camera_trigger_message(job.time_usec, job.seq)
+
+    # --- logging -------------------------------------------------------------------
+
+    TRUTH_HEADER = ("t_s", "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "qw", "qx", "qy",
+                    "qz", "roll_rad", "pitch_rad", "yaw_rad", "p_rad_s", "q_rad_s", "r_rad_s",
+                    "p_sp_rad_s", "q_sp_rad_s", "r_sp_rad_s", "throttle", "thrust_N",
+                    "mode", "armed", "demand")
+
+    def truth_row(self) -> list[object]:
+        s = self.state
+        q = R_to_quat_wxyz(s.R_WB)
+        e = R_WB_to_euler(s.R_WB)
+        return [f"{s.t_s:.4f}", *(f"{x:.6f}" for x in (*s.p_W_m, *s.v_W_m_s, *q, *e,
+                                                     *s.omega_B_rad_s, *self.omega_sp)),
+                f"{self.throttle:.5f}", f"{float(np.sum(s.motor_thrust_N)):.4f}",
+                self.personality.mode_name, int(self.personality.armed), self.demand.kind]
+
+
+def is_landed_state(s: plant.PlantState) -> bool:
+    return bool(s.p_W_m[2] >= GROUND_Z_W_M - 0.02 and abs(s.v_W_m_s[2]) < 0.3)
+
+
+def _ground_contact(s: plant.PlantState, armed: bool) -> plant.PlantState:
+    """A flat ground at z = 0: no penetration; disarmed on the ground comes to rest."""
+    p = s.p_W_m.copy()
+    v = s.v_W_m_s.copy()
+    p[2] = GROUND_Z_W_M
+    v[2] = min(float(v[2]), 0.0)
+    R = s.R_WB
+    w = s.omega_B_rad_s
+    if not armed or float(np.sum(s.motor_thrust_N)) < 1e-6:
+        v[:] = 0.0
+        R = euler_to_R_WB(0.0, 0.0, R_WB_to_euler(R)[2])
+        w = np.zeros(3)
+    else:
+        v[:2] *= 0.9  # friction
+    return dataclasses.replace(s, p_W_m=p, v_W_m_s=v, R_WB=R, omega_B_rad_s=w)
+
+
+__all__ = ["Emulator", "FrameJob", "is_landed"]

@@ -1,0 +1,143 @@
+"""Hover-thrust offset sweep: how far the controller's hover thrust (its initial ``T``
+and thrust scale) may be from the vehicle's true one and still converge, and, where it
+does not, whether the daemon's failsafe monitors (Q > sigma I, saturation timers,
+|delta1| bound) would have caught it, and how far the vehicle had gone by then.
+
+Each offset is a full closed-loop run of :func:`sim_bridge.simulate.run`; runs are
+spread over a process pool.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from sim_bridge.sim_metrics import compute_metrics, position_error
+from sim_bridge.simulate import Scenario, load_scenario, run, with_simulation
+
+
+@dataclass(frozen=True)
+class SweepRow:
+    hover_thrust_error: float
+    converged: bool  # the law converged (below the settle threshold, to the end)
+    final_position_error_m: float
+    max_position_error_m: float
+    failsafe: str | None  # the first monitor that tripped (the run is not stopped)
+    failsafe_t_s: float | None
+    error_at_failsafe_m: float | None  # |xi - xi*| when it tripped
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    rows: tuple[SweepRow, ...]
+    initial_error_m: float
+    converging_range: tuple[float, float] | None  # contiguous range around 0
+    all_failures_caught: bool  # every non-converging run tripped a failsafe
+    wall_time_s: float
+
+
+def _one(args: tuple[Scenario, float]) -> SweepRow:
+    sc, e = args
+    res = run(with_simulation(sc, hover_thrust_error=e))
+    m = compute_metrics(res, sc.simulation.settle_threshold_m)
+    err = position_error(res)
+    at = None
+    if res.failsafe_t_s is not None:
+        at = float(err[int(np.searchsorted(res.t_s, res.failsafe_t_s))])
+    return SweepRow(hover_thrust_error=e, converged=m.settle_time_s is not None
+                    and res.fault is None, final_position_error_m=m.final_position_error_m,
+                    max_position_error_m=m.max_position_error_m, failsafe=res.failsafe_cause,
+                    failsafe_t_s=res.failsafe_t_s, error_at_failsafe_m=at)
+
+
+def sweep_hover_thrust(sc: Scenario, offsets: list[float], workers: int | None = None,
+                       progress: bool = True) -> SweepResult:
+    t0 = time.perf_counter()
+    rows: list[SweepRow] = []
+    with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as ex:
+        for r in ex.map(_one, [(sc, e) for e in offsets]):
+            rows.append(r)
+            if progress:
+                print(f"\rsweep: {len(rows)}/{len(offsets)} runs, "
+                      f"{time.perf_counter() - t0:.0f} s", end="", file=sys.stderr)
+    if progress:
+        print(file=sys.stderr)
+    rows.sort(key=lambda r: r.hover_thrust_error)
+    xi0 = np.asarray(sc.world.initial.p_W_m)
+    e0 = float(np.linalg.norm(xi0 - np.asarray(sc.controller.desired.xi_star_W_m)))
+    return SweepResult(rows=tuple(rows), initial_error_m=e0,
+                       converging_range=_range_around_zero(rows),
+                       all_failures_caught=all(r.converged or r.failsafe is not None
+                                               for r in rows),
+                       wall_time_s=time.perf_counter() - t0)
+
+
+def _range_around_zero(rows: list[SweepRow]) -> tuple[float, float] | None:
+    es = [r.hover_thrust_error for r in rows]
+    i0 = int(np.argmin(np.abs(es)))
+    if not rows[i0].converged:
+        return None
+    lo = hi = i0
+    while lo > 0 and rows[lo - 1].converged:
+        lo -= 1
+    while hi < len(rows) - 1 and rows[hi + 1].converged:
+        hi += 1
+    return es[lo], es[hi]
+
+
+def parse_offsets(spec: str) -> list[float]:
+    """``"-0.3:0.3:0.05"`` (start:stop:step, inclusive) or ``"-0.1,0,0.1"``."""
+    if ":" in spec:
+        a, b, s = (float(x) for x in spec.split(":"))
+        if not s > 0 or b < a:
+            raise ValueError(f"bad offset range {spec!r}: need start <= stop and step > 0")
+        return [round(x, 6) for x in np.arange(a, b + 0.5 * s, s)]
+    return [float(x) for x in spec.split(",")]
+
+
+def sweep_to_dir(config: str, out_dir: str, offsets: str,
+                 workers: int | None = None) -> SweepResult:
+    """`sim-bridge sweep`: write ``sweep.json`` and ``sweep.png``."""
+    res = sweep_hover_thrust(load_scenario(config), parse_offsets(offsets), workers)
+    os.makedirs(out_dir, exist_ok=True)
+    with open(os.path.join(out_dir, "sweep.json"), "w", encoding="utf-8") as fh:
+        json.dump(asdict(res), fh, indent=1)
+    _plot(res, os.path.join(out_dir, "sweep.png"), os.path.basename(config))
+    for r in res.rows:
+        fs = (f"failsafe at {r.failsafe_t_s:.1f} s ({r.error_at_failsafe_m:.2f} m): "
+              f"{r.failsafe}" if r.failsafe else "no failsafe")
+        print(f"{r.hover_thrust_error:+.3f}: {'converged' if r.converged else 'FAILED   '} "
+              f"final {r.final_position_error_m:8.3f} m, max {r.max_position_error_m:7.2f} m,"
+              f" {fs}")
+    print(f"converging range: {res.converging_range}; every failure caught by a failsafe: "
+          f"{res.all_failures_caught}")
+    return res
+
+
+def _plot(res: SweepResult, path: str, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    e = [r.hover_thrust_error * 100 for r in res.rows]
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    ax.semilogy(e, [r.final_position_error_m for r in res.rows], "o-", label="final error")
+    ax.semilogy(e, [r.max_position_error_m for r in res.rows], "s--", label="max error")
+    fe = [(r.hover_thrust_error * 100, r.error_at_failsafe_m) for r in res.rows if r.failsafe]
+    if fe:
+        ax.semilogy(*zip(*fe, strict=True), "rx", ms=10, label="error when a failsafe trips")
+    ax.axhline(0.1, color="g", ls=":", label="0.1 m")
+    ax.set_xlabel("hover-thrust offset [%]")
+    ax.set_ylabel("|xi - xi*| [m]")
+    ax.set_title(f"{title}: hover-thrust offset sweep")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,292 @@
+"""The world part of a scenario YAML -> frozen dataclasses, validated once at load.
+
+Only the sections ``vehicle``, ``target``, ``initial``, ``sensing`` and ``wind`` are read
+here (the names in :data:`SECTIONS`); any other top-level key (``controller:``,
+``camera:`` ...) belongs to another loader and is ignored. Inside a section unknown keys,
+wrong types and out-of-range values are refused with a :class:`WorldConfigError` naming
+file, key and reason. Every default lives in exactly one place: the dataclass field.
+
+The paper's scenario (section 4) as YAML::
+
+    vehicle:
+      mass_kg: 5.0
+      inertia_kg_m2: [0.1, 0.1, 0.18]   # not given in the paper; a typical 5 kg quad
+    target:
+      marks_W_m: [[0, 0.5, -3.5], [0, -0.5, -3.5], [0, -0.5, -2.5], [0, 0.5, -2.5]]
+      normal_W: [1, 0, 0]          # from the camera towards the target (x = 0 plane)
+    initial:
+      p_W_m: [-4.5, -2, -4]
+      euler_deg: [0, 0, 0]
+      v_W_m_s: [0, 0, 0]
+
+``load_world(that)`` gives ``vehicle.rate_loop == "ideal"`` (omega = setpoint, as in
+the paper), calm wind and noise-free sensing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import types
+import typing
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from companion.frames import euler_to_R_WB
+from sim_bridge.plant import VehicleParams
+from sim_bridge.wind import WindParams
+
+SECTIONS = ("vehicle", "target", "initial", "sensing", "wind")
+#: marks farther than this from their best-fit plane are refused [m]
+COPLANAR_TOL_M = 1e-6
+#: the given normal must be this parallel to the fitted plane normal (|cos| >= 1 - tol)
+NORMAL_TOL = 1e-6
+
+
+class WorldConfigError(ValueError):
+    """A scenario's world sections are malformed (the message names file and key)."""
+
+
+def _arr(name: str, v: object, shape: tuple[int, ...] | None = None) -> NDArray[np.float64]:
+    a = np.array(v, dtype=float)
+    if shape is not None and a.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be finite")
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class TargetGeometry:
+    """``N >= 3`` coplanar marks (NED, m) and the unit plane normal ``normal_W`` pointing
+    from the camera side towards the target (the paper's eta)."""
+
+    marks_W_m: NDArray[np.float64]
+    normal_W: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        P = np.array(self.marks_W_m, dtype=float)
+        if P.ndim != 2 or P.shape[1] != 3:
+            raise ValueError(f"marks_W_m must be a list of [x, y, z] points, got shape {P.shape}")
+        if P.shape[0] < 3:
+            raise ValueError(f"marks_W_m needs at least 3 marks, got {P.shape[0]}")
+        P = _arr("marks_W_m", P)
+        n = _arr("normal_W", self.normal_W, (3,)).copy()
+        nn = float(np.linalg.norm(n))
+        if nn < 1e-9:
+            raise ValueError("normal_W must be non-zero")
+        n /= nn
+        c = P - P.mean(axis=0)
+        _, s, Vt = np.linalg.svd(c)
+        if s[1] < 1e-6 * max(1.0, s[0]):
+            raise ValueError("marks_W_m are collinear (or coincident): no target plane")
+        fit_n = Vt[2]
+        dist = float(np.max(np.abs(c @ fit_n)))
+        if dist > COPLANAR_TOL_M:
+            raise ValueError(f"marks_W_m are not coplanar: a mark is {dist:.3g} m off their "
+                             f"best-fit plane (tolerance {COPLANAR_TOL_M} m)")
+        cosang = abs(float(fit_n @ n))
+        if cosang < 1.0 - NORMAL_TOL:
+            raise ValueError(f"normal_W {n.round(6).tolist()} is not perpendicular to the "
+                             f"marks' plane (plane normal +-{fit_n.round(6).tolist()})")
+        n.setflags(write=False)
+        object.__setattr__(self, "marks_W_m", P)
+        object.__setattr__(self, "normal_W", n)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, TargetGeometry):
+            return NotImplemented
+        return bool(np.array_equal(self.marks_W_m, other.marks_W_m)
+                    and np.array_equal(self.normal_W, other.normal_W))
+
+    __hash__ = None  # type: ignore[assignment]
+
+    @property
+    def centroid_W_m(self) -> NDArray[np.float64]:
+        return self.marks_W_m.mean(axis=0)
+
+
+@dataclass(frozen=True)
+class InitialState:
+    """Initial position (NED, m), ZYX Euler attitude (roll, pitch, yaw in degrees) and
+    world velocity."""
+
+    p_W_m: tuple[float, float, float]
+    euler_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    v_W_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        for name in ("p_W_m", "euler_deg", "v_W_m_s"):
+            object.__setattr__(self, name, tuple(_arr(name, getattr(self, name), (3,)).tolist()))
+        if abs(self.euler_deg[1]) >= 90.0:
+            raise ValueError(f"euler_deg pitch must be in (-90, 90), got {self.euler_deg[1]}")
+
+    @property
+    def R_WB(self) -> NDArray[np.float64]:
+        r, p, y = np.radians(self.euler_deg)
+        return euler_to_R_WB(float(r), float(p), float(y))
+
+
+@dataclass(frozen=True)
+class SensingParams:
+    """Sensor timing and error model (defaults: perfect sensors)."""
+
+    camera_rate_hz: float = 30.0
+    camera_latency_s: float = 0.0
+    feature_noise_rad: float = 0.0  # std of bearing-direction noise per mark
+    gyro_noise_rad_s: float = 0.0  # white-noise std per sample
+    gyro_bias_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    attitude_bias_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  # roll, pitch, yaw
+    physics_rate_hz: float = 1000.0
+
+    def __post_init__(self) -> None:
+        for name, lo, hi in (("camera_rate_hz", 0.0, 1000.0), ("camera_latency_s", 0.0, 1.0),
+                             ("feature_noise_rad", 0.0, 0.1), ("gyro_noise_rad_s", 0.0, 1.0),
+                             ("physics_rate_hz", 200.0, 100000.0)):
+            x = float(getattr(self, name))
+            if not (math.isfinite(x) and lo <= x <= hi):
+                raise ValueError(f"{name} must be in [{lo}, {hi}], got {x}")
+            object.__setattr__(self, name, x)
+        if self.camera_rate_hz <= 0.0:
+            raise ValueError(f"camera_rate_hz must be > 0, got {self.camera_rate_hz}")
+        if self.camera_rate_hz > self.physics_rate_hz:
+            raise ValueError(f"camera_rate_hz ({self.camera_rate_hz}) must not exceed "
+                             f"physics_rate_hz ({self.physics_rate_hz})")
+        for name in ("gyro_bias_rad_s", "attitude_bias_deg"):
+            object.__setattr__(self, name, tuple(_arr(name, getattr(self, name), (3,)).tolist()))
+        if max(abs(x) for x in self.gyro_bias_rad_s) > 1.0:
+            raise ValueError(f"gyro_bias_rad_s must be within +-1 rad/s, got "
+                             f"{self.gyro_bias_rad_s}")
+        if max(abs(x) for x in self.attitude_bias_deg) > 45.0:
+            raise ValueError(f"attitude_bias_deg must be within +-45 deg, got "
+                             f"{self.attitude_bias_deg}")
+
+    @property
+    def physics_dt_s(self) -> float:
+        return 1.0 / self.physics_rate_hz
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Everything about the simulated world of one scenario."""
+
+    vehicle: VehicleParams
+    target: TargetGeometry
+    initial: InitialState
+    sensing: SensingParams
+    wind: WindParams
+    source: str = "<dict>"
+
+
+_CLASSES: dict[str, type] = {"vehicle": VehicleParams, "target": TargetGeometry,
+                             "initial": InitialState, "sensing": SensingParams,
+                             "wind": WindParams}
+
+
+def _check_type(where: str, ann: Any, v: object) -> object:
+    """Check a YAML value against a field annotation; returns the value, lists -> tuples."""
+    origin = typing.get_origin(ann)
+    if ann is float:
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise WorldConfigError(f"{where}: expected a number, got {type(v).__name__} {v!r}")
+        return float(v)
+    if ann is int:
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise WorldConfigError(f"{where}: expected an integer, got {type(v).__name__} {v!r}")
+        return v
+    if ann is str:
+        if not isinstance(v, str):
+            raise WorldConfigError(f"{where}: expected a string, got {type(v).__name__} {v!r}")
+        return v
+    if origin is tuple:
+        args = typing.get_args(ann)
+        if not isinstance(v, (list, tuple)):
+            raise WorldConfigError(f"{where}: expected a list of {len(args)}, got {v!r}")
+        if len(v) != len(args):
+            raise WorldConfigError(f"{where}: expected {len(args)} elements, got {len(v)}")
+        return tuple(_check_type(f"{where}[{i}]", a, x) for i, (a, x) in
+                     enumerate(zip(args, v, strict=True)))
+    if ann is NDArray[np.float64] or origin is np.ndarray or "ndarray" in str(ann):
+        a = np.array(v, dtype=object)
+        flat = a.ravel().tolist() if a.ndim else [v]
+        if a.dtype == object and any(isinstance(x, (list, dict)) for x in flat):
+            raise WorldConfigError(f"{where}: ragged or nested lists are not an array")
+        for x in flat:
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                raise WorldConfigError(f"{where}: expected numbers, got {x!r}")
+        return v
+    if origin in (typing.Union, types.UnionType):
+        raise WorldConfigError(f"{where}: unsupported annotation {ann}")  # pragma: no cover
+    return v
+
+
+def _build(cls: type, section: str, raw: object, src: str) -> object:
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, dict):
+        raise WorldConfigError(f"{src}: {section}: expected a mapping, got {type(raw).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    kwargs: dict[str, object] = {}
+    for key, val in raw.items():
+        where = f"{src}: {section}.{key}"
+        if key not in fields:
+            raise WorldConfigError(f"{where}: unknown key (known: {', '.join(sorted(fields))})")
+        kwargs[key] = _check_type(where, hints[key], val)
+    missing = [n for n, f in fields.items() if n not in kwargs
+               and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+    if missing:
+        raise WorldConfigError(f"{src}: {section}.{missing[0]}: required key missing")
+    try:
+        return cls(**kwargs)
+    except ValueError as exc:
+        raise WorldConfigError(f"{src}: {section}: {exc}") from exc
+
+
+def load_world(path_or_dict: str | os.PathLike[str] | dict[str, Any]) -> WorldConfig:
+    """Load and validate the world sections of a scenario (YAML path or parsed dict)."""
+    if isinstance(path_or_dict, dict):
+        src, doc = "<dict>", path_or_dict
+    else:
+        src = os.fspath(path_or_dict)
+        try:
+            with open(src, encoding="utf-8") as fh:
+                doc = yaml.safe_load(fh)
+        except OSError as exc:
+            raise WorldConfigError(f"{src}: cannot read: {exc.strerror}") from exc
+        except yaml.YAMLError as exc:
+            raise WorldConfigError(f"{src}: invalid YAML: {exc}") from exc
+        if doc is None:
+            doc = {}
+    if not isinstance(doc, dict):
+        raise WorldConfigError(f"{src}: top level must be a mapping, got {type(doc).__name__}")
+    for sec in ("vehicle", "target", "initial"):
+        if sec not in doc:
+            raise WorldConfigError(f"{src}: {sec}: required section missing")
+    parts = {sec: _build(cls, sec, doc.get(sec), src) for sec, cls in _CLASSES.items()}
+    world = WorldConfig(source=src, **parts)  # type: ignore[arg-type]
+    _cross_check(world, src)
+    return world
+
+
+def _cross_check(w: WorldConfig, src: str) -> None:
+    """Checks that need two sections."""
+    rel = w.target.marks_W_m - np.array(w.initial.p_W_m)
+    depth = rel @ w.target.normal_W
+    if np.any(depth <= 0.0):
+        raise WorldConfigError(
+            f"{src}: target.normal_W: must point from the camera towards the target, but "
+            f"initial.p_W_m is {float(-depth.min()):.3g} m on the wrong side of the plane")
+    if w.vehicle.rate_loop == "first_order" and w.sensing.physics_dt_s > 2.5 * \
+            w.vehicle.rate_tau_s:
+        raise WorldConfigError(f"{src}: sensing.physics_rate_hz: too low for "
+                               f"vehicle.rate_tau_s={w.vehicle.rate_tau_s}")
+    if w.vehicle.motor_tau_s > 0.0 and w.sensing.physics_dt_s > 2.5 * w.vehicle.motor_tau_s:
+        raise WorldConfigError(f"{src}: sensing.physics_rate_hz: too low for "
+                               f"vehicle.motor_tau_s={w.vehicle.motor_tau_s}")
