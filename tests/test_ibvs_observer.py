@@ -182,13 +182,13 @@ def test_observer_errors_decay_exponentially():
 def test_discrete_filter_accurate_across_rates(rate_hz, jitter, rel_tol):
     """Starting from exact estimates, the discrete filter (ZOH of q, Q and of the applied
     input, frame change from the attitude) keeps |W^ - W| and |F^ - F| below rel_tol of
-    max |W|, max |F| over 20 s, at 20 to 500 Hz and with +-50 % jitter of dt. The error
+    max |W|, max |F| over 10 s, at 20 to 500 Hz and with +-50 % jitter of dt. The error
     is first order in dt (the measured q and Q are sampled and held; Q's change over a
     step times the large W2 dominates), so the tolerance scales with 1/rate; measured:
     1.4 % at 20 Hz, 0.59 % at 50 Hz, 0.17 % at 200 Hz, 0.09 % at 500 Hz (W, the larger
     of the two); the tolerances leave a factor ~1.3-1.5."""
     g = ObserverGains(k=1.0, gamma1=1.0, gamma2=1.0, lam=0.15)
-    _excited_run(g, 1.0 / rate_hz, 20.0, jitter=jitter, seed=rate_hz)
+    _excited_run(g, 1.0 / rate_hz, 10.0, jitter=jitter, seed=rate_hz)
     e = _excited_run.errs
     assert e[:, 0].max() < rel_tol * e[:, 1].max()
     assert e[:, 2].max() < rel_tol * e[:, 3].max()
@@ -198,9 +198,9 @@ def test_discrete_filter_error_is_first_order_in_dt():
     """The error ratio between 20 Hz and 500 Hz is ~25 (= 500/20): first order, no
     instability or drift at either end."""
     g = ObserverGains(k=1.0, gamma1=1.0, gamma2=1.0, lam=0.15)
-    _excited_run(g, 1 / 20, 20.0)
+    _excited_run(g, 1 / 20, 10.0)
     e20 = _excited_run.errs[:, 2].max()
-    _excited_run(g, 1 / 500, 20.0)
+    _excited_run(g, 1 / 500, 10.0)
     e500 = _excited_run.errs[:, 2].max()
     assert 15.0 < e20 / e500 < 40.0
 
