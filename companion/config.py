@@ -236,7 +236,7 @@ def load_controller(path_or_dict: str | os.PathLike[str] | dict[str, Any],
         src, data = os.fspath(path_or_dict), load_yaml(path_or_dict)
     raw = data.get("controller")
     if raw is None:
-        raise ConfigError(src, "controller", "required section is missing")
+        raise ConfigError(src, "controller", "required section missing")
     raw = _apply_overrides(raw, overrides or {}, src)
     cfg = build(ControllerConfig, raw, src, "controller")
     try:

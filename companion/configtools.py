@@ -2,7 +2,7 @@
 
 :func:`build` fills a frozen dataclass from a mapping using the field type hints
 (``float``, ``int``, ``bool``, ``str``, ``tuple[float, ...]``, fixed-length tuples,
-``X | None``, nested dataclasses). Unknown keys, missing required keys, wrong types
+``X | None``, nested dataclasses, numeric arrays). Unknown keys, missing required keys, wrong types
 and non-finite numbers are refused with a :class:`ConfigError` that names the file, the
 key path and the reason. Range checks belong to the dataclass's ``__post_init__``
 (raise ``ValueError``: it is re-raised as a ``ConfigError`` with the key path).
@@ -19,6 +19,7 @@ import typing
 from collections.abc import Mapping
 from typing import Any, TypeVar
 
+import numpy as np
 import yaml
 
 T = TypeVar("T")
@@ -29,7 +30,7 @@ class ConfigError(ValueError):
 
     def __init__(self, src: str, key: str, reason: str) -> None:
         self.src, self.key, self.reason = src, key, reason
-        super().__init__(f"{src}: {key}: {reason}")
+        super().__init__(f"{src}: {key}: {reason}" if key else f"{src}: {reason}")
 
 
 def load_yaml(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -38,15 +39,34 @@ def load_yaml(path: str | os.PathLike[str]) -> dict[str, Any]:
     try:
         with open(src, encoding="utf-8") as fh:
             data = yaml.safe_load(fh)
-    except FileNotFoundError:
-        raise ConfigError(src, "<file>", "no such file") from None
+    except OSError as exc:
+        raise ConfigError(src, "", f"cannot read: {exc.strerror}") from None
     except yaml.YAMLError as exc:
-        raise ConfigError(src, "<file>", f"invalid YAML: {exc}") from None
+        raise ConfigError(src, "", f"invalid YAML: {exc}") from None
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ConfigError(src, "<file>", "the top level must be a mapping")
+        raise ConfigError(src, "",
+                          f"top level must be a mapping, got {type(data).__name__}")
     return data
+
+
+def _numeric_array(src: str, key: str, v: Any) -> np.ndarray:
+    """A (nested) list of numbers as a float array; ragged lists, bools and other
+    types are refused (shape checks belong to the dataclass)."""
+    def flat(x: Any) -> list[Any]:
+        return [y for e in x for y in flat(e)] if isinstance(x, (list, tuple)) else [x]
+
+    for x in flat(v):
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            raise ConfigError(src, key, f"expected numbers, got {x!r}")
+    try:
+        a = np.array(v, dtype=float)
+    except ValueError:
+        raise ConfigError(src, key, "ragged or nested lists are not an array") from None
+    if not np.all(np.isfinite(a)):
+        raise ConfigError(src, key, "must be finite")
+    return a
 
 
 def _coerce(src: str, key: str, tp: Any, v: Any) -> Any:
@@ -59,6 +79,14 @@ def _coerce(src: str, key: str, tp: Any, v: Any) -> Any:
         return _coerce(src, key, inner[0], v)
     if dataclasses.is_dataclass(tp):
         return build(tp, v, src, key)  # type: ignore[arg-type]
+    if origin is np.ndarray or "ndarray" in str(tp):
+        return _numeric_array(src, key, v)
+    if origin in (dict, Mapping):
+        if not isinstance(v, Mapping):
+            raise ConfigError(src, key, f"expected a mapping, got {v!r}")
+        kt, vt = typing.get_args(tp)
+        return {_coerce(src, f"{key}.{k}", kt, k): _coerce(src, f"{key}.{k}", vt, x)
+                for k, x in v.items()}
     if tp is bool:
         if not isinstance(v, bool):
             raise ConfigError(src, key, f"expected true/false, got {v!r}")
@@ -83,7 +111,7 @@ def _coerce(src: str, key: str, tp: Any, v: Any) -> Any:
         if len(args) == 2 and args[1] is Ellipsis:
             return tuple(_coerce(src, f"{key}[{i}]", args[0], x) for i, x in enumerate(v))
         if len(v) != len(args):
-            raise ConfigError(src, key, f"expected {len(args)} values, got {len(v)}")
+            raise ConfigError(src, key, f"expected {len(args)} elements, got {len(v)}")
         return tuple(_coerce(src, f"{key}[{i}]", a, x)
                      for i, (a, x) in enumerate(zip(args, v, strict=True)))
     if origin is typing.Literal:
@@ -110,7 +138,7 @@ def build(cls: type[T], raw: Any, src: str, where: str = "") -> T:
         key = f"{where}.{name}" if where else name
         if name not in raw:
             if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                raise ConfigError(src, key, "required key is missing")
+                raise ConfigError(src, key, "required key missing")
             continue
         kwargs[name] = _coerce(src, key, hints[name], raw[name])
     try:

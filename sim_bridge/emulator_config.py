@@ -19,14 +19,12 @@ ArduPilot flavour; attitude estimate off by 0.1/0.1/1 deg).
 from __future__ import annotations
 
 import copy
-import math
 import os
 from collections.abc import Mapping
-from dataclasses import MISSING, dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
-import yaml
-
+from companion.configtools import ConfigError, build, load_yaml
 from sim_bridge.faults import FaultSchedule, fault_event_from_mapping
 
 FLAVOURS = ("px4", "ardupilot")
@@ -74,8 +72,8 @@ def default_scenario(flavour: str) -> dict[str, Any]:
     return d
 
 
-class EmulatorConfigError(ValueError):
-    """A scenario's emulator sections are malformed (names file, key and reason)."""
+#: The emulator sections are malformed (file, key and reason in the message).
+EmulatorConfigError = ConfigError
 
 
 @dataclass(frozen=True)
@@ -147,70 +145,13 @@ class EmulatorConfig:
         return self.autopilot.start_mode or DEFAULT_START_MODE[self.autopilot.flavour]
 
 
-def _coerce(where: str, default: Any, v: Any) -> Any:
-    """Check ``v`` against the type of the field's default; lists become tuples."""
-    if isinstance(default, bool):
-        if not isinstance(v, bool):
-            raise EmulatorConfigError(f"{where}: expected true/false, got {v!r}")
-        return v
-    if isinstance(default, int):
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise EmulatorConfigError(f"{where}: expected an integer, got {v!r}")
-        return v
-    if isinstance(default, float):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise EmulatorConfigError(f"{where}: expected a finite number, got {v!r}")
-        return float(v)
-    if isinstance(default, str):
-        if not isinstance(v, str):
-            raise EmulatorConfigError(f"{where}: expected a string, got {v!r}")
-        return v
-    if isinstance(default, tuple) or default is None:
-        if not isinstance(v, (list, tuple)):
-            raise EmulatorConfigError(f"{where}: expected a list, got {v!r}")
-        n = len(default) if isinstance(default, tuple) else 3
-        if len(v) != n:
-            raise EmulatorConfigError(f"{where}: expected {n} elements, got {len(v)}")
-        cast = int if default and isinstance(default[0], int) else float
-        try:
-            out = tuple(cast(x) for x in v)
-        except (TypeError, ValueError) as exc:
-            raise EmulatorConfigError(f"{where}: not numbers: {v!r}") from exc
-        if not all(math.isfinite(x) for x in out):
-            raise EmulatorConfigError(f"{where}: must be finite: {v!r}")
-        return out
-    if isinstance(default, Mapping):
-        if not isinstance(v, Mapping):
-            raise EmulatorConfigError(f"{where}: expected a mapping, got {v!r}")
-        out_m: dict[str, float] = {}
-        for k, x in v.items():
-            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-                raise EmulatorConfigError(f"{where}.{k}: expected a finite number, got {x!r}")
-            out_m[str(k)] = float(x)
-        return out_m
-    raise EmulatorConfigError(f"{where}: unsupported value {v!r}")  # pragma: no cover
-
-
 def _section(cls: type, name: str, raw: Any, src: str) -> Any:
-    if raw is None:
-        raw = {}
-    if not isinstance(raw, Mapping):
-        raise EmulatorConfigError(f"{src}: {name}: expected a mapping, got {type(raw).__name__}")
-    defaults = {f.name: (f.default if f.default_factory is MISSING else f.default_factory())
-                for f in fields(cls)}
-    kw: dict[str, Any] = {}
-    for k, v in raw.items():
-        if k not in defaults:
-            raise EmulatorConfigError(
-                f"{src}: {name}.{k}: unknown key (known: {', '.join(sorted(defaults))})")
-        kw[k] = None if v is None and defaults[k] is None else \
-            _coerce(f"{src}: {name}.{k}", defaults[k], v)
-    return cls(**kw)
+    return build(cls, raw, src, name)
 
 
 def _check(cond: bool, src: str, key: str, reason: str) -> None:
     if not cond:
-        raise EmulatorConfigError(f"{src}: {key}: {reason}")
+        raise ConfigError(src, key, reason)
 
 
 def _validate(c: EmulatorConfig, src: str) -> None:
@@ -257,7 +198,7 @@ def load_emulator(path_or_dict: str | os.PathLike[str] | Mapping[str, Any] | Non
     built-in scenario it also picks the flavour's vehicle. Relative paths in the file
     (calibration, logs) are relative to the file's folder."""
     if flavour is not None and flavour not in FLAVOURS:
-        raise EmulatorConfigError(f"--autopilot {flavour!r} not in {FLAVOURS}")
+        raise ConfigError("--autopilot", "", f"{flavour!r} not in {FLAVOURS}")
     base = os.getcwd()
     if path_or_dict is None:
         src, doc = "<built-in scenario>", default_scenario(flavour or "px4")
@@ -266,20 +207,11 @@ def load_emulator(path_or_dict: str | os.PathLike[str] | Mapping[str, Any] | Non
     else:
         src = os.fspath(path_or_dict)
         base = os.path.dirname(os.path.abspath(src))
-        try:
-            with open(src, encoding="utf-8") as fh:
-                doc = yaml.safe_load(fh)
-        except OSError as exc:
-            raise EmulatorConfigError(f"{src}: cannot read: {exc.strerror}") from exc
-        except yaml.YAMLError as exc:
-            raise EmulatorConfigError(f"{src}: invalid YAML: {exc}") from exc
-        doc = {} if doc is None else doc
-    if not isinstance(doc, dict):
-        raise EmulatorConfigError(f"{src}: top level must be a mapping")
+        doc = load_yaml(src)
     known = (*WORLD_SECTIONS, *OTHER_SECTIONS, *OUR_SECTIONS)
     for k in doc:
         if k not in known:
-            raise EmulatorConfigError(f"{src}: {k}: unknown section (known: {', '.join(known)})")
+            raise ConfigError(src, k, f"unknown section (known: {', '.join(known)})")
     ap_raw = dict(doc.get("autopilot") or {})
     if flavour is not None:
         ap_raw["flavour"] = flavour
@@ -306,18 +238,17 @@ def _faults(raw: Any, src: str) -> FaultSchedule:
     if isinstance(raw, Mapping):
         unknown = sorted(set(raw) - {"seed", "events"})
         if unknown:
-            raise EmulatorConfigError(f"{src}: faults.{unknown[0]}: unknown key "
-                                      "(known: events, seed)")
+            raise ConfigError(src, f"faults.{unknown[0]}", "unknown key (known: events, seed)")
         seed = raw.get("seed", 0)
         if isinstance(seed, bool) or not isinstance(seed, int):
-            raise EmulatorConfigError(f"{src}: faults.seed: expected an integer")
+            raise ConfigError(src, "faults.seed", "expected an integer")
         events_raw = raw.get("events") or []
     if not isinstance(events_raw, list):
-        raise EmulatorConfigError(f"{src}: faults: expected a list of events")
+        raise ConfigError(src, "faults", "expected a list of events")
     events = []
     for i, e in enumerate(events_raw):
         try:
             events.append(fault_event_from_mapping(e))
         except (ValueError, TypeError) as exc:
-            raise EmulatorConfigError(f"{src}: faults[{i}]: {exc}") from exc
+            raise ConfigError(src, f"faults[{i}]", str(exc)) from exc
     return FaultSchedule(tuple(events), seed)

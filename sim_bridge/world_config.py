@@ -25,18 +25,15 @@ the paper), calm wind and noise-free sensing.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
-import types
-import typing
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import yaml
 from numpy.typing import NDArray
 
+from companion.configtools import ConfigError, build, load_yaml
 from companion.frames import euler_to_R_WB
 from sim_bridge.plant import VehicleParams
 from sim_bridge.wind import WindParams
@@ -48,8 +45,8 @@ COPLANAR_TOL_M = 1e-6
 NORMAL_TOL = 1e-6
 
 
-class WorldConfigError(ValueError):
-    """A scenario's world sections are malformed (the message names file and key)."""
+#: A scenario's world sections are malformed (the message names file, key and reason).
+WorldConfigError = ConfigError
 
 
 def _arr(name: str, v: object, shape: tuple[int, ...] | None = None) -> NDArray[np.float64]:
@@ -189,87 +186,17 @@ _CLASSES: dict[str, type] = {"vehicle": VehicleParams, "target": TargetGeometry,
                              "wind": WindParams}
 
 
-def _check_type(where: str, ann: Any, v: object) -> object:
-    """Check a YAML value against a field annotation; returns the value, lists -> tuples."""
-    origin = typing.get_origin(ann)
-    if ann is float:
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise WorldConfigError(f"{where}: expected a number, got {type(v).__name__} {v!r}")
-        return float(v)
-    if ann is int:
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise WorldConfigError(f"{where}: expected an integer, got {type(v).__name__} {v!r}")
-        return v
-    if ann is str:
-        if not isinstance(v, str):
-            raise WorldConfigError(f"{where}: expected a string, got {type(v).__name__} {v!r}")
-        return v
-    if origin is tuple:
-        args = typing.get_args(ann)
-        if not isinstance(v, (list, tuple)):
-            raise WorldConfigError(f"{where}: expected a list of {len(args)}, got {v!r}")
-        if len(v) != len(args):
-            raise WorldConfigError(f"{where}: expected {len(args)} elements, got {len(v)}")
-        return tuple(_check_type(f"{where}[{i}]", a, x) for i, (a, x) in
-                     enumerate(zip(args, v, strict=True)))
-    if ann is NDArray[np.float64] or origin is np.ndarray or "ndarray" in str(ann):
-        a = np.array(v, dtype=object)
-        flat = a.ravel().tolist() if a.ndim else [v]
-        if a.dtype == object and any(isinstance(x, (list, dict)) for x in flat):
-            raise WorldConfigError(f"{where}: ragged or nested lists are not an array")
-        for x in flat:
-            if isinstance(x, bool) or not isinstance(x, (int, float)):
-                raise WorldConfigError(f"{where}: expected numbers, got {x!r}")
-        return v
-    if origin in (typing.Union, types.UnionType):
-        raise WorldConfigError(f"{where}: unsupported annotation {ann}")  # pragma: no cover
-    return v
-
-
-def _build(cls: type, section: str, raw: object, src: str) -> object:
-    if raw is None:
-        raw = {}
-    if not isinstance(raw, dict):
-        raise WorldConfigError(f"{src}: {section}: expected a mapping, got {type(raw).__name__}")
-    hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    kwargs: dict[str, object] = {}
-    for key, val in raw.items():
-        where = f"{src}: {section}.{key}"
-        if key not in fields:
-            raise WorldConfigError(f"{where}: unknown key (known: {', '.join(sorted(fields))})")
-        kwargs[key] = _check_type(where, hints[key], val)
-    missing = [n for n, f in fields.items() if n not in kwargs
-               and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
-    if missing:
-        raise WorldConfigError(f"{src}: {section}.{missing[0]}: required key missing")
-    try:
-        return cls(**kwargs)
-    except ValueError as exc:
-        raise WorldConfigError(f"{src}: {section}: {exc}") from exc
-
-
 def load_world(path_or_dict: str | os.PathLike[str] | dict[str, Any]) -> WorldConfig:
     """Load and validate the world sections of a scenario (YAML path or parsed dict)."""
     if isinstance(path_or_dict, dict):
         src, doc = "<dict>", path_or_dict
     else:
         src = os.fspath(path_or_dict)
-        try:
-            with open(src, encoding="utf-8") as fh:
-                doc = yaml.safe_load(fh)
-        except OSError as exc:
-            raise WorldConfigError(f"{src}: cannot read: {exc.strerror}") from exc
-        except yaml.YAMLError as exc:
-            raise WorldConfigError(f"{src}: invalid YAML: {exc}") from exc
-        if doc is None:
-            doc = {}
-    if not isinstance(doc, dict):
-        raise WorldConfigError(f"{src}: top level must be a mapping, got {type(doc).__name__}")
+        doc = load_yaml(src)
     for sec in ("vehicle", "target", "initial"):
         if sec not in doc:
-            raise WorldConfigError(f"{src}: {sec}: required section missing")
-    parts = {sec: _build(cls, sec, doc.get(sec), src) for sec, cls in _CLASSES.items()}
+            raise ConfigError(src, sec, "required section missing")
+    parts = {sec: build(cls, doc.get(sec), src, sec) for sec, cls in _CLASSES.items()}
     world = WorldConfig(source=src, **parts)  # type: ignore[arg-type]
     _cross_check(world, src)
     return world
@@ -280,13 +207,13 @@ def _cross_check(w: WorldConfig, src: str) -> None:
     rel = w.target.marks_W_m - np.array(w.initial.p_W_m)
     depth = rel @ w.target.normal_W
     if np.any(depth <= 0.0):
-        raise WorldConfigError(
-            f"{src}: target.normal_W: must point from the camera towards the target, but "
+        raise ConfigError(
+            src, "target.normal_W", "must point from the camera towards the target, but "
             f"initial.p_W_m is {float(-depth.min()):.3g} m on the wrong side of the plane")
     if w.vehicle.rate_loop == "first_order" and w.sensing.physics_dt_s > 2.5 * \
             w.vehicle.rate_tau_s:
-        raise WorldConfigError(f"{src}: sensing.physics_rate_hz: too low for "
-                               f"vehicle.rate_tau_s={w.vehicle.rate_tau_s}")
+        raise ConfigError(src, "sensing.physics_rate_hz",
+                          f"too low for vehicle.rate_tau_s={w.vehicle.rate_tau_s}")
     if w.vehicle.motor_tau_s > 0.0 and w.sensing.physics_dt_s > 2.5 * w.vehicle.motor_tau_s:
-        raise WorldConfigError(f"{src}: sensing.physics_rate_hz: too low for "
-                               f"vehicle.motor_tau_s={w.vehicle.motor_tau_s}")
+        raise ConfigError(src, "sensing.physics_rate_hz",
+                          f"too low for vehicle.motor_tau_s={w.vehicle.motor_tau_s}")

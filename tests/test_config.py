@@ -84,7 +84,7 @@ def test_bad_values_name_file_key_and_reason(tmp_path, mutate, key, reason):
 
 
 def test_missing_file_bad_yaml_and_missing_section(tmp_path):
-    with pytest.raises(ConfigError, match="no such file"):
+    with pytest.raises(ConfigError, match="cannot read"):
         load_controller(str(tmp_path / "nope.yaml"))
     bad = tmp_path / "bad.yaml"
     bad.write_text("controller: [unclosed\n")
