@@ -209,7 +209,8 @@ def load_basin_config(path: str, grid: int | None = None,
     return build(BasinConfig, raw, path, "basin")
 
 
-def basin_to_dir(config: str, out_dir: str, grid: int = 50, duration_s: float | None = None,
+def basin_to_dir(config: str, out_dir: str, grid: int | None = None,
+                 duration_s: float | None = None,
                  workers: int | None = None) -> BasinResult:
     """`sim-bridge basin`: write ``basin.json`` and ``basin.png``."""
     sc = load_scenario(config)

@@ -26,7 +26,8 @@ def _build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("basin", help="basin-of-attraction map over a grid of initial positions")
     b.add_argument("config", help="scenario YAML, e.g. configs/paper.yaml")
     b.add_argument("--out", required=True, help="output directory")
-    b.add_argument("--grid", type=int, default=50, help="grid points per axis")
+    b.add_argument("--grid", type=int, default=None,
+                   help="grid points per axis (default: the config's basin.grid, else 50)")
     b.add_argument("--duration", type=float, default=None, help="simulated time per run [s]")
     b.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
 

@@ -81,6 +81,7 @@ def law_terms(
     A: tuple[Array, Array, Array],
     c: GainCoefficients,
     g: ControlGains,
+    Q_inv: Array | None = None,
 ) -> LawTerms:
     """All terms of the adaptive backstepping law (see the module docstring). Vectors
     are (..., 3), matrices (..., 3, 3) and ``rho_hat``, ``a_hat`` scalars or (...)."""
@@ -119,16 +120,21 @@ def law_terms(
     )
     Delta3 = mv(A3, q2) + D0_Delta2 + k2 * (Delta2 + F2)
     QQ = Q @ Q
-    M1_d1 = M1(f, delta1)
-    M1_c = M1(f, b1 * z + k1 * w)
+    cB = k1 * c.c1 - c.c2  # Q^-1 part of B (pole-placement observer gains)
+    Qi = None
+    xs = [delta1, b1 * z + k1 * w]
+    if cB != 0.0:
+        Qi = np.linalg.inv(Q) if Q_inv is None else Q_inv
+        xs.append(mv(Qi, z))
+    # one vehicle: a single M1 evaluation for the stacked vectors
+    Ms = list(M1(f, np.stack(xs))) if f.p_B.ndim == 2 else [M1(f, x) for x in xs]
+    M1_d1, M1_c = Ms[0], Ms[1]
     row = mv(np.swapaxes(M1_d1, -1, -2), eps1) - mv(QQ, eps1)  # eps1^T (M1(d1) - Q^2)
     M3 = (QQ - rho[..., None] * (B @ Q) + M1_c - M1_d1
           - kr * eps1[..., :, None] * row[..., None, :])
-    cB = k1 * c.c1 - c.c2  # Q^-1 part of B (pole-placement observer gains)
-    if cB != 0.0:
+    if Qi is not None:
         # d(Q^-1 z)/dt contains -Q^-1 M1(Q^-1 z) W
-        Qi = np.linalg.inv(Q)
-        M3 = M3 - cB * (Qi @ M1(f, mv(Qi, z)))
+        M3 = M3 - cB * (Qi @ Ms[2])
 
     M3T_d3 = mv(np.swapaxes(M3, -1, -2), delta3)
     u = (

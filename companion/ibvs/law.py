@@ -131,6 +131,7 @@ class LawState:
     # held over the next interval (zero-order hold)
     q: Array
     Q: Array
+    A: tuple[Array, Array, Array]  # observer gains (11) at Q
     q_star: Array
     omega_applied_B_rad_s: Array  # saturated rate command held over the next interval
     T_dot_N_s: float
@@ -214,7 +215,8 @@ def init_state(
     full = (lambda v: _scalar(np.full(batch, v, dtype=float)))  # noqa: E731
     return LawState(
         t_s=inp.t_s, R_WB=R.copy(), filt=filt, rho_hat=full(rho_hat0), a_hat=full(a_hat0),
-        T_N=full(T0_N), q=inp.features.q, Q=inp.features.Q, q_star=_T(R) @ params.b_star_W,
+        T_N=full(T0_N), q=inp.features.q, Q=inp.features.Q,
+        A=gain_matrices(params.coeffs, inp.features.Q), q_star=_T(R) @ params.b_star_W,
         omega_applied_B_rad_s=np.zeros(batch + (3,)), T_dot_N_s=full(0.0), rho_dot=full(0.0),
         a_dot=full(0.0),
     )
@@ -222,7 +224,7 @@ def init_state(
 
 def _propagate(s: LawState, dt: float, p: LawParams) -> tuple[FilterState, Array, Array, Array]:
     """Advance the controller states over ``dt`` in the previous body frame."""
-    A = gain_matrices(p.coeffs, s.Q)
+    A = s.A
     # the input really applied over the interval (eq. 5): held rates, thrust ramping at
     # the held dT/dt, taken at the interval's midpoint (exact for u3, O(dt^2) for u1, u2)
     u = u_from_rates_thrust(s.omega_applied_B_rad_s, s.T_N + 0.5 * dt * s.T_dot_N_s,
@@ -277,8 +279,9 @@ def step(s: LawState, inp: LawInput, p: LawParams, check: bool = True) -> LawOut
         filt, rho, a, T = s.filt, s.rho_hat, s.a_hat, s.T_N
 
     q_star = _T(R) @ p.b_star_W
-    A = gain_matrices(p.coeffs, f.Q)
-    terms = law_terms(f, filt, q_star, rho, a, A, p.coeffs, p.control)
+    Q_inv = np.linalg.inv(f.Q) if p.coeffs.uses_Q_inverse else None
+    A = gain_matrices(p.coeffs, f.Q, Q_inv)
+    terms = law_terms(f, filt, q_star, rho, a, A, p.coeffs, p.control, Q_inv)
 
     # input mapping (eq. 5) and saturation (the rate pair is scaled together)
     om1, om2, T_dot, sat = _saturate(*rates_thrust_from_u(terms.u, T), T, p.limits)
@@ -302,7 +305,7 @@ def step(s: LawState, inp: LawInput, p: LawParams, check: bool = True) -> LawOut
 
     new_state = LawState(
         t_s=inp.t_s, R_WB=R, filt=filt, rho_hat=_scalar(rho), a_hat=_scalar(a),
-        T_N=_scalar(T), q=f.q, Q=f.Q, q_star=q_star, omega_applied_B_rad_s=omega_sp,
+        T_N=_scalar(T), q=f.q, Q=f.Q, A=A, q_star=q_star, omega_applied_B_rad_s=omega_sp,
         T_dot_N_s=_scalar(T_dot), rho_dot=_frozen(sat, terms.rho_dot),
         a_dot=_frozen(sat, terms.a_dot),
     )

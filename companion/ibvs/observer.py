@@ -105,14 +105,17 @@ def gain_coefficients(g: ObserverGains) -> GainCoefficients:
     )
 
 
-def gain_matrices(c: GainCoefficients, Q: Array) -> tuple[Array, Array, Array]:
-    """``(A1, A2, A3)`` for the current ``Q``."""
-    eye = np.eye(3)
-    A1 = c.alpha1 * eye + c.beta1 * Q
-    A2 = c.alpha2 * eye + c.beta2 * Q
-    A3 = c.alpha3 * eye + c.beta3 * Q
+_EYE3 = np.eye(3)
+
+
+def gain_matrices(c: GainCoefficients, Q: Array,
+                  Q_inv: Array | None = None) -> tuple[Array, Array, Array]:
+    """``(A1, A2, A3)`` for the current ``Q`` (``Q_inv``: its inverse, if at hand)."""
+    A1 = c.alpha1 * _EYE3 + c.beta1 * Q
+    A2 = c.alpha2 * _EYE3 + c.beta2 * Q
+    A3 = c.alpha3 * _EYE3 + c.beta3 * Q
     if c.uses_Q_inverse:
-        Qi = np.linalg.inv(Q)
+        Qi = np.linalg.inv(Q) if Q_inv is None else Q_inv
         A1, A2, A3 = A1 + c.c1 * Qi, A2 + c.c2 * Qi, A3 + c.c3 * Qi
     return A1, A2, A3
 

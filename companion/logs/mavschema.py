@@ -75,7 +75,8 @@ class Dialect:
         try:
             return self.by_name[name].msgid
         except KeyError:
-            raise ValueError(f"unknown MAVLink message type {name!r} in dialect {self.name!r}") from None
+            raise ValueError(
+                f"unknown MAVLink message type {name!r} in dialect {self.name!r}") from None
 
 
 def _layout_from_class(cls: type) -> MessageLayout:
@@ -142,7 +143,8 @@ def decode_payload_rows(layout: MessageLayout, rows: NDArray[np.uint8]) -> dict[
     arrays 2-D ``(n, array_length)``, char arrays 1-D object arrays of ``str``.
     """
     if rows.ndim != 2 or rows.shape[1] != layout.size:
-        raise ValueError(f"{layout.name}: payload rows must be (n, {layout.size}), got {rows.shape}")
+        raise ValueError(
+            f"{layout.name}: payload rows must be (n, {layout.size}), got {rows.shape}")
     rec = np.ascontiguousarray(rows).view(layout.dtype).reshape(-1)
     by_name: dict[str, np.ndarray] = {}
     for f in layout.wire_fields:

@@ -25,7 +25,7 @@ from typing import Literal
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view as swv
 
-from companion.logs.reader import SeriesColumns
+from companion.logs.columns import SeriesColumns
 
 DATAFLASH_DEFAULT_TYPES = ("ATT", "RATE", "MODE")
 ULOG_DEFAULT_TOPICS = (
@@ -159,8 +159,11 @@ def _ulog_fields(data: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
 def read_ulog(path: str | os.PathLike[str],
               topics: Iterable[str] = ULOG_DEFAULT_TOPICS) -> FlightLog:
     """PX4 ``.ulg`` log: the requested topics (all instances)."""
-    from pyulog import ULog
-    from pyulog.core import ULogException
+    try:
+        from pyulog import ULog
+        from pyulog.core import ULogException
+    except ImportError as exc:  # pragma: no cover - pyulog is installed in dev/CI
+        raise FlightLogError("reading .ulg files needs pyulog (pip install pyulog)") from exc
 
     path_s = os.fspath(path)
     with open(path_s, "rb") as f:

@@ -15,6 +15,7 @@ whole record, and later writes try again.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 import time
@@ -29,7 +30,7 @@ _SIGNED = 0x01
 class FsyncPolicy(Enum):
     """When the writer calls ``fsync`` (survival of power loss, not just process death)."""
 
-    NEVER = "never"  # only the kernel decides (still fsync-free on close)
+    NEVER = "never"  # never fsync, not even on close: the kernel writes back on its own
     INTERVAL = "interval"  # at most every ``fsync_interval_s``, from the flusher, and on close
     EVERY_FLUSH = "every_flush"  # after every flush (slow on SD cards)
 
@@ -117,7 +118,8 @@ class TlogWriter:
             self._thread.start()
 
     # ------------------------------------------------------------------ API
-    def write(self, packet: bytes | bytearray | memoryview, timestamp_us: int | None = None) -> None:
+    def write(self, packet: bytes | bytearray | memoryview,
+              timestamp_us: int | None = None) -> None:
         """Append one record. ``timestamp_us`` defaults to the wall clock (UNIX µs)."""
         n = packet_length(packet)
         if len(packet) != n:
@@ -139,6 +141,8 @@ class TlogWriter:
             if len(self._buf) >= self.flush_bytes or now - self._first_buffered >= \
                     self.flush_interval_s:
                 self._flush_locked()
+                if self._fsync_due(now) and self._thread is None:  # no flusher: do it here
+                    self._fsync_locked()
                 self._raise_pending()
 
     def flush(self, fsync: bool = False) -> None:
@@ -185,10 +189,8 @@ class TlogWriter:
         if et is None:
             self.close()
         else:  # do not mask the caller's exception with a write error
-            try:
+            with contextlib.suppress(TlogWriteError):
                 self.close()
-            except TlogWriteError:
-                pass
 
     # ------------------------------------------------------------ internals
     def _raise_pending(self) -> None:
@@ -211,10 +213,8 @@ class TlogWriter:
             keep = max((e for e in ends if e <= written), default=0)
             lost = sum(1 for e in ends if e > keep)
             if written > keep:  # a partial record reached the file: cut it off
-                try:
+                with contextlib.suppress(OSError):
                     os.ftruncate(self._fd, self._size + keep)
-                except OSError:
-                    pass
             self._size += keep
             self.n_records += len(ends) - lost
             self.n_bytes += keep
@@ -236,14 +236,22 @@ class TlogWriter:
         self._gen_synced = self._gen_written
         self._last_fsync = time.monotonic()
 
+    def _fsync_due(self, now: float) -> bool:
+        return self.fsync_policy is FsyncPolicy.EVERY_FLUSH or (
+            self.fsync_policy is FsyncPolicy.INTERVAL
+            and now - self._last_fsync >= self.fsync_interval_s)
+
+    def __del__(self) -> None:  # a writer dropped without close(): keep what we can
+        if not getattr(self, "_closed", True):
+            with contextlib.suppress(Exception):
+                self.close()
+
     def _background_tick(self) -> None:
         with self._lock:
             if self._closed:
                 return
             self._flush_locked()
-            due = (self.fsync_policy is FsyncPolicy.EVERY_FLUSH or (
-                self.fsync_policy is FsyncPolicy.INTERVAL
-                and time.monotonic() - self._last_fsync >= self.fsync_interval_s))
+            due = self._fsync_due(time.monotonic())
             fd, gen = self._fd, self._gen_written
             due = due and gen != self._gen_synced
         if due:  # fsync outside the lock: writers never wait for the medium
