@@ -170,7 +170,9 @@ def run(sc: Scenario, duration_s: float | None = None,
             try:
                 f = compute_features(derotate_bearings(latest[0], latest[1], R_est),
                                      R_est.T @ eta)
-                inp = LawInput(t, f, R_est, ps.omega_B_rad_s)
+                gyro = (ps.omega_B_rad_s + np.asarray(sens.gyro_bias_rad_s)
+                        + sens.gyro_noise_rad_s * rng.standard_normal(3))
+                inp = LawInput(t, f, R_est, gyro)
                 if ls is None:
                     ls = init_state(inp, lp, T0, rho0 * sim.rho_hat0_scale,
                                     a0 * sim.a_hat0_scale)
