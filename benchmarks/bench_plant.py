@@ -1,13 +1,31 @@
 """Physics step rate of `sim_bridge.plant.step` (target: >= 1000 steps/s real time at
-1 kHz physics; aim > 20k steps/s for the ideal model). Prints one line per model."""
+1 kHz physics; aim > 100k steps/s with the numba-compiled kernels, > 10k steps/s for the
+plain-Python fallback). Prints one line per model, then the one-off cost of loading the
+compiled kernels in a fresh process (numba import + cache load).
+
+    .venv/bin/python benchmarks/bench_plant.py          # compiled kernels (numba)
+    SIM_BRIDGE_JIT=0 .venv/bin/python benchmarks/bench_plant.py   # plain Python
+"""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from sim_bridge.plant import PlantCommand, VehicleParams, hover_thrust_N, initial_state, step
+from sim_bridge.plant import (
+    PlantCommand,
+    VehicleParams,
+    compile_kernels,
+    hover_thrust_N,
+    initial_state,
+    step,
+)
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def bench(params: VehicleParams, n: int = 20000, dt_s: float = 1e-3) -> float:
@@ -20,7 +38,21 @@ def bench(params: VehicleParams, n: int = 20000, dt_s: float = 1e-3) -> float:
     return n / (time.perf_counter() - t0)
 
 
+def load_cost_s() -> float:
+    """Wall time of `compile_kernels()` in a fresh interpreter (plant already imported)."""
+    code = ("import time; from sim_bridge import plant; t0 = time.perf_counter(); "
+            "plant.compile_kernels(); print(time.perf_counter() - t0)")
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True,
+                         text=True, timeout=300, check=True).stdout
+    return float(out.strip())
+
+
 def main() -> None:
+    t0 = time.perf_counter()
+    compiled = compile_kernels()
+    t_load = time.perf_counter() - t0
+    print(f"kernels: {'numba-compiled' if compiled else 'plain Python'} "
+          f"(compile_kernels() {t_load:.2f} s in this process)")
     base = {"mass_kg": 5.0, "inertia_kg_m2": (0.1, 0.1, 0.18), "drag_1_s": 0.2}
     cases = {
         "ideal": VehicleParams(**base),
@@ -32,6 +64,9 @@ def main() -> None:
         bench(p, n=500)  # warm-up
         rate = bench(p)
         print(f"{name:16s} {rate:10.0f} steps/s  ({rate / 1000.0:6.1f}x real time at 1 kHz)")
+    if compiled:
+        print(f"fresh process, cache warm: compile_kernels() {load_cost_s():.2f} s "
+              "(numba import + cache load; a cold compile after a source change: a few s)")
 
 
 if __name__ == "__main__":

@@ -68,6 +68,7 @@ class Emulator:
     """See the module docstring."""
 
     def __init__(self, world: WorldConfig, cfg: EmulatorConfig) -> None:
+        plant.compile_kernels()  # load the compiled plant now, not inside the first step
         self.world = world
         self.cfg = cfg
         self.flavour = cfg.autopilot.flavour
@@ -126,10 +127,11 @@ class Emulator:
         if self._gyro_noise > 0.0:
             gyro = gyro + self.rng.normal(0.0, self._gyro_noise, 3)
         vp = self.vparams
-        w = self.wind_W_m_s
+        w0, w1, w2 = self.wind_W_m_s
         v = s.v_W_m_s
+        v0, v1, v2 = v.tolist()  # Python floats: same arithmetic, less overhead
         dr = vp.drag_1_s
-        acc = R.T @ np.array([-dr * (v[0] - w[0]), -dr * (v[1] - w[1]), -dr * (v[2] - w[2])])
+        acc = R.T @ np.array([-dr * (v0 - w0), -dr * (v1 - w1), -dr * (v2 - w2)])
         acc[2] -= float(s.motor_thrust_N.sum()) / vp.mass_kg
         self._view = VehicleView(s.t_s, s.p_W_m, v, R_est, gyro, acc, self._armed(),
                                  is_landed_state(s), self.throttle, *self.home)
@@ -200,11 +202,12 @@ class Emulator:
         """Telemetry due now, then one physics step (``dt_s``)."""
         p = self.personality
         out: list[Msg] = []
-        if self.t_s + 1e-9 >= p.next_event_s():
+        t = self.state.t_s  # the state only changes below
+        if t + 1e-9 >= p.next_event_s():
             out = p.tick(self.view())
-        if p.demand_changed or self.t_s + 1e-9 >= self.next_control_s:
+        if p.demand_changed or t + 1e-9 >= self.next_control_s:
             self._control()
-            self.next_control_s = self.t_s + 1.0 / CONTROL_RATE_HZ
+            self.next_control_s = t + 1.0 / CONTROL_RATE_HZ
         s = plant.step(self.state, self.cmd, self.dt_s, self.vparams, self.wind_W_m_s)
         if s.p_W_m[2] > GROUND_Z_W_M:
             s = _ground_contact(s, self.personality.armed)

@@ -29,7 +29,10 @@ ideal and first-order models also lag the (equal) motor thrusts.
 attitude is ``R_WB(t_k + s) = R_WB(t_k) exp(sk(phi(s)))`` with ``dphi/ds = Jr^-1(phi)
 omega`` (the right-trivialised ``dexp^-1``), so ``R_WB`` stays on SO(3) to rounding and a
 constant body rate is integrated exactly. The inner arithmetic (``_plant_kernels``) is
-plain Python floats: 3-vectors are too small for numpy to pay off.
+scalar code on packed float64 vectors, compiled with numba when it is installed (plain
+Python otherwise, or with ``SIM_BRIDGE_JIT=0``: same numbers, 15-20x slower). The first
+step of a process loads the compiled code (:func:`compile_kernels`, ~0.5 s from the
+on-disk cache; call it up front to keep that out of a timed loop).
 """
 
 from __future__ import annotations
@@ -41,23 +44,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.frames import is_rotation
-from sim_bridge._plant_kernels import (
-    S2,
-    Derived,
-    body_torque,
-    exp_mat,
-    matmul3,
-    mix_quad_x,
-    omega_dot,
-    pid_motor_cmds,
-    rhs,
-)
+from sim_bridge import _plant_kernels as kern
+from sim_bridge._plant_kernels import N_X, Derived, compile_kernels, pack_constants
 
 Vec = NDArray[np.float64]
 
 RATE_LOOPS = ("ideal", "first_order", "pid")
 __all__ = ["RATE_LOOPS", "PlantCommand", "PlantDerivative", "PlantState", "VehicleParams",
-           "derivatives", "hover_thrust_N", "initial_state", "mix_quad_x",
+           "compile_kernels", "derivatives", "hover_thrust_N", "initial_state", "mix_quad_x",
            "specific_force_B_m_s2", "step", "throttle_to_thrust_N", "thrust_to_throttle"]
 
 
@@ -162,15 +156,12 @@ class VehicleParams:
         if self.rate_loop == "pid" and tm <= 0.0:
             raise ValueError("rate_loop 'pid' models the motors and needs motor_tau_s > 0 "
                              "(typically 0.02-0.05 s)")
-        set_(self, "_c", Derived(
-            mode=RATE_LOOPS.index(self.rate_loop), m=self.mass_kg, g=self.gravity_m_s2,
-            drag=self.drag_1_s, Ix=self.inertia_kg_m2[0], Iy=self.inertia_kg_m2[1],
-            Iz=self.inertia_kg_m2[2], inv_tau_w=1.0 / self.rate_tau_s, tau_m=tm,
-            inv_tau_m=(1.0 / tm) if tm > 0.0 else 0.0, tmax=self.max_thrust_per_motor_N,
-            tot_max=4.0 * self.max_thrust_per_motor_N, arm_xy=self.arm_length_m * S2,
-            km=self.yaw_moment_coeff_m, kp=self.rate_kp, ki=self.rate_ki, kd=self.rate_kd,
-            int_lim=self.rate_int_lim, out_lim=self.torque_lim, expo=self.thrust_expo,
-            tscale=self.thrust_scale))
+        set_(self, "_c", pack_constants(
+            RATE_LOOPS.index(self.rate_loop), self.mass_kg, self.gravity_m_s2,
+            self.drag_1_s, self.inertia_kg_m2, self.rate_tau_s, tm,
+            self.max_thrust_per_motor_N, self.arm_length_m, self.yaw_moment_coeff_m,
+            self.rate_kp, self.rate_ki, self.rate_kd, self.rate_int_lim, self.torque_lim,
+            self.thrust_scale))
 
 
 def _ro(a: Vec) -> Vec:
@@ -185,7 +176,8 @@ def _vec(name: str, v: object, shape: tuple[int, ...]) -> Vec:
         raise ValueError(f"{name} must be a numeric array of shape {shape}, got {v!r}") from exc
     if a.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    # a finite sum proves every element finite (fast path); an overflowing one does not
+    if not math.isfinite(sum(a.ravel().tolist())) and not np.isfinite(a).all():
         raise ValueError(f"{name} must be finite, got {a.tolist()}")
     return _ro(a)
 
@@ -219,15 +211,26 @@ class PlantState:
         set_(self, "rate_int", _vec("rate_int", self.rate_int, (3,)))
 
 
-def _fast_state(t: float, p: list[float], v: list[float], R: list[float], w: list[float],
-                mt: list[float], ri: list[float]) -> PlantState:
-    """Build a PlantState from trusted floats, skipping validation (hot path)."""
+def _fast_state(t: float, x: Vec) -> PlantState:
+    """Build a PlantState from a trusted packed state (``_plant_kernels`` layout),
+    skipping validation (hot path): the fields are read-only views of ``x``, which the
+    state keeps (``_x``) for the next :func:`step`."""
+    x.setflags(write=False)
     s = object.__new__(PlantState)
     s.__dict__.update(
-        t_s=t, p_W_m=_ro(np.array(p)), v_W_m_s=_ro(np.array(v)),
-        R_WB=_ro(np.array(R).reshape(3, 3)), omega_B_rad_s=_ro(np.array(w)),
-        motor_thrust_N=_ro(np.array(mt)), rate_int=_ro(np.array(ri)))
+        t_s=t, p_W_m=x[0:3], v_W_m_s=x[3:6], R_WB=x[6:15].reshape(3, 3),
+        omega_B_rad_s=x[15:18], motor_thrust_N=x[18:22], rate_int=x[22:25], _x=x[:N_X])
     return s
+
+
+def _packed(state: PlantState) -> Vec:
+    """The packed state ``[p, v, R row-major, omega, motors, rate_int]`` (read-only)."""
+    x = state.__dict__.get("_x")
+    if x is None:  # built by the constructor (or dataclasses.replace): pack once
+        x = _ro(np.concatenate((state.p_W_m, state.v_W_m_s, state.R_WB.ravel(),
+                                state.omega_B_rad_s, state.motor_thrust_N, state.rate_int)))
+        state.__dict__["_x"] = x
+    return x
 
 
 @dataclass(frozen=True, eq=False)  # arrays: compare fields explicitly
@@ -258,7 +261,8 @@ class PlantDerivative:
 
 def _wind3(wind_W_m_s: object) -> tuple[float, float, float]:
     try:
-        w0, w1, w2 = (float(x) for x in wind_W_m_s)  # type: ignore[union-attr]
+        w0, w1, w2 = wind_W_m_s  # type: ignore[misc]
+        w0, w1, w2 = float(w0), float(w1), float(w2)
     except (TypeError, ValueError) as exc:
         raise ValueError(f"wind_W_m_s must be 3 numbers, got {wind_W_m_s!r}") from exc
     if not (math.isfinite(w0) and math.isfinite(w1) and math.isfinite(w2)):
@@ -269,12 +273,6 @@ def _wind3(wind_W_m_s: object) -> tuple[float, float, float]:
 def _collective(c: Derived, cmd: PlantCommand) -> float:
     T = c.tscale * cmd.thrust_sp_N
     return 0.0 if T < 0.0 else min(T, c.tot_max)
-
-
-def _y0(state: PlantState) -> list[float]:
-    return (state.p_W_m.tolist() + state.v_W_m_s.tolist() + [0.0, 0.0, 0.0]
-            + state.omega_B_rad_s.tolist() + state.motor_thrust_N.tolist()
-            + state.rate_int.tolist())
 
 
 # --- public API --------------------------------------------------------------------
@@ -326,18 +324,13 @@ def derivatives(t_s: float, state: PlantState, cmd: PlantCommand, params: Vehicl
     accepted for the standard signature; the plant is time-invariant)."""
     _finite_float("t_s", t_s)
     c = params._c
-    wind = _wind3(wind_W_m_s)
-    R0 = state.R_WB.ravel().tolist()
-    wsp = tuple(cmd.omega_sp_B_rad_s.tolist())
-    y = _y0(state)
-    d = rhs(c, y, R0, wsp, _collective(c, cmd), wind)
-    w = wsp if c.mode == 0 else y[9:12]
-    K = (0.0, -w[2], w[1], w[2], 0.0, -w[0], -w[1], w[0], 0.0)
-    Rdot = np.array(matmul3(R0, K)).reshape(3, 3)
-    return PlantDerivative(p_dot_W_m_s=_ro(np.array(d[0:3])), v_dot_W_m_s2=_ro(np.array(d[3:6])),
-                           R_dot_WB_1_s=_ro(Rdot), omega_dot_B_rad_s2=_ro(np.array(d[9:12])),
-                           motor_thrust_dot_N_s=_ro(np.array(d[12:16])),
-                           rate_int_dot_1_s=_ro(np.array(d[16:19])))
+    w0, w1, w2 = _wind3(wind_W_m_s)
+    compile_kernels()  # once per process; a no-op after that
+    d = _ro(kern.derivative_kernel(c.k, _packed(state), cmd.omega_sp_B_rad_s,
+                                   _collective(c, cmd), w0, w1, w2))
+    return PlantDerivative(p_dot_W_m_s=d[0:3], v_dot_W_m_s2=d[3:6],
+                           R_dot_WB_1_s=d[19:28].reshape(3, 3), omega_dot_B_rad_s2=d[9:12],
+                           motor_thrust_dot_N_s=d[12:16], rate_int_dot_1_s=d[16:19])
 
 
 def step(state: PlantState, cmd: PlantCommand, dt_s: float, params: VehicleParams,
@@ -349,41 +342,26 @@ def step(state: PlantState, cmd: PlantCommand, dt_s: float, params: VehicleParam
     if (c.mode == 1 and dt_s > 2.5 / c.inv_tau_w) or (c.tau_m > 0.0 and dt_s > 2.5 * c.tau_m):
         raise ValueError(f"dt_s={dt_s} is too large for rate_tau_s={params.rate_tau_s} / "
                          f"motor_tau_s={params.motor_tau_s} (RK4 needs dt <= 2.5 tau)")
-    wind = _wind3(wind_W_m_s)
-    R0 = state.R_WB.ravel().tolist()
-    wsp = tuple(cmd.omega_sp_B_rad_s.tolist())
-    Tc = _collective(c, cmd)
-    y = _y0(state)
-    h = dt_s
-    h2 = 0.5 * h
-    held = None
-    if c.mode == 2:
-        # discrete rate controller: sampled once per physics step, held over it
-        w0 = y[9:12]
-        alpha = omega_dot(c, w0, body_torque(c, y[12:16]))
-        held = pid_motor_cmds(c, wsp, w0, y[16:19], alpha, Tc / c.tot_max)
-    k1 = rhs(c, y, R0, wsp, Tc, wind, held)
-    k2 = rhs(c, [a + h2 * b for a, b in zip(y, k1, strict=True)], R0, wsp, Tc, wind, held)
-    k3 = rhs(c, [a + h2 * b for a, b in zip(y, k2, strict=True)], R0, wsp, Tc, wind, held)
-    k4 = rhs(c, [a + h * b for a, b in zip(y, k3, strict=True)], R0, wsp, Tc, wind, held)
-    h6 = h / 6.0
-    yn = [a + h6 * (b1 + 2.0 * (b2 + b3) + b4)
-          for a, b1, b2, b3, b4 in zip(y, k1, k2, k3, k4, strict=True)]
-    R1 = matmul3(R0, exp_mat(yn[6], yn[7], yn[8]))
-    w = list(wsp) if c.mode == 0 else yn[9:12]
-    ri = yn[16:19]
-    for i in range(3):
-        il = c.int_lim[i]
-        ri[i] = -il if ri[i] < -il else il if ri[i] > il else ri[i]
-    if c.tau_m > 0.0:
-        tmax = c.tmax
-        mt = [0.0 if m < 0.0 else tmax if m > tmax else m for m in yn[12:16]]
-    else:
-        mt = [0.25 * Tc] * 4
-    out = _fast_state(state.t_s + h, yn[0:3], yn[3:6], R1, w, mt, ri)
-    if not math.isfinite(sum(yn)):  # a NaN or inf anywhere makes the sum non-finite
-        raise ValueError(f"plant state became non-finite after step to t={out.t_s}")
-    return out
+    w0, w1, w2 = _wind3(wind_W_m_s)
+    compile_kernels()  # once per process; a no-op after that
+    x = kern.step_kernel(c.k, _packed(state), cmd.omega_sp_B_rad_s, _collective(c, cmd),
+                         w0, w1, w2, float(dt_s))
+    t = state.t_s + dt_s
+    if not math.isfinite(x[N_X]):  # a NaN or inf anywhere makes the sum non-finite
+        raise ValueError(f"plant state became non-finite after step to t={t}")
+    return _fast_state(t, x)
+
+
+def mix_quad_x(roll: float, pitch: float, yaw: float, thrust: float) -> list[float]:
+    """PX4 quad-X mixer with airmode off (``MultirotorMixer::mix_airmode_disabled``).
+
+    Inputs are normalised (torques in [-1, 1], ``thrust`` = collective / (4 max thrust));
+    returns the four motor outputs in [0, 1] (motor order 1..4 of PX4's quad X). Thrust
+    is only ever reduced to make room for roll and pitch, roll and pitch are then scaled
+    down if they still do not fit, and yaw is added last with what is left.
+    """
+    compile_kernels()
+    return list(kern.mix_kernel(float(roll), float(pitch), float(yaw), float(thrust)))
 
 
 def specific_force_B_m_s2(state: PlantState, params: VehicleParams,
