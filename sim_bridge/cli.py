@@ -4,6 +4,7 @@ Subcommands:
 - ``simulate CONFIG --out DIR``: in-process closed loop (no MAVLink), metrics + plots.
 - ``basin CONFIG --out DIR``: basin-of-attraction map (the paper's Fig. 2).
 - ``sweep CONFIG --out DIR``: hover-thrust offset sweep (convergence, failsafes).
+- ``loopback --out DIR``: the daemon against the emulator, two processes (SITL-style).
 - ``serve [CONFIG] [--autopilot px4|ardupilot]``: the MAVLink plant emulator.
 """
 
@@ -38,6 +39,15 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="start:stop:step or a comma list of ratios (default %(default)s)")
     w.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
 
+    lb = sub.add_parser("loopback", help="fly `companion run` against `sim-bridge serve` "
+                        "(two processes, real MAVLink and MJPEG)")
+    lb.add_argument("--autopilot", choices=["px4", "ardupilot"], default="px4")
+    lb.add_argument("--speed", type=float, default=1.0, help="simulated/real time (default 1)")
+    lb.add_argument("--duration", type=float, default=60.0, help="servoing time [s]")
+    lb.add_argument("--daemon-config", default=None,
+                    help="daemon YAML (default configs/daemon/emulator_<autopilot>.yaml)")
+    lb.add_argument("--out", required=True, help="output directory")
+
     from sim_bridge import serve_cli  # the emulator's own argument section
 
     serve_cli.add_parser(sub)
@@ -61,6 +71,11 @@ def main(argv: list[str] | None = None) -> int:
             from sim_bridge.sweep import sweep_to_dir
 
             sweep_to_dir(args.config, args.out, args.offsets, workers=args.workers)
+        elif args.cmd == "loopback":
+            from sim_bridge.loopback import loopback_main
+
+            return loopback_main(args.out, args.autopilot, args.speed, args.duration,
+                                 args.daemon_config)
         elif args.cmd == "serve":
             from sim_bridge import serve_cli
 

@@ -1,0 +1,97 @@
+"""`companion run | teach | analyze`: parse the command line and call one library
+function."""
+
+from __future__ import annotations
+
+import os
+
+# Small matrices only: BLAS worker threads would spin against the control loop (a 3x3
+# dot took ~0.2 ms on a loaded 2-core board). Set before numpy is first imported.
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "1")
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+from typing import Any  # noqa: E402
+
+import yaml  # noqa: E402
+
+from companion.configtools import ConfigError  # noqa: E402
+
+
+def _overrides(pairs: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for p in pairs:
+        k, sep, v = p.partition("=")
+        if not sep or not k:
+            raise SystemExit(f"companion: error: --set wants key=value, got {p!r}")
+        out[k] = yaml.safe_load(v)
+    return out
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="companion", description="Vision-based IBVS offboard "
+                                 "controller for PX4 / ArduPilot companion computers.")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="run the daemon: camera + MAVLink in, rate/thrust "
+                       "setpoints out")
+    r.add_argument("config", help="YAML with controller/link/camera/vision/daemon sections")
+    r.add_argument("--mavlink", metavar="URL", help="override link.url (udpin:, udpout:, "
+                   "tcp:, serial device)")
+    r.add_argument("--camera", metavar="SOURCE", help="override camera.source (index, "
+                   "path, file or URL)")
+    r.add_argument("--engage", action="store_true", help="engage as soon as the "
+                   "pre-conditions hold (else wait for the configured engage signal)")
+    r.add_argument("--tlog", metavar="FILE", help="override daemon.tlog")
+    r.add_argument("--desired", metavar="FILE", help="desired image from `companion teach`")
+    r.add_argument("--duration", type=float, default=0.0, metavar="S",
+                   help="stop (hand over to the safe mode) after S s of servoing, "
+                   "autopilot clock")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key, e.g. gains.k1=0.3, link.connect_timeout_s=3")
+    t = sub.add_parser("teach", help="record the desired image b* at the current pose")
+    t.add_argument("config")
+    t.add_argument("--out", required=True, metavar="FILE")
+    t.add_argument("--mavlink", metavar="URL")
+    t.add_argument("--camera", metavar="SOURCE")
+    t.add_argument("--frames", type=int, default=30, help="frames to average (default 30)")
+    from companion.logs import analyze_cli
+
+    analyze_cli.add_parser(sub)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.cmd == "analyze":
+        from companion.logs import analyze_cli
+
+        return analyze_cli.run(args)
+    from dataclasses import replace
+
+    from companion.daemon.config import load_run_config
+
+    try:
+        ov = _overrides(args.set) if args.cmd == "run" else {}
+        if args.cmd == "run" and args.desired:
+            from companion.daemon.teach import load_desired
+
+            ov["desired.b_star_W"] = load_desired(args.desired)
+        rc = load_run_config(args.config, mavlink=args.mavlink, camera=args.camera,
+                             overrides=ov)
+    except ConfigError as exc:
+        print(f"companion: error: {exc}", file=sys.stderr)
+        return 2
+    if args.cmd == "run":
+        from companion.daemon.runner import run_daemon
+
+        if args.tlog is not None:
+            rc = replace(rc, daemon=replace(rc.daemon, tlog=args.tlog))
+        return run_daemon(rc, engage=args.engage, duration_s=args.duration)
+    from companion.daemon.teach import teach
+
+    return teach(rc, args.out, args.frames)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

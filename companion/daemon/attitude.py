@@ -1,0 +1,111 @@
+"""Attitude history and attitude-tracking feedback (pure, no clocks).
+
+- :class:`AttitudeHistory`: a ring buffer of ``(t_s, R_WB)`` in the autopilot clock;
+  :meth:`AttitudeHistory.at` interpolates by slerp at a frame's capture time (clamped
+  extrapolation of at most ``max_extrapolation_s`` past the newest sample).
+- :class:`AttitudeTracker`: the autopilot holds each rate setpoint until the next
+  arrives, so delivery jitter makes the attitude drift from the integral of the
+  commanded rates that the law's model assumes. The tracker integrates the law's rate
+  commands from the engage attitude and feeds back the roll/pitch part of the body-frame
+  error ``log(R_est^T R_int)`` with a gain ``k_1_s`` (about 2 1/s).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.frames import exp_so3, log_so3, slerp_R
+
+Array = NDArray[np.float64]
+
+
+class AttitudeHistory:
+    def __init__(self, horizon_s: float = 2.0, max_extrapolation_s: float = 0.05) -> None:
+        if not horizon_s > 0.0:
+            raise ValueError("horizon_s must be > 0")
+        self.horizon_s = horizon_s
+        self.max_extrapolation_s = max_extrapolation_s
+        self._t: deque[float] = deque()
+        self._R: deque[Array] = deque()
+
+    def __len__(self) -> int:
+        return len(self._t)
+
+    @property
+    def newest_t_s(self) -> float | None:
+        return self._t[-1] if self._t else None
+
+    def newest(self) -> Array:
+        if not self._R:
+            raise ValueError("no attitude received yet")
+        return self._R[-1]
+
+    def add(self, t_s: float, R_WB: Array) -> None:
+        if self._t and t_s <= self._t[-1]:
+            if t_s < self._t[-1] - 1.0:  # autopilot clock restarted
+                self._t.clear()
+                self._R.clear()
+            else:
+                return  # duplicate / out of order
+        self._t.append(t_s)
+        self._R.append(np.asarray(R_WB, dtype=float))
+        while self._t and self._t[0] < t_s - self.horizon_s:
+            self._t.popleft()
+            self._R.popleft()
+
+    def at(self, t_s: float) -> Array:
+        """R_WB at ``t_s``: slerp between the neighbouring samples; ``ValueError`` if
+        ``t_s`` is older than the history or too far past its newest sample."""
+        if not self._t:
+            raise ValueError("no attitude received yet")
+        ts = self._t
+        if t_s >= ts[-1]:
+            if t_s - ts[-1] > self.max_extrapolation_s:
+                raise ValueError(f"frame time {t_s:.3f} s is {t_s - ts[-1]:.3f} s past the "
+                                 "newest attitude")
+            return self._R[-1]
+        if t_s < ts[0]:
+            raise ValueError(f"frame time {t_s:.3f} s is older than the attitude history "
+                             f"({ts[0]:.3f} s)")
+        t_arr = np.fromiter(ts, dtype=float, count=len(ts))
+        k = int(np.searchsorted(t_arr, t_s, side="right"))  # t_arr[k-1] <= t_s < t_arr[k]
+        t0, t1 = t_arr[k - 1], t_arr[k]
+        return slerp_R(self._R[k - 1], self._R[k], (t_s - t0) / (t1 - t0))
+
+
+@dataclass(frozen=True)
+class AttitudeTracker:
+    R_int: Array
+    t_s: float
+    k_1_s: float = 2.0
+    max_correction_rad_s: float = 0.3
+
+    @staticmethod
+    def start(R_WB: Array, t_s: float, k_1_s: float = 2.0) -> AttitudeTracker:
+        return AttitudeTracker(np.asarray(R_WB, dtype=float).copy(), t_s, k_1_s)
+
+    def correction(self, R_est: Array) -> Array:
+        """Body-rate correction (rad/s) driving the roll/pitch of ``R_est`` to the
+        integral; yaw is left to the law's yaw loop."""
+        e = log_so3(np.asarray(R_est).T @ self.R_int)
+        c = self.k_1_s * np.array([e[0], e[1], 0.0])
+        n = float(np.linalg.norm(c))
+        if n > self.max_correction_rad_s:
+            c *= self.max_correction_rad_s / n
+        return c
+
+    def advance(self, t_s: float, omega_law_B_rad_s: Array, R_est: Array) -> AttitudeTracker:
+        """Integrate the law's held command over ``[self.t_s, t_s]``; the integral's yaw is
+        re-aligned to the estimate (only roll/pitch are tracked)."""
+        dt = max(0.0, t_s - self.t_s)
+        R = self.R_int @ exp_so3(np.asarray(omega_law_B_rad_s, dtype=float) * dt)
+        yaw_int = np.arctan2(R[1, 0], R[0, 0])
+        yaw_est = np.arctan2(R_est[1, 0], R_est[0, 0])
+        dpsi = yaw_est - yaw_int
+        c, s = np.cos(dpsi), np.sin(dpsi)
+        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return AttitudeTracker(Rz @ R, t_s, self.k_1_s, self.max_correction_rad_s)

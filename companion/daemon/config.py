@@ -1,0 +1,190 @@
+"""The daemon's configuration: the ``link:``, ``camera:``, ``vision:`` and ``daemon:``
+sections of the YAML file that also holds ``controller:`` (see docs/daemon.md for the
+schema). Loaded once with :func:`companion.configtools.build` into frozen dataclasses;
+the command line (``--mavlink``, ``--camera``) overrides ``link.url`` / ``camera.source``.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from companion.config import ControllerConfig, load_controller
+from companion.configtools import ConfigError, build, load_yaml
+from companion.daemon.failsafe import FailsafeParams
+from companion.daemon.hover import HoverParams
+from companion.daemon.states import MachineParams
+
+MAV_CMD_USER_1 = 31010
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    url: str = "udpin:0.0.0.0:14540"  # any pymavlink URL; serial: /dev/ttyS0 (+ baud)
+    baud: int = 921600
+    autopilot: str = "auto"  # auto (from the heartbeat) | px4 | ardupilot
+    system_id: int = 0  # 0: the autopilot's system id
+    component_id: int = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+    target_component: int = 1
+    connect_timeout_s: float = 10.0  # wall seconds to the first heartbeat: else an error
+    heartbeat_timeout_s: float = 3.0  # autopilot seconds without heartbeat (1 Hz): lost
+    attitude_rate_hz: float = 100.0  # requested ATTITUDE / HIGHRES_IMU rate
+    attitude_rate_min_ratio: float = 0.8  # measured / requested below this: not ok
+    attitude_stale_s: float = 0.2  # autopilot seconds without ATTITUDE: stale
+    safe_mode: str = ""  # "" = HOLD (px4) / LOITER (ardupilot); POSCTL / BRAKE
+    hover_throttle: str = "measure"  # measure | param | value
+    hover_throttle_value: float = 0.0  # with hover_throttle: value
+    timesync_period_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.autopilot not in ("auto", "px4", "ardupilot"):
+            raise ValueError(f"autopilot must be auto, px4 or ardupilot, got {self.autopilot!r}")
+        if not 0 <= self.system_id <= 255 or not 1 <= self.component_id <= 255:
+            raise ValueError("system_id must be 0..255 (0 = the autopilot's), component_id "
+                             "1..255")
+        if self.hover_throttle not in ("measure", "param", "value"):
+            raise ValueError("hover_throttle must be measure, param or value")
+        if self.hover_throttle == "value" and not 0.05 <= self.hover_throttle_value <= 0.9:
+            raise ValueError("hover_throttle: value needs hover_throttle_value in [0.05, 0.9]")
+        for k in ("connect_timeout_s", "heartbeat_timeout_s", "attitude_rate_hz",
+                  "attitude_stale_s", "timesync_period_s"):
+            if not getattr(self, k) > 0.0:
+                raise ValueError(f"{k} must be > 0")
+        if self.attitude_rate_hz < 100.0:
+            raise ValueError("attitude_rate_hz must be >= 100 (the law needs it)")
+        if not 0.0 < self.attitude_rate_min_ratio <= 1.0:
+            raise ValueError("attitude_rate_min_ratio must be in (0, 1]")
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    source: str = "0"  # device index, path, file or URL (http MJPEG, rtsp)
+    calibration: str = ""  # OpenCV YAML or ROS camera_info (relative to the config)
+    mount: str = "forward"  # forward | downward
+    mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    timestamps: str = "auto"  # auto (MJPEG headers when present) | latency
+    latency_s: float = 0.03  # capture -> receive, when there are no timestamps
+    open_timeout_s: float = 5.0
+    read_timeout_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.mount not in ("forward", "downward"):
+            raise ValueError(f"mount must be forward or downward, got {self.mount!r}")
+        if self.timestamps not in ("auto", "latency"):
+            raise ValueError("timestamps must be auto or latency")
+        if not 0.0 <= self.latency_s < 1.0:
+            raise ValueError("latency_s must be in [0, 1)")
+        if not (self.open_timeout_s > 0.0 and self.read_timeout_s > 0.0):
+            raise ValueError("open_timeout_s and read_timeout_s must be > 0")
+
+
+@dataclass(frozen=True)
+class VisionConfig:
+    detector: str = "dots"  # dots | aruco
+    n_marks: int = 0  # 0: len(controller.desired.marks_W_m); aruco: 4
+    aruco_dictionary: str = "DICT_4X4_50"
+    aruco_id: int = 0
+
+    def __post_init__(self) -> None:
+        if self.detector not in ("dots", "aruco"):
+            raise ValueError(f"detector must be dots or aruco, got {self.detector!r}")
+        if self.n_marks < 0 or (self.detector == "aruco" and self.n_marks not in (0, 4)):
+            raise ValueError("n_marks must be >= 0 (aruco: 4)")
+
+
+@dataclass(frozen=True)
+class DaemonConfig:
+    engage: str = "flag"  # flag (--engage) | command (MAV_CMD to us) | rc (a switch)
+    engage_command: int = MAV_CMD_USER_1
+    engage_rc_channel: int = 0  # 1..18 with engage: rc
+    engage_rc_threshold_us: int = 1700
+    attitude_tracking: bool = True
+    attitude_tracking_gain_1_s: float = 2.0
+    max_servo_s: float = 0.0  # > 0: DONE after this long servoing (autopilot clock)
+    tlog: str = "companion.tlog"  # "" = no tlog (relative to the working directory)
+    machine: MachineParams = field(default_factory=MachineParams)
+    failsafe: FailsafeParams = field(default_factory=FailsafeParams)
+    hover: HoverParams = field(default_factory=HoverParams)
+
+    def __post_init__(self) -> None:
+        if self.engage not in ("flag", "command", "rc"):
+            raise ValueError(f"engage must be flag, command or rc, got {self.engage!r}")
+        if self.engage == "rc" and not 1 <= self.engage_rc_channel <= 18:
+            raise ValueError("engage: rc needs engage_rc_channel in 1..18")
+        if self.attitude_tracking_gain_1_s < 0.0 or self.max_servo_s < 0.0:
+            raise ValueError("attitude_tracking_gain_1_s and max_servo_s must be >= 0")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything ``companion run`` needs."""
+
+    controller: ControllerConfig
+    link: LinkConfig
+    camera: CameraConfig
+    vision: VisionConfig
+    daemon: DaemonConfig
+    source: str
+
+    def n_marks(self) -> int:
+        if self.vision.detector == "aruco":
+            return 4
+        if self.vision.n_marks:
+            return self.vision.n_marks
+        m = self.controller.desired.marks_W_m
+        if m is None:
+            raise ConfigError(self.source, "vision.n_marks",
+                              "needed when controller.desired has no marks_W_m")
+        return len(m)
+
+
+_SECTIONS = ("link", "camera", "vision", "daemon")
+
+
+def _set_dotted(node: dict[str, Any], dotted: str, value: Any, src: str, key: str) -> None:
+    parts = dotted.split(".")
+    for p in parts[:-1]:
+        nxt = node.setdefault(p, {})
+        if not isinstance(nxt, dict):
+            raise ConfigError(src, key, "is not a section")
+        node[p] = nxt = dict(nxt)
+        node = nxt
+    node[parts[-1]] = value
+
+
+def load_run_config(path: str | os.PathLike[str], *, mavlink: str | None = None,
+                    camera: str | None = None, overrides: dict[str, Any] | None = None,
+                    ) -> RunConfig:
+    """Load all sections; command-line URLs override the file's. ``overrides`` maps
+    dotted keys to values: ``link.*``, ``camera.*``, ``vision.*``, ``daemon.*`` go to those
+    sections, anything else (or ``controller.*``) to the controller."""
+    src = os.fspath(path)
+    data = load_yaml(src)
+    ov: dict[str, Any] = dict(overrides or {})
+    sect: dict[str, dict[str, Any]] = {k: dict(data.get(k) or {}) for k in _SECTIONS}
+    for key in list(ov):
+        head, _, rest = key.partition(".")
+        if head in _SECTIONS and rest:
+            _set_dotted(sect[head], rest, ov.pop(key), src, key)
+        elif head == "controller" and rest:
+            ov[rest] = ov.pop(key)
+    ctl = load_controller(src, ov)
+    link = build(LinkConfig, sect["link"], src, "link")
+    cam = build(CameraConfig, sect["camera"], src, "camera")
+    vis = build(VisionConfig, sect["vision"], src, "vision")
+    dmn = build(DaemonConfig, sect["daemon"], src, "daemon")
+    if mavlink:
+        link = replace(link, url=mavlink)
+    if camera:
+        cam = replace(cam, source=camera)
+    if not cam.calibration:
+        raise ConfigError(src, "camera.calibration", "required (OpenCV YAML or ROS "
+                          "camera_info file)")
+    calib = cam.calibration
+    if not os.path.isabs(calib):
+        calib = os.path.join(os.path.dirname(os.path.abspath(src)), calib)
+    cam = replace(cam, calibration=calib)
+    rc = RunConfig(ctl, link, cam, vis, dmn, src)
+    rc.n_marks()
+    return rc

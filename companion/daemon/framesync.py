@@ -1,0 +1,79 @@
+"""Frames in the autopilot's clock (pure: no clocks read, the caller passes them in).
+
+A measurement's capture time is the stream's ``X-Timestamp-Us`` (autopilot clock) when
+present, else its local receive time mapped through the clock map minus the configured
+latency. The attitude at capture comes from the attitude history by slerp; a frame newer
+than the newest attitude waits (the MAVLink stream may lag the camera) for at most
+``max_wait_s``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.daemon.attitude import AttitudeHistory
+from companion.daemon.measure import Measurement
+from companion.link.clock import ClockMap
+
+
+@dataclass(frozen=True, eq=False)
+class SyncedFrame:
+    t_cap_s: float  # capture time, autopilot clock
+    bearings_B: NDArray[np.float64]  # body frame at capture
+    R_WB_cap: NDArray[np.float64]  # attitude at capture
+    seq: int
+    rx_monotonic_s: float
+
+
+class FrameSync:
+    def __init__(self, hist: AttitudeHistory, use_headers: bool, latency_s: float,
+                 max_wait_s: float = 0.5) -> None:
+        self.hist = hist
+        self.use_headers = use_headers
+        self.latency_s = latency_s
+        self.max_wait_s = max_wait_s
+        self.latest: SyncedFrame | None = None
+        self.fresh = False  # a new frame not yet used by a setpoint
+        self._pending: tuple[float, Measurement] | None = None
+        self.miss = ""  # why the newest frame had no target ("" = seen)
+
+    def add(self, m: Measurement, clock: ClockMap) -> str | None:
+        """Take a new measurement; returns a line worth logging, if any."""
+        if m.bearings_B is None:
+            new = m.reason != self.miss
+            self.miss = m.reason
+            return f"target not seen: {m.reason}" if new else None
+        self.miss = ""
+        if not clock.synced:
+            return None
+        if m.capture_time_boot_us is not None and self.use_headers:
+            t_cap = m.capture_time_boot_us * 1e-6
+        else:
+            t_cap = clock.boot_at(m.rx_monotonic_s) - self.latency_s
+        self._pending = (t_cap, m)
+        return self.resolve()
+
+    def resolve(self) -> str | None:
+        """Attach the attitude at capture once the history covers the capture time."""
+        if self._pending is None:
+            return None
+        t_cap, m = self._pending
+        newest = self.hist.newest_t_s
+        if newest is None or newest < t_cap:
+            if newest is not None and t_cap - newest > self.max_wait_s:
+                self._pending = None
+                return (f"frame {m.seq} dropped: capture {t_cap:.3f} s is "
+                        f"{t_cap - newest:.3f} s past the newest attitude")
+            return None
+        self._pending = None
+        try:
+            R_cap = self.hist.at(t_cap)
+        except ValueError as exc:
+            return f"frame {m.seq} dropped: {exc}"
+        assert m.bearings_B is not None
+        self.latest = SyncedFrame(t_cap, m.bearings_B, R_cap, m.seq, m.rx_monotonic_s)
+        self.fresh = True
+        return None

@@ -1,0 +1,96 @@
+"""The daemon's internal state as MAVLink messages for the tlog (pure: values in,
+message objects out). The layout is documented in docs/daemon_log_format.md; keep the
+two in step.
+
+- NAMED_VALUE_FLOAT (time_boot_ms = autopilot clock): ``state`` every tick; while the
+  law runs also ``img_err`` (|delta1|), ``lminQ``, ``a_hat``, ``rho_hat``, ``T_N``,
+  ``thr`` (throttle sent), ``lat_ms`` (vision latency: tick time - capture time);
+  ``hover_thr`` once, when the hover throttle is known.
+- DEBUG_FLOAT_ARRAY ``ibvs`` (array_id 1, time_usec = autopilot clock): every law tick,
+  the full vector of :data:`IBVS_LAYOUT`.
+- STATUSTEXT: every state transition and every warning.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from companion.ibvs.features import Features
+from companion.ibvs.law import LawOutput
+
+Array = NDArray[np.float64]
+
+#: (name, first index, length) of the DEBUG_FLOAT_ARRAY "ibvs" vector (58 floats)
+IBVS_LAYOUT: tuple[tuple[str, int, int], ...] = (
+    ("q", 0, 3), ("q_star", 3, 3), ("delta1", 6, 3), ("delta2", 9, 3), ("delta3", 12, 3),
+    ("W_hat", 15, 3), ("F_hat", 18, 3), ("q1", 21, 3), ("q2", 24, 3), ("W1", 27, 3),
+    ("W2", 30, 3), ("F1", 33, 3), ("F2", 36, 3), ("a_hat", 39, 1), ("rho_hat", 40, 1),
+    ("T_N", 41, 1), ("L", 42, 1), ("lambda_min_Q", 43, 1), ("omega_law", 44, 3),
+    ("omega_sent", 47, 3), ("throttle", 50, 1), ("latency_s", 51, 1), ("phase", 52, 1),
+    ("saturated", 53, 1), ("tracking_corr", 54, 3), ("spare", 57, 1),
+)
+IBVS_ARRAY_ID = 1
+
+
+@dataclass(frozen=True)
+class TickRecord:
+    t_s: float
+    phase: int
+    out: LawOutput
+    features: Features
+    omega_sent_B_rad_s: Array
+    throttle: float
+    latency_s: float
+    tracking_corr_B_rad_s: Array
+
+
+def _name(s: str) -> bytes:
+    return s.encode()[:10]
+
+
+def nvf(t_s: float, name: str, value: float) -> mav.MAVLink_named_value_float_message:
+    return mav.MAVLink_named_value_float_message(int(t_s * 1000) & 0xFFFFFFFF, _name(name),
+                                                 float(value))
+
+
+def statustexts(text: str, severity: int, msg_id: int) -> list[mav.MAVLink_statustext_message]:
+    """STATUSTEXT, in MAVLink 2 chunks of 50 bytes (``id`` = ``msg_id`` when chunked)."""
+    b = text.encode()[:50 * 20]
+    if len(b) <= 50:
+        return [mav.MAVLink_statustext_message(severity, b)]
+    chunks = [b[i:i + 50] for i in range(0, len(b), 50)]
+    return [mav.MAVLink_statustext_message(severity, c, msg_id & 0xFFFF, k)
+            for k, c in enumerate(chunks)]
+
+
+def ibvs_vector(r: TickRecord) -> list[float]:
+    o, f = r.out, r.features
+    st = o.state
+    x = np.asarray(st.filt.x, dtype=float).reshape(18)
+    parts = [f.q, st.q_star, o.terms.delta1, o.terms.delta2, o.terms.delta3, o.W_hat, o.F_hat,
+             x, [st.a_hat, st.rho_hat, st.T_N, f.L, f.lambda_min_Q], o.setpoint.omega_B_rad_s,
+             r.omega_sent_B_rad_s, [r.throttle, r.latency_s, r.phase, float(o.saturated)],
+             r.tracking_corr_B_rad_s, [0.0]]
+    v = np.concatenate([np.ravel(np.asarray(p, dtype=float)) for p in parts])
+    assert v.shape == (58,)
+    return v.tolist()
+
+
+def tick_messages(r: TickRecord) -> list[object]:
+    t = r.t_s
+    o = r.out
+    return [
+        mav.MAVLink_debug_float_array_message(int(t * 1e6), _name("ibvs"), IBVS_ARRAY_ID,
+                                              ibvs_vector(r)),
+        nvf(t, "img_err", float(np.linalg.norm(o.terms.delta1))),
+        nvf(t, "lminQ", float(r.features.lambda_min_Q)),
+        nvf(t, "a_hat", float(o.state.a_hat)),
+        nvf(t, "rho_hat", float(o.state.rho_hat)),
+        nvf(t, "T_N", float(o.state.T_N)),
+        nvf(t, "thr", r.throttle),
+        nvf(t, "lat_ms", 1000.0 * r.latency_s),
+    ]

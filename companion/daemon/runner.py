@@ -1,0 +1,439 @@
+"""`companion run`: the edge that wires the link, the camera, the law and the tlog.
+
+One thread runs the loop (the camera has its own reader thread). Everything keys on the
+autopilot's clock: ATTITUDE's ``time_boot_ms`` fills the attitude history and drives the
+setpoint tick (every ``1 / controller.rate_hz`` of autopilot time, so an emulator's
+``--speed`` is followed); frame capture times come from the stream's headers (autopilot
+clock) or from the receive time mapped through :class:`companion.link.clock.ClockMap`
+minus the configured latency. At each tick the newest frame's bearings are re-expressed
+in the current body frame (attitude at capture by slerp), the features computed, the law
+stepped, the state machine advanced, and a setpoint sent if it says so.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import sys
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from companion.daemon import failsafe, logmsgs
+from companion.daemon.attitude import AttitudeHistory, AttitudeTracker
+from companion.daemon.config import RunConfig
+from companion.daemon.framesync import FrameSync
+from companion.daemon.hover import HoverEstimate
+from companion.daemon.measure import FrameProcessor, Measurement
+from companion.daemon.states import Decision, Inputs, MachineState, Phase, RcSwitch, advance
+from companion.frames import camera_mount_R_BC, euler_to_R_WB
+from companion.ibvs.features import FeatureError, Features, compute_features, derotate_bearings
+from companion.ibvs.law import LawError, LawInput, LawOutput, LawState, init_state, step
+from companion.link.autopilot import AutopilotProfile, ModeKind, ThrustMap
+from companion.link.clock import ClockMap
+from companion.link.mavlink_io import AsyncTlog, LinkError, MavlinkLink
+from companion.logs.tlog import TlogWriter
+from companion.vision.calibration import load_calibration
+from companion.vision.camera import CameraError, CameraReader, open_camera
+
+MAV_RESULT_ACCEPTED = 0
+
+
+def _log(msg: str) -> None:
+    print(f"companion: {msg}", flush=True)
+
+
+class Daemon:
+    def __init__(self, rc: RunConfig, engage: bool = False, duration_s: float = 0.0) -> None:
+        self.rc = rc
+        self.c = rc.controller
+        self.engage_flag = engage  # --engage: one explicit engage event at start
+        self.max_servo_s = duration_s or rc.daemon.max_servo_s
+        self.stop_reason: str | None = None
+        self.ms = MachineState()
+        self.fs = failsafe.FailsafeState()
+        self.clock = ClockMap()
+        self.hist = AttitudeHistory()
+        self.omega = np.zeros(3)
+        self.att_times: list[float] = []
+        self.hb_t: float | None = None
+        self.mode = ModeKind.OTHER
+        self.mode_name = "?"
+        self.armed = False
+        self.hover = HoverEstimate()
+        self.hover_throttle: float | None = None
+        if rc.link.hover_throttle == "value":
+            self.hover_throttle = rc.link.hover_throttle_value
+        self.params: dict[str, float] = {}
+        self.meas_count = 0
+        cam = rc.camera
+        self.sync = FrameSync(self.hist, cam.timestamps == "auto", cam.latency_s)
+        self.engage_event = False
+        self.rc_switch = RcSwitch(rc.daemon.engage_rc_threshold_us)
+        self.law: LawState | None = None
+        self.tracker: AttitudeTracker | None = None
+        self.omega_law_prev = np.zeros(3)
+        self.next_tick: float | None = None
+        self.last_tick: float | None = None
+        self.servo_since: float | None = None
+        self.setpoints = 0
+        self.tick_due: float | None = None
+        self.loop_max_gap_s = 0.0
+        self._t_prev_it = 0.0
+        self.max_drain = 0
+        self.e2e_s: list[float] = []  # frame received -> first setpoint using it
+        self.proc_s: list[float] = []  # detection + bearings per frame
+
+    # ----------------------------------------------------------------- set-up
+    def run(self) -> int:
+        rc = self.rc
+        # a SIGKILL loses at most ~100 ms: queue thread every 20 ms, kernel every 50 ms
+        tlog = AsyncTlog(TlogWriter(rc.daemon.tlog, append=False, flush_interval_s=0.05)) \
+            if rc.daemon.tlog else None
+        try:
+            return self._run(tlog)
+        finally:
+            if tlog is not None:
+                tlog.close()
+
+    def _run(self, tlog: AsyncTlog | None) -> int:
+        rc = self.rc
+        lk = rc.link
+        link = MavlinkLink(lk.url, baud=lk.baud, system_id=lk.system_id,
+                           component_id=lk.component_id, tlog=tlog)
+        self.link = link
+        try:
+            peer = link.wait_autopilot(lk.connect_timeout_s, lk.autopilot)
+        except LinkError as exc:
+            _log(f"error: {exc}")
+            link.close()
+            return 3
+        self.prof = AutopilotProfile(peer.flavour, lk.safe_mode)
+        _log(f"autopilot {peer.flavour.value} sysid {peer.system_id} on {lk.url}; "
+             f"control {self.prof.control_mode}, safe {self.prof.safe_mode_name}")
+        if self.c.unproven:
+            self._status("warning: gains outside the paper's proof (12): "
+                         + "; ".join(self.c.unproven), 4)
+        cam = rc.camera
+        calib = load_calibration(cam.calibration)
+        proc = FrameProcessor(calib, camera_mount_R_BC(cam.mount, *cam.mount_rpy_deg),
+                              rc.vision.detector, rc.n_marks(), rc.vision.aruco_dictionary,
+                              rc.vision.aruco_id)
+        try:
+            self.cam: CameraReader[Measurement] = open_camera(
+                cam.source, proc, cam.open_timeout_s, cam.read_timeout_s)
+            self.cam.wait_first(cam.open_timeout_s)
+        except CameraError as exc:
+            _log(f"error: {exc}")
+            link.close()
+            return 4
+        self.streams = self.prof.streams(lk.attitude_rate_hz)
+        link.request_streams(self.prof, self.streams)
+        link.param_request(self.prof.hover_param)
+        for name, v in self.prof.required_params():
+            link.param_set(name, v, 6)
+        old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+        try:
+            return self._loop()
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+            self.cam.close()
+            link.close()
+
+    def _on_signal(self, signum: int, _frame: Any) -> None:
+        self.stop_reason = f"stopped by signal {signum}"
+
+    def _status(self, text: str, severity: int = 6) -> None:
+        _log(text)
+        self._st_id = getattr(self, "_st_id", 0) + 1
+        try:
+            for m in logmsgs.statustexts("companion: " + text, severity, self._st_id):
+                self.link.conn.mav.send(m)
+        except (OSError, LinkError):
+            pass
+
+    # ----------------------------------------------------------------- loop
+    def _loop(self) -> int:
+        lk = self.rc.link
+        last_hb = last_ts = last_req = 0.0
+        done_at: float | None = None
+        while True:
+            t_it = time.monotonic()
+            if t_it - self._t_prev_it > self.loop_max_gap_s and self._t_prev_it > 0.0:
+                self.loop_max_gap_s = t_it - self._t_prev_it
+            self._t_prev_it = t_it
+            msg = self.link.recv(timeout_s=0.002)
+            n = 0
+            while msg is not None:  # drain the backlog, then tick once on the newest data
+                self._handle(msg, time.monotonic())
+                n += 1
+                msg = self.link.recv() if n < 500 else None
+            self.max_drain = max(self.max_drain, n)
+            now = time.monotonic()
+            cnt, m = self.cam.latest()
+            if cnt != self.meas_count and m is not None:
+                self.meas_count = cnt
+                self.proc_s.append(m.process_s)
+                line = self.sync.add(m, self.clock)
+                if line:
+                    _log(line)
+            line = self.sync.resolve()
+            if line:
+                _log(line)
+            if self.tick_due is not None:
+                t_due, self.tick_due = self.tick_due, None
+                self._tick(t_due, now)
+            if now - last_hb >= 1.0:
+                last_hb = now
+                self.link.heartbeat()
+            if now - last_ts >= lk.timesync_period_s:
+                last_ts = now
+                self.link.timesync(time.monotonic_ns())
+            if now - last_req >= 2.0 and self.clock.synced:
+                last_req = now
+                self._recheck(now)
+            if self.clock.synced and self.next_tick is not None:
+                t_now = self.clock.boot_at(now)
+                if t_now >= self.next_tick + lk.attitude_stale_s:  # no attitude: tick anyway
+                    self._tick(t_now, now)
+            if self.ms.phase is Phase.DONE:
+                done_at = done_at or now
+                if self.mode is not ModeKind.CONTROL or now - done_at > 3.0:
+                    _log(f"exit: {self.ms.cause}; {self.setpoints} setpoints sent; longest "
+                         f"loop gap {1e3 * self.loop_max_gap_s:.0f} ms, largest backlog "
+                         f"{self.max_drain} messages")
+                    self._print_latency()
+                    return 0
+            if self.cam.error and self.ms.phase not in (Phase.SERVO, Phase.PRESTREAM,
+                                                        Phase.ENGAGING):
+                _log(f"error: {self.cam.error}")
+                return 4
+
+    def _print_latency(self) -> None:
+        if self.e2e_s and self.proc_s:
+            e, pr = np.asarray(self.e2e_s) * 1e3, np.asarray(self.proc_s) * 1e3
+            _log(f"latency frame received -> setpoint sent: median {np.median(e):.1f} ms, "
+                 f"p99 {np.percentile(e, 99):.1f} ms ({e.size} frames); detection + "
+                 f"bearings median {np.median(pr):.2f} ms, p99 {np.percentile(pr, 99):.2f} ms")
+
+    def _recheck(self, now: float) -> None:
+        """Slow checks: stream rate, parameters."""
+        rate = self._att_rate()
+        if rate is not None and rate < self.rc.link.attitude_rate_min_ratio * \
+                self.rc.link.attitude_rate_hz:
+            self.link.request_streams(self.prof, self.streams)
+        if self.rc.link.hover_throttle == "param" and self.hover_throttle is None:
+            self.link.param_request(self.prof.hover_param)
+        for name, v in self.prof.required_params():
+            got = self.params.get(name)
+            if got is None or not self.prof.param_ok(name, v, got):
+                self.link.param_set(name, v, 6)
+
+    def _att_rate(self) -> float | None:
+        ts = self.att_times
+        if len(ts) < 20 or ts[-1] - ts[0] < 0.5:
+            return None
+        return (len(ts) - 1) / (ts[-1] - ts[0])
+
+    # ----------------------------------------------------------------- messages
+    def _handle(self, msg: Any, now: float) -> None:
+        typ = msg.get_type()
+        peer = self.link.peer
+        src = msg.get_srcSystem()
+        if peer is None or src != peer.system_id:
+            return
+        if typ == "ATTITUDE":
+            t = msg.time_boot_ms * 1e-3
+            self.clock = self.clock.add(now, t)
+            self.hist.add(t, euler_to_R_WB(msg.roll, msg.pitch, msg.yaw))
+            self.omega = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed])
+            self.att_times.append(t)
+            while self.att_times and self.att_times[0] < t - 1.0:
+                self.att_times.pop(0)
+            if self.next_tick is None:
+                self.next_tick = t
+            if t >= self.next_tick:
+                self.tick_due = t
+        elif typ == "HEARTBEAT" and msg.get_srcComponent() == peer.component_id:
+            hv = self.prof.heartbeat(msg.base_mode, msg.custom_mode)
+            if hv.mode_name != self.mode_name:
+                _log(f"autopilot mode {self.mode_name} -> {hv.mode_name}")
+            self.mode, self.mode_name, self.armed = hv.kind, hv.mode_name, hv.armed
+            self.hb_t = self.clock.boot_at(now) if self.clock.synced else None
+        elif typ == "ATTITUDE_TARGET":
+            if self.mode is ModeKind.SAFE and self.armed and self.rc.link.hover_throttle \
+                    == "measure" and self.hover_throttle is None:
+                t = msg.time_boot_ms * 1e-3
+                hp = self.rc.daemon.hover
+                self.hover = self.hover.add(t, msg.thrust, float(np.linalg.norm(self.omega)),
+                                            hp)
+                if self.hover.done(t, hp):
+                    self.hover_throttle = self.hover.throttle
+                    self._status(f"hover throttle measured {self.hover_throttle:.4f} "
+                                 f"({self.hover.n} samples)")
+                    self.link.log_only(logmsgs.nvf(t, "hover_thr", self.hover_throttle))
+        elif typ == "TIMESYNC" and msg.tc1 != 0:
+            t_back = time.monotonic_ns()
+            mid = 0.5 * (msg.ts1 + t_back) * 1e-9
+            if 0 < t_back - msg.ts1 < 200_000_000:
+                self.clock = self.clock.add(mid, msg.tc1 * 1e-9)
+        elif typ == "PARAM_VALUE":
+            name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else ""
+            self.params[name] = float(msg.param_value)
+            if name == self.prof.hover_param and self.rc.link.hover_throttle == "param" \
+                    and self.hover_throttle is None:
+                self.hover_throttle = float(msg.param_value)
+                self._status(f"hover throttle from {name}: {self.hover_throttle:.4f}")
+        elif typ == "COMMAND_LONG":
+            if msg.target_component == self.rc.link.component_id and \
+                    msg.command == self.rc.daemon.engage_command:
+                self.link.command_ack(msg.command, MAV_RESULT_ACCEPTED, src,
+                                      msg.get_srcComponent())
+                if self.rc.daemon.engage == "command":
+                    self.engage_event = True
+        elif typ == "RC_CHANNELS" and self.rc.daemon.engage == "rc":
+            v = int(getattr(msg, f"chan{self.rc.daemon.engage_rc_channel}_raw", 0))
+            self.rc_switch, edge = self.rc_switch.update(v)
+            self.engage_event = self.engage_event or edge
+        elif typ == "STATUSTEXT":
+            _log(f"autopilot says: {msg.text}")
+
+    # ----------------------------------------------------------------- tick
+    def _tick(self, t: float, now: float) -> None:
+        dt = 1.0 / self.c.rate_hz
+        nt = self.next_tick if self.next_tick is not None else t
+        self.next_tick = nt + dt if t - nt < dt else t + dt
+        lk = self.rc.link
+        att_new = self.hist.newest_t_s
+        att_ok = att_new is not None and t - att_new <= lk.attitude_stale_s
+        rate = self._att_rate()
+        att_ok = att_ok and rate is not None and rate >= lk.attitude_rate_min_ratio * \
+            lk.attitude_rate_hz
+        link_ok = self.hb_t is not None and t - self.hb_t <= lk.heartbeat_timeout_s
+        feats: Features | None = None
+        age = None
+        sf = self.sync.latest
+        if sf is not None and att_new is not None:
+            t_cap, p_B, R_cap = sf.t_cap_s, sf.bearings_B, sf.R_WB_cap
+            age = t - t_cap
+            R_now = self.hist.newest()
+            try:
+                feats = compute_features(derotate_bearings(p_B, R_cap, R_now),
+                                         R_now.T @ np.asarray(self.c.desired.normal_W))
+            except FeatureError as exc:
+                _log(f"features refused: {exc}")
+                age = None
+        out, fault = None, None
+        if self.ms.phase is Phase.SERVO and feats is not None and self.law is not None:
+            out, fault = self._law_step(t, feats)
+        if self.max_servo_s and self.servo_since is not None and \
+                t - self.servo_since >= self.max_servo_s:
+            self.stop_reason = self.stop_reason or f"servoed {self.max_servo_s:.1f} s"
+        prereq, detail = self._prereq()
+        engage = self.engage_event or self.engage_flag
+        trip = self.fs.tripped if self.ms.phase is Phase.SERVO else None
+        inp = Inputs(t, link_ok, att_ok, self.armed, self.mode, age, prereq, detail, engage,
+                     fault, trip, self.stop_reason)
+        d = advance(self.ms, inp, self.rc.daemon.machine)
+        self.engage_event = self.engage_flag = False  # the machine keeps it pending
+        self.ms = d.state
+        if d.transition is not None:
+            tr = d.transition
+            self._status(f"t={t:.2f} {tr.src.name} -> {tr.dst.name}: {tr.reason}",
+                         4 if tr.dst in (Phase.FAILSAFE, Phase.PASSIVE) else 6)
+        self.link.log_only(logmsgs.nvf(t, "state", float(self.ms.phase.value)))
+        self._act(d, t, feats, out, age)
+
+    def _prereq(self) -> tuple[bool, str]:
+        if self.hover_throttle is None:
+            return False, "hover throttle not measured yet"
+        for name, v in self.prof.required_params():
+            got = self.params.get(name)
+            if got is None or not self.prof.param_ok(name, v, got):
+                return False, f"parameter {name} not verified"
+        return True, ""
+
+    def _law_step(self, t: float, f: Features) -> tuple[LawOutput | None, str | None]:
+        assert self.law is not None
+        R_now = self.hist.newest()
+        try:
+            out = step(self.law, LawInput(t, f, R_now, self.omega), self._lp)
+        except (LawError, FeatureError) as exc:
+            return None, str(exc)
+        d1 = float(np.linalg.norm(out.terms.delta1))
+        self.fs = failsafe.update(self.fs, self.rc.daemon.failsafe, t, float(f.lambda_min_Q),
+                                  bool(out.saturated), d1)
+        return out, None
+
+    def _act(self, d: Decision, t: float, feats: Features | None, out: LawOutput | None,
+             age: float | None) -> None:
+        if d.request is not None:
+            req = self.prof.control_request() if d.request == "control" else \
+                self.prof.safe_request()
+            self.link.set_mode(req)
+            _log(f"t={t:.2f} requested {req.name}")
+        if d.init_law and feats is not None:
+            self._start_law(t, feats)
+            out, _ = self._law_step(t, feats)
+        if not d.send_setpoint:
+            if self.ms.phase is not Phase.SERVO:
+                self.law = None
+                self.servo_since = None
+            return
+        assert self.hover_throttle is not None
+        tm = ThrustMap(self.hover_throttle, self.c.hover_thrust_N)
+        if d.run_law and out is not None and feats is not None:
+            omega_law = np.asarray(out.setpoint.omega_B_rad_s, dtype=float)
+            corr = np.zeros(3)
+            if self.tracker is not None:
+                R_now = self.hist.newest()
+                self.tracker = self.tracker.advance(t, self.omega_law_prev, R_now)
+                corr = self.tracker.correction(R_now)
+            self.omega_law_prev = omega_law
+            omega = omega_law + corr
+            thr = tm.throttle(float(out.setpoint.thrust_N))
+            self.link.set_attitude_target(int(t * 1000), omega, thr)
+            if self.sync.fresh and self.sync.latest is not None:  # first setpoint from it
+                self.e2e_s.append(time.monotonic() - self.sync.latest.rx_monotonic_s)
+                self.sync.fresh = False
+            rec = logmsgs.TickRecord(t, self.ms.phase.value, out, feats, omega, thr,
+                                     age if age is not None else math.nan, corr)
+            for m in logmsgs.tick_messages(rec):
+                self.link.log_only(m)
+            self.law = out.state
+        else:
+            self.link.set_attitude_target(int(t * 1000), np.zeros(3), self.hover_throttle)
+        self.setpoints += 1
+
+    def _start_law(self, t: float, feats: Features) -> None:
+        c = self.c
+        lp = c.law_params(T_hover_N=c.hover_thrust_N)
+        # the law may integrate over any gap the daemon tolerates without ATTITUDE (the
+        # autopilot held the last setpoint meanwhile, as the law's zero-order hold assumes)
+        gap = self.rc.link.attitude_stale_s + 2.0 / c.rate_hz
+        self._lp = replace(lp, max_dt_s=max(lp.max_dt_s, gap))
+        rho0, a0 = c.initial_estimates()
+        R_now = self.hist.newest()
+        self.law = init_state(LawInput(t, feats, R_now, self.omega), self._lp,
+                              c.hover_thrust_N, rho0, a0)
+        self.fs = failsafe.FailsafeState()
+        self.servo_since = t
+        self.omega_law_prev = np.zeros(3)
+        if self.rc.daemon.attitude_tracking:
+            self.tracker = AttitudeTracker.start(R_now, t,
+                                                 self.rc.daemon.attitude_tracking_gain_1_s)
+        self._status(f"t={t:.2f} law engaged; hover throttle {self.hover_throttle:.4f}")
+
+
+def run_daemon(rc: RunConfig, engage: bool = False, duration_s: float = 0.0) -> int:
+    """Run until stopped; returns the exit code (0 ok, 3 link error, 4 camera error)."""
+    try:
+        return Daemon(rc, engage, duration_s).run()
+    except KeyboardInterrupt:
+        return 0
+    except (LinkError, CameraError) as exc:
+        print(f"companion: error: {exc}", file=sys.stderr)
+        return 3

@@ -1,0 +1,253 @@
+"""The daemon's engage and failsafe state machine (pure: state + inputs -> decision).
+
+Sequence::
+
+    WAIT_LINK -> WAIT_TARGET -> READY -> PRESTREAM -> ENGAGING -> SERVO
+                                                              \\-> FAILSAFE / PASSIVE / DONE
+
+- WAIT_LINK: no autopilot heartbeat or no attitude stream at the checked rate yet.
+- WAIT_TARGET: the link is fine; waiting for the whole target in view, the hover-throttle
+  measurement and the parameters (GUID_OPTIONS on ArduPilot), with the vehicle armed.
+- READY: everything holds; waiting for an engage *event* (``--engage``, a MAVLink
+  command or an RC-switch edge). The machine starts passive and an engage is only ever
+  an event that happened after start, so a restarted daemon never re-engages by itself.
+- PRESTREAM: safe setpoints (zero rates, hover throttle) stream for ``prestream_s``.
+- ENGAGING: the control mode (OFFBOARD / GUIDED_NOGPS) is requested every
+  ``mode_retry_s`` until the heartbeat shows it, for at most ``mode_timeout_s``.
+- SERVO: the law flies the vehicle.
+- FAILSAFE (latched): target lost longer than ``target_lost_max_s``, attitude stream
+  stale, link lost, a law fault (NaN), a law monitor (Q > sigma I lost, saturation) or a
+  refused mode. No setpoints; the safe mode is requested until the heartbeat shows it.
+- PASSIVE: the pilot (or the autopilot) left the control mode while we servoed: stop
+  commanding at once, request nothing.
+- DONE: a stop was requested (SIGTERM, end of the configured servo time): as FAILSAFE,
+  stop commanding and hand over to the safe mode.
+
+From FAILSAFE, PASSIVE and READY-like waits only a *new* engage event starts again.
+All times are the autopilot's clock (seconds since its boot).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from enum import Enum
+
+from companion.link.autopilot import ModeKind
+
+
+class Phase(Enum):
+    WAIT_LINK = 0
+    WAIT_TARGET = 1
+    READY = 2
+    PRESTREAM = 3
+    ENGAGING = 4
+    SERVO = 5
+    FAILSAFE = 6
+    PASSIVE = 7
+    DONE = 8
+
+
+@dataclass(frozen=True)
+class MachineParams:
+    prestream_s: float = 1.2  # PX4 wants > 1 s of setpoints before OFFBOARD
+    mode_retry_s: float = 0.5
+    mode_timeout_s: float = 5.0
+    target_lost_max_s: float = 0.5
+    safe_retry_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        for k in ("prestream_s", "mode_retry_s", "mode_timeout_s", "target_lost_max_s",
+                  "safe_retry_s"):
+            if not getattr(self, k) > 0.0:
+                raise ValueError(f"{k} = {getattr(self, k)} must be > 0")
+        if self.prestream_s < 1.0:
+            raise ValueError("prestream_s must be >= 1 s (PX4 refuses OFFBOARD before)")
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """One evaluation's view of the world (the edge fills it)."""
+
+    t_s: float  # autopilot clock
+    link_ok: bool  # heartbeat fresh
+    attitude_ok: bool  # attitude stream fresh and at rate
+    armed: bool
+    mode: ModeKind
+    target_age_s: float | None  # age of the last frame with the whole target; None: never
+    prereq_ok: bool = True  # hover throttle measured, parameters verified
+    prereq_detail: str = ""
+    engage_event: bool = False  # an engage signal arrived since the last evaluation
+    law_fault: str | None = None  # NaN / law error of this tick
+    monitor_trip: str | None = None  # Q > sigma I lost, saturation (failsafe.py)
+    stop_request: str | None = None
+
+
+@dataclass(frozen=True)
+class Transition:
+    t_s: float
+    src: Phase
+    dst: Phase
+    reason: str
+
+
+@dataclass(frozen=True)
+class MachineState:
+    phase: Phase = Phase.WAIT_LINK
+    since_s: float = 0.0
+    engage_pending: bool = False  # an engage event waits for the preconditions
+    last_request_s: float | None = None  # last mode request (control or safe)
+    cause: str = ""  # why the last FAILSAFE / PASSIVE / DONE
+
+
+@dataclass(frozen=True)
+class Decision:
+    state: MachineState
+    send_setpoint: bool  # stream a setpoint this tick
+    run_law: bool  # the setpoint comes from the law (else the safe setpoint)
+    init_law: bool  # (re)initialise the law at this tick (first SERVO tick)
+    request: str | None  # "control" | "safe" | None: send a mode request now
+    transition: Transition | None
+
+
+def _go(s: MachineState, t: float, dst: Phase, reason: str, **kw: object) -> tuple[
+        MachineState, Transition]:
+    ns = replace(s, phase=dst, since_s=t, last_request_s=None, **kw)  # type: ignore[arg-type]
+    return ns, Transition(t, s.phase, dst, reason)
+
+
+def _servo_fault(i: Inputs, p: MachineParams) -> str | None:
+    if not i.link_ok:
+        return "link lost (no autopilot heartbeat)"
+    if not i.attitude_ok:
+        return "attitude stream stale"
+    if i.target_age_s is None or i.target_age_s > p.target_lost_max_s:
+        age = "never seen" if i.target_age_s is None else f"{i.target_age_s:.2f} s"
+        return f"target lost ({age} > {p.target_lost_max_s} s)"
+    if i.law_fault is not None:
+        return f"law fault: {i.law_fault}"
+    if i.monitor_trip is not None:
+        return i.monitor_trip
+    return None
+
+
+def _ready_problem(i: Inputs, p: MachineParams) -> str | None:
+    if i.target_age_s is None or i.target_age_s > p.target_lost_max_s:
+        return "target not in view"
+    if not i.armed:
+        return "vehicle not armed"
+    if not i.prereq_ok:
+        return i.prereq_detail or "preconditions not met"
+    return None
+
+
+def advance(s: MachineState, i: Inputs, p: MachineParams) -> Decision:
+    """One evaluation (call at every setpoint tick)."""
+    t = i.t_s
+    engage = s.engage_pending or i.engage_event
+    tr: Transition | None = None
+    ph = s.phase
+    if i.stop_request is not None and ph not in (Phase.DONE,):
+        commanding = ph in (Phase.PRESTREAM, Phase.ENGAGING, Phase.SERVO)
+        s, tr = _go(s, t, Phase.DONE, i.stop_request, engage_pending=False,
+                    cause=i.stop_request)
+        req = "safe" if commanding and i.mode is ModeKind.CONTROL else None
+        return Decision(replace(s, last_request_s=t if req else None), False, False, False,
+                        req, tr)
+    if ph is Phase.DONE:
+        req = None
+        if i.mode is ModeKind.CONTROL and (s.last_request_s is None
+                                           or t - s.last_request_s >= p.safe_retry_s):
+            req, s = "safe", replace(s, last_request_s=t)
+        return Decision(s, False, False, False, req, None)
+
+    # --- the commanding phases: any doubt hands over -------------------------------
+    if ph in (Phase.PRESTREAM, Phase.ENGAGING, Phase.SERVO):
+        fault = _servo_fault(i, p)
+        if ph is Phase.SERVO and i.mode is not ModeKind.CONTROL:
+            s, tr = _go(s, t, Phase.PASSIVE, "autopilot left the control mode (pilot "
+                        "took over)", engage_pending=False, cause="mode change")
+            return Decision(s, False, False, False, None, tr)
+        if ph is not Phase.SERVO and not i.armed:
+            fault = "vehicle disarmed"
+        if fault is not None:
+            s, tr = _go(s, t, Phase.FAILSAFE, fault, engage_pending=False, cause=fault)
+            return Decision(replace(s, last_request_s=t), False, False, False, "safe", tr)
+        if ph is Phase.PRESTREAM:
+            if t - s.since_s >= p.prestream_s:
+                s, tr = _go(s, t, Phase.ENGAGING, f"pre-streamed {t - s.since_s:.2f} s")
+                return Decision(replace(s, last_request_s=t), True, False, False, "control",
+                                tr)
+            return Decision(s, True, False, False, None, None)
+        if ph is Phase.ENGAGING:
+            if i.mode is ModeKind.CONTROL:
+                s, tr = _go(s, t, Phase.SERVO, "control mode confirmed by heartbeat")
+                return Decision(s, True, True, True, None, tr)
+            if t - s.since_s >= p.mode_timeout_s:
+                why = f"control mode refused for {t - s.since_s:.1f} s"
+                s, tr = _go(s, t, Phase.FAILSAFE, why, engage_pending=False, cause=why)
+                return Decision(replace(s, last_request_s=t), False, False, False, "safe",
+                                tr)
+            req = None
+            if s.last_request_s is None or t - s.last_request_s >= p.mode_retry_s:
+                req, s = "control", replace(s, last_request_s=t)
+            return Decision(s, True, False, False, req, None)
+        return Decision(s, True, True, False, None, None)  # SERVO, all well
+
+    # --- the passive phases -----------------------------------------------------
+    if ph is Phase.FAILSAFE:
+        req = None
+        if i.link_ok and i.mode is ModeKind.CONTROL and (
+                s.last_request_s is None or t - s.last_request_s >= p.safe_retry_s):
+            req, s = "safe", replace(s, last_request_s=t)
+        if i.engage_event:
+            s, tr = _go(s, t, Phase.WAIT_LINK, "new engage after failsafe",
+                        engage_pending=True)
+        return Decision(s, False, False, False, req, tr)
+    if ph is Phase.PASSIVE:
+        if i.engage_event:
+            s, tr = _go(s, t, Phase.WAIT_LINK, "new engage after the pilot took over",
+                        engage_pending=True)
+        return Decision(s, False, False, False, None, tr)
+
+    s = replace(s, engage_pending=engage)
+    if not (i.link_ok and i.attitude_ok):
+        if ph is not Phase.WAIT_LINK:
+            s, tr = _go(s, t, Phase.WAIT_LINK, "link or attitude stream lost")
+        return Decision(s, False, False, False, None, tr)
+    problem = _ready_problem(i, p)
+    if problem is not None:
+        if ph is not Phase.WAIT_TARGET:
+            s, tr = _go(s, t, Phase.WAIT_TARGET, problem)
+        return Decision(s, False, False, False, None, tr)
+    if ph is not Phase.READY and not engage:
+        s, tr = _go(s, t, Phase.READY, "link, target and preconditions hold; waiting for "
+                    "an engage")
+        return Decision(s, False, False, False, None, tr)
+    if engage:
+        if i.mode is ModeKind.CONTROL:
+            # never take over a vehicle already in the control mode under someone else
+            s, tr = _go(s, t, Phase.PASSIVE, "autopilot already in the control mode: "
+                        "refusing to engage", engage_pending=False, cause="already engaged")
+            return Decision(s, False, False, False, None, tr)
+        s, tr = _go(s, t, Phase.PRESTREAM, "engage", engage_pending=False)
+        return Decision(s, True, False, False, None, tr)
+    return Decision(s, False, False, False, None, None)
+
+
+@dataclass(frozen=True)
+class RcSwitch:
+    """Engage on an RC switch: an event only on a low -> high edge seen after start (a
+    switch already high when the daemon starts never engages it)."""
+
+    threshold_us: int = 1700
+    low_seen: bool = False
+
+    def update(self, pwm_us: int) -> tuple[RcSwitch, bool]:
+        """``(new state, engage event)`` for one RC_CHANNELS value (0 = no signal)."""
+        if pwm_us <= 0:
+            return self, False
+        if pwm_us < self.threshold_us:
+            return replace(self, low_seen=True), False
+        if self.low_seen:
+            return replace(self, low_seen=False), True
+        return self, False

@@ -1,0 +1,99 @@
+"""`companion teach`: record the desired feature vector b* from the live image at the
+current (desired) pose and save it for `companion run --desired FILE`.
+
+``b*_W = R_WB q`` with ``q`` the features of the current image (body frame) and
+``R_WB`` the attitude at the frame's capture time; averaged over ``n_frames`` frames.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import yaml
+
+from companion.configtools import ConfigError, load_yaml
+from companion.daemon.attitude import AttitudeHistory
+from companion.daemon.config import RunConfig
+from companion.daemon.measure import FrameProcessor, Measurement
+from companion.frames import camera_mount_R_BC, euler_to_R_WB
+from companion.ibvs.features import FeatureError, compute_features
+from companion.link.clock import ClockMap
+from companion.link.mavlink_io import LinkError, MavlinkLink
+from companion.vision.calibration import load_calibration
+from companion.vision.camera import CameraError, CameraReader, open_camera
+
+
+def load_desired(path: str) -> list[float]:
+    """The ``b_star_W`` saved by :func:`teach`."""
+    data = load_yaml(path)
+    v = data.get("b_star_W")
+    if not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, int | float)
+                                                          for x in v)):
+        raise ConfigError(path, "b_star_W", "expected a list of 3 numbers")
+    return [float(x) for x in v]
+
+
+def teach(rc: RunConfig, out_path: str, n_frames: int = 30, timeout_s: float = 30.0) -> int:
+    lk, cam = rc.link, rc.camera
+    link = MavlinkLink(lk.url, baud=lk.baud, system_id=lk.system_id,
+                       component_id=lk.component_id)
+    try:
+        link.wait_autopilot(lk.connect_timeout_s, lk.autopilot)
+    except LinkError as exc:
+        print(f"companion: error: {exc}")
+        return 3
+    proc = FrameProcessor(load_calibration(cam.calibration),
+                          camera_mount_R_BC(cam.mount, *cam.mount_rpy_deg), rc.vision.detector,
+                          rc.n_marks(), rc.vision.aruco_dictionary, rc.vision.aruco_id)
+    try:
+        reader: CameraReader[Measurement] = open_camera(cam.source, proc, cam.open_timeout_s,
+                                                        cam.read_timeout_s)
+    except CameraError as exc:
+        print(f"companion: error: {exc}")
+        return 4
+    from companion.link.autopilot import AutopilotProfile
+
+    assert link.peer is not None
+    prof = AutopilotProfile(link.peer.flavour)
+    link.request_streams(prof, prof.streams(lk.attitude_rate_hz))
+    hist, clock = AttitudeHistory(), ClockMap()
+    eta = np.asarray(rc.controller.desired.normal_W, dtype=float)
+    got: list[np.ndarray] = []
+    seen = 0
+    deadline = time.monotonic() + timeout_s
+    try:
+        while len(got) < n_frames and time.monotonic() < deadline:
+            msg = link.recv(0.005)
+            now = time.monotonic()
+            if msg is not None and msg.get_type() == "ATTITUDE":
+                t = msg.time_boot_ms * 1e-3
+                clock = clock.add(now, t)
+                hist.add(t, euler_to_R_WB(msg.roll, msg.pitch, msg.yaw))
+            cnt, m = reader.latest()
+            if cnt == seen or m is None or m.bearings_B is None or not clock.synced:
+                continue
+            seen = cnt
+            t_cap = (m.capture_time_boot_us * 1e-6 if m.capture_time_boot_us is not None
+                     else clock.boot_at(m.rx_monotonic_s) - cam.latency_s)
+            try:
+                R = hist.at(t_cap)
+                f = compute_features(m.bearings_B, R.T @ eta)
+            except (ValueError, FeatureError):
+                continue
+            got.append(R @ np.asarray(f.q))
+    finally:
+        reader.close()
+        link.close()
+    if len(got) < n_frames:
+        print(f"companion: error: only {len(got)} of {n_frames} frames with the whole target "
+              f"within {timeout_s:.0f} s")
+        return 4
+    b = np.mean(got, axis=0)
+    spread = float(np.max(np.linalg.norm(np.asarray(got) - b, axis=1)))
+    with open(out_path, "w", encoding="utf-8") as fh:
+        yaml.safe_dump({"b_star_W": [float(x) for x in b], "normal_W": eta.tolist(),
+                        "frames": len(got), "max_deviation": spread}, fh)
+    print(f"companion: taught b* = {np.round(b, 5).tolist()} from {len(got)} frames "
+          f"(max deviation {spread:.2g}) -> {out_path}")
+    return 0

@@ -1,0 +1,211 @@
+"""PX4 / ArduPilot profiles (pure): which modes the daemon asks for, what a heartbeat
+means, how a thrust in newtons becomes the normalised throttle each autopilot expects,
+and which streams and parameters the daemon needs.
+
+- PX4 (v1.14): control mode OFFBOARD (``custom_mode = 6 << 16``), safe mode Hold
+  (AUTO 4 / LOITER 3, ``4 << 16 | 3 << 24``) or Position (POSCTL 3). Mode changes by
+  ``MAV_CMD_DO_SET_MODE`` (param1 = 1 custom, param2 main, param3 sub). The hover
+  throttle parameter is ``MPC_THR_HOVER``. PX4 grants OFFBOARD only after the setpoint
+  stream has run for about a second, hence the pre-stream.
+- ArduPilot (Copter 4.x): control mode GUIDED_NOGPS (20), safe mode LOITER (5) or BRAKE
+  (17). ``GUID_OPTIONS`` bit 3 (8) makes SET_ATTITUDE_TARGET's thrust a throttle, not a
+  climb-rate demand: the daemon sets it and checks the PARAM_VALUE echo before it engages.
+  ArduPilot sends no telemetry until asked (REQUEST_DATA_STREAM / SET_MESSAGE_INTERVAL).
+  The hover throttle parameter is ``MOT_THST_HOVER``.
+
+SET_ATTITUDE_TARGET is sent with type_mask 128 (attitude ignored): body rates in rad/s
+and the collective throttle in 0..1.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+TYPE_MASK_RATES_THRUST = 128  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_PX4 = 12
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+GUID_OPTIONS_THRUST_IS_THRUST = 8
+
+
+class Flavour(Enum):
+    PX4 = "px4"
+    ARDUPILOT = "ardupilot"
+
+
+class ModeKind(Enum):
+    """What a heartbeat's mode means for the daemon."""
+
+    CONTROL = "control"  # OFFBOARD / GUIDED_NOGPS: our setpoints fly the vehicle
+    SAFE = "safe"  # Hold / Position / LOITER / BRAKE: the autopilot holds the vehicle
+    OTHER = "other"  # anything else (manual, land, auto missions, ...)
+
+
+@dataclass(frozen=True)
+class ModeRequest:
+    """A ``MAV_CMD_DO_SET_MODE`` command's parameters."""
+
+    name: str
+    param1: float
+    param2: float
+    param3: float
+
+
+@dataclass(frozen=True)
+class StreamRequest:
+    """One telemetry stream the daemon needs, by message name and rate."""
+
+    message: str
+    message_id: int
+    rate_hz: float
+
+
+@dataclass(frozen=True)
+class HeartbeatView:
+    """The parts of an autopilot HEARTBEAT the daemon uses."""
+
+    mode_name: str
+    kind: ModeKind
+    armed: bool
+
+
+_PX4_MODES = {(6, 0): "OFFBOARD", (4, 3): "HOLD", (3, 0): "POSCTL", (2, 0): "ALTCTL",
+              (4, 6): "LAND", (4, 4): "MISSION", (4, 5): "RTL", (1, 0): "MANUAL",
+              (5, 0): "ACRO", (8, 0): "STABILIZED"}
+_APM_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
+              6: "RTL", 9: "LAND", 16: "POSHOLD", 17: "BRAKE", 20: "GUIDED_NOGPS"}
+_SAFE_MODES = {Flavour.PX4: ("HOLD", "POSCTL"), Flavour.ARDUPILOT: ("LOITER", "BRAKE")}
+_REQUEST = {
+    "OFFBOARD": ModeRequest("OFFBOARD", 1.0, 6.0, 0.0),
+    "HOLD": ModeRequest("HOLD", 1.0, 4.0, 3.0),
+    "POSCTL": ModeRequest("POSCTL", 1.0, 3.0, 0.0),
+    "GUIDED_NOGPS": ModeRequest("GUIDED_NOGPS", 1.0, 20.0, 0.0),
+    "LOITER": ModeRequest("LOITER", 1.0, 5.0, 0.0),
+    "BRAKE": ModeRequest("BRAKE", 1.0, 17.0, 0.0),
+}
+
+# message ids (common dialect)
+MSG_ATTITUDE = 30
+MSG_ATTITUDE_QUATERNION = 31
+MSG_HIGHRES_IMU = 105
+MSG_ATTITUDE_TARGET = 83
+MSG_CAMERA_TRIGGER = 112
+MSG_TIMESYNC = 111
+
+
+@dataclass(frozen=True)
+class AutopilotProfile:
+    """Everything flavour-specific the daemon needs (pure data + pure functions)."""
+
+    flavour: Flavour
+    safe_mode: str = ""  # "" = the flavour's first safe mode
+
+    def __post_init__(self) -> None:
+        if self.safe_mode and self.safe_mode not in _SAFE_MODES[self.flavour]:
+            raise ValueError(f"safe mode {self.safe_mode!r} is not one of "
+                             f"{list(_SAFE_MODES[self.flavour])} for {self.flavour.value}")
+
+    # --- modes ---------------------------------------------------------------
+    @property
+    def control_mode(self) -> str:
+        return "OFFBOARD" if self.flavour is Flavour.PX4 else "GUIDED_NOGPS"
+
+    @property
+    def safe_mode_name(self) -> str:
+        return self.safe_mode or _SAFE_MODES[self.flavour][0]
+
+    def control_request(self) -> ModeRequest:
+        return _REQUEST[self.control_mode]
+
+    def safe_request(self) -> ModeRequest:
+        return _REQUEST[self.safe_mode_name]
+
+    def mode_name(self, custom_mode: int) -> str:
+        if self.flavour is Flavour.PX4:
+            main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+            return _PX4_MODES.get((main, sub), f"PX4_{main}_{sub}")
+        return _APM_MODES.get(int(custom_mode), f"MODE_{custom_mode}")
+
+    def mode_kind(self, name: str) -> ModeKind:
+        if name == self.control_mode:
+            return ModeKind.CONTROL
+        if name in _SAFE_MODES[self.flavour]:
+            return ModeKind.SAFE
+        return ModeKind.OTHER
+
+    def heartbeat(self, base_mode: int, custom_mode: int) -> HeartbeatView:
+        name = self.mode_name(int(custom_mode))
+        return HeartbeatView(name, self.mode_kind(name),
+                             bool(int(base_mode) & MAV_MODE_FLAG_SAFETY_ARMED))
+
+    # --- parameters ------------------------------------------------------------
+    @property
+    def hover_param(self) -> str:
+        return "MPC_THR_HOVER" if self.flavour is Flavour.PX4 else "MOT_THST_HOVER"
+
+    def required_params(self) -> tuple[tuple[str, float], ...]:
+        """Parameters the daemon sets (and verifies) before engaging."""
+        if self.flavour is Flavour.ARDUPILOT:
+            return (("GUID_OPTIONS", float(GUID_OPTIONS_THRUST_IS_THRUST)),)
+        return ()
+
+    @staticmethod
+    def param_ok(name: str, wanted: float, echoed: float) -> bool:
+        if name == "GUID_OPTIONS":
+            return round(echoed) & GUID_OPTIONS_THRUST_IS_THRUST != 0
+        return abs(echoed - wanted) <= 1e-6 * max(1.0, abs(wanted))
+
+    # --- streams ---------------------------------------------------------------
+    def streams(self, attitude_rate_hz: float) -> tuple[StreamRequest, ...]:
+        """Telemetry the daemon asks for: attitude at the control-grade rate and the
+        applied thrust (hover measurement). Frame times come from the camera stream."""
+        # ATTITUDE carries the gyro rates too (rollspeed...), so it is the IMU stream
+        # the law needs; HIGHRES_IMU at 100 Hz would double the traffic for nothing.
+        return (
+            StreamRequest("ATTITUDE", MSG_ATTITUDE, attitude_rate_hz),
+            StreamRequest("ATTITUDE_TARGET", MSG_ATTITUDE_TARGET, 20.0),
+        )
+
+    @property
+    def needs_data_stream_request(self) -> bool:
+        """ArduPilot sends nothing until REQUEST_DATA_STREAM / SET_MESSAGE_INTERVAL."""
+        return self.flavour is Flavour.ARDUPILOT
+
+
+def interval_us(rate_hz: float) -> int:
+    """SET_MESSAGE_INTERVAL's param2 for a rate (-1 disables)."""
+    if rate_hz <= 0.0:
+        return -1
+    return round(1e6 / rate_hz)
+
+
+@dataclass(frozen=True)
+class ThrustMap:
+    """Newtons -> normalised throttle through the hover throttle: ``throttle =
+    h * T / T_hover`` (a linear thrust curve through the measured hover point), clipped to
+    ``[throttle_min, throttle_max]``. The law's remaining scale error is the observer's."""
+
+    hover_throttle: float
+    hover_thrust_N: float
+    throttle_min: float = 0.05
+    throttle_max: float = 0.95
+
+    def __post_init__(self) -> None:
+        if not 0.05 <= self.hover_throttle <= 0.9:
+            raise ValueError(f"hover throttle {self.hover_throttle} is outside [0.05, 0.9]")
+        if not self.hover_thrust_N > 0.0:
+            raise ValueError("hover_thrust_N must be > 0")
+        if not 0.0 <= self.throttle_min < self.hover_throttle < self.throttle_max <= 1.0:
+            raise ValueError("need 0 <= throttle_min < hover throttle < throttle_max <= 1")
+
+    def throttle(self, thrust_N: float) -> float:
+        if not math.isfinite(thrust_N):
+            raise ValueError(f"thrust {thrust_N} N is not finite")
+        x = self.hover_throttle * thrust_N / self.hover_thrust_N
+        return min(max(x, self.throttle_min), self.throttle_max)
+
+    def thrust_N(self, throttle: float) -> float:
+        return throttle * self.hover_thrust_N / self.hover_throttle

@@ -1,0 +1,227 @@
+"""The pymavlink edge: one MAVLink 2 connection to the autopilot (any pymavlink URL:
+``udpin:``, ``udpout:``, ``tcp:``, ``tcpin:``, serial device + baud).
+
+- Waits for the first autopilot heartbeat within ``connect_timeout_s`` (wall clock),
+  else :class:`LinkError`; the system id defaults to the autopilot's, component 191.
+- The flavour comes from the heartbeat (``autopilot`` 12 = PX4, 3 = ArduPilot) unless
+  configured.
+- Every packet in and out is written to the tlog (if any) with its raw bytes.
+- Packs internal-state messages for the tlog only (:meth:`MavlinkLink.log_only`).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")
+import contextlib
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from companion.link.autopilot import (
+    MAV_AUTOPILOT_ARDUPILOTMEGA,
+    MAV_AUTOPILOT_PX4,
+    TYPE_MASK_RATES_THRUST,
+    AutopilotProfile,
+    Flavour,
+    ModeRequest,
+    StreamRequest,
+    interval_us,
+)
+from companion.logs.tlog import TlogWriter
+
+
+class AsyncTlog:
+    """A TlogWriter behind a queue and a thread: the control thread only appends to a
+    deque, so it never waits on the disk (a stalled disk grows the queue, bounded by
+    ``max_queued`` records, beyond which records are dropped and counted)."""
+
+    def __init__(self, writer: TlogWriter, max_queued: int = 200_000) -> None:
+        self.writer = writer
+        self.max_queued = max_queued
+        self.dropped = 0
+        self._q: deque[tuple[bytes, int]] = deque()
+        self._wake = threading.Event()
+        self._stop = False
+        self._th = threading.Thread(target=self._run, name="tlog-queue", daemon=True)
+        self._th.start()
+
+    def write(self, packet: bytes, timestamp_us: int) -> None:
+        if len(self._q) >= self.max_queued:
+            self.dropped += 1
+            return
+        self._q.append((packet, timestamp_us))
+        if len(self._q) >= 64:
+            self._wake.set()
+
+    def _drain(self) -> None:
+        while self._q:
+            pkt, ts = self._q.popleft()
+            with contextlib.suppress(ValueError, OSError):  # bad packet; disk error (counted)
+                self.writer.write(pkt, ts)
+
+    def _run(self) -> None:
+        while not self._stop:
+            self._wake.wait(0.02)
+            self._wake.clear()
+            self._drain()
+
+    def close(self) -> None:
+        self._stop = True
+        self._wake.set()
+        self._th.join(5.0)
+        self._drain()
+        self.writer.close()
+
+
+class LinkError(RuntimeError):
+    """The autopilot link cannot be opened or never answered."""
+
+
+@dataclass(frozen=True)
+class Peer:
+    system_id: int
+    component_id: int
+    flavour: Flavour
+
+
+def _wall_us() -> int:
+    return int(time.time() * 1e6)
+
+
+class MavlinkLink:
+    def __init__(self, url: str, *, baud: int = 921600, system_id: int = 0,
+                 component_id: int = 191, tlog: AsyncTlog | None = None) -> None:
+        self.url = url
+        self.tlog = tlog
+        self._component_id = component_id
+        try:
+            self.conn: Any = mavutil.mavlink_connection(
+                url, baud=baud, source_system=system_id or 255,
+                source_component=component_id, dialect="ardupilotmega", autoreconnect=True)
+        except Exception as exc:  # pymavlink raises bare Exceptions / OSErrors
+            raise LinkError(f"cannot open MAVLink URL {url!r}: {exc}") from None
+        self._fixed_sysid = system_id
+        self.conn.mav.set_send_callback(self._on_send)
+        self._logger = mav.MAVLink(None, srcSystem=system_id or 255, srcComponent=component_id)
+        self._logger.robust_parsing = True
+        self.peer: Peer | None = None
+        self.n_in = 0
+        self.n_out = 0
+
+    # --- tlog ------------------------------------------------------------------
+    def _on_send(self, msg: Any, *_: Any) -> None:
+        self.n_out += 1
+        if self.tlog is not None:
+            self.tlog.write(bytes(msg.get_msgbuf()), _wall_us())
+
+    def log_only(self, msg: Any) -> None:
+        """Pack ``msg`` with our ids and write it to the tlog only (not on the link)."""
+        if self.tlog is None:
+            return
+        buf = msg.pack(self._logger)
+        self.tlog.write(bytes(buf), _wall_us())
+
+    # --- connect -----------------------------------------------------------------
+    def wait_autopilot(self, timeout_s: float, flavour: str = "auto") -> Peer:
+        """Block (wall clock) until an autopilot heartbeat arrives."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.heartbeat()
+            msg = self.recv(timeout_s=min(0.5, max(0.01, deadline - time.monotonic())))
+            if msg is None or msg.get_type() != "HEARTBEAT":
+                continue
+            if msg.autopilot == mav.MAV_AUTOPILOT_INVALID or msg.type in (
+                    mav.MAV_TYPE_GCS, mav.MAV_TYPE_ONBOARD_CONTROLLER):
+                continue
+            if flavour == "auto":
+                if msg.autopilot == MAV_AUTOPILOT_PX4:
+                    fl = Flavour.PX4
+                elif msg.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+                    fl = Flavour.ARDUPILOT
+                else:
+                    raise LinkError(f"autopilot type {msg.autopilot} is neither PX4 (12) nor "
+                                    "ArduPilot (3); set link.autopilot")
+            else:
+                fl = Flavour(flavour)
+            sysid = msg.get_srcSystem()
+            self.peer = Peer(sysid, msg.get_srcComponent(), fl)
+            if not self._fixed_sysid:
+                self.conn.mav.srcSystem = sysid
+                self._logger.srcSystem = sysid
+            return self.peer
+        raise LinkError(f"no autopilot heartbeat on {self.url} within {timeout_s:.1f} s")
+
+    # --- receive -------------------------------------------------------------------
+    def recv(self, timeout_s: float = 0.0) -> Any | None:
+        """The next message (or None after ``timeout_s``), logged to the tlog."""
+        msg = self.conn.recv_match(blocking=timeout_s > 0.0, timeout=timeout_s or None)
+        if msg is None:
+            return None
+        if msg.get_type() == "BAD_DATA":
+            return None
+        self.n_in += 1
+        if self.tlog is not None:
+            self.tlog.write(bytes(msg.get_msgbuf()), _wall_us())
+        return msg
+
+    # --- send ------------------------------------------------------------------------
+    @property
+    def _tgt(self) -> tuple[int, int]:
+        if self.peer is None:
+            raise LinkError("no autopilot yet")
+        return self.peer.system_id, self.peer.component_id
+
+    def heartbeat(self) -> None:
+        self.conn.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER,
+                                     mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
+
+    def set_attitude_target(self, time_boot_ms: int, omega_B_rad_s: Any,
+                            throttle: float) -> None:
+        s, c = self._tgt
+        self.conn.mav.set_attitude_target_send(
+            int(time_boot_ms) & 0xFFFFFFFF, s, c, TYPE_MASK_RATES_THRUST, [1.0, 0.0, 0.0, 0.0],
+            float(omega_B_rad_s[0]), float(omega_B_rad_s[1]), float(omega_B_rad_s[2]),
+            float(throttle))
+
+    def set_mode(self, req: ModeRequest) -> None:
+        s, c = self._tgt
+        self.conn.mav.command_long_send(s, c, mav.MAV_CMD_DO_SET_MODE, 0, req.param1,
+                                        req.param2, req.param3, 0, 0, 0, 0)
+
+    def request_streams(self, profile: AutopilotProfile, streams: tuple[StreamRequest, ...]
+                        ) -> None:
+        s, c = self._tgt
+        for st in streams:
+            self.conn.mav.command_long_send(s, c, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                            st.message_id, interval_us(st.rate_hz), 0, 0, 0,
+                                            0, 0)
+        if profile.needs_data_stream_request:
+            att = max((x.rate_hz for x in streams if x.message == "ATTITUDE"), default=100.0)
+            self.conn.mav.request_data_stream_send(s, c, mav.MAV_DATA_STREAM_EXTRA1,
+                                                   round(att), 1)
+
+    def param_set(self, name: str, value: float, param_type: int) -> None:
+        s, c = self._tgt
+        self.conn.mav.param_set_send(s, c, name.encode(), float(value), param_type)
+
+    def param_request(self, name: str) -> None:
+        s, c = self._tgt
+        self.conn.mav.param_request_read_send(s, c, name.encode(), -1)
+
+    def timesync(self, local_ns: int) -> None:
+        self.conn.mav.timesync_send(0, int(local_ns))
+
+    def command_ack(self, command: int, result: int, target_system: int,
+                    target_component: int) -> None:
+        self.conn.mav.command_ack_send(command, result, 0, 0, target_system, target_component)
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            self.conn.close()

@@ -1,0 +1,196 @@
+"""Camera reader (edge: threads, sockets, OpenCV capture).
+
+A reader thread pulls frames as fast as the source gives them and keeps only the newest,
+so latency never grows: the consumer's ``process`` callback (e.g. detection + bearings)
+runs in the reader thread on the newest frame only, and :meth:`CameraReader.latest`
+returns its newest result.
+
+Sources (:func:`open_camera`):
+
+- ``http://...`` MJPEG: :class:`companion.vision.mjpeg_client.MjpegClient`, which keeps
+  the per-part ``X-Frame-Seq`` / ``X-Timestamp-Us`` headers (capture time in the
+  autopilot's ``time_boot`` clock); only the newest buffered part is decoded.
+- a device index (``"0"``), a device path (``/dev/video0``), a video file or any other
+  URL (``rtsp://...``): ``cv2.VideoCapture`` with open/read time-outs.
+
+A missing camera or a wrong URL is a :class:`CameraError` within ``open_timeout_s``; a
+source that stops delivering sets :attr:`CameraReader.error` after ``read_timeout_s``.
+"""
+
+from __future__ import annotations
+
+import select
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Generic, TypeVar
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.vision.mjpeg_client import MjpegClient, MjpegFrame, MjpegProtocolError
+
+R = TypeVar("R")
+
+
+class CameraError(RuntimeError):
+    """The camera cannot be opened or stopped delivering frames."""
+
+
+@dataclass(frozen=True, eq=False)
+class CameraFrame:
+    seq: int  # the source's sequence number, else a local count
+    image: NDArray[np.uint8]
+    capture_time_boot_us: int | None  # from the stream's headers, if any
+    rx_monotonic_s: float  # local receive time
+
+
+class _Source:
+    def read(self) -> CameraFrame:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def close(self) -> None:  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+class _MjpegSource(_Source):
+    """MJPEG over HTTP with headers; drains the socket and decodes only the newest part."""
+
+    def __init__(self, url: str, open_timeout_s: float, read_timeout_s: float) -> None:
+        try:
+            self._c = MjpegClient(url, timeout_s=open_timeout_s)
+        except (OSError, MjpegProtocolError, ValueError) as exc:
+            raise CameraError(f"cannot open camera {url!r}: {exc}") from None
+        self._c._sock.settimeout(read_timeout_s)
+        self._n = 0
+        self.url = url
+
+    def read(self) -> CameraFrame:
+        c = self._c
+        try:
+            while True:  # drain whatever is already buffered in the socket
+                r, _, _ = select.select([c._sock], [], [], 0.0)
+                if not r:
+                    break
+                c._feed(c._recv())
+            if len(c._pending) > 1:
+                del c._pending[:-1]
+            f: MjpegFrame = c.read()
+        except (TimeoutError, OSError, ValueError) as exc:  # ValueError: socket closed
+            raise CameraError(f"camera {self.url!r}: no frame ({exc})") from None
+        except (EOFError, MjpegProtocolError) as exc:
+            raise CameraError(f"camera {self.url!r}: {exc}") from None
+        self._n += 1
+        return CameraFrame(f.seq if f.seq is not None else self._n, f.image, f.time_boot_us,
+                           f.rx_monotonic_ns * 1e-9)
+
+    def close(self) -> None:
+        self._c.close()
+
+
+class _CvSource(_Source):
+    def __init__(self, source: str, open_timeout_s: float, read_timeout_s: float) -> None:
+        src: int | str = int(source) if source.isdigit() else source
+        params = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, int(open_timeout_s * 1000),
+                  cv2.CAP_PROP_READ_TIMEOUT_MSEC, int(read_timeout_s * 1000)]
+        box: dict[str, Any] = {}
+
+        def _open() -> None:
+            try:
+                box["cap"] = cv2.VideoCapture(src, cv2.CAP_ANY, params)
+            except cv2.error as exc:
+                box["err"] = str(exc)
+
+        th = threading.Thread(target=_open, daemon=True)
+        th.start()
+        th.join(open_timeout_s)
+        if th.is_alive():
+            raise CameraError(f"camera {source!r}: open timed out after {open_timeout_s} s")
+        cap = box.get("cap")
+        if cap is None or not cap.isOpened():
+            raise CameraError(f"cannot open camera {source!r}"
+                              + (f": {box['err']}" if "err" in box else ""))
+        self._cap = cap
+        self._n = 0
+        self.source = source
+
+    def read(self) -> CameraFrame:
+        ok, img = self._cap.read()
+        if not ok or img is None:
+            raise CameraError(f"camera {self.source!r}: read failed (end of stream or "
+                              "device gone)")
+        self._n += 1
+        return CameraFrame(self._n, img, None, time.monotonic())
+
+    def close(self) -> None:
+        self._cap.release()
+
+
+class CameraReader(Generic[R]):
+    """Reader thread: newest frame -> ``process(frame)`` -> newest result."""
+
+    def __init__(self, source: _Source, process: Callable[[CameraFrame], R],
+                 read_timeout_s: float) -> None:
+        self._src = source
+        self._process = process
+        self.read_timeout_s = read_timeout_s
+        self._lock = threading.Lock()
+        self._cond = threading.Condition(self._lock)
+        self._latest: R | None = None
+        self._count = 0
+        self.error: str | None = None
+        self.frames = 0
+        self._stop = threading.Event()
+        self._th = threading.Thread(target=self._run, name="camera", daemon=True)
+        self._th.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                frame = self._src.read()
+                res = self._process(frame)
+            except (CameraError, cv2.error) as exc:
+                if not self._stop.is_set():
+                    with self._cond:
+                        self.error = str(exc)
+                        self._cond.notify_all()
+                return
+            with self._cond:
+                self._latest = res
+                self._count += 1
+                self.frames += 1
+                self._cond.notify_all()
+
+    def latest(self) -> tuple[int, R | None]:
+        """``(count, newest result)``; ``count`` grows by one per processed frame."""
+        with self._lock:
+            return self._count, self._latest
+
+    def wait_first(self, timeout_s: float) -> R:
+        with self._cond:
+            self._cond.wait_for(lambda: self._latest is not None or self.error is not None,
+                                timeout_s)
+            if self._latest is not None:
+                return self._latest
+            raise CameraError(self.error or f"no frame within {timeout_s:.1f} s")
+
+    def close(self) -> None:
+        self._stop.set()
+        self._src.close()
+        self._th.join(2.0)
+
+
+def open_source(source: str, open_timeout_s: float = 5.0, read_timeout_s: float = 2.0
+                ) -> _Source:
+    if source.startswith("http://"):
+        return _MjpegSource(source, open_timeout_s, read_timeout_s)
+    return _CvSource(source, open_timeout_s, read_timeout_s)
+
+
+def open_camera(source: str, process: Callable[[CameraFrame], R], open_timeout_s: float = 5.0,
+                read_timeout_s: float = 2.0) -> CameraReader[R]:
+    """Open ``source`` and start its reader thread."""
+    return CameraReader(open_source(source, open_timeout_s, read_timeout_s), process,
+                        read_timeout_s)

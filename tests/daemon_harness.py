@@ -1,0 +1,176 @@
+"""Loopback flights for the daemon tests: `sim-bridge serve` and `companion run` as two
+OS processes talking real MAVLink over UDP/TCP and real MJPEG over HTTP."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+XI_STAR = np.array([-3.0, 0.0, -3.0])
+STALE_SET = "link.attitude_stale_s=0.8"
+
+
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class Flight:
+    out: Path
+    rc: int
+    stdout: str
+    serve_stdout: str
+    status: dict[str, Any]
+    truth: dict[str, np.ndarray] = field(default_factory=dict)
+    modes: list[str] = field(default_factory=list)
+
+    def pos(self) -> np.ndarray:
+        return np.stack([self.truth["x_m"], self.truth["y_m"], self.truth["z_m"]], axis=1)
+
+    def err_m(self) -> np.ndarray:
+        return np.linalg.norm(self.pos() - XI_STAR, axis=1)
+
+    def transitions(self) -> list[tuple[float, str, str]]:
+        """(t_s, src, dst) from the daemon's stdout."""
+        out = []
+        for line in self.stdout.splitlines():
+            if "->" in line and line.startswith("companion: t="):
+                head = line.split(":", 2)
+                t = float(head[1].strip().split()[0][2:])
+                src, dst = head[1].strip().split()[1], head[1].strip().split()[3]
+                out.append((t, src, dst))
+        return out
+
+
+def _reader(pipe: Any, sink: list[str], ready: threading.Event) -> None:
+    for line in pipe:
+        sink.append(line)
+        if "READY" in line:
+            ready.set()
+    ready.set()
+
+
+def serve_config(tmp: Path, flavour: str, faults: list[dict[str, Any]] | None = None,
+                 target: str = "dots", extra: dict[str, Any] | None = None) -> Path:
+    src = ROOT / "configs" / "emulator" / f"{flavour}_sitl.yaml"
+    cfg = yaml.safe_load(src.read_text())
+    cfg["camera"]["calibration"] = str(ROOT / "configs" / "cameras" / "sim_640x480.yaml")
+    cfg["camera"]["target"] = target
+    if target == "aruco":
+        cfg["camera"]["aruco_corners"] = [1, 0, 3, 2]
+    cfg["faults"] = faults or []
+    for k, v in (extra or {}).items():
+        cfg.setdefault(k, {}).update(v)
+    p = tmp / f"serve_{flavour}.yaml"
+    p.write_text(yaml.safe_dump(cfg))
+    return p
+
+
+def fly(tmp: Path, flavour: str = "px4", speed: float = 4.0, servo_s: float = 30.0,
+        faults: list[dict[str, Any]] | None = None, target: str = "dots",
+        daemon_set: tuple[str, ...] = (), daemon_timeout_s: float = 90.0,
+        linger_s: float = 3.0, p0_W_m: tuple[float, float, float] | None = None) -> Flight:
+    tmp.mkdir(parents=True, exist_ok=True)
+    extra = {"initial": {"p_W_m": list(p0_W_m)}} if p0_W_m is not None else None
+    cfg = serve_config(tmp, flavour, faults, target, extra)
+    if flavour == "px4":
+        port = free_port()
+        s_url, d_url = f"udpout:127.0.0.1:{port}", f"udpin:127.0.0.1:{port}"
+    else:
+        port = free_port(socket.SOCK_STREAM)
+        s_url, d_url = f"tcpin:127.0.0.1:{port}", f"tcp:127.0.0.1:{port}"
+    env = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
+    serve = subprocess.Popen(
+        [str(BIN / "sim-bridge"), "serve", str(cfg), "--autopilot", flavour, "--url", s_url,
+         "--speed", str(speed), "--mjpeg-port", "0", "--truth-log", str(tmp / "truth.csv"),
+         "--status", str(tmp / "status.json")],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=tmp)
+    lines: list[str] = []
+    ready = threading.Event()
+    threading.Thread(target=_reader, args=(serve.stdout, lines, ready), daemon=True).start()
+    try:
+        ready.wait(30.0)
+        ready_lines = [x for x in lines if "READY" in x]
+        if not ready_lines:
+            raise RuntimeError("sim-bridge serve did not start: " + "".join(lines))
+        info = json.loads(ready_lines[0].split("READY", 1)[1])
+        dcfg = ROOT / "configs" / "daemon" / f"emulator_{flavour}.yaml"
+        cmd = [str(BIN / "companion"), "run", str(dcfg), "--mavlink", d_url, "--camera",
+               info["camera"], "--engage", "--tlog", str(tmp / "companion.tlog"),
+               "--duration", str(servo_s)]
+        if target == "aruco":
+            cmd += ["--set", "vision.detector=aruco"]
+        # The shared 2-core test machine stalls the emulator (its pacer catches up to
+        # 0.25 s of simulated time in a burst, after stalls of ~0.3 s seen at load 5) and
+        # the daemon: tolerate 0.8 s without ATTITUDE instead of the product default
+        # 0.2 s, so that only the injected faults trip.
+        for s in (STALE_SET, *daemon_set):
+            cmd += ["--set", s]
+        with open(tmp / "daemon.txt", "w") as log:
+            d = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True, env=env,
+                                 cwd=tmp)
+            t_end = time.monotonic() + daemon_timeout_s
+            handover: float | None = None
+            while d.poll() is None and time.monotonic() < t_end:
+                time.sleep(0.2)
+                if handover is None and any(f"-> {x}:" in (tmp / "daemon.txt").read_text()
+                                            for x in ("FAILSAFE", "PASSIVE")):
+                    handover = time.monotonic()
+                if handover is not None and time.monotonic() - handover > linger_s:
+                    break
+            if d.poll() is None:
+                d.send_signal(signal.SIGTERM)
+                try:
+                    d.wait(5.0)
+                except subprocess.TimeoutExpired:
+                    d.kill()
+                    d.wait()
+        time.sleep(0.3)
+    finally:
+        serve.send_signal(signal.SIGTERM)
+        try:
+            serve.wait(15.0)
+        except subprocess.TimeoutExpired:
+            serve.kill()
+            serve.wait()
+    status = json.loads((tmp / "status.json").read_text())
+    f = Flight(tmp, d.returncode, (tmp / "daemon.txt").read_text(), "".join(lines), status)
+    with open(tmp / "truth.csv", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    for k in rows[0]:
+        if k in ("mode", "demand"):
+            continue
+        f.truth[k] = np.array([float(r[k]) for r in rows])
+    f.modes = [r["mode"] for r in rows]
+    return f
+
+
+def tlog_messages(path: Path, types: set[str]) -> list[Any]:
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    m = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+    out = []
+    while True:
+        x = m.recv_match(type=list(types))
+        if x is None:
+            break
+        out.append(x)
+    return out

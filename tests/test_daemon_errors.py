@@ -1,0 +1,120 @@
+"""`companion run` with missing resources: no heartbeat, a wrong camera URL, a missing
+camera device, a bad config. Each is a clear error and an exit code within a set
+time-out, never a hang. Real processes, real sockets."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.daemon_harness import BIN, ROOT, free_port
+
+CFG = str(ROOT / "configs" / "daemon" / "emulator_px4.yaml")
+ENV = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
+
+
+def companion(*args: str, timeout_s: float = 20.0) -> tuple[int, str, float]:
+    t0 = time.monotonic()
+    p = subprocess.run([str(BIN / "companion"), *args], stdout=subprocess.PIPE,
+                       stderr=subprocess.STDOUT, text=True, env=ENV, timeout=timeout_s)
+    return p.returncode, p.stdout, time.monotonic() - t0
+
+
+def test_no_heartbeat_is_an_error_within_the_connect_timeout() -> None:
+    rc, out, dt = companion("run", CFG, "--mavlink", f"udpin:127.0.0.1:{free_port()}",
+                            "--set", "link.connect_timeout_s=2", "--tlog", "")
+    assert rc == 3 and "no autopilot heartbeat" in out and "2.0 s" in out
+    assert dt < 2.0 + 4.0  # the time-out plus interpreter start-up
+
+
+def test_unopenable_mavlink_url_is_an_error() -> None:
+    rc, out, dt = companion("run", CFG, "--mavlink", "/dev/ttyNOPE0", "--tlog", "")
+    assert rc == 3 and "cannot open MAVLink URL" in out and dt < 6.0
+
+
+def test_bad_config_names_the_key(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(Path(CFG).read_text().replace("calibration: ../cameras/sim_640x480.yaml",
+                                                 "calibratoin: x"))
+    rc, out, _ = companion("run", str(bad))
+    assert rc == 2 and "camera.calibratoin: unknown key" in out
+    rc, out, _ = companion("run", CFG, "--set", "link.attitude_rate_hz=50")
+    assert rc == 2 and "attitude_rate_hz must be >= 100" in out
+
+
+@pytest.fixture(scope="module")
+def emulator_without_camera(tmp_path_factory: pytest.TempPathFactory):
+    port = free_port()
+    serve = subprocess.Popen(
+        [str(BIN / "sim-bridge"), "serve", "--autopilot", "px4", "--url",
+         f"udpout:127.0.0.1:{port}", "--no-camera"], stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True, env=ENV, cwd=tmp_path_factory.mktemp("e"))
+    ready = threading.Event()
+    threading.Thread(target=lambda: [ready.set() for x in serve.stdout if "READY" in x],
+                     daemon=True).start()
+    assert ready.wait(30.0)
+    yield f"udpin:127.0.0.1:{port}"
+    serve.send_signal(signal.SIGTERM)
+    serve.wait(10.0)
+
+
+@pytest.mark.parametrize("camera", ["http://127.0.0.1:{port}/stream.mjpg", "/dev/video57"])
+def test_missing_camera_is_an_error_within_the_open_timeout(emulator_without_camera: str,
+                                                            camera: str,
+                                                            tmp_path: Path) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    rc, out, dt = companion("run", CFG, "--mavlink", emulator_without_camera, "--camera",
+                            camera.format(port=port), "--set", "camera.open_timeout_s=2",
+                            "--tlog", str(tmp_path / "c.tlog"))
+    assert rc == 4 and "cannot open camera" in out, out
+    assert "autopilot px4" in out  # the link came up first
+    assert dt < 2.0 + 6.0
+
+
+def test_sigkill_loses_at_most_about_100_ms_of_tlog(tmp_path: Path) -> None:
+    from tests.daemon_harness import tlog_messages
+
+    port = free_port()
+    serve = subprocess.Popen(
+        [str(BIN / "sim-bridge"), "serve", "--autopilot", "px4", "--url",
+         f"udpout:127.0.0.1:{port}", "--mjpeg-port", "0"], stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True, env=ENV, cwd=tmp_path)
+    lines: list[str] = []
+    ready = threading.Event()
+
+    def rd() -> None:
+        assert serve.stdout is not None
+        for x in serve.stdout:
+            lines.append(x)
+            if "READY" in x:
+                ready.set()
+
+    threading.Thread(target=rd, daemon=True).start()
+    tlog = tmp_path / "k.tlog"
+    try:
+        assert ready.wait(30.0)
+        cam = next(x for x in lines if "READY" in x).split('"camera": "')[1].split('"')[0]
+        # no --engage: the daemon loops in READY, logging the link, when it is killed
+        d = subprocess.Popen(
+            [str(BIN / "companion"), "run", CFG, "--mavlink", f"udpin:127.0.0.1:{port}",
+             "--camera", cam, "--tlog", str(tlog)], stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, text=True, env=ENV)
+        time.sleep(6.0)
+        d.send_signal(signal.SIGKILL)
+        t_kill = time.time()
+        d.wait(5.0)
+    finally:
+        serve.send_signal(signal.SIGTERM)
+        serve.wait(10.0)
+    msgs = tlog_messages(tlog, {"ATTITUDE", "HEARTBEAT", "NAMED_VALUE_FLOAT"})
+    assert len(msgs) > 300
+    assert t_kill - msgs[-1]._timestamp < 0.15  # ~100 ms of buffering, plus the kill itself

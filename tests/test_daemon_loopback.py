@@ -1,0 +1,182 @@
+"""Loopback flights: `sim-bridge serve` (PX4 / ArduPilot flavour, SITL-like plant, MJPEG
+camera) and `companion run --engage` as two OS processes over real UDP / TCP MAVLink and
+HTTP MJPEG, in real time (the shared 2-core machine, loaded by other test suites, stalls
+the emulator at a speed-up). Numbers come from the emulator's ground truth and the
+daemon's tlog."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.daemon_harness import Flight, fly, tlog_messages
+
+SPEED = 1.0
+RATE_HZ = 50.0
+
+
+def servo_window(f: Flight) -> tuple[float, float]:
+    tr = f.transitions()
+    t0 = next(t for t, _, dst in tr if dst == "SERVO")
+    t1 = next(t for t, src, _ in tr if src == "SERVO")
+    return t0, t1
+
+
+def in_control(f: Flight) -> np.ndarray:
+    return np.array([m in ("OFFBOARD", "GUIDED_NOGPS") for m in f.modes])
+
+
+@pytest.fixture(scope="module")
+def px4(tmp_path_factory: pytest.TempPathFactory) -> Flight:
+    return fly(tmp_path_factory.mktemp("px4"), "px4", speed=SPEED, servo_s=24.0)
+
+
+@pytest.fixture(scope="module")
+def ardupilot(tmp_path_factory: pytest.TempPathFactory) -> Flight:
+    # trusts MOT_THST_HOVER = 0.39 while the true hover is 0.369 (a 5.7 % thrust-scale
+    # error the observer must absorb); PX4 measures its hover throttle instead
+    return fly(tmp_path_factory.mktemp("apm"), "ardupilot", speed=SPEED, servo_s=24.0,
+               daemon_set=("link.hover_throttle=param",))
+
+
+def _converged(f: Flight, ctrl_mode: str, safe_mode: str) -> None:
+    assert f.rc == 0, f.stdout
+    ctl = in_control(f)
+    assert ctl.any(), f.stdout
+    t, e = f.truth["t_s"], f.err_m()
+    t_end = t[ctl][-1]
+    last = ctl & (t >= t_end - 2.0)
+    # within 0.10 m of xi* over the last 2 s of servoing (the emulator's reported yaw is
+    # biased by 1 deg: ~0.05 m of lateral offset at 3 m is expected)
+    assert e[last].max() < 0.10, e[last].max()
+    # and within 0.15 m after at most 22 s of servoing (from 2.7 m away; 1.9 m for aruco)
+    t_servo = t[ctl][0]
+    t_in = t[ctl & (e < 0.15)][0]
+    assert t_in - t_servo < 22.0
+    assert f.modes[-1] == safe_mode  # handed back at the end
+    assert f"-> {ctrl_mode}" in f.stdout
+
+
+def test_px4_loopback_converges_by_ground_truth(px4: Flight) -> None:
+    _converged(px4, "OFFBOARD", "AUTO_LOITER")
+    c = px4.status["counters"]
+    assert c["rejected_setpoints"] == 0 and c["nan_setpoints"] == 0
+
+
+def test_ardupilot_loopback_converges_with_a_mis_set_hover_throttle(ardupilot: Flight
+                                                                    ) -> None:
+    assert "hover throttle from MOT_THST_HOVER: 0.3900" in ardupilot.stdout
+    _converged(ardupilot, "GUIDED_NOGPS", "LOITER")
+
+
+def test_hover_throttle_is_measured_not_the_parameter(px4: Flight) -> None:
+    # the emulator reports MPC_THR_HOVER = 0.39; the true hover is 0.365
+    line = next(x for x in px4.stdout.splitlines() if "hover throttle measured" in x)
+    assert float(line.split("measured")[1].split()[0]) == pytest.approx(0.365, abs=0.003)
+
+
+def test_setpoint_stream_rate_and_gaps(px4: Flight) -> None:
+    t0, t1 = servo_window(px4)
+    sp = tlog_messages(px4.out / "companion.tlog", {"SET_ATTITUDE_TARGET"})
+    assert all(m.type_mask == 128 for m in sp)
+    ts = np.array([m.time_boot_ms * 1e-3 for m in sp])
+    wall = np.array([m._timestamp for m in sp])
+    keep = (ts >= t0) & (ts <= t1)
+    ts, wall = ts[keep], wall[keep]
+    rate = (len(ts) - 1) / (ts[-1] - ts[0])  # in the autopilot's clock
+    assert rate == pytest.approx(RATE_HZ, rel=0.05)
+    # No gap over 100 ms in the daemon's output: wall-clock send gaps scaled by the
+    # emulator's achieved speed. (Gaps in autopilot time can exceed it when the loaded
+    # emulator catches up up to 0.25 s of simulated time in one burst, during which no
+    # client can answer: see the report.)
+    rtf = px4.status["real_time_factor"]
+    assert np.diff(wall).max() * rtf <= 0.100
+    # what the emulator received and applied while in OFFBOARD
+    c = px4.status["counters"]
+    assert c["setpoints_accepted"] >= 0.95 * RATE_HZ * (t1 - t0)
+
+
+def test_tlog_parses_and_holds_the_internal_state_at_the_control_rate(px4: Flight) -> None:
+    t0, t1 = servo_window(px4)
+    msgs = tlog_messages(px4.out / "companion.tlog",
+                         {"DEBUG_FLOAT_ARRAY", "NAMED_VALUE_FLOAT", "STATUSTEXT", "ATTITUDE",
+                          "HEARTBEAT"})
+    types = {m.get_type() for m in msgs}
+    assert {"DEBUG_FLOAT_ARRAY", "NAMED_VALUE_FLOAT", "STATUSTEXT", "ATTITUDE",
+            "HEARTBEAT"} <= types
+    arr = [m for m in msgs if m.get_type() == "DEBUG_FLOAT_ARRAY" and m.name == "ibvs"]
+    t_arr = np.array([m.time_usec * 1e-6 for m in arr])
+    assert len(arr) == pytest.approx(RATE_HZ * (t1 - t0), rel=0.05)
+    assert np.all(np.diff(t_arr) > 0.0)
+    nvf = {}
+    for m in msgs:
+        if m.get_type() == "NAMED_VALUE_FLOAT":
+            nvf.setdefault(m.name, []).append(m.value)
+    for name in ("state", "img_err", "lminQ", "a_hat", "rho_hat", "T_N", "thr", "lat_ms"):
+        assert name in nvf, name
+    assert len(nvf["img_err"]) == len(arr)
+    assert nvf["img_err"][-1] < 0.1 * nvf["img_err"][0]  # the image error converged
+    assert 0.0 < np.median(nvf["lat_ms"]) < 150.0
+    texts = [m.text for m in msgs if m.get_type() == "STATUSTEXT"]
+    assert any("SERVO" in x for x in texts)
+
+
+def _after(f: Flight, dst: str) -> float:
+    return next(t for t, _, d in f.transitions() if d == dst)
+
+
+def _no_setpoint_after(f: Flight, t_fs: float) -> None:
+    sp = tlog_messages(f.out / "companion.tlog", {"SET_ATTITUDE_TARGET"})
+    assert max(m.time_boot_ms * 1e-3 for m in sp) <= t_fs + 1e-6
+
+
+def test_occlusion_fails_safe_within_the_configured_time(tmp_path: Path) -> None:
+    t_fault = 14.0
+    f = fly(tmp_path, "px4", speed=SPEED, servo_s=60.0,
+            faults=[{"kind": "occlusion", "marks": [0], "start_s": t_fault}])
+    t_fs = _after(f, "FAILSAFE")
+    assert "target lost" in f.stdout
+    # target_lost_max_s = 0.5 s, plus one frame (33 ms) and one tick
+    assert t_fault < t_fs <= t_fault + 0.5 + 0.06
+    _no_setpoint_after(f, t_fs)
+    t, ml = f.truth["t_s"], f.modes
+    k = int(np.searchsorted(t, t_fs + 0.3))
+    assert ml[k] == "AUTO_LOITER"  # Hold requested and granted within 0.3 s
+    assert all(m == "AUTO_LOITER" for m in ml[k:])  # never re-engaged
+
+
+def test_link_outage_fails_safe_and_never_reengages(tmp_path: Path) -> None:
+    t_fault = 14.0
+    f = fly(tmp_path, "px4", speed=SPEED, servo_s=60.0, linger_s=4.0,
+            faults=[{"kind": "link_outage", "direction": "both", "start_s": t_fault,
+                     "end_s": t_fault + 2.0}])
+    t_fs = _after(f, "FAILSAFE")
+    # attitude_stale_s (0.8 s in the harness, see STALE_SET), + one tick
+    assert t_fault < t_fs <= t_fault + 0.8 + 0.1
+    _no_setpoint_after(f, t_fs)
+    t, ml = f.truth["t_s"], f.modes
+    # PX4's own offboard-loss failsafe (COM_OF_LOSS_T 1 s) holds the vehicle meanwhile
+    k = int(np.searchsorted(t, t_fault + 1.2))
+    assert all(m == "AUTO_LOITER" for m in ml[k:])
+
+
+def test_aruco_detector_loopback_converges(tmp_path: Path) -> None:
+    # the ArUco marker's white border leaves the image from the paper's start (the
+    # target at the bottom-right edge); start 1 m closer to the axis instead
+    f = fly(tmp_path, "px4", speed=SPEED, servo_s=24.0, target="aruco",
+            p0_W_m=(-4.5, -1.0, -3.5))
+    _converged(f, "OFFBOARD", "AUTO_LOITER")
+
+
+def test_mavlogdump_reads_the_tlog(px4: Flight) -> None:
+    import subprocess
+
+    from tests.daemon_harness import BIN
+
+    p = subprocess.run([str(BIN / "mavlogdump.py"), "--types", "NAMED_VALUE_FLOAT,STATUSTEXT",
+                        str(px4.out / "companion.tlog")], capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 0
+    assert p.stdout.count("NAMED_VALUE_FLOAT") > 1000 and "SERVO" in p.stdout

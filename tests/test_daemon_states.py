@@ -1,0 +1,240 @@
+"""The engage / failsafe state machine (pure), the hover-throttle measurement and the
+attitude history / tracking, with numbers."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from companion.daemon.attitude import AttitudeHistory, AttitudeTracker
+from companion.daemon.hover import HoverEstimate, HoverParams
+from companion.daemon.states import Inputs, MachineParams, MachineState, Phase, advance
+from companion.frames import euler_to_R_WB, exp_so3, log_so3
+from companion.link.autopilot import ModeKind
+
+P = MachineParams()
+DT = 0.02
+OK = Inputs(t_s=0.0, link_ok=True, attitude_ok=True, armed=True, mode=ModeKind.SAFE,
+            target_age_s=0.03)
+
+
+def run(s: MachineState, inp: Inputs, t0: float, t1: float):
+    """Tick at 50 Hz over [t0, t1); returns the state and all decisions."""
+    ds = []
+    for k in range(round((t1 - t0) / DT)):
+        d = advance(s, replace(inp, t_s=t0 + k * DT), P)
+        s = d.state
+        ds.append(d)
+        inp = replace(inp, engage_event=False)
+    return s, ds
+
+
+def engaged(t_engage: float = 1.0) -> tuple[MachineState, float]:
+    """Drive a fresh machine to SERVO; returns (state, time)."""
+    s, _ = run(MachineState(), OK, 0.0, t_engage)
+    assert s.phase is Phase.READY
+    s, _ = run(s, replace(OK, engage_event=True), t_engage, t_engage + 1.3)
+    assert s.phase is Phase.ENGAGING
+    t = t_engage + 1.3
+    d = advance(s, replace(OK, t_s=t, mode=ModeKind.CONTROL), P)
+    assert d.state.phase is Phase.SERVO and d.init_law and d.run_law
+    return d.state, t
+
+
+def test_starts_passive_and_never_engages_without_an_event() -> None:
+    s, ds = run(MachineState(), OK, 0.0, 10.0)
+    assert s.phase is Phase.READY
+    assert not any(d.send_setpoint or d.request for d in ds)
+    # a restart sees the vehicle already flying in OFFBOARD: it stays passive
+    s, ds = run(MachineState(), replace(OK, mode=ModeKind.CONTROL), 0.0, 5.0)
+    assert s.phase is Phase.READY and not any(d.send_setpoint for d in ds)
+
+
+def test_wait_link_then_target_then_prereq() -> None:
+    s, _ = run(MachineState(), replace(OK, link_ok=False), 0.0, 1.0)
+    assert s.phase is Phase.WAIT_LINK
+    s, _ = run(s, replace(OK, target_age_s=None), 1.0, 2.0)
+    assert s.phase is Phase.WAIT_TARGET
+    s, _ = run(s, replace(OK, prereq_ok=False, prereq_detail="hover throttle"), 2.0, 3.0)
+    assert s.phase is Phase.WAIT_TARGET
+    s, _ = run(s, replace(OK, armed=False), 3.0, 4.0)
+    assert s.phase is Phase.WAIT_TARGET
+    # an engage arriving while waiting is kept and acted on once all holds
+    s, _ = run(s, replace(OK, target_age_s=None, engage_event=True), 4.0, 4.1)
+    assert s.phase is Phase.WAIT_TARGET and s.engage_pending
+    d = advance(s, replace(OK, t_s=4.2), P)
+    assert d.state.phase is Phase.PRESTREAM and d.send_setpoint and not d.run_law
+
+
+def test_prestream_lasts_1_2_s_then_requests_the_control_mode() -> None:
+    s, _ = run(MachineState(), OK, 0.0, 1.0)
+    s, ds = run(s, replace(OK, engage_event=True), 1.0, 2.4)
+    phases = [d.state.phase for d in ds]
+    n_pre = phases.count(Phase.PRESTREAM)
+    assert n_pre * DT == pytest.approx(1.2, abs=DT + 1e-9)
+    reqs = [(round(1.0 + k * DT, 2), d.request) for k, d in enumerate(ds) if d.request]
+    assert reqs[0] == (2.2, "control")
+    assert all(d.send_setpoint for d in ds)  # setpoints stream through PRESTREAM/ENGAGING
+    # retried every 0.5 s while the autopilot does not switch
+    s, ds = run(s, OK, 2.4, 3.6)
+    t_req = [2.4 + k * DT for k, d in enumerate(ds) if d.request]
+    assert len(t_req) == 2
+    assert np.diff([2.2, *t_req]) == pytest.approx([0.5, 0.5], abs=DT + 1e-9)
+
+
+def test_refused_control_mode_fails_safe_after_the_timeout() -> None:
+    s, _ = run(MachineState(), OK, 0.0, 1.0)
+    s, _ = run(s, replace(OK, engage_event=True), 1.0, 2.3)
+    s, ds = run(s, OK, 2.3, 2.3 + P.mode_timeout_s + 0.1)
+    assert s.phase is Phase.FAILSAFE and "refused" in s.cause
+    assert ds[-1].request is None or ds[-1].request == "safe"
+    assert not ds[-1].send_setpoint
+
+
+@pytest.mark.parametrize("change,cause", [
+    ({"link_ok": False}, "link lost"),
+    ({"attitude_ok": False}, "attitude stream stale"),
+    ({"target_age_s": 0.51}, "target lost"),
+    ({"law_fault": "the law produced a non-finite command"}, "non-finite"),
+    ({"monitor_trip": "Q > sigma I lost: lambda_min(Q) = 0.1"}, "Q > sigma I"),
+    ({"monitor_trip": "command saturated for 2.00 s"}, "saturated"),
+])
+def test_every_failsafe_stops_commanding_and_requests_the_safe_mode(change, cause) -> None:
+    s, t = engaged()
+    s, ds = run(s, replace(OK, mode=ModeKind.CONTROL), t, t + 1.0)
+    assert s.phase is Phase.SERVO and all(d.run_law for d in ds)
+    d = advance(s, replace(OK, t_s=t + 1.0, mode=ModeKind.CONTROL, **change), P)
+    assert d.state.phase is Phase.FAILSAFE and cause in d.state.cause
+    assert d.request == "safe" and not d.send_setpoint
+    # latched: no setpoint ever again, safe mode re-requested every 0.5 s until it shows
+    s, ds = run(d.state, replace(OK, mode=ModeKind.CONTROL), t + 1.0 + DT, t + 3.0)
+    assert s.phase is Phase.FAILSAFE and not any(x.send_setpoint for x in ds)
+    assert 3 <= sum(x.request == "safe" for x in ds) <= 4
+    s, ds = run(s, OK, t + 3.0, t + 10.0)  # safe mode shown: nothing more
+    assert s.phase is Phase.FAILSAFE and not any(x.send_setpoint or x.request for x in ds)
+
+
+def test_target_lost_trips_after_the_configured_time_not_before() -> None:
+    s, t = engaged()
+    d = advance(s, replace(OK, t_s=t + 0.1, mode=ModeKind.CONTROL, target_age_s=0.49), P)
+    assert d.state.phase is Phase.SERVO
+    d = advance(d.state, replace(OK, t_s=t + 0.12, mode=ModeKind.CONTROL,
+                                 target_age_s=0.51), P)
+    assert d.state.phase is Phase.FAILSAFE
+
+
+def test_pilot_mode_change_goes_passive_at_once_and_needs_a_new_engage() -> None:
+    s, t = engaged()
+    d = advance(s, replace(OK, t_s=t + 0.02, mode=ModeKind.OTHER), P)
+    assert d.state.phase is Phase.PASSIVE and not d.send_setpoint and d.request is None
+    s, ds = run(d.state, OK, t + 0.04, t + 10.0)
+    assert s.phase is Phase.PASSIVE and not any(x.send_setpoint or x.request for x in ds)
+    s, ds = run(s, replace(OK, engage_event=True), t + 10.0, t + 10.1)
+    assert ds[0].state.phase is Phase.WAIT_LINK and s.phase is Phase.PRESTREAM
+
+
+def test_stop_request_hands_over() -> None:
+    s, t = engaged()
+    d = advance(s, replace(OK, t_s=t + 0.02, mode=ModeKind.CONTROL, stop_request="SIGTERM"), P)
+    assert d.state.phase is Phase.DONE and d.request == "safe" and not d.send_setpoint
+    d2 = advance(d.state, replace(OK, t_s=t + 0.04, mode=ModeKind.CONTROL), P)
+    assert d2.state.phase is Phase.DONE and not d2.send_setpoint
+
+
+def test_machine_params_are_validated() -> None:
+    with pytest.raises(ValueError, match="prestream_s"):
+        MachineParams(prestream_s=0.5)
+
+
+# --- hover throttle ---------------------------------------------------------------
+
+def test_hover_measured_from_applied_throttle_not_the_parameter() -> None:
+    hp = HoverParams(duration_s=2.0)
+    rng = np.random.default_rng(0)
+    h = HoverEstimate()
+    t = 0.0
+    while not h.done(t, hp):
+        h = h.add(t, 0.365 + 0.002 * rng.standard_normal(), 0.01, hp)
+        t += 0.1
+    assert h.throttle == pytest.approx(0.365, abs=0.002) and 2.0 <= t <= 2.2
+    # a moving vehicle restarts the measurement
+    h2 = h.add(t, 0.37, 0.5, hp)
+    assert h2.n == 0 and not h2.done(t, hp)
+
+
+# --- attitude history and tracking -------------------------------------------------
+
+def test_attitude_slerp_at_capture_time() -> None:
+    hist = AttitudeHistory(horizon_s=1.0)
+    for k in range(101):  # yaw ramp 0.2 rad/s at 100 Hz
+        hist.add(0.01 * k, euler_to_R_WB(0.0, 0.0, 0.2 * 0.01 * k))
+    R = hist.at(0.5053)
+    assert np.degrees(np.linalg.norm(log_so3(R.T @ euler_to_R_WB(0, 0, 0.2 * 0.5053)))) < 1e-6
+    with pytest.raises(ValueError, match="older"):
+        hist.at(-0.5)
+    with pytest.raises(ValueError, match="past the newest"):
+        hist.at(1.2)
+    assert len(hist) <= 101 and hist.newest_t_s == pytest.approx(1.0)
+
+
+def test_attitude_tracking_removes_drift_from_the_integral() -> None:
+    # the vehicle lags the commanded roll rate by 10 %: the roll error the feedback leaves
+    # after 5 s is < 1/10 of the open-loop drift
+    k, dt, w = 2.0, 0.02, np.array([0.1, 0.0, 0.0])
+    R_open = np.eye(3)
+    R = np.eye(3)
+    tr = AttitudeTracker.start(np.eye(3), 0.0, k)
+    for i in range(1, 251):
+        tr = tr.advance(i * dt, w, R)
+        omega = w + tr.correction(R)
+        R = R @ exp_so3(0.9 * omega * dt)
+        R_open = R_open @ exp_so3(0.9 * w * dt)
+    R_int = exp_so3(w * 5.0)
+    e_open = np.linalg.norm(log_so3(R_open.T @ R_int))
+    e_fb = np.linalg.norm(log_so3(R.T @ R_int))
+    assert e_open == pytest.approx(0.05, rel=0.01)
+    assert e_fb < 0.1 * e_open
+
+
+def test_rc_switch_engages_only_on_an_edge_after_start() -> None:
+    from companion.daemon.states import RcSwitch
+
+    sw = RcSwitch(1700)
+    events = []
+    for pwm in [1900, 1900, 0, 1900, 1100, 1100, 1900, 1900, 1500, 1750]:
+        sw, ev = sw.update(pwm)
+        events.append(ev)
+    # high at start (restart with the switch on): nothing; the first low -> high: one
+    # event; holding high: nothing; the next low -> high: one more
+    assert events == [False, False, False, False, False, False, True, False, False, True]
+
+
+def test_frame_waits_for_the_attitude_that_covers_its_capture_time() -> None:
+    from companion.daemon.framesync import FrameSync
+    from companion.daemon.measure import Measurement
+    from companion.link.clock import ClockMap
+
+    hist = AttitudeHistory()
+    for k in range(50):  # attitude up to t = 0.49 s
+        hist.add(0.01 * k, euler_to_R_WB(0.0, 0.0, 0.1 * k * 0.01))
+    clock = ClockMap().add(100.0, 0.49)
+    sync = FrameSync(hist, use_headers=True, latency_s=0.03)
+    p = np.tile([1.0, 0.0, 0.0], (4, 1))
+    sync.add(Measurement(7, 520_000, 100.0, p, "", 0.001), clock)  # captured at 0.52 s
+    assert sync.latest is None  # newer than the attitude: waits
+    for k in range(50, 54):
+        hist.add(0.01 * k, euler_to_R_WB(0.0, 0.0, 0.1 * k * 0.01))
+    assert sync.resolve() is None
+    f = sync.latest
+    assert f is not None and f.t_cap_s == pytest.approx(0.52) and sync.fresh
+    assert np.arctan2(f.R_WB_cap[1, 0], f.R_WB_cap[0, 0]) == pytest.approx(0.052, abs=1e-9)
+    # no header: receive time through the clock map, minus the configured latency
+    sync2 = FrameSync(hist, use_headers=True, latency_s=0.03)
+    sync2.add(Measurement(8, None, 100.0, p, "", 0.001), clock)
+    assert sync2.latest is not None and sync2.latest.t_cap_s == pytest.approx(0.46)
+    # a frame without the whole target is "not seen", never a guess
+    assert sync2.add(Measurement(9, None, 100.0, None, "found 3 marks", 0.0), clock) == \
+        "target not seen: found 3 marks"
+    assert sync2.latest.seq == 8

@@ -1,0 +1,33 @@
+"""`sim-bridge loopback`: the product's main job on the built-in emulator — two real
+processes, real MAVLink over UDP and MJPEG over HTTP — converges, measured from the
+emulator's ground truth."""
+
+from __future__ import annotations
+
+import json
+
+from sim_bridge.loopback import run_loopback
+
+
+def test_loopback_px4_converges(tmp_path):
+    """PX4 flavour at 4x, 25 s of servoing from xi0 (2.69 m away): measured 0.06 m at
+    20 s (the remaining ~5 cm is the emulator's 1 deg reported-yaw error turning q*)."""
+    r = run_loopback(str(tmp_path), "px4", speed=4.0, duration_s=25.0, progress=False)
+    assert r.daemon_exit_code == 0
+    assert any("-> SERVO" in x for x in r.transitions)
+    assert any("SERVO -> DONE" in x for x in r.transitions)
+    assert r.error_at_s["20"] < 0.15
+    assert r.final_position_error_m < 0.15
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["final_position_error_m"] == r.final_position_error_m
+    # the same keys as `sim-bridge simulate`
+    for key in ("final_position_error_m", "max_position_error_m", "settle_time_s",
+                "converged", "final_image_error", "observer_error_final",
+                "max_body_rate_rad_s", "min_thrust_N", "max_thrust_N"):
+        assert key in m
+    assert m["converged"] is True and m["settle_time_s"] < 25.0
+    assert m["final_image_error"] < 0.01  # |delta1| at rest, from the daemon's tlog
+    assert m["observer_error_final"] < 0.05  # |W - W^| + |F - F^| vs ground truth
+    assert 0.8 * 49.05 < m["min_thrust_N"] <= m["max_thrust_N"] < 1.2 * 49.05
+    assert (tmp_path / "position.png").stat().st_size > 10_000
+    assert (tmp_path / "companion.tlog").stat().st_size > 100_000
