@@ -26,7 +26,7 @@ from companion.logs.report import parse_csv_spec, write_report
 from tests import analyze_synth as syn
 
 HOUR_S = 3600.0
-DRONEKIT = Path("/work/shared/data/dronekit_flight.tlog")
+DRONEKIT = Path(__file__).resolve().parents[2] / "shared" / "data" / "dronekit_flight.tlog"
 
 
 def _records(data: bytes) -> list[tuple[int, bytes]]:

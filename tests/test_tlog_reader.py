@@ -32,7 +32,10 @@ from tests.tlog_synth import (
     write_tlog,
 )
 
-DRONEKIT = Path(os.environ.get("DRONEKIT_TLOG", "/work/shared/data/dronekit_flight.tlog"))
+# ../shared beside the checkout (as CI lays it), else the workplace's copy
+_SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "dronekit_flight.tlog"
+DRONEKIT = Path(os.environ.get("DRONEKIT_TLOG", _SHARED if _SHARED.exists()
+                               else "/work/shared/data/dronekit_flight.tlog"))
 
 
 def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
