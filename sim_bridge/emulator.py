@@ -83,6 +83,8 @@ class Emulator:
         self.home = cfg.autopilot.home_lat_lon_alt or HOME[self.flavour]
         self.faults: ActiveFaults = cfg.faults.at(0.0)
         self._fault_changes = list(cfg.faults.change_times())
+        self._pilot_switches = sorted((e.start_s, e.mode) for e in cfg.faults.events
+                                      if e.kind == "pilot_mode")
         self._fault_ramps = cfg.faults.has_ramps
         self.wind_W_m_s = self._wind(0.0)
         self._sensor_errors()
@@ -216,6 +218,8 @@ class Emulator:
         self.steps += 1
         if self._fault_changes or self._fault_ramps:
             self._update_faults()  # faults of the new instant (frames, next step)
+        while self._pilot_switches and self._pilot_switches[0][0] <= s.t_s + 1e-12:
+            self.personality.pilot_switch(self._pilot_switches.pop(0)[1], self.view())
         return out
 
     def frame_due(self) -> FrameJob | None:

@@ -54,6 +54,8 @@ FAULT_PARAMS: dict[str, tuple[str, ...]] = {
     "gyro_noise": ("std_rad_s",),
     "thrust_scale": ("scale",),
     "wind_gust": ("W_m_s", "ramp_s"),
+    # the pilot flips the flight-mode switch at start_s (one-shot): e.g. POSCTL / LOITER
+    "pilot_mode": ("mode",),
 }
 DIRECTIONS = ("both", "up", "down")
 
@@ -74,6 +76,7 @@ class FaultEvent:
     scale: float = 1.0
     W_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     ramp_s: float = 0.0
+    mode: str = ""  # pilot_mode: the mode name the pilot selects
 
     def __post_init__(self) -> None:
         if self.kind not in FAULT_PARAMS:
@@ -96,6 +99,8 @@ class FaultEvent:
             raise ValueError(f"{self.kind}: scale {self.scale!r} must be > 0")
         if not (math.isfinite(self.ramp_s) and self.ramp_s >= 0.0):
             raise ValueError(f"{self.kind}: ramp_s {self.ramp_s!r} must be >= 0")
+        if self.kind == "pilot_mode" and not self.mode:
+            raise ValueError("pilot_mode: mode (e.g. POSCTL, LOITER) is required")
         for name in ("bias_B_rad_s", "W_m_s"):
             v = getattr(self, name)
             if len(v) != 3 or not all(math.isfinite(x) for x in v):
@@ -238,7 +243,7 @@ def fault_event_from_mapping(d: Mapping[str, Any]) -> FaultEvent:
             kw[k] = tuple(float(x) for x in v)
         elif k == "marks":
             kw[k] = tuple(int(x) for x in v)
-        elif k == "direction":
+        elif k in ("direction", "mode"):
             kw[k] = str(v)
         else:
             kw[k] = float(v)

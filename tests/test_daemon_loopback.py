@@ -180,3 +180,26 @@ def test_mavlogdump_reads_the_tlog(px4: Flight) -> None:
                        timeout=60)
     assert p.returncode == 0
     assert p.stdout.count("NAMED_VALUE_FLOAT") > 1000 and "SERVO" in p.stdout
+
+
+@pytest.mark.parametrize("flavour,pilot_mode,control_mode", [("px4", "POSCTL", "OFFBOARD"),
+                                                             ("ardupilot", "ALT_HOLD",
+                                                              "GUIDED_NOGPS")])
+def test_pilot_mode_change_makes_the_daemon_passive(tmp_path: Path, flavour: str,
+                                                    pilot_mode: str,
+                                                    control_mode: str) -> None:
+    """The pilot flips the mode switch while the daemon servos (the emulator's
+    `pilot_mode` fault, as an RC switch would): the daemon goes PASSIVE within one
+    heartbeat (1 s; the emulator also sends one at once on a mode change), sends no
+    setpoint after, and never re-engages: the pilot's mode stays."""
+    t_fault = 12.0
+    f = fly(tmp_path, flavour, speed=SPEED, servo_s=60.0,
+            faults=[{"kind": "pilot_mode", "mode": pilot_mode, "start_s": t_fault}])
+    t_p = _after(f, "PASSIVE")
+    assert t_fault - 0.005 <= t_p <= t_fault + 1.1  # printed to 10 ms
+    _no_setpoint_after(f, t_p)
+    t, ml = f.truth["t_s"], f.modes
+    k0 = int(np.searchsorted(t, t_fault - 0.5))
+    assert ml[k0] == control_mode  # it was servoing
+    k = int(np.searchsorted(t, t_fault + 0.01))
+    assert all(m == pilot_mode for m in ml[k:])  # the pilot keeps the vehicle

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -181,3 +182,22 @@ def test_renderer_aruco_target_is_detected_at_its_corners() -> None:
                           np.array(job.R_WB).reshape(3, 3))
     err = np.linalg.norm(corners[0].reshape(4, 2) - truth.pixels_px, axis=1)
     assert np.max(err) < 1.5  # the detector without sub-pixel refinement is integer
+
+
+@pytest.mark.parametrize("flavour,mode", [("px4", "POSCTL"), ("ardupilot", "ALT_HOLD")])
+def test_pilot_mode_fault_switches_mode_at_its_time(flavour: str, mode: str) -> None:
+    """The `pilot_mode` fault is the pilot's RC mode switch: one-shot at start_s."""
+    from sim_bridge.emulator import Emulator
+    from sim_bridge.faults import FaultEvent, FaultSchedule
+    from sim_bridge.world_config import load_world
+
+    cfg, doc = load_emulator(None, flavour)
+    cfg = dataclasses.replace(cfg, faults=FaultSchedule(
+        (FaultEvent(kind="pilot_mode", start_s=0.5, mode=mode),), 0))
+    e = Emulator(load_world(doc), cfg)
+    for _ in range(1000):  # 1 s at 1 kHz
+        e.step()
+    t_sw, name = e.personality.mode_log[-1]
+    assert name == mode and abs(t_sw - 0.5) <= 1e-3
+    with pytest.raises(ValueError, match="mode"):
+        FaultEvent(kind="pilot_mode", start_s=1.0)

@@ -159,6 +159,13 @@ class ArduCopterPersonality(Personality):
         self._capture(view)
         self.demand_changed = True
 
+    def pilot_switch(self, mode_name: str, view: VehicleView) -> None:
+        """The pilot's flight-mode switch (RC), e.g. ``LOITER``."""
+        by_name = {v: k for k, v in MODES.items() if k in EMULATED}
+        if mode_name not in by_name:
+            raise ValueError(f"ArduCopter mode {mode_name!r} is not one of {sorted(by_name)}")
+        self.set_mode(by_name[mode_name], view)
+
     def set_mode(self, mode: int, view: VehicleView) -> list[Msg] | None:
         """None when accepted, else the STATUSTEXT explaining the refusal."""
         if mode not in MODES:

@@ -167,6 +167,13 @@ class Px4Personality(Personality):
         self.demand_changed = True
         self.note_mode(view.t_s)
 
+    def pilot_switch(self, mode_name: str, view: VehicleView) -> None:
+        """The pilot's flight-mode switch (RC), e.g. ``POSCTL``: always honoured."""
+        by_name = {v: k for k, v in MODE_NAMES.items()}
+        if mode_name not in by_name:
+            raise ValueError(f"PX4 mode {mode_name!r} is not one of {sorted(by_name)}")
+        self._set_mode(*by_name[mode_name], view)
+
     def stream_ok(self, t_s: float) -> bool:
         return (t_s - self.last_sp_s <= STREAM_GAP_MAX_S
                 and t_s - self.stream_start_s >= STREAM_MIN_S - 1e-9)
