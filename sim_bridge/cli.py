@@ -41,6 +41,8 @@ def _build_parser() -> argparse.ArgumentParser:
 
     lb = sub.add_parser("loopback", help="fly `companion run` against `sim-bridge serve` "
                         "(two processes, real MAVLink and MJPEG)")
+    lb.add_argument("config", nargs="?", default=None,
+                    help="emulator scenario YAML for `sim-bridge serve` (default: built-in)")
     lb.add_argument("--autopilot", choices=["px4", "ardupilot"], default="px4")
     lb.add_argument("--speed", type=float, default=1.0, help="simulated/real time (default 1)")
     lb.add_argument("--duration", type=float, default=60.0, help="servoing time [s]")
@@ -75,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
             from sim_bridge.loopback import loopback_main
 
             return loopback_main(args.out, args.autopilot, args.speed, args.duration,
-                                 args.daemon_config)
+                                 args.daemon_config, args.config)
         elif args.cmd == "serve":
             from sim_bridge import serve_cli
 

@@ -3,8 +3,9 @@ this machine, talking real MAVLink over UDP (PX4) or TCP (ArduPilot) and real MJ
 HTTP. Edge module: it only starts, watches and stops processes and reads the emulator's
 ground truth; nothing of the companion is imported.
 
-``sim-bridge loopback [--autopilot px4|ardupilot] [--speed N] [--duration S] --out DIR``
-flies the built-in scenario with the product's daemon config and writes ``metrics.json``
+``sim-bridge loopback [CONFIG] [--autopilot px4|ardupilot] [--speed N] [--duration S]
+--out DIR`` flies the built-in scenario (or the emulator scenario CONFIG) with the
+product's daemon config and writes ``metrics.json``
 (final and per-time position errors from the emulator's ground truth), the daemon's
 ``companion.tlog`` and stdout, the truth CSV, and ``position.png``.
 """
@@ -65,7 +66,7 @@ def _bin(name: str) -> str:
 
 def run_loopback(out_dir: str, autopilot: str = "px4", speed: float = 1.0,
                  duration_s: float = 60.0, daemon_config: str | None = None,
-                 progress: bool = True) -> LoopbackResult:
+                 progress: bool = True, serve_config: str | None = None) -> LoopbackResult:
     """Fly the loopback (see the module docstring); returns the measured result."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -81,8 +82,10 @@ def run_loopback(out_dir: str, autopilot: str = "px4", speed: float = 1.0,
         s_url, d_url = f"tcpin:127.0.0.1:{port}", f"tcp:127.0.0.1:{port}"
     env = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
     truth = out / "truth.csv"
+    scenario = [] if serve_config is None else [str(Path(serve_config).resolve())]
     serve = subprocess.Popen(
-        [_bin("sim-bridge"), "serve", "--autopilot", autopilot, "--url", s_url, "--speed",
+        [_bin("sim-bridge"), "serve", *scenario, "--autopilot", autopilot, "--url", s_url,
+         "--speed",
          str(speed), "--mjpeg-port", "0", "--truth-log", str(truth)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=out)
     lines: list[str] = []
@@ -232,9 +235,10 @@ def _plot(t: np.ndarray, p: np.ndarray, xi_star: np.ndarray, t0: float, path: Pa
 
 
 def loopback_main(out_dir: str, autopilot: str, speed: float, duration_s: float,
-                  daemon_config: str | None) -> int:
+                  daemon_config: str | None, serve_config: str | None = None) -> int:
     """`sim-bridge loopback`: fly, print the summary; exit 0 when it converged."""
-    r = run_loopback(out_dir, autopilot, speed, duration_s, daemon_config)
+    r = run_loopback(out_dir, autopilot, speed, duration_s, daemon_config,
+                     serve_config=serve_config)
     for line in r.transitions:
         print(line)
     print(f"loopback ({r.autopilot}): final |xi - xi*| = {r.final_position_error_m:.3f} m; "
