@@ -68,7 +68,7 @@ def run_loopback(out_dir: str, autopilot: str = "px4", speed: float = 1.0,
                  duration_s: float = 60.0, daemon_config: str | None = None,
                  progress: bool = True, serve_config: str | None = None) -> LoopbackResult:
     """Fly the loopback (see the module docstring); returns the measured result."""
-    out = Path(out_dir)
+    out = Path(out_dir).resolve()  # the processes run in it: no relative paths
     out.mkdir(parents=True, exist_ok=True)
     dcfg = Path(daemon_config) if daemon_config else (
         ROOT / "configs" / "daemon" / f"emulator_{autopilot}.yaml")

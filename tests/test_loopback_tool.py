@@ -12,12 +12,14 @@ from sim_bridge.loopback import run_loopback
 
 
 @pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
-def test_loopback_converges(tmp_path, autopilot):
+def test_loopback_converges(tmp_path, monkeypatch, autopilot):
     """Each flavour at 2x, 25 s of servoing from xi0 (2.69 m away): measured 0.056 m at
     20 s for both (the remaining ~5 cm is the emulator's 1 deg reported-yaw error
     turning q*); settled below 0.1 m 17 s after engaging."""
     # 2x: faster speed-ups were seen to starve the processes on a loaded 2-core machine
-    r = run_loopback(str(tmp_path), autopilot, speed=2.0, duration_s=25.0, progress=False)
+    monkeypatch.chdir(tmp_path)  # a relative --out, as in the README
+    r = run_loopback("out", autopilot, speed=2.0, duration_s=25.0, progress=False)
+    tmp_path = tmp_path / "out"
     assert r.daemon_exit_code == 0
     assert any("-> SERVO" in x for x in r.transitions)
     assert any("SERVO -> DONE" in x for x in r.transitions)
