@@ -11,18 +11,17 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tests.daemon_harness import BIN, free_port, serve_config  # noqa: E402
+from sim_bridge.serve_process import child_env, link_urls, start_serve  # noqa: E402
+from tests.daemon_harness import BIN, serve_config  # noqa: E402
 
 
 def _cpu_s(pid: int) -> float:
@@ -42,29 +41,15 @@ def main() -> None:
     ap.add_argument("--servo-s", type=float, default=20.0)
     a = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="bench_daemon_"))
-    env = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
-    port = free_port()
-    serve = subprocess.Popen(
-        [str(BIN / "sim-bridge"), "serve", str(serve_config(tmp, "px4")), "--url",
-         f"udpout:127.0.0.1:{port}", "--mjpeg-port", "0"], stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT, text=True, env=env)
-    lines: list[str] = []
-    ready = threading.Event()
-
-    def rd() -> None:
-        assert serve.stdout is not None
-        for x in serve.stdout:
-            lines.append(x)
-            if "READY" in x:
-                ready.set()
-
-    threading.Thread(target=rd, daemon=True).start()
+    env = child_env()
+    s_url, d_url = link_urls("px4")
+    serve = start_serve([str(serve_config(tmp, "px4")), "--url", s_url, "--mjpeg-port", "0"],
+                        ready_timeout_s=30.0)
     try:
-        ready.wait(30.0)
-        cam = next(x for x in lines if "READY" in x).split('"camera": "')[1].split('"')[0]
+        cam = serve.camera_url
         d = subprocess.Popen(
             [str(BIN / "companion"), "run", str(ROOT / "configs/daemon/emulator_px4.yaml"),
-             "--mavlink", f"udpin:127.0.0.1:{port}", "--camera", cam, "--engage", "--tlog",
+             "--mavlink", d_url, "--camera", cam, "--engage", "--tlog",
              str(tmp / "c.tlog"), "--duration", str(a.servo_s)], stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT, text=True, env=env)
         time.sleep(8.0)  # start-up, hover measurement, engage
@@ -78,8 +63,7 @@ def main() -> None:
             time.sleep(0.5)
         out = d.communicate()[0]
     finally:
-        serve.send_signal(signal.SIGTERM)
-        serve.wait(10.0)
+        serve.stop(10.0)
     print(next((x for x in out.splitlines() if "latency" in x), out[-2000:]))
     print(f"daemon CPU {100.0 * (c1 - c0) / (t1 - t0):.1f} % of one core over "
           f"{t1 - t0:.1f} s (servoing, 30 fps 640x480, 50 Hz setpoints); peak RSS "

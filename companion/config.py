@@ -42,23 +42,6 @@ def _positive(**kv: float) -> None:
 
 
 @dataclass(frozen=True)
-class GainsConfig:
-    """Backstepping gains (eqs. 23, 33, 38, 29, 39, 38)."""
-
-    k1: float
-    k2: float
-    k3: float
-    kappa_rho: float
-    kappa_a: float
-    kappa0: float
-
-    def __post_init__(self) -> None:
-        _positive(k1=self.k1, k2=self.k2, k3=self.k3, kappa0=self.kappa0)
-        if self.kappa_rho < 0.0 or self.kappa_a < 0.0:
-            raise ValueError("kappa_rho and kappa_a must be >= 0 (0 disables adaptation)")
-
-
-@dataclass(frozen=True)
 class ObserverConfig:
     """Observer gains of eq. (11): ``k``, ``gamma1``, ``gamma2``, ``lam`` (lambda); or
     ``design: pole_placement`` with ``bandwidth_rad_s`` (all observer poles at
@@ -145,7 +128,7 @@ class ControllerConfig:
     """The ``controller:`` section."""
 
     vehicle_mass_kg: float
-    gains: GainsConfig
+    gains: ControlGains  # eqs. (23), (33), (38), (29), (39); validated by the core
     observer: ObserverConfig
     desired: DesiredConfig
     sigma: float = 0.3  # lower bound of Q assumed by (9) and (12)
@@ -204,11 +187,10 @@ class ControllerConfig:
         eta = np.asarray(self.desired.normal_W, dtype=float)
         yaw = self.desired.yaw_deg
         yaw_sp = np.radians(yaw) if yaw is not None else float(np.arctan2(eta[1], eta[0]))
-        g, o = self.gains, self.observer
+        o = self.observer
         return LawParams(
             observer=o.gains(),
-            control=ControlGains(k1=g.k1, k2=g.k2, k3=g.k3, kappa_rho=g.kappa_rho,
-                                 kappa_a=g.kappa_a, kappa0=g.kappa0),
+            control=self.gains,
             limits=Limits(rate_max_rad_s=lim.rate_max_rad_s,
                           yaw_rate_max_rad_s=lim.yaw_rate_max_rad_s,
                           thrust_min_N=lim.thrust_min_over_hover * Th,

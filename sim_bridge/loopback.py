@@ -14,12 +14,9 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import signal
-import socket
 import subprocess
 import sys
-import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -27,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from sim_bridge.serve_process import child_env, link_urls, start_serve
 from sim_bridge.sim_metrics import settle_time
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,12 +52,6 @@ class LoopbackResult:
     out_dir: str
 
 
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _bin(name: str) -> str:
     return str(Path(sys.executable).parent / name)
 
@@ -74,39 +66,14 @@ def run_loopback(out_dir: str, autopilot: str = "px4", speed: float = 1.0,
         ROOT / "configs" / "daemon" / f"emulator_{autopilot}.yaml")
     controller = yaml.safe_load(dcfg.read_text())["controller"]
     desired = controller["desired"]
-    if autopilot == "px4":
-        port = _free_port(socket.SOCK_DGRAM)
-        s_url, d_url = f"udpout:127.0.0.1:{port}", f"udpin:127.0.0.1:{port}"
-    else:
-        port = _free_port(socket.SOCK_STREAM)
-        s_url, d_url = f"tcpin:127.0.0.1:{port}", f"tcp:127.0.0.1:{port}"
-    env = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
-    truth = out / "truth.csv"
+    s_url, d_url = link_urls(autopilot)
     scenario = [] if serve_config is None else [str(Path(serve_config).resolve())]
-    serve = subprocess.Popen(
-        [_bin("sim-bridge"), "serve", *scenario, "--autopilot", autopilot, "--url", s_url,
-         "--speed",
-         str(speed), "--mjpeg-port", "0", "--truth-log", str(truth)],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=out)
-    lines: list[str] = []
-    ready = threading.Event()
-
-    def reader() -> None:
-        assert serve.stdout is not None
-        for line in serve.stdout:
-            lines.append(line)
-            if "READY" in line:
-                ready.set()
-        ready.set()
-
-    threading.Thread(target=reader, daemon=True).start()
+    serve = start_serve([*scenario, "--autopilot", autopilot, "--url", s_url, "--speed",
+                         str(speed), "--mjpeg-port", "0", "--truth-log",
+                         str(out / "truth.csv")], cwd=out)
     rc = -1
     try:
-        ready.wait(60.0)
-        ready_lines = [x for x in lines if "READY" in x]
-        if not ready_lines:
-            raise RuntimeError("sim-bridge serve did not start: " + "".join(lines))
-        camera = json.loads(ready_lines[0].split("READY", 1)[1])["camera"]
+        camera = serve.camera_url
         cmd = [_bin("companion"), "run", str(dcfg), "--mavlink", d_url, "--camera", camera,
                "--engage", "--tlog", str(out / "companion.tlog"), "--duration",
                str(duration_s)]
@@ -116,7 +83,7 @@ def run_loopback(out_dir: str, autopilot: str = "px4", speed: float = 1.0,
                   file=sys.stderr)
         with open(out / "companion.txt", "w", encoding="utf-8") as log:
             d = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True,
-                                 env=env, cwd=out)
+                                 env=child_env(), cwd=out)
             limit = time.monotonic() + 60.0 + 2.0 * duration_s / max(speed, 0.1)
             while d.poll() is None and time.monotonic() < limit:
                 time.sleep(0.5)
@@ -128,12 +95,7 @@ def run_loopback(out_dir: str, autopilot: str = "px4", speed: float = 1.0,
                     d.kill()
             rc = d.wait()
     finally:
-        serve.send_signal(signal.SIGTERM)
-        try:
-            serve.wait(15.0)
-        except subprocess.TimeoutExpired:
-            serve.kill()
-            serve.wait()
+        serve.stop()
     return _result(out, autopilot, duration_s, rc, desired,
                    float(controller["vehicle_mass_kg"]))
 

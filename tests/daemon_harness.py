@@ -7,10 +7,8 @@ import csv
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,16 +17,12 @@ from typing import Any
 import numpy as np
 import yaml
 
+from sim_bridge.serve_process import child_env, link_urls, start_serve
+
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 XI_STAR = np.array([-3.0, 0.0, -3.0])
 STALE_SET = "link.attitude_stale_s=0.8"
-
-
-def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @dataclass
@@ -59,14 +53,6 @@ class Flight:
         return out
 
 
-def _reader(pipe: Any, sink: list[str], ready: threading.Event) -> None:
-    for line in pipe:
-        sink.append(line)
-        if "READY" in line:
-            ready.set()
-    ready.set()
-
-
 def serve_config(tmp: Path, flavour: str, faults: list[dict[str, Any]] | None = None,
                  target: str = "dots", extra: dict[str, Any] | None = None) -> Path:
     src = ROOT / "configs" / "emulator" / f"{flavour}_sitl.yaml"
@@ -90,27 +76,14 @@ def fly(tmp: Path, flavour: str = "px4", speed: float = 4.0, servo_s: float = 30
     tmp.mkdir(parents=True, exist_ok=True)
     extra = {"initial": {"p_W_m": list(p0_W_m)}} if p0_W_m is not None else None
     cfg = serve_config(tmp, flavour, faults, target, extra)
-    if flavour == "px4":
-        port = free_port()
-        s_url, d_url = f"udpout:127.0.0.1:{port}", f"udpin:127.0.0.1:{port}"
-    else:
-        port = free_port(socket.SOCK_STREAM)
-        s_url, d_url = f"tcpin:127.0.0.1:{port}", f"tcp:127.0.0.1:{port}"
-    env = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
-    serve = subprocess.Popen(
-        [str(BIN / "sim-bridge"), "serve", str(cfg), "--autopilot", flavour, "--url", s_url,
-         "--speed", str(speed), "--mjpeg-port", "0", "--truth-log", str(tmp / "truth.csv"),
-         "--status", str(tmp / "status.json")],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=tmp)
-    lines: list[str] = []
-    ready = threading.Event()
-    threading.Thread(target=_reader, args=(serve.stdout, lines, ready), daemon=True).start()
+    s_url, d_url = link_urls(flavour)
+    env = child_env()
+    serve = start_serve([str(cfg), "--autopilot", flavour, "--url", s_url, "--speed",
+                         str(speed), "--mjpeg-port", "0", "--truth-log",
+                         str(tmp / "truth.csv"), "--status", str(tmp / "status.json")],
+                        cwd=tmp, ready_timeout_s=30.0)
     try:
-        ready.wait(30.0)
-        ready_lines = [x for x in lines if "READY" in x]
-        if not ready_lines:
-            raise RuntimeError("sim-bridge serve did not start: " + "".join(lines))
-        info = json.loads(ready_lines[0].split("READY", 1)[1])
+        info = serve.ready
         dcfg = ROOT / "configs" / "daemon" / f"emulator_{flavour}.yaml"
         cmd = [str(BIN / "companion"), "run", str(dcfg), "--mavlink", d_url, "--camera",
                info["camera"], "--engage", "--tlog", str(tmp / "companion.tlog"),
@@ -144,14 +117,9 @@ def fly(tmp: Path, flavour: str = "px4", speed: float = 4.0, servo_s: float = 30
                     d.wait()
         time.sleep(0.3)
     finally:
-        serve.send_signal(signal.SIGTERM)
-        try:
-            serve.wait(15.0)
-        except subprocess.TimeoutExpired:
-            serve.kill()
-            serve.wait()
+        serve.stop()
     status = json.loads((tmp / "status.json").read_text())
-    f = Flight(tmp, d.returncode, (tmp / "daemon.txt").read_text(), "".join(lines), status)
+    f = Flight(tmp, d.returncode, (tmp / "daemon.txt").read_text(), serve.output(), status)
     with open(tmp / "truth.csv", encoding="utf-8") as fh:
         rows = list(csv.DictReader(fh))
     for k in rows[0]:

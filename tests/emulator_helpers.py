@@ -6,10 +6,8 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import signal
 import socket
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -20,40 +18,41 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil
 
+from sim_bridge import serve_process
+from sim_bridge.serve_process import ServeProcess, free_port, link_urls
+
 REPO = Path(__file__).resolve().parents[1]
-
-
-def free_port(kind: int = socket.SOCK_DGRAM) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @dataclass
 class Served:
-    proc: subprocess.Popen[str]
+    serve: ServeProcess
     url: str  # the emulator's side
     client_url: str  # what a client connects to
     mjpeg_port: int
     status_path: Path
     truth_path: Path
     frames_path: Path
-    ready: dict[str, Any]
+
+    @property
+    def proc(self) -> subprocess.Popen[str]:
+        return self.serve.proc
+
+    @property
+    def ready(self) -> dict[str, Any]:
+        return self.serve.ready
 
     @property
     def camera_url(self) -> str:
-        return str(self.ready["camera"])
+        return self.serve.camera_url
 
     def stop(self, timeout_s: float = 15.0) -> dict[str, Any]:
         """SIGTERM, wait, return the final STATUS line's JSON."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        out, _ = self.proc.communicate(timeout=timeout_s)
+        st = self.serve.stop(timeout_s)
+        out = self.serve.output()
         assert self.proc.returncode == 0, f"rc={self.proc.returncode}:\n{out}"
-        for line in out.splitlines():
-            if line.startswith("sim-bridge serve STATUS "):
-                return json.loads(line.split(" ", 3)[3])
-        raise AssertionError(f"no STATUS line; rc={self.proc.returncode}, output:\n{out}")
+        assert st is not None, f"no STATUS line; rc={self.proc.returncode}, output:\n{out}"
+        return st
 
     def status(self) -> dict[str, Any]:
         return json.loads(self.status_path.read_text())
@@ -61,32 +60,18 @@ class Served:
 
 def start_serve(tmp: Path, *args: str, flavour: str = "px4", camera: bool = False,
                 speed: float = 1.0, config: str | None = None) -> Served:
-    if flavour == "px4":
-        port = free_port(socket.SOCK_DGRAM)
-        url, client = f"udpout:127.0.0.1:{port}", f"udpin:127.0.0.1:{port}"
-    else:
-        port = free_port(socket.SOCK_STREAM)
-        url, client = f"tcpin:127.0.0.1:{port}", f"tcp:127.0.0.1:{port}"
+    url, client = link_urls(flavour)
     mj = free_port(socket.SOCK_STREAM)
     st, tr, fr = tmp / "status.json", tmp / "truth.csv", tmp / "frames.csv"
-    cmd = [sys.executable, "-m", "sim_bridge.cli", "serve", *([config] if config else []),
+    cmd = [*([config] if config else []),
            "--autopilot", flavour, "--url", url, "--speed", str(speed), "--status", str(st),
            "--truth-log", str(tr), "--frames-log", str(fr), *args]
     cmd += ["--mjpeg-port", str(mj)] if camera else ["--no-camera"]
-    env = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, env=env)
-    assert proc.stdout is not None
-    t_end = time.monotonic() + 60.0
-    while True:
-        line = proc.stdout.readline()
-        if line.startswith("sim-bridge serve READY "):
-            ready = json.loads(line.split(" ", 3)[3])
-            break
-        if (not line and proc.poll() is not None) or time.monotonic() > t_end:
-            proc.kill()
-            raise AssertionError(f"serve did not start: {line!r} {proc.stdout.read()}")
-    return Served(proc, url, client, mj, st, tr, fr, ready)
+    try:
+        sp = serve_process.start_serve(cmd, cwd=REPO)
+    except RuntimeError as exc:
+        raise AssertionError(str(exc)) from None
+    return Served(sp, url, client, mj, st, tr, fr)
 
 
 @contextlib.contextmanager
@@ -95,9 +80,7 @@ def served(tmp: Path, *args: str, **kw: Any) -> Iterator[Served]:
     try:
         yield s
     finally:
-        if s.proc.poll() is None:
-            s.proc.kill()
-            s.proc.wait(10)
+        s.serve.kill()
 
 
 def client(s: Served, timeout_s: float = 20.0) -> Any:

@@ -8,13 +8,13 @@ import os
 import signal
 import socket
 import subprocess
-import threading
 import time
 from pathlib import Path
 
 import pytest
 
-from tests.daemon_harness import BIN, ROOT, free_port
+from sim_bridge.serve_process import free_port, link_urls, start_serve
+from tests.daemon_harness import BIN, ROOT
 
 CFG = str(ROOT / "configs" / "daemon" / "emulator_px4.yaml")
 ENV = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
@@ -51,18 +51,11 @@ def test_bad_config_names_the_key(tmp_path: Path) -> None:
 
 @pytest.fixture(scope="module")
 def emulator_without_camera(tmp_path_factory: pytest.TempPathFactory):
-    port = free_port()
-    serve = subprocess.Popen(
-        [str(BIN / "sim-bridge"), "serve", "--autopilot", "px4", "--url",
-         f"udpout:127.0.0.1:{port}", "--no-camera"], stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT, text=True, env=ENV, cwd=tmp_path_factory.mktemp("e"))
-    ready = threading.Event()
-    threading.Thread(target=lambda: [ready.set() for x in serve.stdout if "READY" in x],
-                     daemon=True).start()
-    assert ready.wait(30.0)
-    yield f"udpin:127.0.0.1:{port}"
-    serve.send_signal(signal.SIGTERM)
-    serve.wait(10.0)
+    s_url, d_url = link_urls("px4")
+    serve = start_serve(["--autopilot", "px4", "--url", s_url, "--no-camera"],
+                        cwd=tmp_path_factory.mktemp("e"), ready_timeout_s=30.0)
+    yield d_url
+    serve.stop(10.0)
 
 
 @pytest.mark.parametrize("camera", ["http://127.0.0.1:{port}/stream.mjpg", "/dev/video57"])
@@ -83,38 +76,22 @@ def test_missing_camera_is_an_error_within_the_open_timeout(emulator_without_cam
 def test_sigkill_loses_at_most_about_100_ms_of_tlog(tmp_path: Path) -> None:
     from tests.daemon_harness import tlog_messages
 
-    port = free_port()
-    serve = subprocess.Popen(
-        [str(BIN / "sim-bridge"), "serve", "--autopilot", "px4", "--url",
-         f"udpout:127.0.0.1:{port}", "--mjpeg-port", "0"], stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT, text=True, env=ENV, cwd=tmp_path)
-    lines: list[str] = []
-    ready = threading.Event()
-
-    def rd() -> None:
-        assert serve.stdout is not None
-        for x in serve.stdout:
-            lines.append(x)
-            if "READY" in x:
-                ready.set()
-
-    threading.Thread(target=rd, daemon=True).start()
+    s_url, d_url = link_urls("px4")
+    serve = start_serve(["--autopilot", "px4", "--url", s_url, "--mjpeg-port", "0"],
+                        cwd=tmp_path, ready_timeout_s=30.0)
     tlog = tmp_path / "k.tlog"
     try:
-        assert ready.wait(30.0)
-        cam = next(x for x in lines if "READY" in x).split('"camera": "')[1].split('"')[0]
         # no --engage: the daemon loops in READY, logging the link, when it is killed
         d = subprocess.Popen(
-            [str(BIN / "companion"), "run", CFG, "--mavlink", f"udpin:127.0.0.1:{port}",
-             "--camera", cam, "--tlog", str(tlog)], stdout=subprocess.PIPE,
+            [str(BIN / "companion"), "run", CFG, "--mavlink", d_url,
+             "--camera", serve.camera_url, "--tlog", str(tlog)], stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT, text=True, env=ENV)
         time.sleep(6.0)
         d.send_signal(signal.SIGKILL)
         t_kill = time.time()
         d.wait(5.0)
     finally:
-        serve.send_signal(signal.SIGTERM)
-        serve.wait(10.0)
+        serve.stop(10.0)
     msgs = tlog_messages(tlog, {"ATTITUDE", "HEARTBEAT", "NAMED_VALUE_FLOAT"})
     assert len(msgs) > 300
     assert t_kill - msgs[-1]._timestamp < 0.15  # ~100 ms of buffering, plus the kill itself

@@ -53,6 +53,13 @@ class ControlGains:
     kappa_a: float
     kappa0: float
 
+    def __post_init__(self) -> None:
+        for k in ("k1", "k2", "k3", "kappa0"):
+            if not getattr(self, k) > 0.0:
+                raise ValueError(f"{k} = {getattr(self, k)} must be > 0")
+        if self.kappa_rho < 0.0 or self.kappa_a < 0.0:
+            raise ValueError("kappa_rho and kappa_a must be >= 0 (0 disables adaptation)")
+
 
 @dataclass(frozen=True)
 class LawTerms:

@@ -298,15 +298,7 @@ class ArduCopterPersonality(Personality):
             self.demand_changed = True
         out: list[Msg] = []
         if self.mode == LAND and self.armed:
-            if view.landed:
-                if not math.isfinite(self.landed_since_s):
-                    self.landed_since_s = t
-                elif t - self.landed_since_s >= 1.0:
-                    self.armed = False
-                    self.demand_changed = True
-                    out.append(self.info("Disarming motors"))
-            else:
-                self.landed_since_s = math.inf
+            out += self.disarm_when_landed(view, 1.0, "Disarming motors")
         return out
 
     def param_changed(self, name: str) -> None:

@@ -100,6 +100,22 @@ class Personality:
     def demand(self, view: VehicleView) -> ControlDemand:
         return self.compute_demand(view)
 
+    def disarm_when_landed(self, view: VehicleView, delay_s: float, disarm_text: str,
+                           landed_text: str | None = None) -> list[Msg]:
+        """Auto-disarm in a landing mode: ``delay_s`` after touch-down (both autopilots
+        do it; only the delay and the texts differ)."""
+        if not view.landed:
+            self.landed_since_s = math.inf
+            return []
+        if not math.isfinite(self.landed_since_s):
+            self.landed_since_s = view.t_s
+            return [] if landed_text is None else [self.info(landed_text)]
+        if view.t_s - self.landed_since_s >= delay_s:
+            self.armed = False
+            self.demand_changed = True
+            return [self.info(disarm_text)]
+        return []
+
     def note_mode(self, t_s: float) -> None:
         self.mode_log.append((t_s, self.mode_name))
         self.next_heartbeat_s = t_s  # the change goes out with the next cycle's HEARTBEAT

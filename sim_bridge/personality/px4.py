@@ -295,16 +295,8 @@ class Px4Personality(Personality):
                                  M.MAV_SEVERITY_CRITICAL))
             self._set_mode(main, sub, view)
         if self.main == MAIN_AUTO and self.sub == SUB_LAND and self.armed:
-            if view.landed:
-                if not math.isfinite(self.landed_since_s):
-                    self.landed_since_s = t
-                    out.append(self.info("Landing detected"))
-                elif t - self.landed_since_s >= float(self.params["COM_DISARM_LAND"]):
-                    self.armed = False
-                    self.demand_changed = True
-                    out.append(self.info("Disarmed by landing"))
-            else:
-                self.landed_since_s = math.inf
+            out += self.disarm_when_landed(view, float(self.params["COM_DISARM_LAND"]),
+                                           "Disarmed by landing", "Landing detected")
         return out
 
     def param_changed(self, name: str) -> None:
