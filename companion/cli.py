@@ -1,4 +1,4 @@
-"""`companion run | teach | analyze`: parse the command line and call one library
+"""`companion run | teach | analyze | replay | keygen`: parse the command line and call one library
 function."""
 
 from __future__ import annotations
@@ -55,10 +55,30 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--mavlink", metavar="URL")
     t.add_argument("--camera", metavar="SOURCE")
     t.add_argument("--frames", type=int, default=30, help="frames to average (default 30)")
+    k = sub.add_parser("keygen", help="create a MAVLink 2 signing key file (32 random "
+                       "bytes as hex, mode 0600) for link.signing_key_file / --signing-key")
+    k.add_argument("file")
+    k.add_argument("--force", action="store_true", help="replace an existing key file")
     from companion.logs import analyze_cli
 
     analyze_cli.add_parser(sub)
+    from companion.logs import replay_cli
+
+    replay_cli.add_parser(sub)
     return ap
+
+
+def _keygen(path: str, force: bool) -> int:
+    from companion.link.signing import key_fingerprint, write_key
+
+    try:
+        key = write_key(path, force=force)
+    except ConfigError as exc:
+        print(f"companion: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"companion: wrote a {len(key)}-byte MAVLink signing key to {path} (mode 0600, "
+          f"fingerprint {key_fingerprint(key)})")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -67,6 +87,12 @@ def main(argv: list[str] | None = None) -> int:
         from companion.logs import analyze_cli
 
         return analyze_cli.run(args)
+    if args.cmd == "replay":
+        from companion.logs import replay_cli
+
+        return replay_cli.run(args, _overrides(args.set))
+    if args.cmd == "keygen":
+        return _keygen(args.file, args.force)
     from dataclasses import replace
 
     from companion.daemon.config import load_run_config

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from companion.configtools import ConfigError, build, load_yaml
+from companion.link.signing import load_key
 from sim_bridge.faults import FaultSchedule, fault_event_from_mapping
 
 FLAVOURS = ("px4", "ardupilot")
@@ -94,6 +95,8 @@ class AutopilotConfig:
 class LinkConfig:
     url: str = ""  # "" = flavour default (udpout:127.0.0.1:14540 / tcpin:127.0.0.1:5760)
     tlog: str = ""  # path of a tlog of everything sent and received ("" = none)
+    signing_key: str = ""  # MAVLink 2 signing key file (`companion keygen`); "" = off
+    signing_link_id: int = 0  # signing link id of what we send, 0..255
 
 
 @dataclass(frozen=True)
@@ -177,6 +180,9 @@ def _validate(c: EmulatorConfig, src: str) -> None:
     _check(cam.mark_radius_m > 0.0, src, "camera.mark_radius_m", "must be > 0")
     _check(sorted(cam.aruco_corners) == [0, 1, 2, 3], src, "camera.aruco_corners",
            "must be a permutation of [0, 1, 2, 3]")
+    _check(0 <= c.link.signing_link_id <= 255, src, "link.signing_link_id", "must be 0..255")
+    if c.link.signing_key:
+        load_key(c.link.signing_key, "link.signing_key")  # refused now, with the reason
     _check(st.period_s > 0.0, src, "status.period_s", "must be > 0")
     _check(0.0 < st.truth_rate_hz <= 1000.0, src, "status.truth_rate_hz", "must be in (0, 1000]")
     if cam.calibration:
@@ -220,7 +226,8 @@ def load_emulator(path_or_dict: str | os.PathLike[str] | Mapping[str, Any] | Non
     camera = _section(CameraConfig, "camera", doc.get("camera"), src)
     status = _section(StatusConfig, "status", doc.get("status"), src)
     camera = replace(camera, calibration=_resolve(camera.calibration, base))
-    link = replace(link, tlog=_resolve(link.tlog, base))
+    link = replace(link, tlog=_resolve(link.tlog, base),
+                   signing_key=_resolve(link.signing_key, base))
     status = replace(status, path=_resolve(status.path, base),
                       truth_log=_resolve(status.truth_log, base),
                       frames_log=_resolve(status.frames_log, base))

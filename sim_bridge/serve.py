@@ -6,7 +6,9 @@ the autopilot personality emits (through the down-link faults), hand camera capt
 the camera process (:mod:`sim_bridge.serve_camera`) and send their CAMERA_TRIGGER, log
 ground truth. :class:`~sim_bridge.clock.Pacer` keeps simulated time at ``speed`` x wall
 time. SIGINT / SIGTERM stop it cleanly: the status (counters, modes, rates) is written
-to the status file and printed as one JSON line on stdout.
+to the status file and printed as one JSON line on stdout. With ``link.signing_key``
+everything sent is signed and unsigned / badly signed / replayed input is rejected
+before the personality sees it (:mod:`companion.link.signing`, counted in ``signing``).
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import numpy as np
 from pymavlink import mavutil
 
 from companion.frames import R_to_quat_wxyz
+from companion.link.signing import LinkSigning, is_signature_rejection, load_key
 from sim_bridge.clock import Pacer
 from sim_bridge.emulator import Emulator, FrameJob
 from sim_bridge.emulator_config import EmulatorConfig
@@ -77,6 +80,7 @@ class _Link:
                 data = data.encode("latin-1")
             msgs = self.conn.mav.parse_buffer(data)
             if msgs:
+                msgs = [m for m in msgs if not is_signature_rejection(m)]  # counted there
                 out.extend(msgs)
                 if self.tlog is not None:
                     for m in msgs:
@@ -113,6 +117,8 @@ class Serve:
 
     def __init__(self, world: WorldConfig, cfg: EmulatorConfig, opts: ServeOptions) -> None:
         self.world, self.cfg, self.opts = world, cfg, opts
+        key = load_key(cfg.link.signing_key, "link.signing_key") if cfg.link.signing_key \
+            else None
         self.emu = Emulator(world, cfg)
         self.counters = self.emu.personality.counters
         a = cfg.autopilot
@@ -120,6 +126,7 @@ class Serve:
                                           source_component=a.component_id,
                                           dialect="ardupilotmega", autoreconnect=True)
         conn.mav.robust_parsing = True
+        self.signing = LinkSigning(conn, key, cfg.link.signing_link_id) if key else None
         tlog = None
         if cfg.link.tlog:
             from companion.logs.tlog import TlogWriter
@@ -174,6 +181,8 @@ class Serve:
             "real_time_factor": round(e.t_s / wall, 3) if wall > 0 else None,
             "physics_steps": e.steps, "mode": p.mode_name, "armed": p.armed,
             "counters": self.counters.as_dict(),
+            "signing": dict(self.signing.counts().as_dict(), link_id=self.signing.link_id,
+                            fingerprint=self.signing.fingerprint) if self.signing else None,
             "mode_log": [[round(t, 4), m] for t, m in p.mode_log],
             "camera_render_ms_mean": round(cam.render_ms_total / cam.done, 3)
             if cam and cam.done else None,
@@ -273,7 +282,9 @@ class Serve:
                 print("sim-bridge serve READY " + json.dumps({
                     "flavour": self.emu.flavour, "mavlink": self.cfg.url,
                     "camera": self.camera.url if self.camera else None,
-                    "speed": self.opts.speed}), flush=True)
+                    "speed": self.opts.speed,
+                    "signing_link_id": self.signing.link_id if self.signing else None}),
+                    flush=True)
             self._loop()
         finally:
             for s, h in old.items():
@@ -314,6 +325,8 @@ class Serve:
                 self.next_truth_s += truth_dt
             if now >= self.next_status_wall:
                 self.next_status_wall = now + status_dt
+                if self.signing is not None:
+                    self.signing.refresh_timestamp()
                 self.write_status()
                 for f in (self.truth, self.frames):
                     if f is not None:

@@ -2,7 +2,7 @@
 
 ``sim-bridge serve [CONFIG] [--autopilot px4|ardupilot] [--url URL] [--speed N]
 [--duration S] [--mjpeg-port P] [--no-camera] [--status FILE] [--truth-log FILE]
-[--frames-log FILE] [--tlog FILE] [--quiet]``
+[--frames-log FILE] [--tlog FILE] [--signing-key FILE] [--quiet]``
 
 With no CONFIG it runs the built-in paper scenario (PX4 flavour on udpout:127.0.0.1:14540,
 camera on http://127.0.0.1:8554/stream.mjpg). Options override the config file.
@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -40,6 +41,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
                    help="per-frame CSV (seq, capture time, true pose)")
     s.add_argument("--tlog", default=None, metavar="FILE",
                    help="tlog of every byte sent and received")
+    s.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing key file (`companion keygen`): sign everything "
+                        "sent, reject and count unsigned / badly signed / replayed input")
     s.add_argument("--quiet", action="store_true", help="no READY / STATUS lines on stdout")
 
 
@@ -61,6 +65,11 @@ def run(args: argparse.Namespace) -> int:
         link = dataclasses.replace(link, url=args.url)
     if args.tlog:
         link = dataclasses.replace(link, tlog=args.tlog)
+    if args.signing_key:
+        from companion.link.signing import load_key
+
+        load_key(args.signing_key, "--signing-key")  # refused now, with the reason
+        link = dataclasses.replace(link, signing_key=os.path.abspath(args.signing_key))
     cam = cfg.camera
     if args.no_camera:
         cam = dataclasses.replace(cam, enabled=False)

@@ -203,3 +203,35 @@ def test_pilot_mode_change_makes_the_daemon_passive(tmp_path: Path, flavour: str
     assert ml[k0] == control_mode  # it was servoing
     k = int(np.searchsorted(t, t_fault + 0.01))
     assert all(m == pilot_mode for m in ml[k:])  # the pilot keeps the vehicle
+
+
+def test_replay_reproduces_the_logged_commands(px4: Flight) -> None:
+    """`companion replay` on the loopback tlog re-runs every logged law step with the
+    embedded configuration: every compared value (commands, observer states, estimates)
+    equals the logged float32 after float32 rounding (the documented tolerance: the log
+    keeps float32, half an ulp is 6e-8 relative)."""
+    from companion.logs.replay import replay
+
+    t0, t1 = servo_window(px4)
+    r = replay(px4.out / "companion.tlog")
+    assert r.config_source == "embedded"
+    assert r.n_sessions == 1 and r.n_faults == 0
+    assert r.n_compared == pytest.approx(RATE_HZ * (t1 - t0), rel=0.05)
+    assert r.reproduced, (r.first_divergence_t_s, r.first_divergence_field)
+    for f in r.fields:
+        assert f.n_mismatch == 0, f
+    om = next(f for f in r.fields if f.name == "omega_sent")
+    assert om.max_abs <= 1.0 * 2.0**-24  # |omega| <= 1 rad/s (the rate limit)
+
+
+def test_replay_with_a_changed_gain_departs_at_the_first_step(px4: Flight) -> None:
+    from companion.logs.replay import replay
+
+    base = replay(px4.out / "companion.tlog")
+    r = replay(px4.out / "companion.tlog", {"gains.k1": 0.8})
+    assert not r.reproduced
+    assert r.first_divergence_t_s == pytest.approx(base.series.t_s[0], abs=1e-9)
+    om = next(f for f in r.fields if f.name == "omega_sent")
+    assert om.max_abs > 0.05  # rad/s: a visible change in the commands
+    # the measurements are the logged ones: the image error is the same series
+    assert np.array_equal(r.series.img_err_logged, base.series.img_err_logged)

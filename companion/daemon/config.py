@@ -15,6 +15,7 @@ from companion.configtools import ConfigError, build, load_yaml
 from companion.daemon.failsafe import FailsafeParams
 from companion.daemon.hover import HoverParams
 from companion.daemon.states import MachineParams
+from companion.link.signing import load_key
 
 MAV_CMD_USER_1 = 31010
 
@@ -36,6 +37,10 @@ class LinkConfig:
     hover_throttle: str = "measure"  # measure | param | value
     hover_throttle_value: float = 0.0  # with hover_throttle: value
     timesync_period_s: float = 1.0
+    signing_key_file: str = ""  # "" = signing off; `companion keygen` (relative to CONFIG)
+    signing_link_id: int = 0  # MAVLink 2 signing link id of our packets, 0..255
+    autopilot_system_id: int = 0  # 0: the first autopilot heartbeat's
+    autopilot_component_id: int = 0  # 0: the first autopilot heartbeat's
 
     def __post_init__(self) -> None:
         if self.autopilot not in ("auto", "px4", "ardupilot"):
@@ -55,6 +60,12 @@ class LinkConfig:
             raise ValueError("attitude_rate_hz must be >= 100 (the law needs it)")
         if not 0.0 < self.attitude_rate_min_ratio <= 1.0:
             raise ValueError("attitude_rate_min_ratio must be in (0, 1]")
+        if not 0 <= self.signing_link_id <= 255:
+            raise ValueError("signing_link_id must be 0..255")
+        if not 0 <= self.autopilot_system_id <= 255 or \
+                not 0 <= self.autopilot_component_id <= 255:
+            raise ValueError("autopilot_system_id and autopilot_component_id must be 0..255 "
+                             "(0 = the first autopilot heartbeat's)")
 
 
 @dataclass(frozen=True)
@@ -185,6 +196,12 @@ def load_run_config(path: str | os.PathLike[str], *, mavlink: str | None = None,
     if not os.path.isabs(calib):
         calib = os.path.join(os.path.dirname(os.path.abspath(src)), calib)
     cam = replace(cam, calibration=calib)
+    if link.signing_key_file:
+        key_file = link.signing_key_file
+        if not os.path.isabs(key_file):
+            key_file = os.path.join(os.path.dirname(os.path.abspath(src)), key_file)
+        load_key(key_file, "link.signing_key_file")  # refuse a bad key file now (exit 2)
+        link = replace(link, signing_key_file=key_file)
     rc = RunConfig(ctl, link, cam, vis, dmn, src)
     rc.n_marks()
     return rc

@@ -8,17 +8,24 @@ two in step.
   ``hover_thr`` once, when the hover throttle is known.
 - DEBUG_FLOAT_ARRAY ``ibvs`` (array_id 1, time_usec = autopilot clock): every law tick,
   the full vector of :data:`IBVS_LAYOUT`.
+- DEBUG_FLOAT_ARRAY ``ibvs_in`` (array_id 2, time_usec = the tick time): every law step,
+  the step's complete input (:data:`INPUT_LAYOUT`), for ``companion replay``.
+- ENCAPSULATED_DATA (at start): the run's law configuration, zlib-compressed JSON
+  behind the magic :data:`CONFIG_MAGIC` and its length, in 253-byte chunks (``seqnr``).
 - STATUSTEXT: every state transition and every warning.
 """
 
 from __future__ import annotations
 
+import struct
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from companion.daemon.lawrun import TickInput
 from companion.ibvs.features import Features
 from companion.ibvs.law import LawOutput
 
@@ -84,7 +91,7 @@ def tick_messages(r: TickRecord) -> list[object]:
     t = r.t_s
     o = r.out
     return [
-        mav.MAVLink_debug_float_array_message(int(t * 1e6), _name("ibvs"), IBVS_ARRAY_ID,
+        mav.MAVLink_debug_float_array_message(round(t * 1e6), _name("ibvs"), IBVS_ARRAY_ID,
                                               ibvs_vector(r)),
         nvf(t, "img_err", float(np.linalg.norm(o.terms.delta1))),
         nvf(t, "lminQ", float(r.features.lambda_min_Q)),
@@ -94,3 +101,67 @@ def tick_messages(r: TickRecord) -> list[object]:
         nvf(t, "thr", r.throttle),
         nvf(t, "lat_ms", 1000.0 * r.latency_s),
     ]
+
+
+#: DEBUG_FLOAT_ARRAY "ibvs_in" (array_id 2): (name, first index, length); the bearings
+#: take 3 n floats from index 9 (n <= MAX_INPUT_MARKS), the rest is 0
+INPUT_LAYOUT: tuple[tuple[str, int, int], ...] = (
+    ("init", 0, 1), ("n", 1, 1), ("rpy", 2, 3), ("omega", 5, 3), ("hover_throttle", 8, 1),
+    ("p_B", 9, 48),
+)
+INPUT_ARRAY_ID = 2
+MAX_INPUT_MARKS = 16
+CONFIG_MAGIC = b"IBVSCFG1"
+
+
+def input_message(inp: TickInput) -> mav.MAVLink_debug_float_array_message:
+    n = int(inp.p_B.shape[0])
+    if n > MAX_INPUT_MARKS:
+        raise ValueError(f"{n} marks: the input record holds at most {MAX_INPUT_MARKS}")
+    v = np.zeros(58)
+    v[0], v[1] = float(inp.init), n
+    v[2:5], v[5:8], v[8] = inp.rpy_rad, inp.omega_B_rad_s, inp.hover_throttle
+    v[9:9 + 3 * n] = inp.p_B.reshape(-1)
+    return mav.MAVLink_debug_float_array_message(round(inp.t_s * 1e6), _name("ibvs_in"),
+                                                 INPUT_ARRAY_ID, v.tolist())
+
+
+def parse_input(time_usec: int, data: NDArray[np.floating]) -> TickInput:
+    """The :class:`TickInput` of one ``ibvs_in`` record (float32 data, as logged)."""
+    d = np.asarray(data, dtype=np.float32).astype(np.float64)
+    n = int(d[1])
+    if not 3 <= n <= MAX_INPUT_MARKS:
+        raise ValueError(f"input record at {time_usec} us has n = {d[1]}")
+    return TickInput(int(time_usec) * 1e-6, (float(d[2]), float(d[3]), float(d[4])),
+                     (float(d[5]), float(d[6]), float(d[7])), d[9:9 + 3 * n].reshape(n, 3),
+                     float(d[8]), bool(d[0] != 0.0))
+
+
+def config_messages(text: str) -> list[mav.MAVLink_encapsulated_data_message]:
+    """The configuration record: CONFIG_MAGIC, u32 length, zlib(text) in 253-byte chunks."""
+    z = zlib.compress(text.encode())
+    blob = CONFIG_MAGIC + struct.pack("<I", len(z)) + z
+    chunks = [blob[i:i + 253] for i in range(0, len(blob), 253)]
+    return [mav.MAVLink_encapsulated_data_message(k, list(c.ljust(253, b"\0")))
+            for k, c in enumerate(chunks)]
+
+
+def parse_config(chunks: list[tuple[int, bytes]]) -> str | None:
+    """The configuration text from ENCAPSULATED_DATA ``(seqnr, data)`` in log order (the
+    first complete record), or None."""
+    blob = b""
+    for seqnr, data in chunks:
+        if seqnr == 0:
+            blob = bytes(data)
+        elif blob and seqnr * 253 == len(blob):
+            blob += bytes(data)
+        else:
+            continue
+        if blob.startswith(CONFIG_MAGIC) and len(blob) >= 12:
+            n = struct.unpack("<I", blob[8:12])[0]
+            if len(blob) >= 12 + n:
+                try:
+                    return zlib.decompress(blob[12:12 + n]).decode()
+                except (zlib.error, UnicodeDecodeError):
+                    blob = b""
+    return None

@@ -12,26 +12,29 @@ stepped, the state machine advanced, and a setpoint sent if it says so.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import select
 import signal
 import sys
 import time
 from dataclasses import replace
 from typing import Any
 
+import cv2
 import numpy as np
 
-from companion.daemon import failsafe, logmsgs
-from companion.daemon.attitude import AttitudeHistory, AttitudeTracker
+from companion.daemon import lawrun, logmsgs
+from companion.daemon.attitude import AttitudeHistory
 from companion.daemon.config import RunConfig
 from companion.daemon.framesync import FrameSync
 from companion.daemon.hover import HoverEstimate
 from companion.daemon.measure import FrameProcessor, Measurement
 from companion.daemon.states import Decision, Inputs, MachineState, Phase, RcSwitch, advance
 from companion.frames import camera_mount_R_BC, euler_to_R_WB
-from companion.ibvs.features import FeatureError, Features, compute_features, derotate_bearings
-from companion.ibvs.law import LawError, LawInput, LawOutput, LawState, init_state, step
-from companion.link.autopilot import AutopilotProfile, ModeKind, ThrustMap
+from companion.ibvs.features import FeatureError, Features, derotate_bearings
+from companion.ibvs.law import LawOutput
+from companion.link.autopilot import AutopilotProfile, ModeKind
 from companion.link.clock import ClockMap
 from companion.link.mavlink_io import AsyncTlog, LinkError, MavlinkLink
 from companion.logs.tlog import TlogWriter
@@ -53,7 +56,15 @@ class Daemon:
         self.max_servo_s = duration_s or rc.daemon.max_servo_s
         self.stop_reason: str | None = None
         self.ms = MachineState()
-        self.fs = failsafe.FailsafeState()
+        d = rc.daemon
+        self.sp = lawrun.SessionParams.from_config(
+            rc.controller, d.failsafe, d.attitude_tracking, d.attitude_tracking_gain_1_s,
+            rc.link.attitude_stale_s)
+        self.sess: lawrun.Session | None = None
+        self.inp: lawrun.TickInput | None = None  # the current tick's law input
+        self.att_rpy = (0.0, 0.0, 0.0)  # newest ATTITUDE roll, pitch, yaw (as received)
+        self.bad_values = 0  # messages dropped for non-finite fields
+        self.pull = False  # a new frame waits for the next ATTITUDE to tick at once
         self.clock = ClockMap()
         self.hist = AttitudeHistory()
         self.omega = np.zeros(3)
@@ -65,19 +76,15 @@ class Daemon:
         self.hover = HoverEstimate()
         self.hover_throttle: float | None = None
         if rc.link.hover_throttle == "value":
-            self.hover_throttle = rc.link.hover_throttle_value
+            self.hover_throttle = float(lawrun.f32(rc.link.hover_throttle_value))
         self.params: dict[str, float] = {}
         self.meas_count = 0
         cam = rc.camera
         self.sync = FrameSync(self.hist, cam.timestamps == "auto", cam.latency_s)
         self.engage_event = False
         self.rc_switch = RcSwitch(rc.daemon.engage_rc_threshold_us)
-        self.law: LawState | None = None
-        self.tracker: AttitudeTracker | None = None
-        self.omega_law_prev = np.zeros(3)
         self.next_tick: float | None = None
         self.last_tick: float | None = None
-        self.servo_since: float | None = None
         self.setpoints = 0
         self.tick_due: float | None = None
         self.loop_max_gap_s = 0.0
@@ -85,10 +92,14 @@ class Daemon:
         self.max_drain = 0
         self.e2e_s: list[float] = []  # frame received -> first setpoint using it
         self.proc_s: list[float] = []  # detection + bearings per frame
+        self.pick_s: list[float] = []  # frame received -> picked up by the loop
 
     # ----------------------------------------------------------------- set-up
     def run(self) -> int:
         rc = self.rc
+        # small frames: cv2's worker pool costs more CPU than it saves, and would contend
+        # with the control loop for the companion board's cores
+        cv2.setNumThreads(1)
         # a SIGKILL loses at most ~100 ms: queue thread every 20 ms, kernel every 50 ms
         tlog = AsyncTlog(TlogWriter(rc.daemon.tlog, append=False, flush_interval_s=0.05)) \
             if rc.daemon.tlog else None
@@ -102,8 +113,14 @@ class Daemon:
         rc = self.rc
         lk = rc.link
         link = MavlinkLink(lk.url, baud=lk.baud, system_id=lk.system_id,
-                           component_id=lk.component_id, tlog=tlog)
+                           component_id=lk.component_id, tlog=tlog,
+                           signing_key_file=lk.signing_key_file,
+                           signing_link_id=lk.signing_link_id,
+                           autopilot_system_id=lk.autopilot_system_id,
+                           autopilot_component_id=lk.autopilot_component_id)
         self.link = link
+        for m in logmsgs.config_messages(lawrun.params_json(self.sp, lk.attitude_stale_s)):
+            link.log_only(m)
         try:
             peer = link.wait_autopilot(lk.connect_timeout_s, lk.autopilot)
         except LinkError as exc:
@@ -165,7 +182,8 @@ class Daemon:
             if t_it - self._t_prev_it > self.loop_max_gap_s and self._t_prev_it > 0.0:
                 self.loop_max_gap_s = t_it - self._t_prev_it
             self._t_prev_it = t_it
-            msg = self.link.recv(timeout_s=0.002)
+            self._wait(0.002)
+            msg = self.link.recv()
             n = 0
             while msg is not None:  # drain the backlog, then tick once on the newest data
                 self._handle(msg, time.monotonic())
@@ -177,12 +195,15 @@ class Daemon:
             if cnt != self.meas_count and m is not None:
                 self.meas_count = cnt
                 self.proc_s.append(m.process_s)
+                self.pick_s.append(now - m.rx_monotonic_s)
                 line = self.sync.add(m, self.clock)
                 if line:
                     _log(line)
             line = self.sync.resolve()
             if line:
                 _log(line)
+            if self.sync.fresh and self.tick_due is None and not self.pull:
+                self._pull_tick()
             if self.tick_due is not None:
                 t_due, self.tick_due = self.tick_due, None
                 self._tick(t_due, now)
@@ -212,12 +233,45 @@ class Daemon:
                 _log(f"error: {self.cam.error}")
                 return 4
 
+    def _wait(self, timeout_s: float) -> None:
+        """Until a MAVLink packet or a camera result is ready, or ``timeout_s``."""
+        fd = getattr(self.link.conn, "fd", None)
+        if fd is None:  # no selectable link (e.g. some serial ports): poll the link
+            msg = self.link.recv(timeout_s=timeout_s)
+            if msg is not None:
+                self._handle(msg, time.monotonic())
+            return
+        with contextlib.suppress(OSError, ValueError):
+            select.select([fd, self.cam.wake_fd], [], [], timeout_s)
+        self.cam.clear_wake()
+
+    def _pull_tick(self) -> None:
+        """A new frame ticks at once on the newest attitude instead of waiting for the
+        next slot of the setpoint grid: that slot is taken early (so the rate stays
+        ``rate_hz``), and only the imminent one (at most one tick per slot). When the
+        newest attitude already ticked, the tick is at the autopilot clock's "now" (with
+        that attitude, at most one ATTITUDE period old)."""
+        t_att, nt = self.hist.newest_t_s, self.next_tick
+        if t_att is None or nt is None or nt - t_att > 1.0 / self.c.rate_hz:
+            return
+        if self.last_tick is None or lawrun.tick_time_s(t_att) > self.last_tick:
+            self.tick_due = t_att
+            return
+        t_now = self.clock.boot_at(time.monotonic()) if self.clock.synced else t_att
+        if t_now > self.last_tick + 1e-3:
+            self.tick_due = min(t_now, t_att + self.rc.link.attitude_stale_s)
+        else:
+            self.pull = True
+
     def _print_latency(self) -> None:
         if self.e2e_s and self.proc_s:
             e, pr = np.asarray(self.e2e_s) * 1e3, np.asarray(self.proc_s) * 1e3
+            pk = np.asarray(self.pick_s) * 1e3
             _log(f"latency frame received -> setpoint sent: median {np.median(e):.1f} ms, "
-                 f"p99 {np.percentile(e, 99):.1f} ms ({e.size} frames); detection + "
-                 f"bearings median {np.median(pr):.2f} ms, p99 {np.percentile(pr, 99):.2f} ms")
+                 f"p99 {np.percentile(e, 99):.1f} ms ({e.size} frames); received -> picked "
+                 f"up by the loop (decode, detection, bearings) median {np.median(pk):.2f} "
+                 f"ms; detection + bearings median {np.median(pr):.2f} ms, p99 "
+                 f"{np.percentile(pr, 99):.2f} ms")
 
     def _recheck(self, now: float) -> None:
         """Slow checks: stream rate, parameters."""
@@ -247,16 +301,24 @@ class Daemon:
             return
         if typ == "ATTITUDE":
             t = msg.time_boot_ms * 1e-3
+            vals = (msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+            if not all(math.isfinite(v) for v in vals):
+                self._bad_value("ATTITUDE")
+                return
             self.clock = self.clock.add(now, t)
             self.hist.add(t, euler_to_R_WB(msg.roll, msg.pitch, msg.yaw))
-            self.omega = np.array([msg.rollspeed, msg.pitchspeed, msg.yawspeed])
+            if self.hist.newest_t_s != t:
+                return  # out of order or duplicate
+            self.att_rpy = (float(msg.roll), float(msg.pitch), float(msg.yaw))
+            self.omega = np.array(vals[3:], dtype=float)
             self.att_times.append(t)
             while self.att_times and self.att_times[0] < t - 1.0:
                 self.att_times.pop(0)
             if self.next_tick is None:
                 self.next_tick = t
-            if t >= self.next_tick:
+            if t >= self.next_tick or (self.pull and self.next_tick - t <= 1.0 / self.c.rate_hz):
                 self.tick_due = t
+                self.pull = False
         elif typ == "HEARTBEAT" and msg.get_srcComponent() == peer.component_id:
             hv = self.prof.heartbeat(msg.base_mode, msg.custom_mode)
             if hv.mode_name != self.mode_name:
@@ -268,10 +330,13 @@ class Daemon:
                     == "measure" and self.hover_throttle is None:
                 t = msg.time_boot_ms * 1e-3
                 hp = self.rc.daemon.hover
+                if not math.isfinite(msg.thrust):
+                    self._bad_value("ATTITUDE_TARGET")
+                    return
                 self.hover = self.hover.add(t, msg.thrust, float(np.linalg.norm(self.omega)),
                                             hp)
                 if self.hover.done(t, hp):
-                    self.hover_throttle = self.hover.throttle
+                    self.hover_throttle = float(lawrun.f32(self.hover.throttle))
                     self._status(f"hover throttle measured {self.hover_throttle:.4f} "
                                  f"({self.hover.n} samples)")
                     self.link.log_only(logmsgs.nvf(t, "hover_thr", self.hover_throttle))
@@ -282,10 +347,13 @@ class Daemon:
                 self.clock = self.clock.add(mid, msg.tc1 * 1e-9)
         elif typ == "PARAM_VALUE":
             name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else ""
+            if not math.isfinite(msg.param_value):
+                self._bad_value(f"PARAM_VALUE {name}")
+                return
             self.params[name] = float(msg.param_value)
             if name == self.prof.hover_param and self.rc.link.hover_throttle == "param" \
                     and self.hover_throttle is None:
-                self.hover_throttle = float(msg.param_value)
+                self.hover_throttle = float(lawrun.f32(msg.param_value))
                 self._status(f"hover throttle from {name}: {self.hover_throttle:.4f}")
         elif typ == "COMMAND_LONG":
             if msg.target_component == self.rc.link.component_id and \
@@ -303,9 +371,11 @@ class Daemon:
 
     # ----------------------------------------------------------------- tick
     def _tick(self, t: float, now: float) -> None:
+        t = lawrun.tick_time_s(t)
         dt = 1.0 / self.c.rate_hz
         nt = self.next_tick if self.next_tick is not None else t
         self.next_tick = nt + dt if t - nt < dt else t + dt
+        self.last_tick = t
         lk = self.rc.link
         att_new = self.hist.newest_t_s
         att_ok = att_new is not None and t - att_new <= lk.attitude_stale_s
@@ -315,26 +385,28 @@ class Daemon:
         link_ok = self.hb_t is not None and t - self.hb_t <= lk.heartbeat_timeout_s
         feats: Features | None = None
         age = None
+        self.inp = None
         sf = self.sync.latest
         if sf is not None and att_new is not None:
-            t_cap, p_B, R_cap = sf.t_cap_s, sf.bearings_B, sf.R_WB_cap
-            age = t - t_cap
+            age = t - sf.t_cap_s
             R_now = self.hist.newest()
+            p_now = lawrun.f32(derotate_bearings(sf.bearings_B, sf.R_WB_cap, R_now))
+            self.inp = lawrun.TickInput(t, self.att_rpy, tuple(self.omega.tolist()), p_now,
+                                        self.hover_throttle or 0.0, False)
             try:
-                feats = compute_features(derotate_bearings(p_B, R_cap, R_now),
-                                         R_now.T @ np.asarray(self.c.desired.normal_W))
+                feats = lawrun.features(self.inp, self.sp)
             except FeatureError as exc:
                 _log(f"features refused: {exc}")
-                age = None
+                age, self.inp = None, None
         out, fault = None, None
-        if self.ms.phase is Phase.SERVO and feats is not None and self.law is not None:
-            out, fault = self._law_step(t, feats)
-        if self.max_servo_s and self.servo_since is not None and \
-                t - self.servo_since >= self.max_servo_s:
+        if self.ms.phase is Phase.SERVO and feats is not None and self.sess is not None:
+            out, fault = self._law_step(feats)
+        if self.max_servo_s and self.sess is not None and \
+                t - self.sess.t_start_s >= self.max_servo_s:
             self.stop_reason = self.stop_reason or f"servoed {self.max_servo_s:.1f} s"
         prereq, detail = self._prereq()
         engage = self.engage_event or self.engage_flag
-        trip = self.fs.tripped if self.ms.phase is Phase.SERVO else None
+        trip = self.sess.fs.tripped if self.ms.phase is Phase.SERVO and self.sess else None
         inp = Inputs(t, link_ok, att_ok, self.armed, self.mode, age, prereq, detail, engage,
                      fault, trip, self.stop_reason)
         d = advance(self.ms, inp, self.rc.daemon.machine)
@@ -356,17 +428,13 @@ class Daemon:
                 return False, f"parameter {name} not verified"
         return True, ""
 
-    def _law_step(self, t: float, f: Features) -> tuple[LawOutput | None, str | None]:
-        assert self.law is not None
-        R_now = self.hist.newest()
-        try:
-            out = step(self.law, LawInput(t, f, R_now, self.omega), self._lp)
-        except (LawError, FeatureError) as exc:
-            return None, str(exc)
-        d1 = float(np.linalg.norm(out.terms.delta1))
-        self.fs = failsafe.update(self.fs, self.rc.daemon.failsafe, t, float(f.lambda_min_Q),
-                                  bool(out.saturated), d1)
-        return out, None
+    def _law_step(self, f: Features) -> tuple[LawOutput | None, str | None]:
+        """One law step on ``self.inp`` (logged first: replay re-runs every step)."""
+        assert self.sess is not None and self.inp is not None
+        self.link.log_only(logmsgs.input_message(self.inp))
+        out, fault, fs = lawrun.step(self.sp, self.sess, self.inp, f)
+        self.sess = replace(self.sess, fs=fs)
+        return out, fault
 
     def _act(self, d: Decision, t: float, feats: Features | None, out: LawOutput | None,
              age: float | None) -> None:
@@ -375,57 +443,41 @@ class Daemon:
                 self.prof.safe_request()
             self.link.set_mode(req)
             _log(f"t={t:.2f} requested {req.name}")
-        if d.init_law and feats is not None:
-            self._start_law(t, feats)
-            out, _ = self._law_step(t, feats)
+        if d.init_law and feats is not None and self.inp is not None:
+            assert self.hover_throttle is not None
+            self.inp = replace(self.inp, init=True)
+            self.sess = lawrun.start(self.sp, self.inp, feats)
+            self._status(f"t={t:.2f} law engaged; hover throttle {self.hover_throttle:.4f}")
+            out, _ = self._law_step(feats)
         if not d.send_setpoint:
             if self.ms.phase is not Phase.SERVO:
-                self.law = None
-                self.servo_since = None
+                self.sess = None
             return
         assert self.hover_throttle is not None
-        tm = ThrustMap(self.hover_throttle, self.c.hover_thrust_N)
-        if d.run_law and out is not None and feats is not None:
-            omega_law = np.asarray(out.setpoint.omega_B_rad_s, dtype=float)
-            corr = np.zeros(3)
-            if self.tracker is not None:
-                R_now = self.hist.newest()
-                self.tracker = self.tracker.advance(t, self.omega_law_prev, R_now)
-                corr = self.tracker.correction(R_now)
-            self.omega_law_prev = omega_law
-            omega = omega_law + corr
-            thr = tm.throttle(float(out.setpoint.thrust_N))
-            self.link.set_attitude_target(int(t * 1000), omega, thr)
+        if d.run_law and out is not None and feats is not None and self.sess is not None \
+                and self.inp is not None:
+            self.sess, cmd = lawrun.command(self.sp, self.sess, self.inp, out,
+                                            self.sess.fs)
+            self.link.set_attitude_target(int(t * 1000), cmd.omega_sent_B_rad_s,
+                                          cmd.throttle)
             if self.sync.fresh and self.sync.latest is not None:  # first setpoint from it
                 self.e2e_s.append(time.monotonic() - self.sync.latest.rx_monotonic_s)
                 self.sync.fresh = False
-            rec = logmsgs.TickRecord(t, self.ms.phase.value, out, feats, omega, thr,
-                                     age if age is not None else math.nan, corr)
+            rec = logmsgs.TickRecord(t, self.ms.phase.value, out, feats,
+                                     cmd.omega_sent_B_rad_s, cmd.throttle,
+                                     age if age is not None else math.nan,
+                                     cmd.tracking_corr_B_rad_s)
             for m in logmsgs.tick_messages(rec):
                 self.link.log_only(m)
-            self.law = out.state
         else:
             self.link.set_attitude_target(int(t * 1000), np.zeros(3), self.hover_throttle)
         self.setpoints += 1
 
-    def _start_law(self, t: float, feats: Features) -> None:
-        c = self.c
-        lp = c.law_params(T_hover_N=c.hover_thrust_N)
-        # the law may integrate over any gap the daemon tolerates without ATTITUDE (the
-        # autopilot held the last setpoint meanwhile, as the law's zero-order hold assumes)
-        gap = self.rc.link.attitude_stale_s + 2.0 / c.rate_hz
-        self._lp = replace(lp, max_dt_s=max(lp.max_dt_s, gap))
-        rho0, a0 = c.initial_estimates()
-        R_now = self.hist.newest()
-        self.law = init_state(LawInput(t, feats, R_now, self.omega), self._lp,
-                              c.hover_thrust_N, rho0, a0)
-        self.fs = failsafe.FailsafeState()
-        self.servo_since = t
-        self.omega_law_prev = np.zeros(3)
-        if self.rc.daemon.attitude_tracking:
-            self.tracker = AttitudeTracker.start(R_now, t,
-                                                 self.rc.daemon.attitude_tracking_gain_1_s)
-        self._status(f"t={t:.2f} law engaged; hover throttle {self.hover_throttle:.4f}")
+    def _bad_value(self, what: str) -> None:
+        self.bad_values += 1
+        if self.bad_values in (1, 10, 100, 1000) or self.bad_values % 10000 == 0:
+            self._status(f"warning: {what} with a non-finite field dropped "
+                         f"({self.bad_values} so far)", 4)
 
 
 def run_daemon(rc: RunConfig, engage: bool = False, duration_s: float = 0.0) -> int:

@@ -37,7 +37,10 @@ def load_desired(path: str) -> list[float]:
 def teach(rc: RunConfig, out_path: str, n_frames: int = 30, timeout_s: float = 30.0) -> int:
     lk, cam = rc.link, rc.camera
     link = MavlinkLink(lk.url, baud=lk.baud, system_id=lk.system_id,
-                       component_id=lk.component_id)
+                       component_id=lk.component_id, signing_key_file=lk.signing_key_file,
+                       signing_link_id=lk.signing_link_id,
+                       autopilot_system_id=lk.autopilot_system_id,
+                       autopilot_component_id=lk.autopilot_component_id)
     try:
         link.wait_autopilot(lk.connect_timeout_s, lk.autopilot)
     except LinkError as exc:

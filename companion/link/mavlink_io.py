@@ -7,6 +7,14 @@
   configured.
 - Every packet in and out is written to the tlog (if any) with its raw bytes.
 - Packs internal-state messages for the tlog only (:meth:`MavlinkLink.log_only`).
+- MAVLink 2 signing with a key file (:mod:`companion.link.signing`): everything sent is
+  signed; unsigned, badly signed and replayed packets are rejected and counted
+  (``rejected_unsigned``, ``rejected_bad_signature``, ``rejected_replay``).
+- :meth:`MavlinkLink.recv` returns only the autopilot's messages: from the configured
+  system / component, else the first autopilot heartbeat's (locked in
+  :meth:`~MavlinkLink.wait_autopilot`); a COMMAND_LONG addressed to our component may come
+  from any component of that system. Everything else is dropped and counted
+  (``rejected_source``).
 """
 
 from __future__ import annotations
@@ -34,6 +42,7 @@ from companion.link.autopilot import (
     StreamRequest,
     interval_us,
 )
+from companion.link.signing import LinkSigning, SigningCounts, load_key
 from companion.logs.tlog import TlogWriter
 
 
@@ -95,12 +104,29 @@ def _wall_us() -> int:
     return int(time.time() * 1e6)
 
 
+def _say(text: str) -> None:
+    print(f"companion: {text}", flush=True)
+
+
+MAX_SKIPPED_PER_RECV = 1000  # rejected packets skipped in one recv() before it yields
+
+
 class MavlinkLink:
     def __init__(self, url: str, *, baud: int = 921600, system_id: int = 0,
-                 component_id: int = 191, tlog: AsyncTlog | None = None) -> None:
+                 component_id: int = 191, tlog: AsyncTlog | None = None,
+                 signing_key_file: str = "", signing_link_id: int = 0,
+                 autopilot_system_id: int = 0, autopilot_component_id: int = 0) -> None:
         self.url = url
         self.tlog = tlog
         self._component_id = component_id
+        self._want_sysid = autopilot_system_id
+        self._want_compid = autopilot_component_id
+        key = None
+        if signing_key_file:  # validated at config load; a file changed since is a link error
+            try:
+                key = load_key(signing_key_file, "link.signing_key_file")
+            except ValueError as exc:
+                raise LinkError(str(exc)) from None
         try:
             self.conn: Any = mavutil.mavlink_connection(
                 url, baud=baud, source_system=system_id or 255,
@@ -111,9 +137,31 @@ class MavlinkLink:
         self.conn.mav.set_send_callback(self._on_send)
         self._logger = mav.MAVLink(None, srcSystem=system_id or 255, srcComponent=component_id)
         self._logger.robust_parsing = True
+        self.signing: LinkSigning | None = None
+        if key is not None:
+            self.signing = LinkSigning(self.conn, key, signing_link_id)
+        _say(f"mavlink {self.signing.describe()}" if self.signing is not None else
+             "mavlink signing off (no link.signing_key_file)")
         self.peer: Peer | None = None
         self.n_in = 0
         self.n_out = 0
+        self.rejected_source = 0
+
+    # --- signing counters --------------------------------------------------------
+    def signing_counts(self) -> SigningCounts:
+        return self.signing.counts() if self.signing is not None else SigningCounts()
+
+    @property
+    def rejected_unsigned(self) -> int:
+        return self.signing_counts().rejected_unsigned
+
+    @property
+    def rejected_bad_signature(self) -> int:
+        return self.signing_counts().rejected_bad_signature
+
+    @property
+    def rejected_replay(self) -> int:
+        return self.signing_counts().rejected_replay
 
     # --- tlog ------------------------------------------------------------------
     def _on_send(self, msg: Any, *_: Any) -> None:
@@ -130,7 +178,8 @@ class MavlinkLink:
 
     # --- connect -----------------------------------------------------------------
     def wait_autopilot(self, timeout_s: float, flavour: str = "auto") -> Peer:
-        """Block (wall clock) until an autopilot heartbeat arrives."""
+        """Block (wall clock) until an autopilot heartbeat arrives (from the configured
+        autopilot system / component, if any)."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             self.heartbeat()
@@ -139,6 +188,10 @@ class MavlinkLink:
                 continue
             if msg.autopilot == mav.MAV_AUTOPILOT_INVALID or msg.type in (
                     mav.MAV_TYPE_GCS, mav.MAV_TYPE_ONBOARD_CONTROLLER):
+                continue
+            if (self._want_sysid and msg.get_srcSystem() != self._want_sysid) or (
+                    self._want_compid and msg.get_srcComponent() != self._want_compid):
+                self.rejected_source += 1
                 continue
             if flavour == "auto":
                 if msg.autopilot == MAV_AUTOPILOT_PX4:
@@ -156,20 +209,49 @@ class MavlinkLink:
                 self.conn.mav.srcSystem = sysid
                 self._logger.srcSystem = sysid
             return self.peer
-        raise LinkError(f"no autopilot heartbeat on {self.url} within {timeout_s:.1f} s")
+        why = ""
+        if self.signing is not None:
+            c = self.signing.counts()
+            why = (f" (signing on: rejected {c.rejected_bad_signature} packets with a bad "
+                   f"signature - a different key? - {c.rejected_unsigned} unsigned, "
+                   f"{c.rejected_replay} replayed/stale)")
+        if self.rejected_source:
+            why += f" ({self.rejected_source} heartbeats from other systems/components)"
+        raise LinkError(f"no autopilot heartbeat on {self.url} within {timeout_s:.1f} s{why}")
 
     # --- receive -------------------------------------------------------------------
+    def _from_autopilot(self, msg: Any) -> bool:
+        p = self.peer
+        if p is None:
+            return True
+        if msg.get_srcSystem() != p.system_id:
+            return False
+        if msg.get_srcComponent() == p.component_id:
+            return True
+        return msg.get_type() == "COMMAND_LONG" and \
+            msg.target_component == self._component_id
+
     def recv(self, timeout_s: float = 0.0) -> Any | None:
-        """The next message (or None after ``timeout_s``), logged to the tlog."""
-        msg = self.conn.recv_match(blocking=timeout_s > 0.0, timeout=timeout_s or None)
-        if msg is None:
-            return None
-        if msg.get_type() == "BAD_DATA":
-            return None
-        self.n_in += 1
-        if self.tlog is not None:
-            self.tlog.write(bytes(msg.get_msgbuf()), _wall_us())
-        return msg
+        """The next message from the autopilot (or None after ``timeout_s``); every
+        decoded packet is logged to the tlog, packets that fail the signature check or
+        come from elsewhere are skipped (and counted)."""
+        deadline = time.monotonic() + timeout_s
+        for _ in range(MAX_SKIPPED_PER_RECV):
+            left = deadline - time.monotonic()
+            msg = self.conn.recv_match(blocking=left > 0.0, timeout=left if left > 0.0
+                                       else None)
+            if msg is None:
+                return None
+            if msg.get_type() == "BAD_DATA":  # garbage, or a signature rejection (counted)
+                continue
+            self.n_in += 1
+            if self.tlog is not None:
+                self.tlog.write(bytes(msg.get_msgbuf()), _wall_us())
+            if not self._from_autopilot(msg):
+                self.rejected_source += 1
+                continue
+            return msg
+        return None
 
     # --- send ------------------------------------------------------------------------
     @property
@@ -179,6 +261,8 @@ class MavlinkLink:
         return self.peer.system_id, self.peer.component_id
 
     def heartbeat(self) -> None:
+        if self.signing is not None:
+            self.signing.refresh_timestamp()
         self.conn.mav.heartbeat_send(mav.MAV_TYPE_ONBOARD_CONTROLLER,
                                      mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE)
 
@@ -223,5 +307,8 @@ class MavlinkLink:
         self.conn.mav.command_ack_send(command, result, 0, 0, target_system, target_component)
 
     def close(self) -> None:
+        if self.signing is not None:
+            _say(f"mavlink {self.signing.summary()}; {self.rejected_source} packets from "
+                 "other systems/components dropped")
         with contextlib.suppress(OSError):
             self.conn.close()

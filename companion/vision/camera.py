@@ -19,7 +19,9 @@ source that stops delivering sets :attr:`CameraReader.error` after ``read_timeou
 
 from __future__ import annotations
 
+import contextlib
 import select
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -143,6 +145,10 @@ class CameraReader(Generic[R]):
         self.error: str | None = None
         self.frames = 0
         self._stop = threading.Event()
+        # one byte per result: a select() on wake_fd returns as soon as a frame is ready
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._wake_w.setblocking(False)
         self._th = threading.Thread(target=self._run, name="camera", daemon=True)
         self._th.start()
 
@@ -162,6 +168,18 @@ class CameraReader(Generic[R]):
                 self._count += 1
                 self.frames += 1
                 self._cond.notify_all()
+            with contextlib.suppress(OSError):  # full: the reader is already awake
+                self._wake_w.send(b"\0")
+
+    @property
+    def wake_fd(self) -> int:
+        """Readable when a new result is ready (call :meth:`clear_wake` after select)."""
+        return self._wake_r.fileno()
+
+    def clear_wake(self) -> None:
+        with contextlib.suppress(OSError):
+            while self._wake_r.recv(4096):
+                pass
 
     def latest(self) -> tuple[int, R | None]:
         """``(count, newest result)``; ``count`` grows by one per processed frame."""
@@ -180,6 +198,8 @@ class CameraReader(Generic[R]):
         self._stop.set()
         self._src.close()
         self._th.join(2.0)
+        self._wake_r.close()
+        self._wake_w.close()
 
 
 def open_source(source: str, open_timeout_s: float = 5.0, read_timeout_s: float = 2.0
