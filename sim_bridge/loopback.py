@@ -62,6 +62,8 @@ def run_loopback(out_dir: str, autopilot: str = "px4", speed: float = 1.0,
     """Fly the loopback (see the module docstring); returns the measured result."""
     out = Path(out_dir).resolve()  # the processes run in it: no relative paths
     out.mkdir(parents=True, exist_ok=True)
+    # a fresh emulator: a marker from an earlier, killed loopback daemon means nothing
+    (out / "companion.session").unlink(missing_ok=True)
     dcfg = Path(daemon_config) if daemon_config else (
         ROOT / "configs" / "daemon" / f"emulator_{autopilot}.yaml")
     controller = yaml.safe_load(dcfg.read_text())["controller"]

@@ -114,6 +114,7 @@ class DaemonConfig:
     attitude_tracking_gain_1_s: float = 2.0
     max_servo_s: float = 0.0  # > 0: DONE after this long servoing (autopilot clock)
     tlog: str = "companion.tlog"  # "" = no tlog (relative to the working directory)
+    session_file: str = "companion.session"  # "" = none; see companion/daemon/session_marker
     machine: MachineParams = field(default_factory=MachineParams)
     failsafe: FailsafeParams = field(default_factory=FailsafeParams)
     hover: HoverParams = field(default_factory=HoverParams)

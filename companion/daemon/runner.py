@@ -24,7 +24,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from companion.daemon import lawrun, logmsgs
+from companion.daemon import lawrun, logmsgs, session_marker
 from companion.daemon.attitude import AttitudeHistory
 from companion.daemon.config import RunConfig
 from companion.daemon.framesync import FrameSync
@@ -130,6 +130,12 @@ class Daemon:
         self.prof = AutopilotProfile(peer.flavour, lk.safe_mode)
         _log(f"autopilot {peer.flavour.value} sysid {peer.system_id} on {lk.url}; "
              f"control {self.prof.control_mode}, safe {self.prof.safe_mode_name}")
+        stale = session_marker.stale_session(rc.daemon.session_file)
+        if stale is not None:
+            self.engage_flag = False
+            self._status(f"warning: the previous run ended while servoing ({stale}; "
+                         f"marker {rc.daemon.session_file}): coming up passive, --engage "
+                         "ignored; engage by command or RC switch", 4)
         if self.c.unproven:
             self._status("warning: gains outside the paper's proof (12): "
                          + "; ".join(self.c.unproven), 4)
@@ -416,6 +422,11 @@ class Daemon:
             tr = d.transition
             self._status(f"t={t:.2f} {tr.src.name} -> {tr.dst.name}: {tr.reason}",
                          4 if tr.dst in (Phase.FAILSAFE, Phase.PASSIVE) else 6)
+            sf = self.rc.daemon.session_file
+            err = session_marker.mark(sf, t, self.rc.daemon.tlog) if tr.dst is Phase.SERVO \
+                else session_marker.clear(sf) if tr.src is Phase.SERVO else None
+            if err:
+                self._status(f"warning: {err}", 4)
         self.link.log_only(logmsgs.nvf(t, "state", float(self.ms.phase.value)))
         self._act(d, t, feats, out, age)
 
