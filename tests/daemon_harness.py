@@ -72,9 +72,13 @@ def serve_config(tmp: Path, flavour: str, faults: list[dict[str, Any]] | None = 
 def fly(tmp: Path, flavour: str = "px4", speed: float = 4.0, servo_s: float = 30.0,
         faults: list[dict[str, Any]] | None = None, target: str = "dots",
         daemon_set: tuple[str, ...] = (), daemon_timeout_s: float = 90.0,
-        linger_s: float = 3.0, p0_W_m: tuple[float, float, float] | None = None) -> Flight:
+        linger_s: float = 3.0, p0_W_m: tuple[float, float, float] | None = None,
+        serve_extra: dict[str, Any] | None = None) -> Flight:
     tmp.mkdir(parents=True, exist_ok=True)
-    extra = {"initial": {"p_W_m": list(p0_W_m)}} if p0_W_m is not None else None
+    extra: dict[str, Any] = {"initial": {"p_W_m": list(p0_W_m)}} if p0_W_m is not None \
+        else {}
+    for k, v in (serve_extra or {}).items():
+        extra.setdefault(k, {}).update(v)
     cfg = serve_config(tmp, flavour, faults, target, extra)
     s_url, d_url = link_urls(flavour)
     env = child_env()

@@ -71,3 +71,17 @@ def test_ibvs_section_matches_the_daemon(flight: Flight, tmp_path: Path) -> None
     page = Path(write_report(a, str(tmp_path)).html).read_text()
     for _, src, _, reason in fs:
         assert f"{src} &rarr; FAILSAFE: {html.escape(reason)}" in page
+
+
+def test_replay_reproduces_a_flight_that_failed_safe(flight: Flight) -> None:
+    """The field-failure use of `companion replay`: a session that ended in FAILSAFE
+    (occlusion) re-runs to float32 rounding, up to the last step before the handover."""
+    from companion.logs.replay import replay
+
+    r = replay(flight.out / "companion.tlog")
+    assert r.reproduced, (r.first_divergence_t_s, r.first_divergence_field)
+    assert r.n_sessions == 1 and r.n_compared >= 10 and not r.lost_input_t_s
+    # the logged steps stop at the failsafe: the last compared tick is before it
+    printed = [m.groups() for ln in flight.stdout.splitlines() if (m := _LINE.match(ln))]
+    t_fs = next(float(t) for t, _, dst, _ in printed if dst == "FAILSAFE")
+    assert r.series.t_s[-1] <= t_fs + 1e-3

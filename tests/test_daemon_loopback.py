@@ -162,12 +162,25 @@ def test_link_outage_fails_safe_and_never_reengages(tmp_path: Path) -> None:
     assert all(m == "AUTO_LOITER" for m in ml[k:])
 
 
-def test_aruco_detector_loopback_converges(tmp_path: Path) -> None:
-    # the ArUco marker's white border leaves the image from the paper's start (the
-    # target at the bottom-right edge); start 1 m closer to the axis instead
+def test_aruco_detector_loopback_converges_from_the_papers_start(tmp_path: Path) -> None:
+    """ArUco from the paper's start (-4.5, -2, -4), the target 24 deg off the axis at the
+    bottom-right. With the 65 deg camera the marker's white border touched the image edge
+    in the first second (frames without the marker for up to 0.44 s, next to the 0.5 s
+    target-lost failsafe); a wide-angle board camera (83 deg, both ends calibrated with
+    it) keeps it in view throughout."""
+    from tests.daemon_harness import ROOT
+
+    cal = str(ROOT / "configs" / "cameras" / "sim_640x480_wide.yaml")
     f = fly(tmp_path, "px4", speed=SPEED, servo_s=24.0, target="aruco",
-            p0_W_m=(-4.5, -1.0, -3.5))
+            serve_extra={"camera": {"calibration": cal}},
+            daemon_set=(f"camera.calibration={cal}",))
     _converged(f, "OFFBOARD", "AUTO_LOITER")
+    assert "target not seen" not in f.stdout
+    from companion.logs.reader import read_tlog
+
+    d = read_tlog(f.out / "companion.tlog", ["DEBUG_FLOAT_ARRAY"])["DEBUG_FLOAT_ARRAY"]
+    m = d.fields["name"] == "ibvs"
+    assert d.fields["data"][m][:, 51].max() < 0.15  # s: the frame used is never old
 
 
 def test_mavlogdump_reads_the_tlog(px4: Flight) -> None:
