@@ -58,7 +58,7 @@ class Pacer:
     speed: float
     wall_start_s: float
     sim_start_s: float = 0.0
-    max_lag_s: float = 0.25
+    max_lag_s: float = 0.05  # sim s: a stalled emulator slips rather than bursts
     late_total_s: float = 0.0
 
     def __post_init__(self) -> None:

@@ -48,6 +48,7 @@ class FrameJob:
     freeze: bool
     hidden_marks: frozenset[int]
     out_of_view: bool
+    freeze_repeat: bool = False  # frozen: the previous frame's seq / time are re-sent too
 
     @property
     def time_usec(self) -> int:
@@ -236,7 +237,7 @@ class Emulator:
             seq, t, t + self.camera_latency_s, tuple(s.p_W_m.tolist()),  # type: ignore[arg-type]
             tuple(s.R_WB.ravel().tolist()), tuple(s.v_W_m_s.tolist()),  # type: ignore[arg-type]
             tuple(s.omega_B_rad_s.tolist()), bool(drop), f.camera_freeze,  # type: ignore[arg-type]
-            f.occluded_marks, f.out_of_view)
+            f.occluded_marks, f.out_of_view, f.camera_freeze_repeat)
 
     def camera_trigger(self, job: FrameJob) -> Msg:
         return M.MAVLink_camera_trigger_message(job.time_usec, job.seq)

@@ -10,7 +10,9 @@ kind               parameters                                  effect
 ``link_loss``      ``probability`` (0..1), ``direction``       drops packets at random
 ``link_latency``   ``latency_s``, ``direction``                delays packets (sim time)
 ``link_outage``    ``direction``                               drops every packet
-``camera_freeze``  —                                           re-sends the last image
+``camera_freeze``  ``stamps`` (``new`` / ``repeat``)            re-sends the last image
+                                                               (under new seq / time, or
+                                                               its own: a stuck stream)
 ``camera_drop``    ``probability`` (1 = every frame)           frames not delivered
 ``occlusion``      ``marks`` (indices)                         those marks not drawn
 ``out_of_view``    —                                           no mark drawn
@@ -46,7 +48,9 @@ FAULT_PARAMS: dict[str, tuple[str, ...]] = {
     "link_loss": ("probability", "direction"),
     "link_latency": ("latency_s", "direction"),
     "link_outage": ("direction",),
-    "camera_freeze": (),
+    # stamps: "new" (the frozen image under the new seq / capture time, as a pipeline
+    # that re-stamps a stuck buffer) or "repeat" (the frozen frame's own seq and time)
+    "camera_freeze": ("stamps",),
     "camera_drop": ("probability",),
     "occlusion": ("marks",),
     "out_of_view": (),
@@ -58,6 +62,7 @@ FAULT_PARAMS: dict[str, tuple[str, ...]] = {
     "pilot_mode": ("mode",),
 }
 DIRECTIONS = ("both", "up", "down")
+FREEZE_STAMPS = ("new", "repeat")
 
 
 @dataclass(frozen=True)
@@ -77,6 +82,7 @@ class FaultEvent:
     W_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     ramp_s: float = 0.0
     mode: str = ""  # pilot_mode: the mode name the pilot selects
+    stamps: str = "new"  # camera_freeze: "new" or "repeat" (see FAULT_PARAMS)
 
     def __post_init__(self) -> None:
         if self.kind not in FAULT_PARAMS:
@@ -99,6 +105,8 @@ class FaultEvent:
             raise ValueError(f"{self.kind}: scale {self.scale!r} must be > 0")
         if not (math.isfinite(self.ramp_s) and self.ramp_s >= 0.0):
             raise ValueError(f"{self.kind}: ramp_s {self.ramp_s!r} must be >= 0")
+        if self.stamps not in FREEZE_STAMPS:
+            raise ValueError(f"{self.kind}: stamps {self.stamps!r} not in {FREEZE_STAMPS}")
         if self.kind == "pilot_mode" and not self.mode:
             raise ValueError("pilot_mode: mode (e.g. POSCTL, LOITER) is required")
         for name in ("bias_B_rad_s", "W_m_s"):
@@ -134,6 +142,7 @@ class ActiveFaults:
     up: LinkFaults = LinkFaults()
     down: LinkFaults = LinkFaults()
     camera_freeze: bool = False
+    camera_freeze_repeat: bool = False  # the frozen frame's seq / time repeat too
     camera_drop_probability: float = 0.0
     occluded_marks: frozenset[int] = frozenset()
     out_of_view: bool = False
@@ -200,6 +209,8 @@ class FaultSchedule:
             up=_combine_link(act, "up"),
             down=_combine_link(act, "down"),
             camera_freeze=any(e.kind == "camera_freeze" for e in act),
+            camera_freeze_repeat=any(e.kind == "camera_freeze" and e.stamps == "repeat"
+                                     for e in act),
             camera_drop_probability=1.0 - drop_keep,
             occluded_marks=frozenset(occluded),
             out_of_view=any(e.kind == "out_of_view" for e in act),
@@ -243,7 +254,7 @@ def fault_event_from_mapping(d: Mapping[str, Any]) -> FaultEvent:
             kw[k] = tuple(float(x) for x in v)
         elif k == "marks":
             kw[k] = tuple(int(x) for x in v)
-        elif k in ("direction", "mode"):
+        elif k in ("direction", "mode", "stamps"):
             kw[k] = str(v)
         else:
             kw[k] = float(v)

@@ -9,7 +9,8 @@ encode_jpeg`) and publishes it on :class:`sim_bridge.mjpeg.MjpegServer` with
 mid-exposure, in ``time_boot``). It answers each job with ``("done", seq, ms)``.
 
 Faults: ``drop`` renders nothing and publishes nothing (the sequence number jumps);
-``freeze`` re-publishes the previous JPEG under the new seq/time; occluded marks are not
+``freeze`` re-publishes the previous JPEG under the new seq/time (with ``freeze_repeat``
+under the previous frame's seq/time: a stuck stream); occluded marks are not
 drawn (ArUco: a dark disk covers that corner); ``out_of_view`` draws no target.
 """
 
@@ -127,6 +128,7 @@ def _worker(conn: Connection, spec: CameraSpec) -> None:
         return
     conn.send(("ready", server.url))
     last: bytes | None = None
+    last_seq, last_us = 0, 0
     try:
         while True:
             try:
@@ -139,12 +141,16 @@ def _worker(conn: Connection, spec: CameraSpec) -> None:
             if job.drop:
                 conn.send(("done", job.seq, 0.0))
                 continue
+            seq, t_us = job.seq, job.time_usec
             if job.freeze and last is not None:
                 jpeg = last
+                if job.freeze_repeat:
+                    seq, t_us = last_seq, last_us
             else:
                 jpeg = encode_jpeg(rend.image(job), spec.cam.jpeg_quality)
                 last = jpeg
-            server.publish(jpeg, job.seq, job.time_usec)
+            last_seq, last_us = seq, t_us
+            server.publish(jpeg, seq, t_us)
             conn.send(("done", job.seq, (time.perf_counter() - t0) * 1e3))
     finally:
         server.stop()

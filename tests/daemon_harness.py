@@ -75,6 +75,7 @@ def fly(tmp: Path, flavour: str = "px4", speed: float = 4.0, servo_s: float = 30
         linger_s: float = 3.0, p0_W_m: tuple[float, float, float] | None = None,
         serve_extra: dict[str, Any] | None = None) -> Flight:
     tmp.mkdir(parents=True, exist_ok=True)
+    (tmp / "companion.session").unlink(missing_ok=True)  # a fresh emulator: a fresh start
     extra: dict[str, Any] = {"initial": {"p_W_m": list(p0_W_m)}} if p0_W_m is not None \
         else {}
     for k, v in (serve_extra or {}).items():
@@ -87,19 +88,8 @@ def fly(tmp: Path, flavour: str = "px4", speed: float = 4.0, servo_s: float = 30
                          str(tmp / "truth.csv"), "--status", str(tmp / "status.json")],
                         cwd=tmp, ready_timeout_s=30.0)
     try:
-        info = serve.ready
-        dcfg = ROOT / "configs" / "daemon" / f"emulator_{flavour}.yaml"
-        cmd = [str(BIN / "companion"), "run", str(dcfg), "--mavlink", d_url, "--camera",
-               info["camera"], "--engage", "--tlog", str(tmp / "companion.tlog"),
-               "--duration", str(servo_s)]
-        if target == "aruco":
-            cmd += ["--set", "vision.detector=aruco"]
-        # The shared 2-core test machine stalls the emulator (its pacer catches up to
-        # 0.25 s of simulated time in a burst, after stalls of ~0.3 s seen at load 5) and
-        # the daemon: tolerate 0.8 s without ATTITUDE instead of the product default
-        # 0.2 s, so that only the injected faults trip.
-        for s in (STALE_SET, *daemon_set):
-            cmd += ["--set", s]
+        cmd = daemon_command(flavour, d_url, serve.camera_url, tmp / "companion.tlog",
+                             servo_s, target, daemon_set)
         with open(tmp / "daemon.txt", "w") as log:
             d = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True, env=env,
                                  cwd=tmp)
@@ -124,14 +114,34 @@ def fly(tmp: Path, flavour: str = "px4", speed: float = 4.0, servo_s: float = 30
         serve.stop()
     status = json.loads((tmp / "status.json").read_text())
     f = Flight(tmp, d.returncode, (tmp / "daemon.txt").read_text(), serve.output(), status)
-    with open(tmp / "truth.csv", encoding="utf-8") as fh:
-        rows = list(csv.DictReader(fh))
-    for k in rows[0]:
-        if k in ("mode", "demand"):
-            continue
-        f.truth[k] = np.array([float(r[k]) for r in rows])
-    f.modes = [r["mode"] for r in rows]
+    f.truth, f.modes = read_truth(tmp / "truth.csv")
     return f
+
+
+def daemon_command(flavour: str, d_url: str, camera_url: str, tlog: Path, servo_s: float,
+                   target: str = "dots", daemon_set: tuple[str, ...] = ()) -> list[str]:
+    """`companion run ... --engage` as the loopback flights start it."""
+    dcfg = ROOT / "configs" / "daemon" / f"emulator_{flavour}.yaml"
+    cmd = [str(BIN / "companion"), "run", str(dcfg), "--mavlink", d_url, "--camera",
+           camera_url, "--engage", "--tlog", str(tlog), "--duration", str(servo_s)]
+    if target == "aruco":
+        cmd += ["--set", "vision.detector=aruco"]
+    # The shared 2-core test machine stalls the emulator (its pacer catches up to
+    # 0.25 s of simulated time in a burst, after stalls of ~0.3 s seen at load 5) and
+    # the daemon: tolerate 0.8 s without ATTITUDE instead of the product default
+    # 0.2 s, so that only the injected faults trip.
+    for s in (STALE_SET, *daemon_set):
+        cmd += ["--set", s]
+    return cmd
+
+
+def read_truth(path: Path) -> tuple[dict[str, np.ndarray], list[str]]:
+    """The emulator's ground-truth CSV: numeric columns, and the mode per row."""
+    with open(path, encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    truth = {k: np.array([float(r[k]) for r in rows]) for k in (rows[0] if rows else {})
+             if k not in ("mode", "demand")}
+    return truth, [r["mode"] for r in rows]
 
 
 def tlog_messages(path: Path, types: set[str]) -> list[Any]:

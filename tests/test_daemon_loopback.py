@@ -30,7 +30,11 @@ def in_control(f: Flight) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def px4(tmp_path_factory: pytest.TempPathFactory) -> Flight:
-    return fly(tmp_path_factory.mktemp("px4"), "px4", speed=SPEED, servo_s=24.0)
+    # the product's attitude_stale_s (0.2 s), not the harness's loaded-machine 0.8 s: the
+    # emulator's pacer slips instead of bursting (max_lag_s 0.05), which held under two
+    # CPU hogs on the 2 cores
+    return fly(tmp_path_factory.mktemp("px4"), "px4", speed=SPEED, servo_s=24.0,
+               daemon_set=("link.attitude_stale_s=0.2",))
 
 
 @pytest.fixture(scope="module")

@@ -201,3 +201,29 @@ def test_pilot_mode_fault_switches_mode_at_its_time(flavour: str, mode: str) -> 
     assert name == mode and abs(t_sw - 0.5) <= 1e-3
     with pytest.raises(ValueError, match="mode"):
         FaultEvent(kind="pilot_mode", start_s=1.0)
+
+
+def test_camera_freeze_stamps_new_or_repeat() -> None:
+    """``camera_freeze`` re-sends the image under new stamps (default) or, with
+    ``stamps: repeat``, under the frozen frame's own seq / time (a stuck stream)."""
+    from sim_bridge.faults import fault_event_from_mapping
+
+    new = fault_event_from_mapping({"kind": "camera_freeze", "start_s": 0.1, "end_s": 0.3})
+    rep = fault_event_from_mapping({"kind": "camera_freeze", "start_s": 0.1, "end_s": 0.3,
+                                    "stamps": "repeat"})
+    assert new.stamps == "new" and rep.stamps == "repeat"
+    with pytest.raises(ValueError, match="stamps"):
+        FaultEvent("camera_freeze", 0.0, stamps="stale")
+    cfg, doc = load_emulator({"autopilot": {"flavour": "px4"}, "faults": [
+        {"kind": "camera_freeze", "start_s": 0.1, "end_s": 0.3, "stamps": "repeat"}],
+        **{k: v for k, v in load_emulator(None)[1].items() if k != "autopilot"}})
+    assert cfg.faults.at(0.2).camera_freeze_repeat and not cfg.faults.at(0.4).camera_freeze
+    e = Emulator(load_world(doc), cfg)
+    jobs = []
+    for _ in range(500):
+        e.step()
+        j = e.frame_due()
+        if j is not None:
+            jobs.append(j)
+    assert [j.freeze_repeat for j in jobs] == [j.freeze for j in jobs]
+    assert [j.freeze for j in jobs] == [0.1 <= j.t_capture_s < 0.3 for j in jobs]

@@ -20,9 +20,7 @@
 from __future__ import annotations
 
 import os
-import threading
 import time
-from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -43,50 +41,7 @@ from companion.link.autopilot import (
     interval_us,
 )
 from companion.link.signing import LinkSigning, SigningCounts, load_key
-from companion.logs.tlog import TlogWriter
-
-
-class AsyncTlog:
-    """A TlogWriter behind a queue and a thread: the control thread only appends to a
-    deque, so it never waits on the disk (a stalled disk grows the queue, bounded by
-    ``max_queued`` records, beyond which records are dropped and counted)."""
-
-    def __init__(self, writer: TlogWriter, max_queued: int = 200_000) -> None:
-        self.writer = writer
-        self.max_queued = max_queued
-        self.dropped = 0
-        self._q: deque[tuple[bytes, int]] = deque()
-        self._wake = threading.Event()
-        self._stop = False
-        self._th = threading.Thread(target=self._run, name="tlog-queue", daemon=True)
-        self._th.start()
-
-    def write(self, packet: bytes, timestamp_us: int) -> None:
-        if len(self._q) >= self.max_queued:
-            self.dropped += 1
-            return
-        self._q.append((packet, timestamp_us))
-        if len(self._q) >= 64:
-            self._wake.set()
-
-    def _drain(self) -> None:
-        while self._q:
-            pkt, ts = self._q.popleft()
-            with contextlib.suppress(ValueError, OSError):  # bad packet; disk error (counted)
-                self.writer.write(pkt, ts)
-
-    def _run(self) -> None:
-        while not self._stop:
-            self._wake.wait(0.02)
-            self._wake.clear()
-            self._drain()
-
-    def close(self) -> None:
-        self._stop = True
-        self._wake.set()
-        self._th.join(5.0)
-        self._drain()
-        self.writer.close()
+from companion.logs.tlog_queue import AsyncTlog
 
 
 class LinkError(RuntimeError):

@@ -10,7 +10,11 @@ process) within ``flush_interval_s`` (default 0.1 s), or sooner once ``flush_byt
 buffered; ``fsync`` decides when it is forced to the storage medium (power loss).
 Write failures (disk full, read-only file system, I/O error) raise :class:`TlogWriteError`;
 the records of the failed flush are dropped and counted, the file is cut back to the last
-whole record, and later writes try again.
+whole record, and later writes try again. A failure of the background flusher is raised
+by the next :meth:`TlogWriter.write`, whose record is then dropped and counted too
+(``n_records + n_records_lost`` accounts for every record handed in). The daemon uses the
+writer through :class:`companion.logs.tlog_queue.AsyncTlog`, which turns these errors
+into warnings: control never waits on or fails from the disk.
 """
 
 from __future__ import annotations
@@ -129,7 +133,9 @@ class TlogWriter:
         if not 0 <= timestamp_us < 1 << 64:
             raise ValueError(f"timestamp_us out of range for a tlog: {timestamp_us}")
         with self._lock:
-            self._raise_pending()
+            if self._error is not None:  # a background flush failed: this record goes too
+                self.n_records_lost += 1
+                self._raise_pending()
             if self._closed:
                 raise ValueError(f"write to closed TlogWriter({self.path!r})")
             now = time.monotonic()
