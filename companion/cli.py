@@ -95,7 +95,7 @@ def main(argv: list[str] | None = None) -> int:
         return _keygen(args.file, args.force)
     from dataclasses import replace
 
-    from companion.daemon.config import load_run_config
+    from companion.daemon.config import check_sources, load_run_config
 
     try:
         ov = _overrides(args.set) if args.cmd == "run" else {}
@@ -105,6 +105,7 @@ def main(argv: list[str] | None = None) -> int:
             ov["desired.b_star_W"] = load_desired(args.desired)
         rc = load_run_config(args.config, mavlink=args.mavlink, camera=args.camera,
                              overrides=ov)
+        check_sources(rc, mavlink=bool(args.mavlink), camera=bool(args.camera))
     except ConfigError as exc:
         print(f"companion: error: {exc}", file=sys.stderr)
         return 2

@@ -42,13 +42,84 @@ def load_yaml(path: str | os.PathLike[str]) -> dict[str, Any]:
     except OSError as exc:
         raise ConfigError(src, "", f"cannot read: {exc.strerror}") from None
     except yaml.YAMLError as exc:
-        raise ConfigError(src, "", f"invalid YAML: {exc}") from None
+        raise _yaml_error(src, exc) from None
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ConfigError(src, "",
+        raise ConfigError(src, "<top>",
                           f"top level must be a mapping, got {type(data).__name__}")
     return data
+
+
+def _yaml_error(src: str, exc: yaml.YAMLError) -> ConfigError:
+    """A YAML syntax error on one line: the place (line, column) stands for the key."""
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+    context = getattr(exc, "context", None)
+    where = f"line {mark.line + 1} column {mark.column + 1}" if mark is not None else "<yaml>"
+    return ConfigError(src, where, f"invalid YAML: {problem}"
+                       + (f" ({context})" if context else ""))
+
+
+_MAVLINK_HOSTPORT = ("tcp", "tcpin", "udp", "udpin", "udpout", "udpbcast")
+_LOG_SUFFIXES = (".tlog", ".bin", ".log", ".px4log", ".ulg", ".mavlink", ".raw")
+_CAMERA_SCHEMES = ("http", "https", "rtsp", "rtsps", "rtmp", "udp", "tcp", "file")
+
+
+def _port_problem(url: str, port: str) -> str | None:
+    if not port.isdigit() or not 1 <= int(port) <= 65535:
+        return f"{url!r}: port {port!r} is not a number in 1..65535"
+    return None
+
+
+def mavlink_url_problem(url: str) -> str | None:
+    """Why ``url`` is not a MAVLink link pymavlink can open, or None. Accepted:
+    ``udpin: udpout: udp: udpbcast: tcp: tcpin:`` + ``HOST:PORT``, ``uds:`` / ``unix:`` +
+    socket path, ``mcast:``, a serial device (``/dev/ttyACM0``, ``COM3``; whether it is
+    plugged in is checked when the link opens) and a bare ``HOST:PORT`` (UDP)."""
+    if not url.strip():
+        return "empty (want e.g. udpin:0.0.0.0:14540, tcp:127.0.0.1:5760 or /dev/ttyACM0)"
+    if url.lower().endswith(_LOG_SUFFIXES) or url.lower().startswith("csv:"):
+        return f"{url!r} is a log file, not a link"
+    scheme, sep, rest = url.partition(":")
+    if scheme == "mcast":
+        return None
+    if scheme in ("uds", "unix"):
+        return None if rest else f"{url!r}: {scheme}: needs a socket path"
+    if url.startswith("/") or (url[:3].upper() == "COM" and url[3:].isdigit()):
+        return None  # a serial device
+    if scheme in _MAVLINK_HOSTPORT:
+        host, sep2, port = rest.rpartition(":")
+        if not sep2 or not host:
+            return f"{url!r}: {scheme}: needs HOST:PORT, e.g. {scheme}:127.0.0.1:14540"
+        return _port_problem(url, port)
+    if sep and rest.isdigit() and "/" not in scheme:  # HOST:PORT, pymavlink's UDP default
+        return _port_problem(url, rest)
+    known = ", ".join(f"{s}:" for s in (*_MAVLINK_HOSTPORT, "uds", "mcast"))
+    return f"{url!r}: unknown link type {scheme!r} (known: {known}, a serial device path)"
+
+
+def camera_source_problem(source: str) -> str | None:
+    """Why ``source`` is not a camera source, or None: a device index, a device or file
+    path, or a URL (``http(s) rtsp(s) rtmp udp tcp file``) with a host and a valid port.
+    Whether it opens is checked at start (``camera.open_timeout_s``)."""
+    if not source.strip():
+        return "empty (want a device index, /dev/videoN, a file or a URL)"
+    if "://" not in source:
+        return None
+    from urllib.parse import urlsplit
+
+    u = urlsplit(source)
+    if u.scheme.lower() not in _CAMERA_SCHEMES:
+        return f"{source!r}: unknown URL scheme {u.scheme!r} (known: " \
+            f"{', '.join(_CAMERA_SCHEMES)})"
+    if u.scheme.lower() != "file" and not u.hostname:
+        return f"{source!r}: no host"
+    try:
+        u.port  # noqa: B018 - raises for a non-numeric or out-of-range port
+    except ValueError as exc:
+        return f"{source!r}: {exc}"
+    return None
 
 
 def _numeric_array(src: str, key: str, v: Any) -> np.ndarray:

@@ -74,7 +74,6 @@ class Emulator:
         self.cfg = cfg
         self.flavour = cfg.autopilot.flavour
         self.base_params = world.vehicle
-        self.vparams = world.vehicle
         self.dt_s = world.sensing.physics_dt_s
         ini = world.initial
         self.state = plant.initial_state(ini.p_W_m, R_WB=ini.R_WB, v_W_m_s=ini.v_W_m_s,
@@ -83,14 +82,15 @@ class Emulator:
         self.att_bias_rad = np.radians(world.sensing.attitude_bias_deg)
         self.home = cfg.autopilot.home_lat_lon_alt or HOME[self.flavour]
         self.faults: ActiveFaults = cfg.faults.at(0.0)
+        self.vparams = self._scaled_vehicle()  # a thrust_scale fault active from t = 0
         self._fault_changes = list(cfg.faults.change_times())
         self._pilot_switches = sorted((e.start_s, e.mode) for e in cfg.faults.events
                                       if e.kind == "pilot_mode")
         self._fault_ramps = cfg.faults.has_ramps
         self.wind_W_m_s = self._wind(0.0)
         self._sensor_errors()
-        self.throttle = plant.thrust_to_throttle(plant.hover_thrust_N(world.vehicle),
-                                                 world.vehicle)
+        self.throttle = plant.thrust_to_throttle(plant.hover_thrust_N(self.vparams),
+                                                 self.vparams)
         self._view: VehicleView | None = None
         self.personality = make_personality(cfg, self.view())
         if not self.personality.armed:
@@ -197,9 +197,14 @@ class Emulator:
             self.faults = self.cfg.faults.at(t) if self.cfg.faults.events else NO_FAULTS
             self._sensor_errors()
             if self.faults.thrust_scale != old:
-                self.vparams = dataclasses.replace(
-                    self.base_params, thrust_scale=self.base_params.thrust_scale
-                    * self.faults.thrust_scale)
+                self.vparams = self._scaled_vehicle()
+
+    def _scaled_vehicle(self) -> plant.VehicleParams:
+        """The vehicle with the active ``thrust_scale`` fault applied."""
+        if self.faults.thrust_scale == 1.0:
+            return self.base_params
+        return dataclasses.replace(self.base_params, thrust_scale=self.base_params.thrust_scale
+                                   * self.faults.thrust_scale)
 
     def step(self) -> list[Msg]:
         """Telemetry due now, then one physics step (``dt_s``)."""

@@ -24,7 +24,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from companion.configtools import ConfigError, build, load_yaml
+from companion.configtools import ConfigError, build, load_yaml, mavlink_url_problem
 from companion.link.signing import load_key
 from sim_bridge.faults import FaultSchedule, fault_event_from_mapping
 
@@ -181,6 +181,9 @@ def _validate(c: EmulatorConfig, src: str) -> None:
     _check(sorted(cam.aruco_corners) == [0, 1, 2, 3], src, "camera.aruco_corners",
            "must be a permutation of [0, 1, 2, 3]")
     _check(0 <= c.link.signing_link_id <= 255, src, "link.signing_link_id", "must be 0..255")
+    if c.link.url:
+        why = mavlink_url_problem(c.link.url)
+        _check(why is None, src, "link.url", why or "")
     if c.link.signing_key:
         load_key(c.link.signing_key, "link.signing_key")  # refused now, with the reason
     _check(st.period_s > 0.0, src, "status.period_s", "must be > 0")

@@ -84,7 +84,7 @@ class _Link:
                 out.extend(msgs)
                 if self.tlog is not None:
                     for m in msgs:
-                        if m.get_type() != "BAD_DATA":
+                        if m.get_type() != "BAD_DATA" and not m.get_type().startswith("UNKNOWN_"):
                             self.tlog.write(m.get_msgbuf())
         return out
 

@@ -56,12 +56,17 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0.0:
         raise ValueError(f"--duration {args.duration} must be > 0")
     cfg, doc = load_emulator(args.config, args.autopilot)
-    world = load_world(doc)
+    world = load_world(doc, source=cfg.source)
     if world.sensing.physics_rate_hz < 1000.0:
         raise ValueError(f"{cfg.source}: sensing.physics_rate_hz: the emulator runs the "
                          f"physics at >= 1000 Hz, got {world.sensing.physics_rate_hz}")
     link = cfg.link
     if args.url:
+        from companion.configtools import ConfigError, mavlink_url_problem
+
+        why = mavlink_url_problem(args.url)
+        if why:
+            raise ConfigError(cfg.source, "--url", why)
         link = dataclasses.replace(link, url=args.url)
     if args.tlog:
         link = dataclasses.replace(link, tlog=args.tlog)

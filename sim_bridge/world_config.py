@@ -186,10 +186,12 @@ _CLASSES: dict[str, type] = {"vehicle": VehicleParams, "target": TargetGeometry,
                              "wind": WindParams}
 
 
-def load_world(path_or_dict: str | os.PathLike[str] | dict[str, Any]) -> WorldConfig:
-    """Load and validate the world sections of a scenario (YAML path or parsed dict)."""
+def load_world(path_or_dict: str | os.PathLike[str] | dict[str, Any], *,
+               source: str = "<dict>") -> WorldConfig:
+    """Load and validate the world sections of a scenario (YAML path or parsed dict;
+    ``source`` names a dict's file in error messages)."""
     if isinstance(path_or_dict, dict):
-        src, doc = "<dict>", path_or_dict
+        src, doc = source, path_or_dict
     else:
         src = os.fspath(path_or_dict)
         doc = load_yaml(src)

@@ -126,10 +126,11 @@ def daemon_command(flavour: str, d_url: str, camera_url: str, tlog: Path, servo_
            camera_url, "--engage", "--tlog", str(tlog), "--duration", str(servo_s)]
     if target == "aruco":
         cmd += ["--set", "vision.detector=aruco"]
-    # The shared 2-core test machine stalls the emulator (its pacer catches up to
-    # 0.25 s of simulated time in a burst, after stalls of ~0.3 s seen at load 5) and
-    # the daemon: tolerate 0.8 s without ATTITUDE instead of the product default
-    # 0.2 s, so that only the injected faults trip.
+    # The shared 2-core test machine, loaded by parallel suites, stalls the emulator
+    # (stalls of ~0.3 s seen at load 5; its pacer then slips, catching up at most 0.05 s
+    # of simulated time) and the daemon: tolerate 0.8 s without ATTITUDE instead of the
+    # product default 0.2 s, so that only the injected faults trip. The main PX4
+    # loopback flight (tests/test_daemon_loopback.py) runs at the product default.
     for s in (STALE_SET, *daemon_set):
         cmd += ["--set", s]
     return cmd

@@ -143,6 +143,18 @@ def test_stop_request_hands_over() -> None:
     assert d2.state.phase is Phase.DONE and not d2.send_setpoint
 
 
+def test_stop_before_commanding_never_touches_the_mode() -> None:
+    """Found by the fault matrix: a passive daemon (restarted, never engaged) switched the
+    pilot's GUIDED_NOGPS to LOITER when it was stopped."""
+    s = MachineState()
+    s, ds = run(s, replace(OK, mode=ModeKind.CONTROL), 0.0, 2.0)
+    assert not any(x.request for x in ds)
+    d = advance(s, replace(OK, t_s=2.0, mode=ModeKind.CONTROL, stop_request="SIGTERM"), P)
+    assert d.state.phase is Phase.DONE and d.request is None
+    s, ds = run(d.state, replace(OK, mode=ModeKind.CONTROL), 2.02, 5.0)
+    assert s.phase is Phase.DONE and not any(x.request or x.send_setpoint for x in ds)
+
+
 def test_machine_params_are_validated() -> None:
     with pytest.raises(ValueError, match="prestream_s"):
         MachineParams(prestream_s=0.5)
@@ -238,3 +250,39 @@ def test_frame_waits_for_the_attitude_that_covers_its_capture_time() -> None:
     assert sync2.add(Measurement(9, None, 100.0, None, "found 3 marks", 0.0), clock) == \
         "target not seen: found 3 marks"
     assert sync2.latest.seq == 8
+
+
+@pytest.mark.parametrize("lag_s", [0.0, 0.03, 0.05, 0.15, 0.3])
+def test_frames_pair_with_the_attitude_whatever_its_lag(lag_s: float) -> None:
+    """Found by the fault matrix (50 / 150 ms of link latency failed safe): frames at 30
+    fps (headers) and ATTITUDE at 100 Hz arriving ``lag_s`` late. With one pending slot a
+    lag over a frame period matched no frame at all; the queue pairs every frame (but the
+    one that has no attitude yet at the end), each with the attitude at its capture."""
+    from companion.daemon.framesync import FrameSync
+    from companion.daemon.measure import Measurement
+    from companion.link.clock import ClockMap
+
+    hist = AttitudeHistory()
+    sync = FrameSync(hist, use_headers=True, latency_s=0.03)
+    clock = ClockMap().add(100.0, 0.0)
+    p = np.tile([1.0, 0.0, 0.0], (4, 1))
+    paired, n_frames = [], 0
+    t_frame, k_att = 0.2, 0
+    for step in range(2000):  # 1 ms of wall time each, camera and attitude as they arrive
+        now = step * 1e-3
+        while 0.01 * k_att + lag_s <= now:  # ATTITUDE k arrives lag_s after its stamp
+            hist.add(0.01 * k_att, euler_to_R_WB(0.0, 0.0, 0.5 * 0.01 * k_att))
+            k_att += 1
+            sync.resolve()
+        if now >= t_frame + 0.005:  # a frame arrives 5 ms after capture
+            n_frames += 1
+            sync.add(Measurement(n_frames, round(t_frame * 1e6), 100.0 + now, p, "", 0.0),
+                     clock)
+            t_frame += 1 / 30
+        if sync.fresh and sync.latest is not None:
+            paired.append(sync.latest)
+            sync.fresh = False
+    assert len(paired) >= n_frames - 1 - int(lag_s * 30)
+    for f in paired:  # yaw = 0.5 rad/s x capture time: slerp at the right instant
+        assert np.arctan2(f.R_WB_cap[1, 0], f.R_WB_cap[0, 0]) == \
+            pytest.approx(0.5 * f.t_cap_s, abs=1e-9)

@@ -227,3 +227,17 @@ def test_camera_freeze_stamps_new_or_repeat() -> None:
             jobs.append(j)
     assert [j.freeze_repeat for j in jobs] == [j.freeze for j in jobs]
     assert [j.freeze for j in jobs] == [0.1 <= j.t_capture_s < 0.3 for j in jobs]
+
+
+def test_thrust_scale_active_from_t0_is_applied() -> None:
+    """A ``thrust_scale`` fault starting at t = 0 scales the vehicle from the first step
+    (it was ignored: only a change of scale after start reached the plant)."""
+    cfg, doc = load_emulator({"autopilot": {"flavour": "px4"}, "faults": [
+        {"kind": "thrust_scale", "start_s": 0.0, "scale": 0.8}],
+        **{k: v for k, v in load_emulator(None)[1].items() if k != "autopilot"}})
+    e = Emulator(load_world(doc), cfg)
+    assert e.vparams.thrust_scale == pytest.approx(0.8 * e.base_params.thrust_scale)
+    for _ in range(2000):  # 2 s holding: starts at the scaled hover throttle, stays put
+        e.step()
+    assert e.vparams.thrust_scale == pytest.approx(0.8 * e.base_params.thrust_scale)
+    assert abs(e.state.v_W_m_s[2]) < 0.05

@@ -216,3 +216,19 @@ def test_chunk_size_does_not_change_anything(tmp_path: Path) -> None:
                      read_tlog(path, ["ATTITUDE", "STATUSTEXT"], verify_crc="requested",
                                chunk_bytes=chunk))
     assert list(iter_tlog_packets(path, chunk_bytes=7)) == pk_ref
+
+
+def test_analyze_survives_a_log_whose_every_timestamp_is_implausible(tmp_path: Path) -> None:
+    """Found by fuzzing: every record refused for its timestamp left nothing for the
+    link-quality table, which then crashed; now it is an empty table and a damage count."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from companion.logs.analyze_load import analyze_log
+
+    packer = mav.MAVLink(None, 1, 1)
+    hb = mav.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)
+    p = tmp_path / "bad_ts.tlog"
+    p.write_bytes(b"".join(struct.pack(">Q", 2**62 + k * 7919) + bytes(hb.pack(packer))
+                           for k in range(200)))
+    a = analyze_log(p)
+    assert a.summary.links == () and a.summary.damage.bad_timestamps == 200

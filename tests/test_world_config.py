@@ -135,7 +135,8 @@ def test_missing_and_malformed_sections(tmp_path: Path) -> None:
         load_world(_with("wind.x", 1) | {"wind": [1, 2]})
     f = tmp_path / "bad.yaml"
     f.write_text("vehicle: [unclosed\n")
-    with pytest.raises(WorldConfigError, match=re.escape(f"{f}: invalid YAML")):
+    with pytest.raises(WorldConfigError,
+                       match=re.escape(f"{f}: ") + r"line \d+ column \d+: invalid YAML"):
         load_world(f)
     with pytest.raises(WorldConfigError, match=r"nope\.yaml: cannot read"):
         load_world(tmp_path / "nope.yaml")

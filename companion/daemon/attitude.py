@@ -1,5 +1,7 @@
 """Attitude history and attitude-tracking feedback (pure, no clocks).
 
+- :func:`attitude_problem`: why an ATTITUDE's values are unusable (non-finite, angles
+  outside their MAVLink ranges, body rates beyond any gyro's full scale).
 - :class:`AttitudeHistory`: a ring buffer of ``(t_s, R_WB)`` in the autopilot clock;
   :meth:`AttitudeHistory.at` interpolates by slerp at a frame's capture time (clamped
   extrapolation of at most ``max_extrapolation_s`` past the newest sample).
@@ -12,6 +14,7 @@
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -21,6 +24,23 @@ from numpy.typing import NDArray
 from companion.frames import exp_so3, log_so3, slerp_R
 
 Array = NDArray[np.float64]
+
+ANGLE_SLACK_RAD = 1e-3  # float32 rounding of +-pi, +-pi/2
+MAX_BODY_RATE_RAD_S = 50.0  # beyond a 2000 deg/s gyro's full scale (34.9 rad/s)
+
+
+def attitude_problem(roll: float, pitch: float, yaw: float, rollspeed: float,
+                     pitchspeed: float, yawspeed: float) -> str:
+    """"" if an ATTITUDE's fields are usable, else why not: "non-finite" or "out of range"
+    (roll and yaw in [-pi, pi], pitch in [-pi/2, pi/2], rates within 50 rad/s)."""
+    vals = (roll, pitch, yaw, rollspeed, pitchspeed, yawspeed)
+    if not all(math.isfinite(v) for v in vals):
+        return "non-finite"
+    if abs(roll) > math.pi + ANGLE_SLACK_RAD or abs(yaw) > math.pi + ANGLE_SLACK_RAD or \
+            abs(pitch) > 0.5 * math.pi + ANGLE_SLACK_RAD or \
+            max(abs(rollspeed), abs(pitchspeed), abs(yawspeed)) > MAX_BODY_RATE_RAD_S:
+        return "out of range"
+    return ""
 
 
 class AttitudeHistory:

@@ -11,7 +11,13 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from companion.config import ControllerConfig, load_controller
-from companion.configtools import ConfigError, build, load_yaml
+from companion.configtools import (
+    ConfigError,
+    build,
+    camera_source_problem,
+    load_yaml,
+    mavlink_url_problem,
+)
 from companion.daemon.failsafe import FailsafeParams
 from companion.daemon.hover import HoverParams
 from companion.daemon.states import MachineParams
@@ -163,6 +169,28 @@ def _set_dotted(node: dict[str, Any], dotted: str, value: Any, src: str, key: st
         node[p] = nxt = dict(nxt)
         node = nxt
     node[parts[-1]] = value
+
+
+def check_sources(rc: RunConfig, mavlink: bool = False, camera: bool = False) -> None:
+    """For ``companion run`` / ``teach`` at start (exit 2): refuse a malformed link URL or
+    camera URL and a missing or unusable calibration file (``mavlink`` / ``camera``: the
+    URL came from that option). Whether the link and the camera answer is checked when
+    they open (exit 3 / 4). Not for ``companion replay``, which needs neither."""
+    src, link, cam = rc.source, rc.link, rc.camera
+    why = mavlink_url_problem(link.url)
+    if why:
+        raise ConfigError(src, "--mavlink" if mavlink else "link.url", why)
+    why = camera_source_problem(cam.source)
+    if why:
+        raise ConfigError(src, "--camera" if camera else "camera.source", why)
+    if not os.path.isfile(cam.calibration):
+        raise ConfigError(src, "camera.calibration", f"file {cam.calibration!r} not found")
+    from companion.vision.calibration import CalibrationError, load_calibration
+
+    try:
+        load_calibration(cam.calibration)
+    except (CalibrationError, OSError) as exc:
+        raise ConfigError(src, "camera.calibration", f"unusable: {exc}") from None
 
 
 def load_run_config(path: str | os.PathLike[str], *, mavlink: str | None = None,

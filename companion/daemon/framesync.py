@@ -3,12 +3,13 @@
 A measurement's capture time is the stream's ``X-Timestamp-Us`` (autopilot clock) when
 present, else its local receive time mapped through the clock map minus the configured
 latency. The attitude at capture comes from the attitude history by slerp; a frame newer
-than the newest attitude waits (the MAVLink stream may lag the camera) for at most
-``max_wait_s``.
+than the newest attitude waits in a queue (the MAVLink stream may lag the camera) for at
+most ``max_wait_s``.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,15 +30,25 @@ class SyncedFrame:
 
 
 class FrameSync:
+    """Pairs frames with the attitude at their capture time.
+
+    Frames wait in a short queue until the attitude history covers their capture time:
+    with telemetry latency (a serial link, a loaded autopilot) the newest attitude can lag
+    the camera by more than a frame period, and a single pending slot would then be
+    overwritten by every new frame before it could be paired (no frame ever matched at
+    40 ms of lag). :meth:`resolve` takes the newest queued frame the attitude covers and
+    drops the older ones (superseded).
+    """
+
     def __init__(self, hist: AttitudeHistory, use_headers: bool, latency_s: float,
-                 max_wait_s: float = 0.5) -> None:
+                 max_wait_s: float = 0.5, max_queued: int = 32) -> None:
         self.hist = hist
         self.use_headers = use_headers
         self.latency_s = latency_s
         self.max_wait_s = max_wait_s
         self.latest: SyncedFrame | None = None
         self.fresh = False  # a new frame not yet used by a setpoint
-        self._pending: tuple[float, Measurement] | None = None
+        self._pending: deque[tuple[float, Measurement]] = deque(maxlen=max_queued)
         self.miss = ""  # why the newest frame had no target ("" = seen)
 
     def add(self, m: Measurement, clock: ClockMap) -> str | None:
@@ -53,22 +64,28 @@ class FrameSync:
             t_cap = m.capture_time_boot_us * 1e-6
         else:
             t_cap = clock.boot_at(m.rx_monotonic_s) - self.latency_s
-        self._pending = (t_cap, m)
+        if self._pending and t_cap <= self._pending[-1][0]:
+            self._pending.clear()  # capture time went backwards: the stream restarted
+        self._pending.append((t_cap, m))
         return self.resolve()
 
     def resolve(self) -> str | None:
-        """Attach the attitude at capture once the history covers the capture time."""
-        if self._pending is None:
-            return None
-        t_cap, m = self._pending
+        """Attach the attitude at capture to the newest frame the history covers."""
         newest = self.hist.newest_t_s
-        if newest is None or newest < t_cap:
-            if newest is not None and t_cap - newest > self.max_wait_s:
-                self._pending = None
+        if not self._pending or newest is None:
+            return None
+        covered = [k for k, (t, _) in enumerate(self._pending) if t <= newest]
+        if not covered:
+            t_cap, m = self._pending[0]
+            if t_cap - newest > self.max_wait_s:
+                self._pending.clear()
                 return (f"frame {m.seq} dropped: capture {t_cap:.3f} s is "
                         f"{t_cap - newest:.3f} s past the newest attitude")
             return None
-        self._pending = None
+        k = covered[-1]
+        t_cap, m = self._pending[k]
+        for _ in range(k + 1):
+            self._pending.popleft()
         try:
             R_cap = self.hist.at(t_cap)
         except ValueError as exc:

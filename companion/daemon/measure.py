@@ -4,7 +4,8 @@ Detects the whole target (``dots``: N bright marks ordered consistently with the
 frame; ``aruco``: the four corners of one marker id), turns the pixels into unit bearings
 in the body frame through the calibration and the mount, and stamps the capture time.
 A frame without the whole target is "target not seen" (``bearings_B`` is None and
-``reason`` says why), never a guess.
+``reason`` says why), never a guess; so is a bad frame (an undecodable part, a frame
+that is not an image array, of another size, dtype or channel count).
 """
 
 from __future__ import annotations
@@ -42,7 +43,12 @@ class FrameProcessor:
 
     def __call__(self, frame: CameraFrame) -> Measurement:
         t0 = time.perf_counter()
+        if frame.problem:  # a bad part of the stream (undecodable, bad headers)
+            return self._miss(frame, t0, frame.problem)
         img = frame.image
+        if not isinstance(img, np.ndarray) or img.ndim not in (2, 3):
+            return self._miss(frame, t0, f"frame is not an image: "
+                              f"{getattr(img, 'shape', type(img).__name__)}")
         h, w = img.shape[:2]
         if (w, h) != (self.calib.width_px, self.calib.height_px):
             return self._miss(frame, t0, f"frame is {w}x{h}, the calibration "

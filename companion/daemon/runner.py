@@ -29,26 +29,24 @@ from companion.daemon.attitude import AttitudeHistory
 from companion.daemon.config import RunConfig
 from companion.daemon.framesync import FrameSync
 from companion.daemon.hover import HoverEstimate
+from companion.daemon.inbound import InboundMixin
+from companion.daemon.inbound import say as _log
 from companion.daemon.measure import FrameProcessor, Measurement
 from companion.daemon.states import Decision, Inputs, MachineState, Phase, RcSwitch, advance
-from companion.frames import camera_mount_R_BC, euler_to_R_WB
+from companion.frames import camera_mount_R_BC
 from companion.ibvs.features import FeatureError, Features, derotate_bearings
 from companion.ibvs.law import LawOutput
-from companion.link.autopilot import AutopilotProfile, ModeKind
+from companion.link.autopilot import (
+    AutopilotProfile,
+    ModeKind,
+)
 from companion.link.clock import ClockMap
 from companion.link.mavlink_io import AsyncTlog, LinkError, MavlinkLink
-from companion.logs.tlog import TlogWriter
 from companion.vision.calibration import load_calibration
 from companion.vision.camera import CameraError, CameraReader, open_camera
 
-MAV_RESULT_ACCEPTED = 0
 
-
-def _log(msg: str) -> None:
-    print(f"companion: {msg}", flush=True)
-
-
-class Daemon:
+class Daemon(InboundMixin):
     def __init__(self, rc: RunConfig, engage: bool = False, duration_s: float = 0.0) -> None:
         self.rc = rc
         self.c = rc.controller
@@ -100,14 +98,26 @@ class Daemon:
         # small frames: cv2's worker pool costs more CPU than it saves, and would contend
         # with the control loop for the companion board's cores
         cv2.setNumThreads(1)
-        # a SIGKILL loses at most ~100 ms: queue thread every 20 ms, kernel every 50 ms
-        tlog = AsyncTlog(TlogWriter(rc.daemon.tlog, append=False, flush_interval_s=0.05)) \
-            if rc.daemon.tlog else None
+        # a SIGKILL loses at most ~100 ms: queue thread every 20 ms, kernel every 50 ms.
+        # Opened and written on the tlog thread: a full, read-only or failing disk is a
+        # warning (_tlog_problem), never a wait or an error of the control loop
+        tlog = AsyncTlog.open(rc.daemon.tlog, on_problem=self._tlog_problem, append=False,
+                              flush_interval_s=0.05) if rc.daemon.tlog else None
         try:
             return self._run(tlog)
         finally:
             if tlog is not None:
-                tlog.close()
+                for text in tlog.close():
+                    _log(f"warning: {text}")
+
+    def _tlog_problem(self, text: str) -> bool:
+        """AsyncTlog's report hook (control thread): a warning on stdout and STATUSTEXT,
+        held back (False) until the autopilot link is up so that a ground station sees it."""
+        link = getattr(self, "link", None)
+        if link is None or link.peer is None:
+            return False
+        self._status(f"warning: {text}", 4)
+        return True
 
     def _run(self, tlog: AsyncTlog | None) -> int:
         rc = self.rc
@@ -299,82 +309,6 @@ class Daemon:
         return (len(ts) - 1) / (ts[-1] - ts[0])
 
     # ----------------------------------------------------------------- messages
-    def _handle(self, msg: Any, now: float) -> None:
-        typ = msg.get_type()
-        peer = self.link.peer
-        src = msg.get_srcSystem()
-        if peer is None or src != peer.system_id:
-            return
-        if typ == "ATTITUDE":
-            t = msg.time_boot_ms * 1e-3
-            vals = (msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
-            if not all(math.isfinite(v) for v in vals):
-                self._bad_value("ATTITUDE")
-                return
-            self.clock = self.clock.add(now, t)
-            self.hist.add(t, euler_to_R_WB(msg.roll, msg.pitch, msg.yaw))
-            if self.hist.newest_t_s != t:
-                return  # out of order or duplicate
-            self.att_rpy = (float(msg.roll), float(msg.pitch), float(msg.yaw))
-            self.omega = np.array(vals[3:], dtype=float)
-            self.att_times.append(t)
-            while self.att_times and self.att_times[0] < t - 1.0:
-                self.att_times.pop(0)
-            if self.next_tick is None:
-                self.next_tick = t
-            if t >= self.next_tick or (self.pull and self.next_tick - t <= 1.0 / self.c.rate_hz):
-                self.tick_due = t
-                self.pull = False
-        elif typ == "HEARTBEAT" and msg.get_srcComponent() == peer.component_id:
-            hv = self.prof.heartbeat(msg.base_mode, msg.custom_mode)
-            if hv.mode_name != self.mode_name:
-                _log(f"autopilot mode {self.mode_name} -> {hv.mode_name}")
-            self.mode, self.mode_name, self.armed = hv.kind, hv.mode_name, hv.armed
-            self.hb_t = self.clock.boot_at(now) if self.clock.synced else None
-        elif typ == "ATTITUDE_TARGET":
-            if self.mode is ModeKind.SAFE and self.armed and self.rc.link.hover_throttle \
-                    == "measure" and self.hover_throttle is None:
-                t = msg.time_boot_ms * 1e-3
-                hp = self.rc.daemon.hover
-                if not math.isfinite(msg.thrust):
-                    self._bad_value("ATTITUDE_TARGET")
-                    return
-                self.hover = self.hover.add(t, msg.thrust, float(np.linalg.norm(self.omega)),
-                                            hp)
-                if self.hover.done(t, hp):
-                    self.hover_throttle = float(lawrun.f32(self.hover.throttle))
-                    self._status(f"hover throttle measured {self.hover_throttle:.4f} "
-                                 f"({self.hover.n} samples)")
-                    self.link.log_only(logmsgs.nvf(t, "hover_thr", self.hover_throttle))
-        elif typ == "TIMESYNC" and msg.tc1 != 0:
-            t_back = time.monotonic_ns()
-            mid = 0.5 * (msg.ts1 + t_back) * 1e-9
-            if 0 < t_back - msg.ts1 < 200_000_000:
-                self.clock = self.clock.add(mid, msg.tc1 * 1e-9)
-        elif typ == "PARAM_VALUE":
-            name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else ""
-            if not math.isfinite(msg.param_value):
-                self._bad_value(f"PARAM_VALUE {name}")
-                return
-            self.params[name] = float(msg.param_value)
-            if name == self.prof.hover_param and self.rc.link.hover_throttle == "param" \
-                    and self.hover_throttle is None:
-                self.hover_throttle = float(lawrun.f32(msg.param_value))
-                self._status(f"hover throttle from {name}: {self.hover_throttle:.4f}")
-        elif typ == "COMMAND_LONG":
-            if msg.target_component == self.rc.link.component_id and \
-                    msg.command == self.rc.daemon.engage_command:
-                self.link.command_ack(msg.command, MAV_RESULT_ACCEPTED, src,
-                                      msg.get_srcComponent())
-                if self.rc.daemon.engage == "command":
-                    self.engage_event = True
-        elif typ == "RC_CHANNELS" and self.rc.daemon.engage == "rc":
-            v = int(getattr(msg, f"chan{self.rc.daemon.engage_rc_channel}_raw", 0))
-            self.rc_switch, edge = self.rc_switch.update(v)
-            self.engage_event = self.engage_event or edge
-        elif typ == "STATUSTEXT":
-            _log(f"autopilot says: {msg.text}")
-
     # ----------------------------------------------------------------- tick
     def _tick(self, t: float, now: float) -> None:
         t = lawrun.tick_time_s(t)
@@ -423,8 +357,11 @@ class Daemon:
             self._status(f"t={t:.2f} {tr.src.name} -> {tr.dst.name}: {tr.reason}",
                          4 if tr.dst in (Phase.FAILSAFE, Phase.PASSIVE) else 6)
             sf = self.rc.daemon.session_file
+            # the marker stays after FAILSAFE / PASSIVE: only a servo ended on request
+            # (DONE) lets a restarted daemon use --engage again
             err = session_marker.mark(sf, t, self.rc.daemon.tlog) if tr.dst is Phase.SERVO \
-                else session_marker.clear(sf) if tr.src is Phase.SERVO else None
+                else session_marker.clear(sf) if (tr.src, tr.dst) == (Phase.SERVO, Phase.DONE) \
+                else None
             if err:
                 self._status(f"warning: {err}", 4)
         self.link.log_only(logmsgs.nvf(t, "state", float(self.ms.phase.value)))
@@ -483,12 +420,6 @@ class Daemon:
         else:
             self.link.set_attitude_target(int(t * 1000), np.zeros(3), self.hover_throttle)
         self.setpoints += 1
-
-    def _bad_value(self, what: str) -> None:
-        self.bad_values += 1
-        if self.bad_values in (1, 10, 100, 1000) or self.bad_values % 10000 == 0:
-            self._status(f"warning: {what} with a non-finite field dropped "
-                         f"({self.bad_values} so far)", 4)
 
 
 def run_daemon(rc: RunConfig, engage: bool = False, duration_s: float = 0.0) -> int:

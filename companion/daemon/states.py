@@ -154,9 +154,11 @@ def advance(s: MachineState, i: Inputs, p: MachineParams) -> Decision:
         return Decision(replace(s, last_request_s=t if req else None), False, False, False,
                         req, tr)
     if ph is Phase.DONE:
+        # retry the handover only if we started one (we were commanding): a daemon that
+        # never commanded leaves the autopilot's mode alone
         req = None
-        if i.mode is ModeKind.CONTROL and (s.last_request_s is None
-                                           or t - s.last_request_s >= p.safe_retry_s):
+        if i.mode is ModeKind.CONTROL and s.last_request_s is not None and \
+                t - s.last_request_s >= p.safe_retry_s:
             req, s = "safe", replace(s, last_request_s=t)
         return Decision(s, False, False, False, req, None)
 

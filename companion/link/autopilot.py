@@ -29,6 +29,7 @@ MAV_AUTOPILOT_PX4 = 12
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 GUID_OPTIONS_THRUST_IS_THRUST = 8
+HOVER_THROTTLE_MIN, HOVER_THROTTLE_MAX = 0.05, 0.9  # a hover throttle ThrustMap accepts
 
 
 class Flavour(Enum):
@@ -194,8 +195,9 @@ class ThrustMap:
     throttle_max: float = 0.95
 
     def __post_init__(self) -> None:
-        if not 0.05 <= self.hover_throttle <= 0.9:
-            raise ValueError(f"hover throttle {self.hover_throttle} is outside [0.05, 0.9]")
+        if not HOVER_THROTTLE_MIN <= self.hover_throttle <= HOVER_THROTTLE_MAX:
+            raise ValueError(f"hover throttle {self.hover_throttle} is outside "
+                             f"[{HOVER_THROTTLE_MIN}, {HOVER_THROTTLE_MAX}]")
         if not self.hover_thrust_N > 0.0:
             raise ValueError("hover_thrust_N must be > 0")
         if not 0.0 <= self.throttle_min < self.hover_throttle < self.throttle_max <= 1.0:

@@ -15,6 +15,10 @@
   :meth:`~MavlinkLink.wait_autopilot`); a COMMAND_LONG addressed to our component may come
   from any component of that system. Everything else is dropped and counted
   (``rejected_source``).
+- Garbage, CRC errors and truncated packets (pymavlink's BAD_DATA) are counted in
+  ``bad_packets``; packets of message ids outside the dialect (whose CRC cannot be
+  checked: pymavlink passes them unverified, even with signing on) in
+  ``unknown_messages``; neither reaches the tlog or the loop.
 """
 
 from __future__ import annotations
@@ -40,7 +44,7 @@ from companion.link.autopilot import (
     StreamRequest,
     interval_us,
 )
-from companion.link.signing import LinkSigning, SigningCounts, load_key
+from companion.link.signing import LinkSigning, SigningCounts, is_signature_rejection, load_key
 from companion.logs.tlog_queue import AsyncTlog
 
 
@@ -101,6 +105,8 @@ class MavlinkLink:
         self.n_in = 0
         self.n_out = 0
         self.rejected_source = 0
+        self.bad_packets = 0  # garbage, CRC errors, truncated (signature rejections: signing)
+        self.unknown_messages = 0  # ids outside the dialect: no CRC check possible
 
     # --- signing counters --------------------------------------------------------
     def signing_counts(self) -> SigningCounts:
@@ -198,6 +204,11 @@ class MavlinkLink:
             if msg is None:
                 return None
             if msg.get_type() == "BAD_DATA":  # garbage, or a signature rejection (counted)
+                if not is_signature_rejection(msg):
+                    self.bad_packets += 1
+                continue
+            if isinstance(msg, mav.MAVLink_unknown):  # unverified bytes, not a message
+                self.unknown_messages += 1
                 continue
             self.n_in += 1
             if self.tlog is not None:
@@ -262,6 +273,9 @@ class MavlinkLink:
         self.conn.mav.command_ack_send(command, result, 0, 0, target_system, target_component)
 
     def close(self) -> None:
+        if self.bad_packets or self.unknown_messages:
+            _say(f"mavlink: dropped {self.bad_packets} bad packets (garbage, CRC errors, "
+                 f"truncated) and {self.unknown_messages} of unknown message ids")
         if self.signing is not None:
             _say(f"mavlink {self.signing.summary()}; {self.rejected_source} packets from "
                  "other systems/components dropped")

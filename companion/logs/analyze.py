@@ -269,6 +269,8 @@ def link_quality(scan: LinkScan) -> tuple[LinkQuality, ...]:
     loses ``(s' - s - 1) mod 256`` packets; a repeated ``s`` is a duplicate (pymavlink
     counts it as 255 lost). Log-only packets (:func:`_unsequenced`) are left out."""
     src = scan.sysid.astype(np.int64) * 256 + scan.compid.astype(np.int64)
+    if len(src) == 0:  # nothing accepted (e.g. every timestamp implausible)
+        return ()
     crc_src = scan.crc_sysid.astype(np.int64) * 256 + scan.crc_compid.astype(np.int64)
     out = []
     order = np.argsort(src, kind="stable")

@@ -218,9 +218,12 @@ class TlogWriter:
         except OSError as exc:
             keep = max((e for e in ends if e <= written), default=0)
             lost = sum(1 for e in ends if e > keep)
-            if written > keep:  # a partial record reached the file: cut it off
+            if written > keep:  # a partial record reached the file: cut it off, and
+                # (without O_APPEND) move the offset back, else the next write leaves a
+                # hole of zeros where the partial record was
                 with contextlib.suppress(OSError):
                     os.ftruncate(self._fd, self._size + keep)
+                    os.lseek(self._fd, self._size + keep, os.SEEK_SET)
             self._size += keep
             self.n_records += len(ends) - lost
             self.n_bytes += keep

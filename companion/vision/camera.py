@@ -15,6 +15,11 @@ Sources (:func:`open_camera`):
 
 A missing camera or a wrong URL is a :class:`CameraError` within ``open_timeout_s``; a
 source that stops delivering sets :attr:`CameraReader.error` after ``read_timeout_s``.
+One bad MJPEG part (not a JPEG, undecodable, bad headers) is not an error of the
+source: it is delivered as a frame with an empty image and a ``problem`` (the
+processor's "target not seen" reason), and the reader goes on with the next part. Any
+other exception (of the source or of the ``process`` callback) ends the reader with
+:attr:`CameraReader.error` set, never a silent thread death.
 """
 
 from __future__ import annotations
@@ -32,9 +37,15 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.vision.mjpeg_client import MjpegClient, MjpegFrame, MjpegProtocolError
+from companion.vision.mjpeg_client import (
+    MjpegClient,
+    MjpegFrame,
+    MjpegPartError,
+    MjpegProtocolError,
+)
 
 R = TypeVar("R")
+MAX_DRAIN_READS = 64  # socket reads (<= 64 KiB each) skimmed per frame for the newest part
 
 
 class CameraError(RuntimeError):
@@ -47,6 +58,7 @@ class CameraFrame:
     image: NDArray[np.uint8]
     capture_time_boot_us: int | None  # from the stream's headers, if any
     rx_monotonic_s: float  # local receive time
+    problem: str = ""  # why this frame is unusable (then ``image`` is empty); "" = fine
 
 
 class _Source:
@@ -72,14 +84,20 @@ class _MjpegSource(_Source):
     def read(self) -> CameraFrame:
         c = self._c
         try:
-            while True:  # drain whatever is already buffered in the socket
-                r, _, _ = select.select([c._sock], [], [], 0.0)
-                if not r:
+            for _ in range(MAX_DRAIN_READS):  # drain what is buffered, boundedly: a source
+                r, _, _ = select.select([c._sock], [], [], 0.0)  # faster than us must not
+                if not r:  # starve the reader nor grow the queue without end
                     break
                 c._feed(c._recv())
+                if len(c._pending) > 1:
+                    del c._pending[:-1]
             if len(c._pending) > 1:
                 del c._pending[:-1]
             f: MjpegFrame = c.read()
+        except MjpegPartError as exc:  # this part only: a frame that says why
+            self._n += 1
+            return CameraFrame(self._n, np.zeros((0, 0), np.uint8), None, time.monotonic(),
+                               str(exc))
         except (TimeoutError, OSError, ValueError) as exc:  # ValueError: socket closed
             raise CameraError(f"camera {self.url!r}: no frame ({exc})") from None
         except (EOFError, MjpegProtocolError) as exc:
@@ -157,10 +175,11 @@ class CameraReader(Generic[R]):
             try:
                 frame = self._src.read()
                 res = self._process(frame)
-            except (CameraError, cv2.error) as exc:
+            except Exception as exc:  # reported below, never a silent thread death
                 if not self._stop.is_set():
                     with self._cond:
-                        self.error = str(exc)
+                        self.error = str(exc) if isinstance(exc, CameraError | cv2.error) \
+                            else f"camera reader failed: {type(exc).__name__}: {exc}"
                         self._cond.notify_all()
                 return
             with self._cond:

@@ -5,6 +5,11 @@
 clock, see ``docs/camera_timestamps.md``), so the daemon knows when each frame was
 exposed. Streams without those headers still work (the fields are ``None``).
 
+A bad part (not a JPEG, undecodable, empty, malformed headers or header values) is a
+:class:`MjpegPartError` for that part only: the stream goes on with the next one. A
+stream that cannot be followed (no boundary, oversized headers or parts, a bad
+Content-Length) is a :class:`MjpegProtocolError`.
+
 :class:`MjpegPartParser` is the pure part: bytes in, parts out. :class:`MjpegClient` is
 the socket around it.
 """
@@ -29,10 +34,15 @@ class MjpegProtocolError(RuntimeError):
     """The server's bytes are not the MJPEG stream they claim to be."""
 
 
+class MjpegPartError(MjpegProtocolError):
+    """One part is unusable (the stream itself goes on)."""
+
+
 @dataclass(frozen=True)
 class MjpegPart:
     headers: dict[str, str]  # lower-case names
     body: bytes
+    problem: str = ""  # why the part's headers are unusable ("" = fine)
 
     def int_header(self, name: str) -> int | None:
         v = self.headers.get(name.lower())
@@ -41,7 +51,7 @@ class MjpegPart:
         try:
             return int(v.strip())
         except ValueError:
-            raise MjpegProtocolError(f"part header {name}: {v!r} is not an integer") from None
+            raise MjpegPartError(f"part header {name}: {v!r} is not an integer") from None
 
 
 @dataclass(frozen=True, eq=False)
@@ -82,6 +92,7 @@ class MjpegPartParser:
         self._max = max_part_bytes
         self._state = "seek"
         self._headers: dict[str, str] = {}
+        self._problem = ""
 
     def _find_delim(self, start: int = 0) -> tuple[int, int]:
         hits = [(self._buf.find(d, start), len(d)) for d in self._delims]
@@ -104,15 +115,18 @@ class MjpegPartParser:
                 del self._buf[: eol + 2]
                 self._state = "headers"
             elif self._state == "headers":
-                end = self._buf.find(b"\r\n\r\n")
-                if end < 0:
-                    if self._buf.startswith(b"\r\n"):  # part without headers
-                        end = -2
-                    elif len(self._buf) > MAX_HEADER_BYTES:
+                if self._buf.startswith(b"\r\n"):  # part without headers
+                    end = -2
+                else:
+                    end = self._buf.find(b"\r\n\r\n")
+                    if end < 0:
+                        if len(self._buf) <= MAX_HEADER_BYTES:
+                            return parts
                         raise MjpegProtocolError("part headers longer than 16 KiB")
-                    else:
-                        return parts
-                self._headers = _headers(bytes(self._buf[: max(end, 0)]))
+                try:
+                    self._headers, self._problem = _headers(bytes(self._buf[: max(end, 0)])), ""
+                except MjpegProtocolError as exc:  # this part only: skip to the next boundary
+                    self._headers, self._problem = {}, str(exc)
                 del self._buf[: end + 4]
                 self._state = "body"
             else:
@@ -136,7 +150,7 @@ class MjpegPartParser:
                         return parts
                     body = bytes(self._buf[:i]).removesuffix(b"\r\n")
                     del self._buf[:i]
-                parts.append(MjpegPart(self._headers, body))
+                parts.append(MjpegPart(self._headers, body, self._problem))
                 self._state = "seek"
 
 
@@ -202,19 +216,26 @@ class MjpegClient:
         self._pending.extend((p, rx) for p in self._parser.feed(data))
 
     def read(self) -> MjpegFrame:
-        """The next frame in the stream (blocking)."""
+        """The next frame in the stream (blocking); :class:`MjpegPartError` for a bad part
+        (the next call reads the next one)."""
         while not self._pending:
             self._feed(self._recv())
         part, rx = self._pending.pop(0)
+        if part.problem:
+            raise MjpegPartError(f"part headers: {part.problem}")
         ctype = part.headers.get("content-type", "image/jpeg").lower()
         if not ctype.startswith("image/jpeg"):
-            raise MjpegProtocolError(f"{self.url}: part Content-Type {ctype!r}")
-        img = cv2.imdecode(np.frombuffer(part.body, np.uint8), self._flags)
-        if img is None:
-            raise MjpegProtocolError(f"{self.url}: part of {len(part.body)} bytes "
-                                     "is not a decodable JPEG")
-        return MjpegFrame(part.int_header("X-Frame-Seq"), part.int_header("X-Timestamp-Us"),
-                          img, rx)
+            raise MjpegPartError(f"part Content-Type {ctype!r}")
+        seq, t_us = part.int_header("X-Frame-Seq"), part.int_header("X-Timestamp-Us")
+        img = None
+        if part.body:
+            try:
+                img = cv2.imdecode(np.frombuffer(part.body, np.uint8), self._flags)
+            except cv2.error:
+                img = None
+        if img is None or img.size == 0:
+            raise MjpegPartError(f"part of {len(part.body)} bytes is not a decodable JPEG")
+        return MjpegFrame(seq, t_us, img, rx)
 
     def __iter__(self) -> Iterator[MjpegFrame]:
         while True:

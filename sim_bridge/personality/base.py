@@ -146,6 +146,9 @@ class Personality:
         if t == "BAD_DATA":
             c.count_bad_data(str(getattr(msg, "reason", "")))
             return []
+        if t.startswith("UNKNOWN_"):  # an id outside the dialect: its CRC was never checked
+            c.unknown_messages += 1
+            return []
         c.packets_in += 1
         if not addressed_to_us(msg, self.sysid, self.compid, c):
             return []

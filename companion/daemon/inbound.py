@@ -1,0 +1,162 @@
+"""The daemon's inbound MAVLink: each message from the autopilot updates the daemon's
+state (attitude history, clock map, mode, hover throttle, parameters, engage events).
+
+A mixin of :class:`companion.daemon.runner.Daemon` (edge code: it reads the monotonic
+clock for TIMESYNC). Every valid packet with unusable content (non-finite or absurd
+values, a time jump, a hover throttle outside the usable range) is dropped and counted in
+``bad_values``, with a warning at the 1st, 10th, 100th, 1000th and every 10000th.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from companion.daemon import lawrun, logmsgs
+from companion.daemon.attitude import attitude_problem
+from companion.daemon.hover import HoverEstimate
+from companion.frames import euler_to_R_WB
+from companion.link.autopilot import HOVER_THROTTLE_MAX, HOVER_THROTTLE_MIN, ModeKind
+
+MAV_RESULT_ACCEPTED = 0
+
+
+def say(msg: str) -> None:
+    """One line of the daemon's stdout."""
+    print(f"companion: {msg}", flush=True)
+
+
+class InboundMixin:
+    """Message handling of the daemon (see the module docstring)."""
+
+    bad_values: int
+
+    def _status(self, text: str, severity: int = 6) -> None:  # pragma: no cover - Daemon's
+        raise NotImplementedError
+
+    def _drop(self, what: str) -> None:
+        """A valid packet with unusable content: counted, warned about now and then."""
+        self.bad_values += 1
+        if self.bad_values in (1, 10, 100, 1000) or self.bad_values % 10000 == 0:
+            self._status(f"warning: {what}: dropped ({self.bad_values} so far)", 4)
+
+    def _clock_sample(self: Any, local_s: float, boot_s: float, what: str) -> bool:
+        """The clock map takes the sample unless it is a time jump (dropped); a jump it
+        confirms (autopilot reboot) restarts the tick grid on the new timeline."""
+        old = self.clock
+        self.clock, ok = old.add_checked(local_s, boot_s)
+        if not ok:
+            jump = boot_s - old.boot_at(local_s) if old.synced else 0.0
+            self._drop(f"{what} time {boot_s:.3f} s (a {jump:+.3f} s jump)")
+        elif self.clock.resets != old.resets:
+            self.next_tick = self.last_tick = None
+            if self.hb_t is not None and self.hb_t > boot_s:
+                self.hb_t = boot_s
+        return bool(ok)
+
+    def _handle(self: Any, msg: Any, now: float) -> None:
+        typ = msg.get_type()
+        peer = self.link.peer
+        src = msg.get_srcSystem()
+        if peer is None or src != peer.system_id:
+            return
+
+        if typ == "ATTITUDE":
+            t = msg.time_boot_ms * 1e-3
+            vals = (msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+            why = attitude_problem(*vals)
+            if why == "non-finite":
+                self._drop("ATTITUDE with a non-finite field")
+                return
+            if why:
+                self._drop(f"ATTITUDE {why} (rpy {vals[0]:.3g} {vals[1]:.3g} {vals[2]:.3g} rad, "
+                     f"rates {vals[3]:.3g} {vals[4]:.3g} {vals[5]:.3g} rad/s)")
+                return
+            if not self._clock_sample(now, t, "ATTITUDE"):
+                return
+            self.hist.add(t, euler_to_R_WB(msg.roll, msg.pitch, msg.yaw))
+            if self.hist.newest_t_s != t:
+                return  # out of order or duplicate
+            self.att_rpy = (float(msg.roll), float(msg.pitch), float(msg.yaw))
+            self.omega = np.array(vals[3:], dtype=float)
+            while self.att_times and self.att_times[-1] >= t:  # the autopilot clock restarted
+                self.att_times.pop()
+            self.att_times.append(t)
+            while self.att_times and self.att_times[0] < t - 1.0:
+                self.att_times.pop(0)
+            if self.next_tick is None:
+                self.next_tick = t
+            if t >= self.next_tick or (self.pull and self.next_tick - t <= 1.0 / self.c.rate_hz):
+                self.tick_due = t
+                self.pull = False
+        elif typ == "HEARTBEAT" and msg.get_srcComponent() == peer.component_id:
+            hv = self.prof.heartbeat(msg.base_mode, msg.custom_mode)
+            if hv.mode_name != self.mode_name:
+                say(f"autopilot mode {self.mode_name} -> {hv.mode_name}")
+            self.mode, self.mode_name, self.armed = hv.kind, hv.mode_name, hv.armed
+            self.hb_t = self.clock.boot_at(now) if self.clock.synced else None
+        elif typ == "ATTITUDE_TARGET":
+            if self.mode is ModeKind.SAFE and self.armed and self.rc.link.hover_throttle \
+                    == "measure" and self.hover_throttle is None:
+                t = msg.time_boot_ms * 1e-3
+                hp = self.rc.daemon.hover
+                if not math.isfinite(msg.thrust):
+                    self._drop("ATTITUDE_TARGET with a non-finite thrust")
+                    return
+                if not self.clock.plausible(now, t):
+                    self._drop(f"ATTITUDE_TARGET time {t:.3f} s off the autopilot clock")
+                    return
+                self.hover = self.hover.add(t, msg.thrust, float(np.linalg.norm(self.omega)),
+                                            hp)
+                if self.hover.done(t, hp):
+                    h = float(lawrun.f32(self.hover.throttle))
+                    if not HOVER_THROTTLE_MIN <= h <= HOVER_THROTTLE_MAX:
+                        self._drop(f"hover throttle measured {h:.4f}, outside the usable "
+                             f"[{HOVER_THROTTLE_MIN}, {HOVER_THROTTLE_MAX}]")
+                        self.hover = HoverEstimate()
+                        return
+                    self.hover_throttle = h
+                    self._status(f"hover throttle measured {self.hover_throttle:.4f} "
+                                 f"({self.hover.n} samples)")
+                    self.link.log_only(logmsgs.nvf(t, "hover_thr", self.hover_throttle))
+        elif typ == "TIMESYNC" and msg.tc1 != 0:
+            t_back = time.monotonic_ns()
+            mid = 0.5 * (msg.ts1 + t_back) * 1e-9
+            if 0 < t_back - msg.ts1 < 200_000_000:
+                self._clock_sample(mid, msg.tc1 * 1e-9, "TIMESYNC")
+        elif typ == "PARAM_VALUE":
+            name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else ""
+            if not math.isfinite(msg.param_value):
+                self._self._drop(f"PARAM_VALUE {name} not finite")
+                return
+            self.params[name] = float(msg.param_value)
+            if name == self.prof.hover_param and self.rc.link.hover_throttle == "param" \
+                    and self.hover_throttle is None:
+                h = float(lawrun.f32(msg.param_value))
+                if not HOVER_THROTTLE_MIN <= h <= HOVER_THROTTLE_MAX:
+                    self._drop(f"{name} {h:.4g} as the hover throttle, outside the usable "
+                         f"[{HOVER_THROTTLE_MIN}, {HOVER_THROTTLE_MAX}]")
+                    return
+                self.hover_throttle = h
+                self._status(f"hover throttle from {name}: {self.hover_throttle:.4f}")
+        elif typ == "COMMAND_LONG":
+            if msg.target_component == self.rc.link.component_id and \
+                    msg.target_system in (0, self.link.conn.mav.srcSystem) and \
+                    msg.command == self.rc.daemon.engage_command:
+                self.link.command_ack(msg.command, MAV_RESULT_ACCEPTED, src,
+                                      msg.get_srcComponent())
+                if self.rc.daemon.engage == "command":
+                    self.engage_event = True
+        elif typ == "RC_CHANNELS" and self.rc.daemon.engage == "rc":
+            ch = self.rc.daemon.engage_rc_channel
+            v = int(getattr(msg, f"chan{ch}_raw", 0))
+            if v == 0xFFFF or v > 3000 or ch > msg.chancount:  # unused / invalid: no signal
+                v = 0
+            self.rc_switch, edge = self.rc_switch.update(v)
+            self.engage_event = self.engage_event or edge
+        elif typ == "STATUSTEXT":  # printable only: no forged log lines, no escape codes
+            text = "".join(c if c.isprintable() else "?" for c in str(msg.text))
+            say(f"autopilot says: {text}")
