@@ -9,6 +9,7 @@ values, a time jump, a hover throttle outside the usable range) is dropped and c
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from typing import Any
@@ -25,8 +26,10 @@ MAV_RESULT_ACCEPTED = 0
 
 
 def say(msg: str) -> None:
-    """One line of the daemon's stdout."""
-    print(f"companion: {msg}", flush=True)
+    """One line of the daemon's stdout (a stdout on a full or failing disk is not a reason
+    to stop flying: the line is lost)."""
+    with contextlib.suppress(OSError, ValueError):
+        print(f"companion: {msg}", flush=True)
 
 
 class InboundMixin:
@@ -130,7 +133,7 @@ class InboundMixin:
         elif typ == "PARAM_VALUE":
             name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else ""
             if not math.isfinite(msg.param_value):
-                self._self._drop(f"PARAM_VALUE {name} not finite")
+                self._drop(f"PARAM_VALUE {name} not finite")
                 return
             self.params[name] = float(msg.param_value)
             if name == self.prof.hover_param and self.rc.link.hover_throttle == "param" \

@@ -31,6 +31,7 @@ from companion.daemon.framesync import FrameSync
 from companion.daemon.hover import HoverEstimate
 from companion.daemon.inbound import InboundMixin
 from companion.daemon.inbound import say as _log
+from companion.daemon.latency import LatencyStats
 from companion.daemon.measure import FrameProcessor, Measurement
 from companion.daemon.states import Decision, Inputs, MachineState, Phase, RcSwitch, advance
 from companion.frames import camera_mount_R_BC
@@ -63,6 +64,7 @@ class Daemon(InboundMixin):
         self.att_rpy = (0.0, 0.0, 0.0)  # newest ATTITUDE roll, pitch, yaw (as received)
         self.bad_values = 0  # messages dropped for non-finite fields
         self.pull = False  # a new frame waits for the next ATTITUDE to tick at once
+        self.orphan_t: float | None = None  # last safe-mode request for an orphaned mode
         self.clock = ClockMap()
         self.hist = AttitudeHistory()
         self.omega = np.zeros(3)
@@ -88,9 +90,7 @@ class Daemon(InboundMixin):
         self.loop_max_gap_s = 0.0
         self._t_prev_it = 0.0
         self.max_drain = 0
-        self.e2e_s: list[float] = []  # frame received -> first setpoint using it
-        self.proc_s: list[float] = []  # detection + bearings per frame
-        self.pick_s: list[float] = []  # frame received -> picked up by the loop
+        self.lat = LatencyStats()
 
     # ----------------------------------------------------------------- set-up
     def run(self) -> int:
@@ -143,7 +143,8 @@ class Daemon(InboundMixin):
         stale = session_marker.stale_session(rc.daemon.session_file)
         if stale is not None:
             self.engage_flag = False
-            self._status(f"warning: the previous run ended while servoing ({stale}; "
+            self.orphan_t = -1e9  # hand an orphaned control mode back (see _orphan)
+            self._status(f"warning: the previous run did not end its session ({stale}; "
                          f"marker {rc.daemon.session_file}): coming up passive, --engage "
                          "ignored; engage by command or RC switch", 4)
         if self.c.unproven:
@@ -210,8 +211,8 @@ class Daemon(InboundMixin):
             cnt, m = self.cam.latest()
             if cnt != self.meas_count and m is not None:
                 self.meas_count = cnt
-                self.proc_s.append(m.process_s)
-                self.pick_s.append(now - m.rx_monotonic_s)
+                self.lat.proc_s.append(m.process_s)
+                self.lat.pick_s.append(now - m.rx_monotonic_s)
                 line = self.sync.add(m, self.clock)
                 if line:
                     _log(line)
@@ -242,7 +243,8 @@ class Daemon(InboundMixin):
                     _log(f"exit: {self.ms.cause}; {self.setpoints} setpoints sent; longest "
                          f"loop gap {1e3 * self.loop_max_gap_s:.0f} ms, largest backlog "
                          f"{self.max_drain} messages")
-                    self._print_latency()
+                    if (ln := self.lat.line()) is not None:
+                        _log(ln)
                     return 0
             if self.cam.error and self.ms.phase not in (Phase.SERVO, Phase.PRESTREAM,
                                                         Phase.ENGAGING):
@@ -278,16 +280,6 @@ class Daemon(InboundMixin):
             self.tick_due = min(t_now, t_att + self.rc.link.attitude_stale_s)
         else:
             self.pull = True
-
-    def _print_latency(self) -> None:
-        if self.e2e_s and self.proc_s:
-            e, pr = np.asarray(self.e2e_s) * 1e3, np.asarray(self.proc_s) * 1e3
-            pk = np.asarray(self.pick_s) * 1e3
-            _log(f"latency frame received -> setpoint sent: median {np.median(e):.1f} ms, "
-                 f"p99 {np.percentile(e, 99):.1f} ms ({e.size} frames); received -> picked "
-                 f"up by the loop (decode, detection, bearings) median {np.median(pk):.2f} "
-                 f"ms; detection + bearings median {np.median(pr):.2f} ms, p99 "
-                 f"{np.percentile(pr, 99):.2f} ms")
 
     def _recheck(self, now: float) -> None:
         """Slow checks: stream rate, parameters."""
@@ -350,6 +342,7 @@ class Daemon(InboundMixin):
         inp = Inputs(t, link_ok, att_ok, self.armed, self.mode, age, prereq, detail, engage,
                      fault, trip, self.stop_reason)
         d = advance(self.ms, inp, self.rc.daemon.machine)
+        self._orphan(t, d.state.phase)
         self.engage_event = self.engage_flag = False  # the machine keeps it pending
         self.ms = d.state
         if d.transition is not None:
@@ -366,6 +359,24 @@ class Daemon(InboundMixin):
                 self._status(f"warning: {err}", 4)
         self.link.log_only(logmsgs.nvf(t, "state", float(self.ms.phase.value)))
         self._act(d, t, feats, out, age)
+
+    def _orphan(self, t: float, phase: Phase) -> None:
+        """After a predecessor died mid-session, an autopilot still in OFFBOARD / GUIDED
+        has nobody commanding it (ArduPilot's GUID_TIMEOUT only levels it, with no
+        position hold): request the safe mode until the heartbeat leaves the control
+        mode, unless this run has engaged meanwhile."""
+        if self.orphan_t is None or self.hb_t is None:
+            return
+        if phase in (Phase.PRESTREAM, Phase.ENGAGING, Phase.SERVO) or \
+                self.mode is not ModeKind.CONTROL:
+            self.orphan_t = None
+            return
+        if t - self.orphan_t >= self.rc.daemon.machine.safe_retry_s:
+            self.orphan_t = t
+            req = self.prof.safe_request()
+            self.link.set_mode(req)
+            self._status(f"t={t:.2f} autopilot left in {self.mode_name} by the previous "
+                         f"run: requested {req.name}", 4)
 
     def _prereq(self) -> tuple[bool, str]:
         if self.hover_throttle is None:
@@ -409,7 +420,7 @@ class Daemon(InboundMixin):
             self.link.set_attitude_target(int(t * 1000), cmd.omega_sent_B_rad_s,
                                           cmd.throttle)
             if self.sync.fresh and self.sync.latest is not None:  # first setpoint from it
-                self.e2e_s.append(time.monotonic() - self.sync.latest.rx_monotonic_s)
+                self.lat.e2e_s.append(time.monotonic() - self.sync.latest.rx_monotonic_s)
                 self.sync.fresh = False
             rec = logmsgs.TickRecord(t, self.ms.phase.value, out, feats,
                                      cmd.omega_sent_B_rad_s, cmd.throttle,
