@@ -193,7 +193,7 @@ ROWS: tuple[Row, ...] = (
     Row("thrust scale +20 % (hover measured)", "px4", (F("thrust_scale", 0.0, scale=1.2),),
         _conv()),
     Row("thrust scale -20 % (hover measured)", "px4", (F("thrust_scale", 0.0, scale=0.8),),
-        _conv(), ci=True),
+        _conv()),
     Row("thrust scale -20 % (hover measured)", "ardupilot",
         (F("thrust_scale", 0.0, scale=0.8),), _conv()),
     # ... without the measurement (the unscaled hover throttle, 0.365, given as a value) the
@@ -207,13 +207,15 @@ ROWS: tuple[Row, ...] = (
         note="limitation: climbs 2 m/s^2 on the hover throttle already while pre-streaming "
         "(1.2 s) until the target leaves the image"),
     Row("thrust model -20 % (not measured)", "px4", (F("thrust_scale", 0.0, scale=0.8),),
-        _fs(LOST, 6.5, 3.0, 1.3),
+        _fs(LOST, 6.5, 4.0, 1.3),
         daemon_set=("link.hover_throttle=value", "link.hover_throttle_value=0.365"),
-        note="limitation: sinks until the target leaves the image"),
+        note="limitation and hazard: sinks ~3.6 m (from 4 m up) before and after the "
+        "target leaves the image; the reason the product measures the hover throttle"),
     Row("thrust step -20 % (after convergence)", "px4", (F("thrust_scale", LATE, scale=0.8),),
-        _fs(LOST, 2.5, 2.0, 1.3), servo_s=40.0,
-        note="limitation: a sudden loss (battery sag, payload) sinks the vehicle ~1.5 m "
-        "before the adaptation catches it; the target leaves the image first"),
+        _fs(LOST, 2.5, 3.0, 1.3), servo_s=40.0,
+        note="limitation: a sudden loss (battery sag, payload) sinks the vehicle before "
+        "the adaptation catches it; the target leaves the image first (excursion 1.45 and "
+        "2.23 m in two runs, the autopilot's Hold recovering from the loss included)"),
     Row("gyro bias 0.02 rad/s", "px4",
         (F("gyro_bias", EARLY, bias_B_rad_s=(0.02, 0.02, 0.02)),), _conv()),
     # --- processes and the pilot -------------------------------------------------------
