@@ -222,7 +222,7 @@ ROWS: tuple[Row, ...] = (
     Row("autopilot reboot (emulator restarted)", "px4", (),
         Expect(AUTOPILOT_RESTART, react_s=0.9)),
     Row("daemon SIGKILL and restart", "px4", (),
-        Expect(DAEMON_RESTART, hold_s=1.2, excursion_m=0.50), ci=True,
+        Expect(DAEMON_RESTART, hold_s=1.2, excursion_m=0.50),
         note="PX4 holds after COM_OF_LOSS_T 1 s"),
     Row("daemon SIGKILL and restart", "ardupilot", (),
         Expect(DAEMON_RESTART, hold="level", hold_s=3.2, excursion_m=1.0,

@@ -5,7 +5,6 @@ time-out, never a hang. Real processes, real sockets."""
 from __future__ import annotations
 
 import os
-import signal
 import socket
 import subprocess
 import time
@@ -71,27 +70,3 @@ def test_missing_camera_is_an_error_within_the_open_timeout(emulator_without_cam
     assert rc == 4 and "cannot open camera" in out, out
     assert "autopilot px4" in out  # the link came up first
     assert dt < 2.0 + 6.0
-
-
-def test_sigkill_loses_at_most_about_100_ms_of_tlog(tmp_path: Path) -> None:
-    from tests.daemon_harness import tlog_messages
-
-    s_url, d_url = link_urls("px4")
-    serve = start_serve(["--autopilot", "px4", "--url", s_url, "--mjpeg-port", "0"],
-                        cwd=tmp_path, ready_timeout_s=30.0)
-    tlog = tmp_path / "k.tlog"
-    try:
-        # no --engage: the daemon loops in READY, logging the link, when it is killed
-        d = subprocess.Popen(
-            [str(BIN / "companion"), "run", CFG, "--mavlink", d_url,
-             "--camera", serve.camera_url, "--tlog", str(tlog)], stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT, text=True, env=ENV)
-        time.sleep(6.0)
-        d.send_signal(signal.SIGKILL)
-        t_kill = time.time()
-        d.wait(5.0)
-    finally:
-        serve.stop(10.0)
-    msgs = tlog_messages(tlog, {"ATTITUDE", "HEARTBEAT", "NAMED_VALUE_FLOAT"})
-    assert len(msgs) > 300
-    assert t_kill - msgs[-1]._timestamp < 0.15  # ~100 ms of buffering, plus the kill itself

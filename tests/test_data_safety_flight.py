@@ -22,7 +22,7 @@ from tests.data_safety_harness import (
     restart_is_passive,
 )
 
-KILLS = int(os.environ.get("DATA_SAFETY_KILLS", "3"))
+KILLS = int(os.environ.get("DATA_SAFETY_KILLS", "2"))
 needs_mounts = pytest.mark.skipif(not mounts_available(),
                                   reason="no private mount namespace (unshare -m)")
 

@@ -3,10 +3,10 @@ table, docs/fault_matrix.md: `python -m tests.fault_matrix --out docs/fault_matr
 
 The rows marked ``ci`` in tests/fault_matrix_rows.py, each one loopback flight with
 every expectation of the row asserted. Chosen not to repeat tests/test_daemon_loopback.py
-(which covers the occlusion and link-outage failsafes and the pilot's mode switch): the
-daemon SIGKILLed and restarted with the same --engage (the session marker), 30 % packet
-loss (the attitude-rate monitor) and a 2 s camera freeze with stuck timestamps (the
-frame-age failsafe). A mis-set hover thrust is flown in CI by
+(which covers the occlusion and link-outage failsafes and the pilot's mode switch) or
+tests/test_data_safety_flight.py (SIGKILL and a passive restart): 30 % packet loss (the
+attitude-rate monitor) and a 2 s camera freeze with stuck timestamps (the frame-age
+failsafe). A mis-set hover thrust is flown in CI by
 tests/test_daemon_loopback.py (ArduPilot with MOT_THST_HOVER off)."""
 
 from __future__ import annotations

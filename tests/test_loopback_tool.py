@@ -11,10 +11,10 @@ import pytest
 from sim_bridge.loopback import run_loopback
 
 
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+@pytest.mark.parametrize("autopilot", ["px4"])  # ArduPilot: tests/test_daemon_loopback.py
 def test_loopback_converges(tmp_path, monkeypatch, autopilot):
-    """Each flavour at 2x, 25 s of servoing from xi0 (2.69 m away): measured 0.056 m at
-    20 s for both (the remaining ~5 cm is the emulator's 1 deg reported-yaw error
+    """The tool at 2x, 25 s of servoing from xi0 (2.69 m away): measured 0.056 m at 20 s
+    for both flavours (the remaining ~5 cm is the emulator's 1 deg reported-yaw error
     turning q*); settled below 0.1 m 17 s after engaging."""
     # 2x: faster speed-ups were seen to starve the processes on a loaded 2-core machine
     monkeypatch.chdir(tmp_path)  # a relative --out, as in the README
