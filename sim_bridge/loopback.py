@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import csv
 import json
-import signal
 import subprocess
 import sys
 import time
@@ -24,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from sim_bridge.serve_process import child_env, link_urls, start_serve
+from sim_bridge.serve_process import child_env, link_urls, start_serve, stop_process
 from sim_bridge.sim_metrics import settle_time
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -89,13 +88,7 @@ def run_loopback(out_dir: str, autopilot: str = "px4", speed: float = 1.0,
             limit = time.monotonic() + 60.0 + 2.0 * duration_s / max(speed, 0.1)
             while d.poll() is None and time.monotonic() < limit:
                 time.sleep(0.5)
-            if d.poll() is None:
-                d.send_signal(signal.SIGTERM)
-                try:
-                    d.wait(10.0)
-                except subprocess.TimeoutExpired:
-                    d.kill()
-            rc = d.wait()
+            rc = stop_process(d, 10.0)
     finally:
         serve.stop()
     return _result(out, autopilot, duration_s, rc, desired,

@@ -24,6 +24,17 @@ READY = "sim-bridge serve READY "
 STATUS = "sim-bridge serve STATUS "
 
 
+def stop_process(proc: subprocess.Popen[Any], timeout_s: float = 15.0) -> int:
+    """SIGTERM, then SIGKILL after ``timeout_s``; the exit code."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    return int(proc.wait())
+
+
 def free_port(kind: int = socket.SOCK_DGRAM) -> int:
     """A free loopback port for UDP (default) or TCP (``socket.SOCK_STREAM``)."""
     with socket.socket(socket.AF_INET, kind) as s:
@@ -62,13 +73,7 @@ class ServeProcess:
 
     def stop(self, timeout_s: float = 15.0) -> dict[str, Any] | None:
         """SIGTERM (SIGKILL after ``timeout_s``); the STATUS line's JSON, if printed."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+        stop_process(self.proc, timeout_s)
         if self._reader is not None:
             self._reader.join(5.0)
         for line in self.lines:

@@ -6,7 +6,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -17,7 +16,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from sim_bridge.serve_process import child_env, link_urls, start_serve
+from sim_bridge.serve_process import child_env, link_urls, start_serve, stop_process
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -102,13 +101,7 @@ def fly(tmp: Path, flavour: str = "px4", speed: float = 4.0, servo_s: float = 30
                     handover = time.monotonic()
                 if handover is not None and time.monotonic() - handover > linger_s:
                     break
-            if d.poll() is None:
-                d.send_signal(signal.SIGTERM)
-                try:
-                    d.wait(5.0)
-                except subprocess.TimeoutExpired:
-                    d.kill()
-                    d.wait()
+            stop_process(d, 5.0)
         time.sleep(0.3)
     finally:
         serve.stop()

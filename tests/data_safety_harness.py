@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from sim_bridge.serve_process import ServeProcess, child_env, link_urls, start_serve
+from sim_bridge.serve_process import ServeProcess, child_env, link_urls, start_serve, stop_process
 from tests.daemon_harness import daemon_command, serve_config
 
 LOSS_BUDGET_MS = 100.0
@@ -143,14 +143,7 @@ class Daemon:
         return None
 
     def stop(self, timeout_s: float = 15.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        return int(self.proc.returncode)
+        return stop_process(self.proc, timeout_s)
 
     def phase(self) -> str:
         """The phase after the last transition printed."""

@@ -28,7 +28,14 @@ from typing import Any
 
 import numpy as np
 
-from sim_bridge.serve_process import ServeProcess, child_env, free_port, link_urls, start_serve
+from sim_bridge.serve_process import (
+    ServeProcess,
+    child_env,
+    free_port,
+    link_urls,
+    start_serve,
+    stop_process,
+)
 from tests.daemon_harness import daemon_command, read_truth, serve_config
 
 
@@ -81,15 +88,7 @@ def _wait_sim_time(log: Path, proc: subprocess.Popen[str], t_event_s: float, spe
 
 
 def _stop(proc: subprocess.Popen[str] | None) -> int | None:
-    if proc is None:
-        return None
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(8.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-    return proc.wait()
+    return None if proc is None else stop_process(proc, 8.0)
 
 
 def _serve(tmp: Path, cfg: Path, flavour: str, url: str, speed: float, port: int,

@@ -259,9 +259,11 @@ class Daemon(InboundMixin):
             if msg is not None:
                 self._handle(msg, time.monotonic())
             return
+        ready: list[int] = []
         with contextlib.suppress(OSError, ValueError):
-            select.select([fd, self.cam.wake_fd], [], [], timeout_s)
-        self.cam.clear_wake()
+            ready = select.select([fd, self.cam.wake_fd], [], [], timeout_s)[0]
+        if self.cam.wake_fd in ready:  # no recv syscall on the loop's other wake-ups
+            self.cam.clear_wake()
 
     def _pull_tick(self) -> None:
         """A new frame ticks at once on the newest attitude instead of waiting for the
@@ -349,16 +351,21 @@ class Daemon(InboundMixin):
             tr = d.transition
             self._status(f"t={t:.2f} {tr.src.name} -> {tr.dst.name}: {tr.reason}",
                          4 if tr.dst in (Phase.FAILSAFE, Phase.PASSIVE) else 6)
-            sf = self.rc.daemon.session_file
-            # the marker stays after FAILSAFE / PASSIVE: only a servo ended on request
-            # (DONE) lets a restarted daemon use --engage again
-            err = session_marker.mark(sf, t, self.rc.daemon.tlog) if tr.dst is Phase.SERVO \
-                else session_marker.clear(sf) if (tr.src, tr.dst) == (Phase.SERVO, Phase.DONE) \
-                else None
-            if err:
-                self._status(f"warning: {err}", 4)
+            self._session_marker(tr.src, tr.dst, t)
         self.link.log_only(logmsgs.nvf(t, "state", float(self.ms.phase.value)))
         self._act(d, t, feats, out, age)
+
+    def _session_marker(self, src: Phase, dst: Phase, t: float) -> None:
+        """Written at engage; it stays after FAILSAFE / PASSIVE: only a servo ended on
+        request (DONE) lets a restarted daemon use --engage again."""
+        sf = self.rc.daemon.session_file
+        err = None
+        if dst is Phase.SERVO:
+            err = session_marker.mark(sf, t, self.rc.daemon.tlog)
+        elif src is Phase.SERVO and dst is Phase.DONE:
+            err = session_marker.clear(sf)
+        if err:
+            self._status(f"warning: {err}", 4)
 
     def _orphan(self, t: float, phase: Phase) -> None:
         """After a predecessor died mid-session, an autopilot still in OFFBOARD / GUIDED
