@@ -71,9 +71,9 @@ def write_flight(path: Path, n_ticks: int = 300, seed: int = 0, engage_at: int =
         assert sess is not None
         w.write(bytes(logmsgs.input_message(inp).pack(packer)), ts_us + k * 20_000)
         steps += 1
-        out, fault, fs = lawrun.step(sp, sess, inp, feats)
+        out, fault, sess = lawrun.step(sp, sess, inp, feats)
         assert out is not None, fault
-        sess, cmd = lawrun.command(sp, sess, inp, out, fs)
+        sess, cmd = lawrun.command(sp, sess, inp, out)
         cmds.append(cmd)
         rec = logmsgs.TickRecord(t, 5, out, feats, cmd.omega_sent_B_rad_s, cmd.throttle,
                                  0.05, cmd.tracking_corr_B_rad_s)

@@ -122,22 +122,23 @@ def start(sp: SessionParams, inp: TickInput, feats: Features) -> Session:
 
 
 def step(sp: SessionParams, s: Session, inp: TickInput, feats: Features
-         ) -> tuple[LawOutput | None, str | None, FailsafeState]:
-    """One law step and the failsafe monitors: ``(output, fault, failsafe state)``; a
-    fault (non-finite result, bad time step) gives no output."""
+         ) -> tuple[LawOutput | None, str | None, Session]:
+    """One law step and the failsafe monitors: ``(output, fault, session with the
+    monitors advanced)``; a fault (non-finite result, bad time step) gives no output. The
+    law's state advances only with :func:`command` (when the output is sent)."""
     try:
         out = law_step(s.law, LawInput(inp.t_s, feats, inp.R_WB,
                                        np.asarray(inp.omega_B_rad_s)), sp.law)
     except (LawError, FeatureError) as exc:
-        return None, str(exc), s.fs
+        return None, str(exc), s
     d1 = float(np.linalg.norm(out.terms.delta1))
     fs = failsafe.update(s.fs, sp.failsafe, inp.t_s, float(feats.lambda_min_Q),
                          bool(out.saturated), d1)
-    return out, None, fs
+    return out, None, replace(s, fs=fs)
 
 
-def command(sp: SessionParams, s: Session, inp: TickInput, out: LawOutput,
-            fs: FailsafeState) -> tuple[Session, Command]:
+def command(sp: SessionParams, s: Session, inp: TickInput, out: LawOutput
+            ) -> tuple[Session, Command]:
     """The setpoint that is sent for ``out``, and the session after sending it."""
     omega_law = np.asarray(out.setpoint.omega_B_rad_s, dtype=float)
     corr = np.zeros(3)
@@ -149,7 +150,7 @@ def command(sp: SessionParams, s: Session, inp: TickInput, out: LawOutput,
     tm = ThrustMap(inp.hover_throttle, sp.controller.hover_thrust_N)
     thr = tm.throttle(float(out.setpoint.thrust_N))
     cmd = Command(out, omega_law, omega_law + corr, corr, thr)
-    return Session(out.state, fs, tr, omega_law, s.t_start_s), cmd
+    return Session(out.state, s.fs, tr, omega_law, s.t_start_s), cmd
 
 
 # ------------------------------------------------------------------ configuration record

@@ -398,8 +398,7 @@ class Daemon(InboundMixin):
         """One law step on ``self.inp`` (logged first: replay re-runs every step)."""
         assert self.sess is not None and self.inp is not None
         self.link.log_only(logmsgs.input_message(self.inp))
-        out, fault, fs = lawrun.step(self.sp, self.sess, self.inp, f)
-        self.sess = replace(self.sess, fs=fs)
+        out, fault, self.sess = lawrun.step(self.sp, self.sess, self.inp, f)
         return out, fault
 
     def _act(self, d: Decision, t: float, feats: Features | None, out: LawOutput | None,
@@ -422,8 +421,7 @@ class Daemon(InboundMixin):
         assert self.hover_throttle is not None
         if d.run_law and out is not None and feats is not None and self.sess is not None \
                 and self.inp is not None:
-            self.sess, cmd = lawrun.command(self.sp, self.sess, self.inp, out,
-                                            self.sess.fs)
+            self.sess, cmd = lawrun.command(self.sp, self.sess, self.inp, out)
             self.link.set_attitude_target(int(t * 1000), cmd.omega_sent_B_rad_s,
                                           cmd.throttle)
             if self.sync.fresh and self.sync.latest is not None:  # first setpoint from it

@@ -24,7 +24,7 @@ replay skipped that step, so it may differ from there on.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -183,16 +183,16 @@ def _run(path: str, lg: _Logged, sp: lawrun.SessionParams, src: str,
             n_sessions += 1
         if sess is None:
             continue  # the log starts mid-session
-        out, fault, fs = lawrun.step(sp, sess, inp, feats)
-        sess = replace(sess, fs=fs)
+        out, _, sess = lawrun.step(sp, sess, inp, feats)
+        fs = sess.fs
         if fs.tripped is not None and trip is None:
             trip = f"t={fs.tripped_at_s:.2f} s: {fs.tripped}"
-        if out is None:
-            n_faults += 1 if fault else 0
+        if out is None:  # the step's fault
+            n_faults += 1
             continue
         # the daemon sends every step's command while servoing (a step it does not send
         # ends the session), so the state advances even where the output record was lost
-        sess, cmd = lawrun.command(sp, sess, inp, out, fs)
+        sess, cmd = lawrun.command(sp, sess, inp, out)
         if logged_out is None:
             continue
         ts.append(inp.t_s)
