@@ -375,3 +375,17 @@ def chop(stream: bytes, rng: random.Random) -> list[bytes]:
     cuts = sorted(rng.randrange(len(stream) + 1) for _ in range(rng.randint(0, 2)))
     pts = [0, *cuts, len(stream)]
     return [stream[x:y] for x, y in itertools.pairwise(pts) if y > x] or [b""]
+
+
+def mutated_case(stream: bytes, rng: random.Random, key: bytes | None, other: bytes) -> Case:
+    """The case of both fuzz targets: 0 (12 %) or 1-3 mutations of ``stream``, cut into
+    datagrams, sometimes (10 %) with a datagram of pure garbage among them."""
+    muts = []
+    for _ in range(0 if rng.random() < 0.12 else rng.randint(1, 3)):
+        stream, kind = mutate(stream, rng, key, other)
+        muts.append(kind)
+    grams = chop(stream, rng)
+    if rng.random() < 0.1:
+        grams.insert(rng.randrange(len(grams) + 1), garbage(rng))
+        muts.append("garbage-datagram")
+    return Case(grams, muts)

@@ -148,16 +148,7 @@ class DaemonTarget:
             parts.append(pk.pack(m, v1=v1))
         for _ in range(2):
             other += self.ap.pack(fc.retime(rng.choice(self.templates), t, loc))
-        stream, muts = b"".join(parts), []
-        n_mut = 0 if rng.random() < 0.12 else rng.randint(1, 3)
-        for _ in range(n_mut):
-            stream, kind = fc.mutate(stream, rng, self.key, other)
-            muts.append(kind)
-        grams = fc.chop(stream, rng)
-        if rng.random() < 0.1:
-            grams.insert(rng.randrange(len(grams) + 1), fc.garbage(rng))
-            muts.append("garbage-datagram")
-        return fc.Case(grams, muts)
+        return fc.mutated_case(b"".join(parts), rng, self.key, other)
 
     def _feed(self, grams: list[bytes]) -> list[Any]:
         """Deliver datagrams, then drain the link as the daemon's loop does."""

@@ -103,15 +103,7 @@ class EmulatorTarget:
             parts.append(pk.pack(m, v1=rng.random() < 0.12 and m.id < 256))
         for _ in range(2):
             other += self.gcs.pack(rng.choice(self.templates))
-        stream, muts = b"".join(parts), []
-        for _ in range(0 if rng.random() < 0.12 else rng.randint(1, 3)):
-            stream, kind = fc.mutate(stream, rng, self.key, other)
-            muts.append(kind)
-        grams = fc.chop(stream, rng)
-        if rng.random() < 0.1:
-            grams.insert(rng.randrange(len(grams) + 1), fc.garbage(rng))
-            muts.append("garbage-datagram")
-        return fc.Case(grams, muts)
+        return fc.mutated_case(b"".join(parts), rng, self.key, other)
 
     def _feed(self, grams: list[bytes]) -> None:
         for g in grams:
