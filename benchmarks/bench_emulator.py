@@ -46,8 +46,7 @@ def physics(n: int = 5000) -> tuple[float, float]:
 def render(n: int = 60) -> tuple[float, float]:
     cfg, doc = load_emulator(None)
     w = load_world(doc)
-    r = Renderer(CameraSpec(cfg.camera, tuple(map(tuple, w.target.marks_W_m.tolist())),
-                            tuple(w.target.normal_W.tolist())))
+    r = Renderer(CameraSpec.of(cfg.camera, w.target))
     e = Emulator(w, cfg)
     e.step()
     job = e.frame_due()

@@ -161,10 +161,7 @@ class Serve:
             return
         from sim_bridge.serve_camera import CameraProcess, CameraSpec
 
-        tg = self.world.target
-        spec = CameraSpec(self.cfg.camera, tuple(tuple(m) for m in tg.marks_W_m.tolist()),
-                          tuple(tg.normal_W.tolist()))  # type: ignore[arg-type]
-        self.camera = CameraProcess(spec)
+        self.camera = CameraProcess(CameraSpec.of(self.cfg.camera, self.world.target))
 
     def _on_signal(self, signum: int, frame: object) -> None:
         self.stop_requested = True

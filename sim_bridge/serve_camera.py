@@ -31,6 +31,7 @@ from companion.frames import camera_mount_R_BC
 from companion.vision.calibration import CameraCalibration, load_calibration
 from sim_bridge.emulator import FrameJob
 from sim_bridge.emulator_config import CameraConfig
+from sim_bridge.world_config import TargetGeometry
 
 #: the built-in camera, the same as configs/cameras/sim_640x480.yaml
 DEFAULT_K = ((500.0, 0.0, 320.0), (0.0, 500.0, 240.0), (0.0, 0.0, 1.0))
@@ -43,6 +44,12 @@ class CameraSpec:
     cam: CameraConfig
     marks_W_m: tuple[tuple[float, float, float], ...]
     normal_W: tuple[float, float, float]  # from the camera towards the target
+
+    @staticmethod
+    def of(cam: CameraConfig, target: TargetGeometry) -> CameraSpec:
+        """The spec for a world's target."""
+        return CameraSpec(cam, tuple(tuple(m) for m in target.marks_W_m.tolist()),
+                          tuple(target.normal_W.tolist()))  # type: ignore[arg-type]
 
 
 def calibration_of(cam: CameraConfig) -> CameraCalibration:

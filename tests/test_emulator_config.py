@@ -135,8 +135,7 @@ def test_emulator_applies_thrust_and_gyro_faults() -> None:
 def test_renderer_occlusion_and_out_of_view() -> None:
     cfg, doc = load_emulator(None)
     w = load_world(doc)
-    r = Renderer(CameraSpec(cfg.camera, tuple(map(tuple, w.target.marks_W_m.tolist())),
-                            tuple(w.target.normal_W.tolist())))
+    r = Renderer(CameraSpec.of(cfg.camera, w.target))
     e = Emulator(w, cfg)
     e.step()
     job = e.frame_due()
@@ -165,8 +164,7 @@ def test_renderer_aruco_target_is_detected_at_its_corners() -> None:
 
     cfg, doc = load_emulator({**load_emulator(None)[1], "camera": {"target": "aruco"}})
     w = load_world(doc)
-    r = Renderer(CameraSpec(cfg.camera, tuple(map(tuple, w.target.marks_W_m.tolist())),
-                            tuple(w.target.normal_W.tolist())))
+    r = Renderer(CameraSpec.of(cfg.camera, w.target))
     e = Emulator(w, cfg)
     e.step()
     job = e.frame_due()
