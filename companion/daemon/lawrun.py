@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass, replace
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -58,8 +59,8 @@ class TickInput:
     hover_throttle: float  # float32-rounded
     init: bool  # the law engages at this tick
 
-    @property
-    def R_WB(self) -> Array:
+    @cached_property
+    def R_WB(self) -> Array:  # once per tick: features, step and command all use it
         return euler_to_R_WB(*self.rpy_rad)
 
 
