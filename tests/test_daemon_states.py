@@ -171,9 +171,48 @@ def test_hover_measured_from_applied_throttle_not_the_parameter() -> None:
         h = h.add(t, 0.365 + 0.002 * rng.standard_normal(), 0.01, hp)
         t += 0.1
     assert h.throttle == pytest.approx(0.365, abs=0.002) and 2.0 <= t <= 2.2
-    # a moving vehicle restarts the measurement
-    h2 = h.add(t, 0.37, 0.5, hp)
+    # an unusable sample (idle throttle: landed) restarts it
+    h2 = h.add(t, 0.01, 0.0, hp)
     assert h2.n == 0 and not h2.done(t, hp)
+
+
+def test_hover_tolerates_px4_sih_gyro_noise() -> None:
+    """Real PX4 SIH hovering: |omega| median 0.10, p90 0.20 rad/s (lognormal with those
+    quantiles here), ATTITUDE_TARGET at 20 Hz. The old average restarted on every sample
+    above 0.2 rad/s (1 in 10) and never completed its 2 s; the window's median passes
+    once it spans 2 s (+ one sample period)."""
+    hp = HoverParams()
+    rng = np.random.default_rng(1)
+    from statistics import NormalDist
+
+    # the lognormal's quantiles at 40 evenly spread levels, shuffled: 4 of them > 0.2
+    z = [NormalDist().inv_cdf((k + 0.5) / 40) for k in range(40)]
+    rates = rng.permutation(np.exp(np.log(0.10) + np.log(2.0) / 1.2816 * np.array(z)))
+    h, t, above = HoverEstimate(), 10.0, 0
+    while not h.done(t, hp):
+        rate = float(rates[round((t - 10.0) / 0.05) % 40])
+        above += rate > 0.2
+        h = h.add(t, 0.493 + 0.004 * rng.standard_normal(), rate, hp)
+        t += 0.05
+        assert t < 13.0, h.problem(hp)
+    assert t - 10.0 <= 2.1 + 1e-9 and above >= 3
+    assert h.throttle == pytest.approx(0.493, abs=0.003)
+    # one throttle outlier (a gust) does not move the median
+    assert h.add(t, 0.8, 0.1, hp).throttle == pytest.approx(h.throttle, abs=0.001)
+
+
+@pytest.mark.parametrize("rate,thr_step,why", [
+    (0.5, 0.0, "median |omega| 0.50"),  # turning: median over the limit
+    (0.05, 0.1, "spread"),  # climbing: the throttle steps by 0.1 mid-window
+])
+def test_hover_not_steady_is_not_measured_and_says_why(rate, thr_step, why) -> None:
+    hp = HoverParams()
+    h = HoverEstimate()
+    for k in range(100):  # 5 s at 20 Hz
+        t = 0.05 * k
+        h = h.add(t, 0.4 + (thr_step if (k // 20) % 2 else 0.0), rate, hp)
+        assert not h.done(t, hp)
+    assert why in (h.problem(hp) or "")
 
 
 # --- attitude history and tracking -------------------------------------------------

@@ -45,10 +45,14 @@ def test_px4_modes_and_requests() -> None:
 
 def test_ardupilot_modes_params_and_streams() -> None:
     assert APM.control_mode == "GUIDED_NOGPS" and APM.control_request().param2 == 20.0
-    assert APM.safe_mode_name == "LOITER" and APM.safe_request().param2 == 5.0
-    assert AutopilotProfile(Flavour.ARDUPILOT, "BRAKE").safe_request().param2 == 17.0
+    assert APM.safe_mode_name == "BRAKE" and APM.safe_request().param2 == 17.0
+    assert AutopilotProfile(Flavour.ARDUPILOT, "LOITER").safe_request().param2 == 5.0
+    assert AutopilotProfile(Flavour.ARDUPILOT, "ALT_HOLD").safe_request().param2 == 2.0
     assert APM.heartbeat(81 + 128, 20).kind is ModeKind.CONTROL
-    assert APM.heartbeat(81, 4).kind is ModeKind.OTHER  # GUIDED (with GPS) is not ours
+    # GUIDED (with GPS) is another controller's: the vehicle is held, an engage starts
+    assert APM.heartbeat(81, 4).kind is ModeKind.HOLD
+    assert APM.heartbeat(81, 5).kind is ModeKind.HOLD  # LOITER, not the safe mode
+    assert APM.heartbeat(81, 0).kind is ModeKind.OTHER  # STABILIZE: a pilot flies it
     assert APM.required_params() == (("GUID_OPTIONS", 8.0),)
     assert APM.param_ok("GUID_OPTIONS", 8.0, 8.0)
     assert APM.param_ok("GUID_OPTIONS", 8.0, 9.0)  # other bits may stay set
@@ -62,8 +66,72 @@ def test_ardupilot_modes_params_and_streams() -> None:
 
 
 def test_bad_safe_mode_is_refused_with_the_choices() -> None:
-    with pytest.raises(ValueError, match="LOITER"):
+    with pytest.raises(ValueError, match="BRAKE"):
         AutopilotProfile(Flavour.ARDUPILOT, "HOLD")
+
+
+@pytest.mark.parametrize("main,sub,name", [
+    (1, 0, "MANUAL"), (2, 0, "ALTCTL"), (3, 0, "POSCTL"), (4, 1, "READY"), (4, 2, "TAKEOFF"),
+    (4, 3, "HOLD"), (4, 4, "MISSION"), (4, 5, "RTL"), (4, 6, "LAND"), (4, 9, "PRECLAND"),
+    (5, 0, "ACRO"), (6, 0, "OFFBOARD"), (7, 0, "STABILIZED"), (8, 0, "RATTITUDE"),
+    (9, 0, "PX4_9_0")])
+def test_px4_main_modes_as_px4_custom_mode_h(main: int, sub: int, name: str) -> None:
+    """PX4's STABILIZED is main mode 7 (it was labelled on 8, RATTITUDE)."""
+    assert PX4.mode_name(main << 16 | sub << 24) == name
+    kind = {"OFFBOARD": ModeKind.CONTROL, "HOLD": ModeKind.SAFE,
+            "POSCTL": ModeKind.HOLD}.get(name, ModeKind.OTHER)
+    assert PX4.heartbeat(129, main << 16 | sub << 24).kind is kind
+
+
+def test_safe_mode_never_one_that_descends_on_the_stick() -> None:
+    from companion.link.safemode import Sensors, choose
+
+    A, X = Flavour.ARDUPILOT, Flavour.PX4
+    # ArduPilot with a position estimate: BRAKE, whatever the stick
+    c = choose(A, "", Sensors(True, 1000))
+    assert (c.mode, c.safe) == ("BRAKE", True)
+    # none, stick low (SITL's RC3 1000 us) or no RC: ALT_HOLD would descend -> no safe mode
+    for rc in (1000, None):
+        c = choose(A, "", Sensors(False, rc))
+        assert c.mode == "BRAKE" and not c.safe and "descend" in c.reason, c.line()
+        assert c.line().startswith("NO SAFE MODE")
+    # none, stick centred (dead band THR_DZ 100 us around mid): ALT_HOLD with a warning
+    c = choose(A, "", Sensors(False, 1550))
+    assert (c.mode, c.safe) == ("ALT_HOLD", True) and "follows the throttle" in c.warnings[0]
+    assert not choose(A, "", Sensors(False, 1650)).safe  # above the band: it would climb
+    # a configured LOITER with RC3 low: named as unsafe (LOITER descended at 2.4 m/s)
+    c = choose(A, "LOITER", Sensors(True, 1000))
+    assert c.mode == "LOITER" and not c.safe and "descend" in c.reason
+    assert choose(A, "LOITER", Sensors(True, 1500)).safe
+    # PX4: Hold; without a position estimate no mode is safe
+    assert choose(X, "", Sensors(True, None)) .mode == "HOLD"
+    assert not choose(X, "", Sensors(False, None)).safe
+    # COM_OBL_RC_ACT 0 (Position, PX4's default) descends and lands without RC: a warning
+    c = choose(X, "", Sensors(True, None, {"COM_OBL_RC_ACT": 0.0}))
+    assert c.safe and "COM_OBL_RC_ACT = 0 (Position)" in c.warnings[0]
+    assert choose(X, "", Sensors(True, None, {"COM_OBL_RC_ACT": 5.0})).warnings == ()
+
+
+def test_mode_changes_confirmed_by_command_ack() -> None:
+    from companion.link.modeack import ModeRequests
+
+    m = ModeRequests().sent("OFFBOARD", 10.0, "HOLD")
+    assert not m.may_send("OFFBOARD", 10.5, 1.0)  # no duplicate while the ACK is awaited
+    assert m.may_send("HOLD", 10.5, 1.0) and m.may_send("OFFBOARD", 11.0, 1.0)
+    m2, ok, why = m.on_ack(1, 10.05)
+    assert ok is None and why == "autopilot refused OFFBOARD: TEMPORARILY_REJECTED"
+    assert m2.may_send("OFFBOARD", 10.06, 1.0)  # refused: may retry
+    for res, name in ((2, "DENIED"), (4, "FAILED")):
+        assert m.on_ack(res, 10.1)[2] == f"autopilot refused OFFBOARD: {name}"
+    m3, ok, why = m.on_ack(0, 10.05)
+    assert ok == "OFFBOARD" and why is None
+    # a heartbeat still showing HOLD 0.3 s after the ACK was sent before the switch
+    m4, use = m3.heartbeat("HOLD", 10.35)
+    assert not use
+    m5, use = m4.heartbeat("OFFBOARD", 11.0)
+    assert use and m5.acked is None
+    assert m5.heartbeat("HOLD", 11.1)[1]  # later: a real switch back (the pilot)
+    assert m3.heartbeat("HOLD", 11.6)[1]  # past the grace: believed
 
 
 def test_thrust_map_through_the_measured_hover() -> None:

@@ -7,13 +7,21 @@ Sequence::
 
 - WAIT_LINK: no autopilot heartbeat or no attitude stream at the checked rate yet.
 - WAIT_TARGET: the link is fine; waiting for the whole target in view, the hover-throttle
-  measurement and the parameters (GUID_OPTIONS on ArduPilot), with the vehicle armed.
+  measurement, the parameters (GUID_OPTIONS on ArduPilot) and the law's own monitors
+  (features valid, Q > sigma I, |delta1| inside the failsafe limit), with the vehicle
+  armed in a mode that holds it (ModeKind SAFE / HOLD, or CONTROL with a take-over).
+  While an engage waits, every change of the reason is a notice; after
+  ``engage_timeout_s`` the engage is given up and the vehicle handed to the safe mode.
 - READY: everything holds; waiting for an engage *event* (``--engage``, a MAVLink
   command or an RC-switch edge). The machine starts passive and an engage is only ever
   an event that happened after start, so a restarted daemon never re-engages by itself.
+  An engage with the autopilot already in the control mode takes over at once (SERVO)
+  if the take-over is allowed, else it is refused and the vehicle handed to the safe
+  mode (whoever flew it is about to let go).
 - PRESTREAM: safe setpoints (zero rates, hover throttle) stream for ``prestream_s``.
 - ENGAGING: the control mode (OFFBOARD / GUIDED_NOGPS) is requested every
-  ``mode_retry_s`` until the heartbeat shows it, for at most ``mode_timeout_s``.
+  ``mode_retry_s`` until COMMAND_ACK or the heartbeat shows it, for at most
+  ``mode_timeout_s``.
 - SERVO: the law flies the vehicle.
 - FAILSAFE (latched): target lost longer than ``target_lost_max_s``, attitude stream
   stale, link lost, a law fault (NaN), a law monitor (Q > sigma I lost, saturation) or a
@@ -49,15 +57,17 @@ class Phase(Enum):
 
 @dataclass(frozen=True)
 class MachineParams:
-    prestream_s: float = 1.2  # PX4 wants > 1 s of setpoints before OFFBOARD
+    prestream_s: float = 1.2  # setpoints before OFFBOARD is asked for
     mode_retry_s: float = 0.5
     mode_timeout_s: float = 5.0
     target_lost_max_s: float = 0.5
     safe_retry_s: float = 0.5
+    engage_timeout_s: float = 10.0  # an engage not started by then: hand to the safe mode
+    mode_ack_timeout_s: float = 1.0  # no DO_SET_MODE resent while its ACK is awaited
 
     def __post_init__(self) -> None:
         for k in ("prestream_s", "mode_retry_s", "mode_timeout_s", "target_lost_max_s",
-                  "safe_retry_s"):
+                  "safe_retry_s", "engage_timeout_s", "mode_ack_timeout_s"):
             if not getattr(self, k) > 0.0:
                 raise ValueError(f"{k} = {getattr(self, k)} must be > 0")
         if self.prestream_s < 1.0:
@@ -77,6 +87,11 @@ class Inputs:
     prereq_ok: bool = True  # hover throttle measured, parameters verified
     prereq_detail: str = ""
     engage_event: bool = False  # an engage signal arrived since the last evaluation
+    takeover: bool = False  # that engage may take over the control mode (config/command)
+    mode_name: str = ""  # the autopilot's mode, for messages
+    mode_by_ack: bool = False  # the mode was confirmed by COMMAND_ACK (not a heartbeat)
+    hold_modes: str = ""  # the modes an engage starts from, for messages
+    safe_mode: str = "the safe mode"  # its name, for messages
     law_fault: str | None = None  # NaN / law error of this tick
     monitor_trip: str | None = None  # Q > sigma I lost, saturation (failsafe.py)
     stop_request: str | None = None
@@ -95,8 +110,12 @@ class MachineState:
     phase: Phase = Phase.WAIT_LINK
     since_s: float = 0.0
     engage_pending: bool = False  # an engage event waits for the preconditions
+    engage_since_s: float = 0.0  # when the pending engage arrived
+    takeover: bool = False  # the pending engage may take over the control mode
+    blocked: str = ""  # why the pending engage waits (last notice)
     last_request_s: float | None = None  # last mode request (control or safe)
     cause: str = ""  # why the last FAILSAFE / PASSIVE / DONE
+    from_mode: str = ""  # the mode a FAILSAFE hands over from (retried while shown)
 
 
 @dataclass(frozen=True)
@@ -107,6 +126,7 @@ class Decision:
     init_law: bool  # (re)initialise the law at this tick (first SERVO tick)
     request: str | None  # "control" | "safe" | None: send a mode request now
     transition: Transition | None
+    notice: str | None = None  # why a pending engage still waits (when that changes)
 
 
 def _go(s: MachineState, t: float, dst: Phase, reason: str, **kw: object) -> tuple[
@@ -135,15 +155,30 @@ def _ready_problem(i: Inputs, p: MachineParams) -> str | None:
         return "target not in view"
     if not i.armed:
         return "vehicle not armed"
+    if i.mode is ModeKind.OTHER:
+        return (f"vehicle in {i.mode_name or 'a mode that does not hold it'}: an engage "
+                f"starts only from a mode that holds it ({i.hold_modes or 'safe modes'}, "
+                "or the control mode with a take-over)")
     if not i.prereq_ok:
         return i.prereq_detail or "preconditions not met"
     return None
 
 
+def _hand_over(s: MachineState, t: float, i: Inputs, why: str) -> Decision:
+    """FAILSAFE from a passive phase (engage refused or timed out): the safe mode is
+    requested when the vehicle is armed in a mode someone holds it in (not a pilot's)."""
+    req = "safe" if i.link_ok and i.armed and i.mode in (ModeKind.CONTROL, ModeKind.HOLD) \
+        else None
+    s, tr = _go(s, t, Phase.FAILSAFE, why + (f"; handing the vehicle to {i.safe_mode}"
+                                            if req else ""),
+                engage_pending=False, takeover=False, cause=why, from_mode=i.mode_name)
+    return Decision(replace(s, last_request_s=t if req else None), False, False, False, req,
+                    tr)
+
+
 def advance(s: MachineState, i: Inputs, p: MachineParams) -> Decision:
     """One evaluation (call at every setpoint tick)."""
     t = i.t_s
-    engage = s.engage_pending or i.engage_event
     tr: Transition | None = None
     ph = s.phase
     if i.stop_request is not None and ph not in (Phase.DONE,):
@@ -182,7 +217,8 @@ def advance(s: MachineState, i: Inputs, p: MachineParams) -> Decision:
             return Decision(s, True, False, False, None, None)
         if ph is Phase.ENGAGING:
             if i.mode is ModeKind.CONTROL:
-                s, tr = _go(s, t, Phase.SERVO, "control mode confirmed by heartbeat")
+                by = "COMMAND_ACK" if i.mode_by_ack else "heartbeat"
+                s, tr = _go(s, t, Phase.SERVO, f"control mode confirmed by {by}")
                 return Decision(s, True, True, True, None, tr)
             if t - s.since_s >= p.mode_timeout_s:
                 why = f"control mode refused for {t - s.since_s:.1f} s"
@@ -198,40 +234,65 @@ def advance(s: MachineState, i: Inputs, p: MachineParams) -> Decision:
     # --- the passive phases -----------------------------------------------------
     if ph is Phase.FAILSAFE:
         req = None
-        if i.link_ok and i.mode is ModeKind.CONTROL and (
+        held = i.mode is ModeKind.CONTROL or (i.mode is ModeKind.HOLD and bool(s.from_mode) and
+                                              i.mode_name == s.from_mode)
+        if i.link_ok and held and (
                 s.last_request_s is None or t - s.last_request_s >= p.safe_retry_s):
             req, s = "safe", replace(s, last_request_s=t)
         if i.engage_event:
             s, tr = _go(s, t, Phase.WAIT_LINK, "new engage after failsafe",
-                        engage_pending=True)
+                        engage_pending=True, engage_since_s=t, takeover=i.takeover,
+                        blocked="")
         return Decision(s, False, False, False, req, tr)
     if ph is Phase.PASSIVE:
         if i.engage_event:
             s, tr = _go(s, t, Phase.WAIT_LINK, "new engage after the pilot took over",
-                        engage_pending=True)
+                        engage_pending=True, engage_since_s=t, takeover=i.takeover,
+                        blocked="")
         return Decision(s, False, False, False, None, tr)
 
-    s = replace(s, engage_pending=engage)
+    if i.engage_event and not s.engage_pending:
+        s = replace(s, engage_pending=True, engage_since_s=t, takeover=i.takeover, blocked="")
+    elif i.engage_event:
+        s = replace(s, takeover=s.takeover or i.takeover)
+    engage = s.engage_pending
     if not (i.link_ok and i.attitude_ok):
-        if ph is not Phase.WAIT_LINK:
-            s, tr = _go(s, t, Phase.WAIT_LINK, "link or attitude stream lost")
-        return Decision(s, False, False, False, None, tr)
-    problem = _ready_problem(i, p)
+        problem: str | None = "no autopilot heartbeat" if not i.link_ok else \
+            "attitude stream stale or below its rate"
+    else:
+        problem = _ready_problem(i, p)
+    if engage and problem is not None and t - s.engage_since_s >= p.engage_timeout_s:
+        return _hand_over(s, t, i, f"engage timed out after {t - s.engage_since_s:.1f} s "
+                          f"(daemon.machine.engage_timeout_s {p.engage_timeout_s:g}): "
+                          f"{problem}")
+    notice = None
+    if engage and problem is not None and problem != s.blocked:
+        s, notice = replace(s, blocked=problem), f"engage waits: {problem}"
     if problem is not None:
-        if ph is not Phase.WAIT_TARGET:
-            s, tr = _go(s, t, Phase.WAIT_TARGET, problem)
-        return Decision(s, False, False, False, None, tr)
+        dst = Phase.WAIT_LINK if not (i.link_ok and i.attitude_ok) else Phase.WAIT_TARGET
+        if ph is not dst:
+            s, tr = _go(s, t, dst, problem)
+            notice = None
+        return Decision(s, False, False, False, None, tr, notice)
     if ph is not Phase.READY and not engage:
         s, tr = _go(s, t, Phase.READY, "link, target and preconditions hold; waiting for "
                     "an engage")
         return Decision(s, False, False, False, None, tr)
     if engage:
         if i.mode is ModeKind.CONTROL:
-            # never take over a vehicle already in the control mode under someone else
-            s, tr = _go(s, t, Phase.PASSIVE, "autopilot already in the control mode: "
-                        "refusing to engage", engage_pending=False, cause="already engaged")
-            return Decision(s, False, False, False, None, tr)
-        s, tr = _go(s, t, Phase.PRESTREAM, "engage", engage_pending=False)
+            if not s.takeover:  # someone else flies it, and is about to let go
+                return _hand_over(s, t, i, f"engage refused: the autopilot is already in "
+                                  f"{i.mode_name or 'the control mode'} (another controller "
+                                  "or an earlier run flies it) and a take-over is not "
+                                  "allowed: set daemon.takeover: true (--takeover) or send "
+                                  "the engage command with param1 = 1")
+            held_in = i.mode_name or "the control mode"
+            s, tr = _go(s, t, Phase.SERVO, f"engage: taking over {held_in} from the "
+                        "controller holding it", engage_pending=False,
+                        takeover=False, blocked="")
+            return Decision(s, True, True, True, None, tr)
+        s, tr = _go(s, t, Phase.PRESTREAM, f"engage from {i.mode_name or 'a holding mode'}",
+                    engage_pending=False, takeover=False, blocked="")
         return Decision(s, True, False, False, None, tr)
     return Decision(s, False, False, False, None, None)
 

@@ -3,12 +3,15 @@ means, how a thrust in newtons becomes the normalised throttle each autopilot ex
 and which streams and parameters the daemon needs.
 
 - PX4 (v1.14): control mode OFFBOARD (``custom_mode = 6 << 16``), safe mode Hold
-  (AUTO 4 / LOITER 3, ``4 << 16 | 3 << 24``) or Position (POSCTL 3). Mode changes by
-  ``MAV_CMD_DO_SET_MODE`` (param1 = 1 custom, param2 main, param3 sub). The hover
-  throttle parameter is ``MPC_THR_HOVER``. PX4 grants OFFBOARD only after the setpoint
-  stream has run for about a second, hence the pre-stream.
-- ArduPilot (Copter 4.x): control mode GUIDED_NOGPS (20), safe mode LOITER (5) or BRAKE
-  (17). ``GUID_OPTIONS`` bit 3 (8) makes SET_ATTITUDE_TARGET's thrust a throttle, not a
+  (AUTO 4 / LOITER 3, ``4 << 16 | 3 << 24``) or Position (POSCTL 3). Main modes
+  (``px4_custom_mode.h``): 1 MANUAL, 2 ALTCTL, 3 POSCTL, 4 AUTO (sub 1 READY, 2 TAKEOFF,
+  3 LOITER = Hold, 4 MISSION, 5 RTL, 6 LAND, 8 FOLLOW_TARGET, 9 PRECLAND), 5 ACRO,
+  6 OFFBOARD, 7 STABILIZED, 8 RATTITUDE. Mode changes by ``MAV_CMD_DO_SET_MODE``
+  (param1 = 1 custom, param2 main, param3 sub). The hover throttle parameter is
+  ``MPC_THR_HOVER``. The daemon pre-streams setpoints before it asks for OFFBOARD.
+- ArduPilot (Copter 4.x): control mode GUIDED_NOGPS (20), safe mode BRAKE (17), ALT_HOLD
+  (2) or LOITER (5) (:mod:`companion.link.safemode` chooses; ALT_HOLD and LOITER follow
+  the throttle stick). ``GUID_OPTIONS`` bit 3 (8) makes SET_ATTITUDE_TARGET's thrust a throttle, not a
   climb-rate demand: the daemon sets it and checks the PARAM_VALUE echo before it engages.
   ArduPilot sends no telemetry until asked (REQUEST_DATA_STREAM / SET_MESSAGE_INTERVAL).
   The hover throttle parameter is ``MOT_THST_HOVER``.
@@ -40,8 +43,10 @@ class Flavour(Enum):
 class ModeKind(Enum):
     """What a heartbeat's mode means for the daemon."""
 
-    CONTROL = "control"  # OFFBOARD / GUIDED_NOGPS: our setpoints fly the vehicle
-    SAFE = "safe"  # Hold / Position / LOITER / BRAKE: the autopilot holds the vehicle
+    CONTROL = "control"  # OFFBOARD / GUIDED_NOGPS: setpoints (ours or another's) fly it
+    SAFE = "safe"  # the chosen safe mode (Hold / BRAKE ...): the autopilot holds it
+    HOLD = "hold"  # another mode that holds the vehicle (LOITER, GUIDED, POSCTL, ...):
+    # the hover is measured and an engage starts from it
     OTHER = "other"  # anything else (manual, land, auto missions, ...)
 
 
@@ -73,12 +78,21 @@ class HeartbeatView:
     armed: bool
 
 
-_PX4_MODES = {(6, 0): "OFFBOARD", (4, 3): "HOLD", (3, 0): "POSCTL", (2, 0): "ALTCTL",
-              (4, 6): "LAND", (4, 4): "MISSION", (4, 5): "RTL", (1, 0): "MANUAL",
-              (5, 0): "ACRO", (8, 0): "STABILIZED"}
+_PX4_MODES = {(1, 0): "MANUAL", (2, 0): "ALTCTL", (3, 0): "POSCTL", (4, 1): "READY",
+              (4, 2): "TAKEOFF", (4, 3): "HOLD", (4, 4): "MISSION", (4, 5): "RTL",
+              (4, 6): "LAND", (4, 8): "FOLLOW_TARGET", (4, 9): "PRECLAND", (5, 0): "ACRO",
+              (6, 0): "OFFBOARD", (7, 0): "STABILIZED", (8, 0): "RATTITUDE"}
 _APM_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
               6: "RTL", 9: "LAND", 16: "POSHOLD", 17: "BRAKE", 20: "GUIDED_NOGPS"}
-_SAFE_MODES = {Flavour.PX4: ("HOLD", "POSCTL"), Flavour.ARDUPILOT: ("LOITER", "BRAKE")}
+#: safe modes a config may name (the first is the default); companion.link.safemode
+#: chooses among them by the sensors and the RC throttle
+SAFE_MODES = {Flavour.PX4: ("HOLD", "POSCTL"), Flavour.ARDUPILOT: ("BRAKE", "ALT_HOLD",
+                                                                   "LOITER")}
+#: modes in which the autopilot (or another controller) holds the vehicle: the hover is
+#: measured there and an engage starts from them (the control mode itself only with a
+#: take-over, docs/daemon.md#hand-over)
+HOLD_MODES = {Flavour.PX4: ("HOLD", "POSCTL"),
+              Flavour.ARDUPILOT: ("LOITER", "BRAKE", "GUIDED", "ALT_HOLD")}
 _REQUEST = {
     "OFFBOARD": ModeRequest("OFFBOARD", 1.0, 6.0, 0.0),
     "HOLD": ModeRequest("HOLD", 1.0, 4.0, 3.0),
@@ -86,6 +100,7 @@ _REQUEST = {
     "GUIDED_NOGPS": ModeRequest("GUIDED_NOGPS", 1.0, 20.0, 0.0),
     "LOITER": ModeRequest("LOITER", 1.0, 5.0, 0.0),
     "BRAKE": ModeRequest("BRAKE", 1.0, 17.0, 0.0),
+    "ALT_HOLD": ModeRequest("ALT_HOLD", 1.0, 2.0, 0.0),
 }
 
 # message ids (common dialect)
@@ -95,6 +110,9 @@ MSG_HIGHRES_IMU = 105
 MSG_ATTITUDE_TARGET = 83
 MSG_CAMERA_TRIGGER = 112
 MSG_TIMESYNC = 111
+MSG_LOCAL_POSITION_NED = 32
+MSG_RC_CHANNELS = 65
+MSG_EKF_STATUS_REPORT = 193
 
 
 @dataclass(frozen=True)
@@ -102,12 +120,12 @@ class AutopilotProfile:
     """Everything flavour-specific the daemon needs (pure data + pure functions)."""
 
     flavour: Flavour
-    safe_mode: str = ""  # "" = the flavour's first safe mode
+    safe_mode: str = ""  # the safe mode in use ("" = the flavour's first, SAFE_MODES)
 
     def __post_init__(self) -> None:
-        if self.safe_mode and self.safe_mode not in _SAFE_MODES[self.flavour]:
+        if self.safe_mode and self.safe_mode not in SAFE_MODES[self.flavour]:
             raise ValueError(f"safe mode {self.safe_mode!r} is not one of "
-                             f"{list(_SAFE_MODES[self.flavour])} for {self.flavour.value}")
+                             f"{list(SAFE_MODES[self.flavour])} for {self.flavour.value}")
 
     # --- modes ---------------------------------------------------------------
     @property
@@ -116,7 +134,7 @@ class AutopilotProfile:
 
     @property
     def safe_mode_name(self) -> str:
-        return self.safe_mode or _SAFE_MODES[self.flavour][0]
+        return self.safe_mode or SAFE_MODES[self.flavour][0]
 
     def control_request(self) -> ModeRequest:
         return _REQUEST[self.control_mode]
@@ -133,9 +151,22 @@ class AutopilotProfile:
     def mode_kind(self, name: str) -> ModeKind:
         if name == self.control_mode:
             return ModeKind.CONTROL
-        if name in _SAFE_MODES[self.flavour]:
+        if name == self.safe_mode_name:
             return ModeKind.SAFE
+        if name in HOLD_MODES[self.flavour]:
+            return ModeKind.HOLD
         return ModeKind.OTHER
+
+    def request(self, name: str) -> ModeRequest:
+        """The DO_SET_MODE of a mode name (control or one of SAFE_MODES)."""
+        return _REQUEST[name]
+
+    @property
+    def hold_modes_text(self) -> str:
+        """The modes an engage starts from, for messages."""
+        return ", ".join((*HOLD_MODES[self.flavour], self.safe_mode_name)
+                         if self.safe_mode_name not in HOLD_MODES[self.flavour]
+                         else HOLD_MODES[self.flavour])
 
     def heartbeat(self, base_mode: int, custom_mode: int) -> HeartbeatView:
         name = self.mode_name(int(custom_mode))
@@ -165,9 +196,18 @@ class AutopilotProfile:
         applied thrust (hover measurement). Frame times come from the camera stream."""
         # ATTITUDE carries the gyro rates too (rollspeed...), so it is the IMU stream
         # the law needs; HIGHRES_IMU at 100 Hz would double the traffic for nothing.
+        # LOCAL_POSITION_NED (a position estimate: BRAKE / Hold hold position), RC_CHANNELS
+        # (the throttle stick that ALT_HOLD / LOITER / POSCTL follow) and ArduPilot's
+        # EKF_STATUS_REPORT choose the safe mode (companion.link.safemode); PX4 streams
+        # LOCAL_POSITION_NED on its onboard link already
+        extra = (StreamRequest("RC_CHANNELS", MSG_RC_CHANNELS, 2.0),)
+        if self.flavour is Flavour.ARDUPILOT:
+            extra += (StreamRequest("LOCAL_POSITION_NED", MSG_LOCAL_POSITION_NED, 2.0),
+                      StreamRequest("EKF_STATUS_REPORT", MSG_EKF_STATUS_REPORT, 2.0))
         return (
             StreamRequest("ATTITUDE", MSG_ATTITUDE, attitude_rate_hz),
             StreamRequest("ATTITUDE_TARGET", MSG_ATTITUDE_TARGET, 20.0),
+            *extra,
         )
 
     @property
