@@ -43,6 +43,11 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--engage", action="store_true", help="engage as soon as the "
                    "pre-conditions hold (else wait for the configured engage signal)")
     r.add_argument("--tlog", metavar="FILE", help="override daemon.tlog")
+    r.add_argument("--out", metavar="DIR", help="directory of relative daemon.tlog / "
+                   "daemon.session_file paths (created; default: the config file's)")
+    r.add_argument("--takeover", action="store_true", help="an engage may take over the "
+                   "control mode (OFFBOARD / GUIDED_NOGPS) from another controller "
+                   "(daemon.takeover)")
     r.add_argument("--desired", metavar="FILE", help="desired image from `companion teach`")
     r.add_argument("--duration", type=float, default=0.0, metavar="S",
                    help="stop (hand over to the safe mode) after S s of servoing, "
@@ -103,8 +108,17 @@ def main(argv: list[str] | None = None) -> int:
             from companion.daemon.teach import load_desired
 
             ov["desired.b_star_W"] = load_desired(args.desired)
+        out_dir = getattr(args, "out", None) if args.cmd == "run" else None
+        if out_dir:
+            try:
+                os.makedirs(out_dir, exist_ok=True)
+            except OSError as exc:
+                raise ConfigError(args.config, "--out", f"cannot create {out_dir!r}: "
+                                  f"{exc.strerror}") from None
+        if args.cmd == "run" and args.takeover:
+            ov["daemon.takeover"] = True
         rc = load_run_config(args.config, mavlink=args.mavlink, camera=args.camera,
-                             overrides=ov)
+                             overrides=ov, out_dir=out_dir)
         check_sources(rc, mavlink=bool(args.mavlink), camera=bool(args.camera))
     except ConfigError as exc:
         print(f"companion: error: {exc}", file=sys.stderr)

@@ -76,8 +76,8 @@ def run_loopback(out_dir: str, autopilot: str = "px4", speed: float = 1.0,
     try:
         camera = serve.camera_url
         cmd = [_bin("companion"), "run", str(dcfg), "--mavlink", d_url, "--camera", camera,
-               "--engage", "--tlog", str(out / "companion.tlog"), "--duration",
-               str(duration_s)]
+               "--engage", "--tlog", str(out / "companion.tlog"), "--out", str(out),
+               "--duration", str(duration_s)]
         if progress:
             print(f"loopback: sim-bridge serve ({autopilot}, {speed:g}x) + "
                   f"{' '.join(cmd[1:3])} ... --engage --duration {duration_s:g}",

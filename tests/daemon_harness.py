@@ -112,11 +112,14 @@ def fly(tmp: Path, flavour: str = "px4", speed: float = 4.0, servo_s: float = 30
 
 
 def daemon_command(flavour: str, d_url: str, camera_url: str, tlog: Path, servo_s: float,
-                   target: str = "dots", daemon_set: tuple[str, ...] = ()) -> list[str]:
-    """`companion run ... --engage` as the loopback flights start it."""
+                   target: str = "dots", daemon_set: tuple[str, ...] = (),
+                   out: Path | None = None) -> list[str]:
+    """`companion run ... --engage` as the loopback flights start it (``out``: the
+    session marker's directory, default the tlog's)."""
     dcfg = ROOT / "configs" / "daemon" / f"emulator_{flavour}.yaml"
     cmd = [str(BIN / "companion"), "run", str(dcfg), "--mavlink", d_url, "--camera",
-           camera_url, "--engage", "--tlog", str(tlog), "--duration", str(servo_s)]
+           camera_url, "--engage", "--tlog", str(tlog), "--duration", str(servo_s),
+           "--out", str(out or Path(tlog).parent)]
     if target == "aruco":
         cmd += ["--set", "vision.detector=aruco"]
     # The shared 2-core test machine, loaded by parallel suites, stalls the emulator

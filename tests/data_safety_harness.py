@@ -158,7 +158,7 @@ def start_daemon(s: Session, cwd: Path, tlog: str | Path, servo_s: float = 600.0
                  daemon_set: tuple[str, ...] = (), wrap: list[str] | None = None) -> Daemon:
     cwd.mkdir(parents=True, exist_ok=True)
     cmd = daemon_command("px4", s.d_url, s.serve.camera_url, Path(tlog), servo_s,
-                         daemon_set=daemon_set)
+                         daemon_set=daemon_set, out=cwd)
     out = cwd / "daemon.txt"
     with open(out, "w") as fh:
         p = subprocess.Popen([*(wrap or []), *cmd], stdout=fh, stderr=subprocess.STDOUT,

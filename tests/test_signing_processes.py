@@ -95,7 +95,7 @@ def _fly(tmp: Path, serve_key: Path, daemon_key: Path, servo_s: float,
     serve = start_serve(args, cwd=tmp, ready_timeout_s=30.0)
     try:
         cmd = [str(BIN / "companion"), "run", DCFG, "--mavlink", d_url, "--engage", "--tlog",
-               tlog, "--duration", str(servo_s), "--set", STALE_SET,
+               tlog, "--out", str(tmp), "--duration", str(servo_s), "--set", STALE_SET,
                "--set", f"link.signing_key_file={daemon_key}", "--set",
                "link.signing_link_id=4", "--set", f"link.connect_timeout_s={connect_timeout_s}"]
         if camera:

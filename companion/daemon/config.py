@@ -39,7 +39,8 @@ class LinkConfig:
     attitude_rate_hz: float = 100.0  # requested ATTITUDE / HIGHRES_IMU rate
     attitude_rate_min_ratio: float = 0.8  # measured / requested below this: not ok
     attitude_stale_s: float = 0.2  # autopilot seconds without ATTITUDE: stale
-    safe_mode: str = ""  # "" = HOLD (px4) / LOITER (ardupilot); POSCTL / BRAKE
+    safe_mode: str = ""  # "" = chosen by companion.link.safemode; px4 HOLD | POSCTL,
+    # ardupilot BRAKE | ALT_HOLD | LOITER (the last two follow the throttle stick)
     hover_throttle: str = "measure"  # measure | param | value
     hover_throttle_value: float = 0.0  # with hover_throttle: value
     timesync_period_s: float = 1.0
@@ -54,6 +55,9 @@ class LinkConfig:
         if not 0 <= self.system_id <= 255 or not 1 <= self.component_id <= 255:
             raise ValueError("system_id must be 0..255 (0 = the autopilot's), component_id "
                              "1..255")
+        if self.safe_mode not in ("", "HOLD", "POSCTL", "BRAKE", "ALT_HOLD", "LOITER"):
+            raise ValueError("safe_mode must be \"\" (chosen), HOLD or POSCTL (px4), BRAKE, "
+                             f"ALT_HOLD or LOITER (ardupilot), got {self.safe_mode!r}")
         if self.hover_throttle not in ("measure", "param", "value"):
             raise ValueError("hover_throttle must be measure, param or value")
         if self.hover_throttle == "value" and not 0.05 <= self.hover_throttle_value <= 0.9:
@@ -119,8 +123,9 @@ class DaemonConfig:
     attitude_tracking: bool = True
     attitude_tracking_gain_1_s: float = 2.0
     max_servo_s: float = 0.0  # > 0: DONE after this long servoing (autopilot clock)
-    tlog: str = "companion.tlog"  # "" = no tlog (relative to the working directory)
-    session_file: str = "companion.session"  # "" = none; see companion/daemon/session_marker
+    takeover: bool = False  # an engage may take over a control mode another controller holds
+    tlog: str = "companion.tlog"  # "" = no tlog (relative to --out DIR, else the config's dir)
+    session_file: str = "companion.session"  # "" = none; relative as tlog (session_marker)
     machine: MachineParams = field(default_factory=MachineParams)
     failsafe: FailsafeParams = field(default_factory=FailsafeParams)
     hover: HoverParams = field(default_factory=HoverParams)
@@ -195,10 +200,12 @@ def check_sources(rc: RunConfig, mavlink: bool = False, camera: bool = False) ->
 
 def load_run_config(path: str | os.PathLike[str], *, mavlink: str | None = None,
                     camera: str | None = None, overrides: dict[str, Any] | None = None,
-                    ) -> RunConfig:
+                    out_dir: str | None = None) -> RunConfig:
     """Load all sections; command-line URLs override the file's. ``overrides`` maps
     dotted keys to values: ``link.*``, ``camera.*``, ``vision.*``, ``daemon.*`` go to those
-    sections, anything else (or ``controller.*``) to the controller."""
+    sections, anything else (or ``controller.*``) to the controller. Relative
+    ``daemon.tlog`` / ``daemon.session_file`` paths are in ``out_dir`` (``--out``), else
+    in the config file's directory (never the working directory)."""
     src = os.fspath(path)
     data = load_yaml(src)
     ov: dict[str, Any] = dict(overrides or {})
@@ -231,6 +238,16 @@ def load_run_config(path: str | os.PathLike[str], *, mavlink: str | None = None,
             key_file = os.path.join(os.path.dirname(os.path.abspath(src)), key_file)
         load_key(key_file, "link.signing_key_file")  # refuse a bad key file now (exit 2)
         link = replace(link, signing_key_file=key_file)
+    base = out_dir if out_dir else os.path.dirname(os.path.abspath(src))
+    dmn = replace(dmn, tlog=_in_dir(base, dmn.tlog),
+                  session_file=_in_dir(base, dmn.session_file))
     rc = RunConfig(ctl, link, cam, vis, dmn, src)
     rc.n_marks()
     return rc
+
+
+def _in_dir(base: str, path: str) -> str:
+    """``path`` relative to ``base`` ("" stays "": off)."""
+    if not path or os.path.isabs(path):
+        return path
+    return os.path.join(base, path)

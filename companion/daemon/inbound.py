@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import struct
 import time
 from typing import Any
 
@@ -20,7 +21,13 @@ from companion.daemon import lawrun, logmsgs
 from companion.daemon.attitude import attitude_problem
 from companion.daemon.hover import HoverEstimate
 from companion.frames import euler_to_R_WB
-from companion.link.autopilot import HOVER_THROTTLE_MAX, HOVER_THROTTLE_MIN, ModeKind
+from companion.link.autopilot import HOVER_THROTTLE_MAX, HOVER_THROTTLE_MIN, Flavour, ModeKind
+from companion.link.modeack import MAV_CMD_DO_SET_MODE
+
+#: ATTITUDE_TARGET is measured only while nobody of ours commands (another controller may)
+_COMMANDING = ("PRESTREAM", "ENGAGING", "SERVO")
+_HOVERING = (ModeKind.SAFE, ModeKind.HOLD, ModeKind.CONTROL)
+FROZEN_S = 1.0  # ATTITUDE_TARGET's time_boot_ms unchanged this long (local s): frozen
 
 MAV_RESULT_ACCEPTED = 0
 
@@ -97,15 +104,36 @@ class InboundMixin:
                 self.pull = False
         elif typ == "HEARTBEAT" and msg.get_srcComponent() == peer.component_id:
             hv = self.prof.heartbeat(msg.base_mode, msg.custom_mode)
+            self.hb_t = self.clock.boot_at(now) if self.clock.synced else None
+            self.armed = hv.armed
+            if not self._heartbeat_mode(hv.mode_name, self.hb_t or 0.0):
+                return  # sent before the switch its COMMAND_ACK confirmed
             if hv.mode_name != self.mode_name:
                 say(f"autopilot mode {self.mode_name} -> {hv.mode_name}")
-            self.mode, self.mode_name, self.armed = hv.kind, hv.mode_name, hv.armed
-            self.hb_t = self.clock.boot_at(now) if self.clock.synced else None
+            self.mode, self.mode_name = hv.kind, hv.mode_name
+        elif typ == "COMMAND_ACK":
+            if msg.command == MAV_CMD_DO_SET_MODE:
+                self._mode_ack(int(msg.result), self.clock.boot_at(now) if self.clock.synced
+                               else 0.0)
+        elif typ == "LOCAL_POSITION_NED":
+            if self.clock.synced and all(math.isfinite(v) for v in (msg.x, msg.y, msg.z)):
+                self.pos_t = self.clock.boot_at(now)
+        elif typ == "EKF_STATUS_REPORT":
+            self.ekf_pos = bool(int(msg.flags) & 24)  # EKF_POS_HORIZ_REL | _ABS
         elif typ == "ATTITUDE_TARGET":
-            if self.mode is ModeKind.SAFE and self.armed and self.rc.link.hover_throttle \
-                    == "measure" and self.hover_throttle is None:
-                t = msg.time_boot_ms * 1e-3
+            last, self.att_tgt_last = self.att_tgt_last, (msg.time_boot_ms, now)
+            if last is not None and last[0] == msg.time_boot_ms:
+                self.att_tgt_last = last  # keep when its time stopped
+                self.att_tgt_frozen = now - last[1] >= FROZEN_S
+                return
+            self.att_tgt_frozen = False
+            if self.rc.link.hover_throttle == "measure" and self.hover_throttle is None:
                 hp = self.rc.daemon.hover
+                if not (self.armed and self.mode in _HOVERING
+                        and self.ms.phase.name not in _COMMANDING):
+                    self.hover = HoverEstimate()
+                    return
+                t = msg.time_boot_ms * 1e-3
                 if not math.isfinite(msg.thrust):
                     self._drop("ATTITUDE_TARGET with a non-finite thrust")
                     return
@@ -123,7 +151,7 @@ class InboundMixin:
                         return
                     self.hover_throttle = h
                     self._status(f"hover throttle measured {self.hover_throttle:.4f} "
-                                 f"({self.hover.n} samples)")
+                                 f"(median of {self.hover.n} samples in {self.mode_name})")
                     self.link.log_only(logmsgs.nvf(t, "hover_thr", self.hover_throttle))
         elif typ == "TIMESYNC" and msg.tc1 != 0:
             t_back = time.monotonic_ns()
@@ -135,7 +163,7 @@ class InboundMixin:
             if not math.isfinite(msg.param_value):
                 self._drop(f"PARAM_VALUE {name} not finite")
                 return
-            self.params[name] = float(msg.param_value)
+            self.params[name] = _param_value(msg, self.prof.flavour)
             if name == self.prof.hover_param and self.rc.link.hover_throttle == "param" \
                     and self.hover_throttle is None:
                 h = float(lawrun.f32(msg.param_value))
@@ -153,13 +181,42 @@ class InboundMixin:
                                       msg.get_srcComponent())
                 if self.rc.daemon.engage == "command":
                     self.engage_event = True
-        elif typ == "RC_CHANNELS" and self.rc.daemon.engage == "rc":
-            ch = self.rc.daemon.engage_rc_channel
-            v = int(getattr(msg, f"chan{ch}_raw", 0))
-            if v == 0xFFFF or v > 3000 or ch > msg.chancount:  # unused / invalid: no signal
-                v = 0
-            self.rc_switch, edge = self.rc_switch.update(v)
-            self.engage_event = self.engage_event or edge
+                    # param1 = 1: this engage may take over the control mode
+                    self.engage_takeover = self.engage_takeover or round(msg.param1) == 1
+        elif typ == "RC_CHANNELS":
+            thr_ch = int(self.params.get("RC_MAP_THROTTLE" if self.prof.flavour is
+                                         Flavour.PX4 else "RCMAP_THROTTLE", 3) or 3)
+            v = _rc_value(msg, thr_ch)
+            if v:
+                self.rc_throttle_us = v
+                self.rc_t = self.clock.boot_at(now) if self.clock.synced else None
+            if self.rc.daemon.engage == "rc":
+                self.rc_switch, edge = self.rc_switch.update(
+                    _rc_value(msg, self.rc.daemon.engage_rc_channel))
+                self.engage_event = self.engage_event or edge
         elif typ == "STATUSTEXT":  # printable only: no forged log lines, no escape codes
             text = "".join(c if c.isprintable() else "?" for c in str(msg.text))
             say(f"autopilot says: {text}")
+
+
+def _rc_value(msg: Any, ch: int) -> int:
+    """An RC_CHANNELS channel in us; 0 = no signal (unused, invalid, beyond chancount)."""
+    if not 1 <= ch <= 18:
+        return 0
+    v = int(getattr(msg, f"chan{ch}_raw", 0))
+    if v == 0xFFFF or v > 3000 or ch > msg.chancount:
+        return 0
+    return v
+
+
+_INT_TYPES = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}  # MAV_PARAM_TYPE_*
+
+
+def _param_value(msg: Any, flavour: Flavour) -> float:
+    """PARAM_VALUE's value: PX4 sends integers bytewise in the float's bytes
+    (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE), ArduPilot as a C cast."""
+    fmt = _INT_TYPES.get(int(msg.param_type))
+    if flavour is Flavour.PX4 and fmt is not None:
+        raw = struct.pack("<f", msg.param_value)
+        return float(struct.unpack(fmt, raw[:struct.calcsize(fmt)])[0])
+    return float(msg.param_value)

@@ -28,6 +28,7 @@ from companion.daemon import lawrun, logmsgs, session_marker
 from companion.daemon.attitude import AttitudeHistory
 from companion.daemon.config import RunConfig
 from companion.daemon.framesync import FrameSync
+from companion.daemon.handover import HandoverMixin, safety_params
 from companion.daemon.hover import HoverEstimate
 from companion.daemon.inbound import InboundMixin
 from companion.daemon.inbound import say as _log
@@ -47,7 +48,7 @@ from companion.vision.calibration import load_calibration
 from companion.vision.camera import CameraError, CameraReader, open_camera
 
 
-class Daemon(InboundMixin):
+class Daemon(HandoverMixin, InboundMixin):
     def __init__(self, rc: RunConfig, engage: bool = False, duration_s: float = 0.0) -> None:
         self.rc = rc
         self.c = rc.controller
@@ -91,6 +92,10 @@ class Daemon(InboundMixin):
         self._t_prev_it = 0.0
         self.max_drain = 0
         self.lat = LatencyStats()
+        self.feature_error = ""  # why the newest image gave no features
+        self.att_tgt_frozen = False  # ATTITUDE_TARGET's time stopped (PX4 OFFBOARD rates)
+        self.att_tgt_last: tuple[int, float] | None = None  # (time_boot_ms, local s)
+        self._handover_init()
 
     # ----------------------------------------------------------------- set-up
     def run(self) -> int:
@@ -139,7 +144,8 @@ class Daemon(InboundMixin):
             return 3
         self.prof = AutopilotProfile(peer.flavour, lk.safe_mode)
         _log(f"autopilot {peer.flavour.value} sysid {peer.system_id} on {lk.url}; "
-             f"control {self.prof.control_mode}, safe {self.prof.safe_mode_name}")
+             f"control {self.prof.control_mode}; the safe mode is chosen once telemetry "
+             f"has settled ({'link.safe_mode ' + lk.safe_mode if lk.safe_mode else 'auto'})")
         stale = session_marker.stale_session(rc.daemon.session_file)
         if stale is not None:
             self.engage_flag = False
@@ -166,6 +172,8 @@ class Daemon(InboundMixin):
         self.streams = self.prof.streams(lk.attitude_rate_hz)
         link.request_streams(self.prof, self.streams)
         link.param_request(self.prof.hover_param)
+        for name in safety_params(peer.flavour):
+            link.param_request(name)
         for name, v in self.prof.required_params():
             link.param_set(name, v, 6)
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
@@ -329,8 +337,11 @@ class Daemon(InboundMixin):
                                         self.hover_throttle or 0.0, False)
             try:
                 feats = lawrun.features(self.inp, self.sp)
+                self.feature_error = ""
             except FeatureError as exc:
-                _log(f"features refused: {exc}")
+                if str(exc) != self.feature_error:
+                    _log(f"features refused: {exc}")
+                self.feature_error = str(exc)
                 age, self.inp = None, None
         out, fault = None, None
         if self.ms.phase is Phase.SERVO and feats is not None and self.sess is not None:
@@ -338,15 +349,22 @@ class Daemon(InboundMixin):
         if self.max_servo_s and self.sess is not None and \
                 t - self.sess.t_start_s >= self.max_servo_s:
             self.stop_reason = self.stop_reason or f"servoed {self.max_servo_s:.1f} s"
-        prereq, detail = self._prereq()
+        self._update_safe(t)
         engage = self.engage_event or self.engage_flag
+        prereq, detail = self._prereq(feats, engage or self.ms.engage_pending)
         trip = self.sess.fs.tripped if self.ms.phase is Phase.SERVO and self.sess else None
         inp = Inputs(t, link_ok, att_ok, self.armed, self.mode, age, prereq, detail, engage,
-                     fault, trip, self.stop_reason)
+                     fault, trip, self.stop_reason, takeover=self.engage_takeover,
+                     mode_name=self.mode_name, mode_by_ack=self.mode_by_ack,
+                     hold_modes=self.prof.hold_modes_text,
+                     safe_mode=self.prof.safe_mode_name)
         d = advance(self.ms, inp, self.rc.daemon.machine)
         self._orphan(t, d.state.phase)
         self.engage_event = self.engage_flag = False  # the machine keeps it pending
+        self.engage_takeover = self.rc.daemon.takeover
         self.ms = d.state
+        if d.notice is not None:
+            self._status(f"t={t:.2f} {d.notice}", 4)
         if d.transition is not None:
             tr = d.transition
             self._status(f"t={t:.2f} {tr.src.name} -> {tr.dst.name}: {tr.reason}",
@@ -354,45 +372,6 @@ class Daemon(InboundMixin):
             self._session_marker(tr.src, tr.dst, t)
         self.link.log_only(logmsgs.nvf(t, "state", float(self.ms.phase.value)))
         self._act(d, t, feats, out, age)
-
-    def _session_marker(self, src: Phase, dst: Phase, t: float) -> None:
-        """Written at engage; it stays after FAILSAFE / PASSIVE: only a servo ended on
-        request (DONE) lets a restarted daemon use --engage again."""
-        sf = self.rc.daemon.session_file
-        err = None
-        if dst is Phase.SERVO:
-            err = session_marker.mark(sf, t, self.rc.daemon.tlog)
-        elif src is Phase.SERVO and dst is Phase.DONE:
-            err = session_marker.clear(sf)
-        if err:
-            self._status(f"warning: {err}", 4)
-
-    def _orphan(self, t: float, phase: Phase) -> None:
-        """After a predecessor died mid-session, an autopilot still in OFFBOARD / GUIDED
-        has nobody commanding it (ArduPilot's GUID_TIMEOUT only levels it, with no
-        position hold): request the safe mode until the heartbeat leaves the control
-        mode, unless this run has engaged meanwhile."""
-        if self.orphan_t is None or self.hb_t is None:
-            return
-        if phase in (Phase.PRESTREAM, Phase.ENGAGING, Phase.SERVO) or \
-                self.mode is not ModeKind.CONTROL:
-            self.orphan_t = None
-            return
-        if t - self.orphan_t >= self.rc.daemon.machine.safe_retry_s:
-            self.orphan_t = t
-            req = self.prof.safe_request()
-            self.link.set_mode(req)
-            self._status(f"t={t:.2f} autopilot left in {self.mode_name} by the previous "
-                         f"run: requested {req.name}", 4)
-
-    def _prereq(self) -> tuple[bool, str]:
-        if self.hover_throttle is None:
-            return False, "hover throttle not measured yet"
-        for name, v in self.prof.required_params():
-            got = self.params.get(name)
-            if got is None or not self.prof.param_ok(name, v, got):
-                return False, f"parameter {name} not verified"
-        return True, ""
 
     def _law_step(self, f: Features) -> tuple[LawOutput | None, str | None]:
         """One law step on ``self.inp`` (logged first: replay re-runs every step)."""
@@ -404,10 +383,7 @@ class Daemon(InboundMixin):
     def _act(self, d: Decision, t: float, feats: Features | None, out: LawOutput | None,
              age: float | None) -> None:
         if d.request is not None:
-            req = self.prof.control_request() if d.request == "control" else \
-                self.prof.safe_request()
-            self.link.set_mode(req)
-            _log(f"t={t:.2f} requested {req.name}")
+            self._request_mode(d.request, t)
         if d.init_law and feats is not None and self.inp is not None:
             assert self.hover_throttle is not None
             self.inp = replace(self.inp, init=True)

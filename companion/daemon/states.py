@@ -87,14 +87,14 @@ class Inputs:
     prereq_ok: bool = True  # hover throttle measured, parameters verified
     prereq_detail: str = ""
     engage_event: bool = False  # an engage signal arrived since the last evaluation
+    law_fault: str | None = None  # NaN / law error of this tick
+    monitor_trip: str | None = None  # Q > sigma I lost, saturation (failsafe.py)
+    stop_request: str | None = None
     takeover: bool = False  # that engage may take over the control mode (config/command)
     mode_name: str = ""  # the autopilot's mode, for messages
     mode_by_ack: bool = False  # the mode was confirmed by COMMAND_ACK (not a heartbeat)
     hold_modes: str = ""  # the modes an engage starts from, for messages
     safe_mode: str = "the safe mode"  # its name, for messages
-    law_fault: str | None = None  # NaN / law error of this tick
-    monitor_trip: str | None = None  # Q > sigma I lost, saturation (failsafe.py)
-    stop_request: str | None = None
 
 
 @dataclass(frozen=True)
@@ -162,6 +162,12 @@ def _ready_problem(i: Inputs, p: MachineParams) -> str | None:
     if not i.prereq_ok:
         return i.prereq_detail or "preconditions not met"
     return None
+
+
+def _head(problem: str) -> str:
+    """A problem's kind (its text before the first colon): a notice is repeated when the
+    kind changes, not with every figure in its detail."""
+    return problem.partition(":")[0]
 
 
 def _hand_over(s: MachineState, t: float, i: Inputs, why: str) -> Decision:
@@ -266,7 +272,7 @@ def advance(s: MachineState, i: Inputs, p: MachineParams) -> Decision:
                           f"(daemon.machine.engage_timeout_s {p.engage_timeout_s:g}): "
                           f"{problem}")
     notice = None
-    if engage and problem is not None and problem != s.blocked:
+    if engage and problem is not None and _head(problem) != _head(s.blocked):
         s, notice = replace(s, blocked=problem), f"engage waits: {problem}"
     if problem is not None:
         dst = Phase.WAIT_LINK if not (i.link_ok and i.attitude_ok) else Phase.WAIT_TARGET

@@ -11,8 +11,9 @@ and which streams and parameters the daemon needs.
   ``MPC_THR_HOVER``. The daemon pre-streams setpoints before it asks for OFFBOARD.
 - ArduPilot (Copter 4.x): control mode GUIDED_NOGPS (20), safe mode BRAKE (17), ALT_HOLD
   (2) or LOITER (5) (:mod:`companion.link.safemode` chooses; ALT_HOLD and LOITER follow
-  the throttle stick). ``GUID_OPTIONS`` bit 3 (8) makes SET_ATTITUDE_TARGET's thrust a throttle, not a
-  climb-rate demand: the daemon sets it and checks the PARAM_VALUE echo before it engages.
+  the throttle stick). ``GUID_OPTIONS`` bit 3 (8) makes SET_ATTITUDE_TARGET's thrust a
+  throttle, not a climb-rate demand: the daemon sets it and checks the PARAM_VALUE echo
+  before it engages.
   ArduPilot sends no telemetry until asked (REQUEST_DATA_STREAM / SET_MESSAGE_INTERVAL).
   The hover throttle parameter is ``MOT_THST_HOVER``.
 
