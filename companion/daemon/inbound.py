@@ -112,13 +112,17 @@ class InboundMixin:
                 say(f"autopilot mode {self.mode_name} -> {hv.mode_name}")
             self.mode, self.mode_name = hv.kind, hv.mode_name
         elif typ == "COMMAND_ACK":
-            if msg.command == MAV_CMD_DO_SET_MODE:
+            ours = (msg.target_system in (0, self.link.conn.mav.srcSystem) and
+                    msg.target_component in (0, self.rc.link.component_id))
+            if msg.command == MAV_CMD_DO_SET_MODE and ours:  # not another controller's
                 self._mode_ack(int(msg.result), self.clock.boot_at(now) if self.clock.synced
                                else 0.0)
         elif typ == "LOCAL_POSITION_NED":
+            self.seen_t[typ] = self.clock.boot_at(now) if self.clock.synced else 0.0
             if self.clock.synced and all(math.isfinite(v) for v in (msg.x, msg.y, msg.z)):
                 self.pos_t = self.clock.boot_at(now)
         elif typ == "EKF_STATUS_REPORT":
+            self.seen_t[typ] = self.clock.boot_at(now) if self.clock.synced else 0.0
             self.ekf_pos = bool(int(msg.flags) & 24)  # EKF_POS_HORIZ_REL | _ABS
         elif typ == "ATTITUDE_TARGET":
             last, self.att_tgt_last = self.att_tgt_last, (msg.time_boot_ms, now)
@@ -184,6 +188,7 @@ class InboundMixin:
                     # param1 = 1: this engage may take over the control mode
                     self.engage_takeover = self.engage_takeover or round(msg.param1) == 1
         elif typ == "RC_CHANNELS":
+            self.seen_t[typ] = self.clock.boot_at(now) if self.clock.synced else 0.0
             thr_ch = int(self.params.get("RC_MAP_THROTTLE" if self.prof.flavour is
                                          Flavour.PX4 else "RCMAP_THROTTLE", 3) or 3)
             v = _rc_value(msg, thr_ch)

@@ -95,6 +95,7 @@ class Daemon(HandoverMixin, InboundMixin):
         self.feature_error = ""  # why the newest image gave no features
         self.att_tgt_frozen = False  # ATTITUDE_TARGET's time stopped (PX4 OFFBOARD rates)
         self.att_tgt_last: tuple[int, float] | None = None  # (time_boot_ms, local s)
+        self.seen_t: dict[str, float] = {}  # autopilot time each optional stream was seen
         self._handover_init()
 
     # ----------------------------------------------------------------- set-up
@@ -292,7 +293,11 @@ class Daemon(HandoverMixin, InboundMixin):
             self.pull = True
 
     def _recheck(self, now: float) -> None:
-        """Slow checks: stream rate, parameters."""
+        """Slow checks: stream rate, parameters, the safe mode's telemetry."""
+        t = self.clock.boot_at(now)
+        for st in self.prof.optional_streams():
+            if t - self.seen_t.get(st.message, -1e9) > 3.0:
+                self.link.request_interval(st)
         rate = self._att_rate()
         if rate is not None and rate < self.rc.link.attitude_rate_min_ratio * \
                 self.rc.link.attitude_rate_hz:

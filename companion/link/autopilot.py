@@ -197,19 +197,21 @@ class AutopilotProfile:
         applied thrust (hover measurement). Frame times come from the camera stream."""
         # ATTITUDE carries the gyro rates too (rollspeed...), so it is the IMU stream
         # the law needs; HIGHRES_IMU at 100 Hz would double the traffic for nothing.
-        # LOCAL_POSITION_NED (a position estimate: BRAKE / Hold hold position), RC_CHANNELS
-        # (the throttle stick that ALT_HOLD / LOITER / POSCTL follow) and ArduPilot's
-        # EKF_STATUS_REPORT choose the safe mode (companion.link.safemode); PX4 streams
-        # LOCAL_POSITION_NED on its onboard link already
-        extra = (StreamRequest("RC_CHANNELS", MSG_RC_CHANNELS, 2.0),)
-        if self.flavour is Flavour.ARDUPILOT:
-            extra += (StreamRequest("LOCAL_POSITION_NED", MSG_LOCAL_POSITION_NED, 2.0),
-                      StreamRequest("EKF_STATUS_REPORT", MSG_EKF_STATUS_REPORT, 2.0))
         return (
             StreamRequest("ATTITUDE", MSG_ATTITUDE, attitude_rate_hz),
             StreamRequest("ATTITUDE_TARGET", MSG_ATTITUDE_TARGET, 20.0),
-            *extra,
         )
+
+    def optional_streams(self) -> tuple[StreamRequest, ...]:
+        """Telemetry that chooses the safe mode (companion.link.safemode): a position
+        estimate (LOCAL_POSITION_NED; ArduPilot's EKF_STATUS_REPORT) and the throttle
+        stick (RC_CHANNELS). Requested only while it does not arrive, so that a rate
+        another controller on the same link asked for is never lowered."""
+        extra = (StreamRequest("RC_CHANNELS", MSG_RC_CHANNELS, 2.0),
+                 StreamRequest("LOCAL_POSITION_NED", MSG_LOCAL_POSITION_NED, 2.0))
+        if self.flavour is Flavour.ARDUPILOT:
+            extra += (StreamRequest("EKF_STATUS_REPORT", MSG_EKF_STATUS_REPORT, 2.0),)
+        return extra
 
     @property
     def needs_data_stream_request(self) -> bool:

@@ -257,6 +257,12 @@ class MavlinkLink:
             self.conn.mav.request_data_stream_send(s, c, mav.MAV_DATA_STREAM_EXTRA1,
                                                    round(att), 1)
 
+    def request_interval(self, st: StreamRequest) -> None:
+        """One SET_MESSAGE_INTERVAL."""
+        s, c = self._tgt
+        self.conn.mav.command_long_send(s, c, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                        st.message_id, interval_us(st.rate_hz), 0, 0, 0, 0, 0)
+
     def param_set(self, name: str, value: float, param_type: int) -> None:
         s, c = self._tgt
         self.conn.mav.param_set_send(s, c, name.encode(), float(value), param_type)
