@@ -62,6 +62,7 @@ class Router:
         self.pos: tuple[float, ...] | None = None
         self.yaw0: float | None = None
         self.p_ref: tuple[float, float, float] | None = None
+        self.att_asked = False
         self.stop_ev = threading.Event()
         self.th = threading.Thread(target=self._run, daemon=True)
         self.th.start()
@@ -123,8 +124,10 @@ class Router:
                 t_req = now
                 self._send(mav.MAVLink_command_long_message(
                     1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 32, 50000, 0, 0, 0, 0, 0))
-                self._send(mav.MAVLink_command_long_message(
-                    1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 30, 20000, 0, 0, 0, 0, 0))
+                if not self.att_asked:  # once: the daemon raises it to 100 Hz
+                    self.att_asked = True
+                    self._send(mav.MAVLink_command_long_message(
+                        1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 30, 20000, 0, 0, 0, 0, 0))
                 if self.flavour == "ardupilot":
                     self._send(mav.MAVLink_param_set_message(1, 1, b"GUID_OPTIONS", 8.0, 6))
             if now - t_sp >= 0.02 and self.pos is not None:

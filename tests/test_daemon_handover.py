@@ -23,6 +23,7 @@ from tests.handover_router import Router
 
 SAFE = {"ardupilot": "BRAKE", "px4": "HOLD"}
 CONTROL = {"ardupilot": "GUIDED_NOGPS", "px4": "OFFBOARD"}
+TRUTH_NAME = {"HOLD": "AUTO_LOITER"}  # the emulator's ground truth names PX4's Hold so
 
 
 def _daemon(tmp: Path, name: str, flavour: str, r: Router, camera: str, *extra: str,
@@ -55,10 +56,15 @@ def _t(stdout: str, marker: str) -> float:
     return float(line.split()[1][2:])
 
 
+def _line(stdout: str, marker: str) -> str:
+    return next(x for x in stdout.splitlines() if marker in x)
+
+
 def _held(truth: dict[str, np.ndarray], modes: list[str], t0: float, safe: str) -> float:
     """Seconds from ``t0`` until the truth shows ``safe``; and asserts the altitude is
     held from then for 2 s (within 0.15 m: BRAKE / Hold stop a ~0.1 m/s drift)."""
     t = truth["t_s"]
+    safe = TRUTH_NAME.get(safe, safe)
     k = next(i for i in range(len(t)) if t[i] >= t0 and modes[i] == safe)
     win = (t >= t[k]) & (t <= t[k] + 2.0)
     z = truth["z_m"][win]
@@ -108,7 +114,8 @@ def test_handover_from_another_controller_and_every_failure_holds_altitude(
         assert "set daemon.takeover: true (--takeover)" in first
     else:
         assert "engage waits: |delta1| =" in first, first
-        assert "engage timed out after 6." in first and "daemon.failsafe.delta1_max" in first
+        assert "engage timed out after 6." in first, first
+        assert "daemon.failsafe.delta1_max 0.05 (the image" in _line(first, "timed out")
     assert f"handing the vehicle to {safe}" in first
     dt = _held(truth, modes, _t(first, "-> FAILSAFE"), safe)
     assert dt < 1.0, (dt, first)
