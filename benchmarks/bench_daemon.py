@@ -50,8 +50,8 @@ def main() -> None:
         d = subprocess.Popen(
             [str(BIN / "companion"), "run", str(ROOT / "configs/daemon/emulator_px4.yaml"),
              "--mavlink", d_url, "--camera", cam, "--engage", "--tlog",
-             str(tmp / "c.tlog"), "--out", str(tmp), "--duration", str(a.servo_s)], stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT, text=True, env=env)
+             str(tmp / "c.tlog"), "--out", str(tmp), "--duration", str(a.servo_s)],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
         time.sleep(8.0)  # start-up, hover measurement, engage
         c0, t0, rss = _cpu_s(d.pid), time.monotonic(), 0.0
         while d.poll() is None:

@@ -30,7 +30,7 @@ from tests.fault_matrix_rows import Row
 from tests.restart_harness import RestartFlight, fly_with_restart
 
 SPEED = 1.0
-SAFE_MODE = {"px4": "AUTO_LOITER", "ardupilot": "LOITER"}
+SAFE_MODE = {"px4": "AUTO_LOITER", "ardupilot": "BRAKE"}  # the safe modes chosen (emulator names)
 CONTROL_MODES = ("OFFBOARD", "GUIDED_NOGPS")
 LAW_DEMANDS = ("rates", "attitude")  # the autopilot applies a companion setpoint
 
@@ -204,13 +204,13 @@ def evaluate_restart(row: Row, f: RestartFlight) -> tuple[list[Check], str]:
         drift = _excursion(t, pos, t_kill)
         passive = "coming up passive" in f.stdout2
         # in the safe mode the restarted daemon measures the hover and gets READY: only the
-        # marker keeps it from engaging; still in the control mode it waits for the target
-        # preconditions (the hover cannot be measured) and would refuse to engage anyway
-        want = "READY" if ex.hold == "safe" else "WAIT_TARGET"
+        # marker keeps it from engaging; left in the control mode it hands the orphan to
+        # the safe mode and may still wait for a precondition (WAIT_TARGET) meanwhile
+        want = ("READY",) if ex.hold == "safe" else ("READY", "WAIT_TARGET")
         checks = [Check("killed while servoing", f.t_servo_s is not None and sp1.size > 0),
                   Check("restarted daemon warns, passive", passive, f.stdout2[-400:]),
-                  Check(f"restarted daemon {want}", any(x[2] == want for x in tr2),
-                        f"never {want}: the check is void"),
+                  Check(f"restarted daemon {' or '.join(want)}",
+                        any(x[2] in want for x in tr2), f"never {want}: the check is void"),
                   Check("restarted daemon never engages", not engaged2, str(engaged2)),
                   Check("no setpoint from the restarted daemon", sp2.size == 0,
                         f"{sp2.size} sent"),

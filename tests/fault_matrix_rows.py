@@ -154,7 +154,7 @@ ROWS: tuple[Row, ...] = (
         note="heartbeat also lost (3 s); the link returns at +5 s: no re-engage"),
     Row("link outage 1.5 s", "ardupilot", (F("link_outage", MID, MID + 1.5),),
         _fs(STALE, 0.90, 0.60, 1.5), note="no offboard-loss mode change on ArduPilot: "
-        "LOITER requested when the link returns"),
+        "BRAKE requested when the link returns"),
     Row("packet loss 10 %", "px4", (F("link_loss", EARLY, probability=0.1),), _conv()),
     Row("packet loss 30 %", "px4", (F("link_loss", MID, probability=0.3),),
         _fs(STALE, 1.5, 0.30, 1.3), ci=True,
@@ -228,7 +228,7 @@ ROWS: tuple[Row, ...] = (
         Expect(DAEMON_RESTART, hold="level", hold_s=3.2, excursion_m=1.0,
                excursion_window_s=4.0),
         note="GUID_TIMEOUT 3 s: levelled, altitude held, still GUIDED_NOGPS; the "
-        "restarted daemon, finding the session marker, requests LOITER for the orphaned "
+        "restarted daemon, finding the session marker, requests BRAKE for the orphaned "
         "mode"),
     Row("pilot mode switch", "px4", (F("pilot_mode", MID, mode="POSCTL"),),
         Expect(PASSIVE, react_s=1.1, cause="left the control mode", excursion_m=0.30,

@@ -70,3 +70,32 @@ def test_missing_camera_is_an_error_within_the_open_timeout(emulator_without_cam
     assert rc == 4 and "cannot open camera" in out, out
     assert "autopilot px4" in out  # the link came up first
     assert dt < 2.0 + 6.0
+
+
+def test_tlog_and_session_paths_follow_the_config_or_out(tmp_path: Path) -> None:
+    """They landed in the working directory: a daemon started from / or a service's
+    cwd wrote its log there. Relative paths are the config file's directory's, or
+    --out's (created); an absolute or empty ("" = off) path stays."""
+    from companion.daemon.config import load_run_config
+
+    cfg_dir = tmp_path / "cfg"
+    cfg_dir.mkdir()
+    cfg = cfg_dir / "d.yaml"
+    text = Path(CFG).read_text().replace("../cameras/", str(ROOT / "configs/cameras") + "/")
+    cfg.write_text(text)
+    rc = load_run_config(cfg)
+    assert rc.daemon.tlog == str(cfg_dir / "companion.tlog")
+    assert rc.daemon.session_file == str(cfg_dir / "companion.session")
+    rc = load_run_config(cfg, out_dir=str(tmp_path / "o"),
+                         overrides={"daemon.session_file": "", "daemon.tlog": "/x/a.tlog"})
+    assert (rc.daemon.tlog, rc.daemon.session_file) == ("/x/a.tlog", "")
+    # the command line: --out DIR is created and holds the tlog; nothing in the cwd
+    out = tmp_path / "run" / "out"
+    p = subprocess.run([str(BIN / "companion"), "run", str(cfg), "--out", str(out),
+                        "--mavlink", f"udpin:127.0.0.1:{free_port()}", "--set",
+                        "link.connect_timeout_s=0.5"], stdout=subprocess.PIPE,
+                       stderr=subprocess.STDOUT, text=True, env=ENV, timeout=20,
+                       cwd=tmp_path)
+    assert p.returncode == 3, p.stdout
+    assert (out / "companion.tlog").is_file() and not (tmp_path / "companion.tlog").exists()
+    assert not (cfg_dir / "companion.tlog").exists()

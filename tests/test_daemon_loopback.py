@@ -72,7 +72,7 @@ def test_px4_loopback_converges_by_ground_truth(px4: Flight) -> None:
 def test_ardupilot_loopback_converges_with_a_mis_set_hover_throttle(ardupilot: Flight
                                                                     ) -> None:
     assert "hover throttle from MOT_THST_HOVER: 0.3900" in ardupilot.stdout
-    _converged(ardupilot, "GUIDED_NOGPS", "LOITER")
+    _converged(ardupilot, "GUIDED_NOGPS", "BRAKE")
 
 
 def test_hover_throttle_is_measured_not_the_parameter(px4: Flight) -> None:

@@ -155,6 +155,82 @@ def test_stop_before_commanding_never_touches_the_mode() -> None:
     assert s.phase is Phase.DONE and not any(x.request or x.send_setpoint for x in ds)
 
 
+def test_engage_refused_in_the_control_mode_hands_over_and_says_what_to_set() -> None:
+    """Found on a real ArduCopter SITL: another controller held GUIDED_NOGPS; the engage
+    went PASSIVE ("refusing to engage") with no reason and nobody commanded the vehicle."""
+    ctl = replace(OK, mode=ModeKind.CONTROL, mode_name="GUIDED_NOGPS", safe_mode="BRAKE")
+    s, _ = run(MachineState(), ctl, 0.0, 1.0)
+    d = advance(s, replace(ctl, t_s=1.0, engage_event=True), P)
+    assert d.state.phase is Phase.FAILSAFE and d.request == "safe" and not d.send_setpoint
+    why = d.transition.reason
+    assert "already in GUIDED_NOGPS" in why and "daemon.takeover: true (--takeover)" in why
+    assert "param1 = 1" in why and "handing the vehicle to BRAKE" in why
+    s, ds = run(d.state, ctl, 1.02, 2.02)  # re-requested every 0.5 s while it stays
+    assert sum(x.request == "safe" for x in ds) == 2
+    s, ds = run(s, replace(OK, mode_name="BRAKE"), 2.02, 4.0)  # BRAKE shown: nothing more
+    assert not any(x.request or x.send_setpoint for x in ds)
+
+
+def test_takeover_engages_at_once_in_the_control_mode() -> None:
+    ctl = replace(OK, mode=ModeKind.CONTROL, mode_name="OFFBOARD")
+    s, _ = run(MachineState(), ctl, 0.0, 1.0)
+    d = advance(s, replace(ctl, t_s=1.0, engage_event=True, takeover=True), P)
+    assert d.state.phase is Phase.SERVO and d.init_law and d.run_law and d.send_setpoint
+    assert "taking over OFFBOARD" in d.transition.reason and d.request is None
+    # the take-over is for that engage only: a later engage (after a pilot take-over)
+    # without it is refused again
+    d = advance(d.state, replace(OK, t_s=1.02, mode=ModeKind.OTHER), P)
+    assert d.state.phase is Phase.PASSIVE
+    s, _ = run(d.state, replace(ctl, engage_event=True), 1.04, 1.2)
+    assert s.phase is Phase.FAILSAFE and "take-over is not allowed" in s.cause
+
+
+def test_engage_waits_with_its_reason_then_times_out_to_the_safe_mode() -> None:
+    held = replace(OK, mode=ModeKind.HOLD, mode_name="GUIDED", prereq_ok=False,
+                   prereq_detail="hover throttle not measured yet: 0.3 of 2 s collected")
+    s, _ = run(MachineState(), held, 0.0, 0.5)
+    s, ds = run(s, replace(held, engage_event=True), 0.5, 3.0)
+    assert s.phase is Phase.WAIT_TARGET and s.engage_pending
+    # at the engage, why it waits; then a notice when the reason's kind changes, not for
+    # every figure in it
+    s, ds2 = run(s, replace(held, prereq_detail="hover throttle not measured yet: 1.9 of "
+                            "2 s collected"), 3.0, 4.0)
+    s, ds3 = run(s, replace(held, prereq_detail="|delta1| = 2.69 already past "
+                            "daemon.failsafe.delta1_max 2.5"), 4.0, 5.0)
+    notes = [d.notice for d in ds + ds2 + ds3 if d.notice]
+    assert notes == ["engage waits: hover throttle not measured yet: 0.3 of 2 s collected",
+                     "engage waits: |delta1| = 2.69 already past daemon.failsafe."
+                     "delta1_max 2.5"], notes
+    assert not any(d.send_setpoint or d.request for d in ds + ds2 + ds3)
+    # engage_timeout_s (10 s) after the engage: handed to the safe mode, saying why
+    s, ds = run(s, replace(held, prereq_detail="|delta1| = 2.69 ..."), 5.0, 10.6)
+    k = next(i for i, d in enumerate(ds) if d.state.phase is Phase.FAILSAFE)
+    assert 5.0 + k * DT == pytest.approx(0.5 + P.engage_timeout_s, abs=DT + 1e-9)
+    assert ds[k].request == "safe" and "engage timed out after 10.0 s" in s.cause
+    assert "|delta1| = 2.69" in s.cause
+    # retried while the vehicle stays in GUIDED; a pilot's LOITER is not fought
+    s, ds = run(s, replace(held, mode=ModeKind.HOLD, mode_name="LOITER"), 10.6, 12.0)
+    assert not any(d.request for d in ds)
+
+
+def test_engage_from_a_pilot_mode_waits_and_never_touches_it() -> None:
+    pilot = replace(OK, mode=ModeKind.OTHER, mode_name="STABILIZE",
+                    hold_modes="LOITER, BRAKE, GUIDED, ALT_HOLD")
+    s, ds = run(MachineState(), replace(pilot, engage_event=True), 0.0, 11.0)
+    first = next(d.transition for d in ds if d.transition)
+    assert first.dst is Phase.WAIT_TARGET and "vehicle in STABILIZE" in first.reason
+    assert "LOITER, BRAKE, GUIDED, ALT_HOLD" in first.reason
+    assert s.phase is Phase.FAILSAFE and "timed out" in s.cause
+    assert not any(d.request or d.send_setpoint for d in ds)  # a pilot flies: no request
+
+
+def test_control_mode_confirmed_by_command_ack() -> None:
+    s, _ = run(MachineState(), OK, 0.0, 1.0)
+    s, _ = run(s, replace(OK, engage_event=True), 1.0, 2.3)
+    d = advance(s, replace(OK, t_s=2.3, mode=ModeKind.CONTROL, mode_by_ack=True), P)
+    assert d.state.phase is Phase.SERVO and "by COMMAND_ACK" in d.transition.reason
+
+
 def test_machine_params_are_validated() -> None:
     with pytest.raises(ValueError, match="prestream_s"):
         MachineParams(prestream_s=0.5)
