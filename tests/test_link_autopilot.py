@@ -99,10 +99,13 @@ def test_safe_mode_never_one_that_descends_on_the_stick() -> None:
     c = choose(A, "", Sensors(False, 1550))
     assert (c.mode, c.safe) == ("ALT_HOLD", True) and "follows the throttle" in c.warnings[0]
     assert not choose(A, "", Sensors(False, 1650)).safe  # above the band: it would climb
-    # a configured LOITER with RC3 low: named as unsafe (LOITER descended at 2.4 m/s)
+    # a configured LOITER with RC3 low (LOITER descended at 2.4 m/s): BRAKE instead, said
     c = choose(A, "LOITER", Sensors(True, 1000))
+    assert c.mode == "BRAKE" and c.safe and "LOITER is not used" in c.reason
+    # without a position estimate nothing holds: LOITER named as unsafe
+    c = choose(A, "LOITER", Sensors(False, 1000))
     assert c.mode == "LOITER" and not c.safe and "descend" in c.reason
-    assert choose(A, "LOITER", Sensors(True, 1500)).safe
+    assert choose(A, "LOITER", Sensors(True, 1500)).mode == "LOITER"  # stick centred
     # PX4: Hold; without a position estimate no mode is safe
     assert choose(X, "", Sensors(True, None)) .mode == "HOLD"
     assert not choose(X, "", Sensors(False, None)).safe

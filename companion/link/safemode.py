@@ -12,7 +12,9 @@ itself, never one that descends because of the throttle stick.
   Hold is confirmed: 0 = Position (the default), which without RC descends and lands; a
   value other than 5 (Hold) is a warning at start.
 
-A configured ``link.safe_mode`` is used as given, with the same warnings.
+A configured ``link.safe_mode`` is used as given, with the same warnings, except that a
+mode following the stick (ALT_HOLD, LOITER, POSCTL) that would descend (or climb) now
+gives way to BRAKE / Hold when the autopilot has a position estimate.
 """
 
 from __future__ import annotations
@@ -53,14 +55,14 @@ class SafeChoice:
 def _stick(fl: Flavour, s: Sensors) -> tuple[bool, str]:
     """(centred, description) of the throttle stick."""
     if s.rc_throttle_us is None:
-        return False, "no RC"
+        return False, "there is no RC"
     p = s.params or {}
     lo, hi = p.get("RC3_MIN", 1000.0), p.get("RC3_MAX", 2000.0)
     dz = p.get("THR_DZ", 100.0) if fl is Flavour.ARDUPILOT else 0.1 * (hi - lo)
     mid = 0.5 * (lo + hi)
     us = s.rc_throttle_us
     where = "low" if us < mid - dz else "high" if us > mid + dz else "centred"
-    return where == "centred", f"throttle stick {where} ({us} us)"
+    return where == "centred", f"the stick is {where} ({us} us)"
 
 
 def _follows(fl: Flavour, mode: str, s: Sensors) -> str | None:
@@ -70,7 +72,7 @@ def _follows(fl: Flavour, mode: str, s: Sensors) -> str | None:
     centred, stick = _stick(fl, s)
     if centred:
         return None
-    return f"{mode} follows the throttle stick and there is {stick}: it would " + \
+    return f"{mode} follows the throttle stick, and {stick}: it would " + \
         ("climb" if "high" in stick else "descend")
 
 
@@ -92,6 +94,11 @@ def choose(fl: Flavour, configured: str, s: Sensors) -> SafeChoice:
         why = _follows(fl, configured, s)
         if why is None and configured in ("BRAKE", "HOLD") and no_pos:
             why = f"{configured} needs a position estimate and the autopilot has none"
+        if why is not None and configured in STICK_FOLLOWERS[fl] and not no_pos:
+            alt = SAFE_MODES[fl][0]  # BRAKE / Hold: the configured mode would descend
+            return SafeChoice(alt, f"link.safe_mode {configured} is not used: {why}; {alt} "
+                              "holds position and altitude, ignores the sticks", True,
+                              tuple(warn))
         if why is not None:
             return SafeChoice(configured, f"link.safe_mode {configured} configured, but "
                               f"{why}", False, tuple(warn))
