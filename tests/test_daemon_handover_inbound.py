@@ -122,3 +122,25 @@ def test_safe_mode_from_the_rc_throttle_and_the_position(apm: Any, capsys: Any) 
     d._update_safe(10.2)
     assert d.safe_choice.safe and d.prof.safe_mode_name == "BRAKE"
     assert "safe mode BRAKE: holds position and altitude" in capsys.readouterr().out
+
+
+def test_guid_options_not_changed_under_another_controller_until_an_engage(apm: Any,
+                                                                          capsys: Any
+                                                                          ) -> None:
+    """GUID_OPTIONS bit 3 turns SET_ATTITUDE_TARGET's thrust from a climb rate into a
+    throttle: set while another controller flies GUIDED_NOGPS, its 0.5 (hold altitude)
+    would become a 0.5 throttle (a climb)."""
+    d = apm.d
+    d.mode, d.mode_name = ModeKind.CONTROL, "GUIDED_NOGPS"
+    d._ensure_params(10.0)
+    assert "PARAM_SET" not in apm.sent
+    assert "GUID_OPTIONS = None is not set while another controller flies GUIDED_NOGPS" \
+        in capsys.readouterr().out
+    d.engage_event = True
+    d._ensure_params(10.1)
+    assert apm.sent.count("PARAM_SET") == 1
+    d._ensure_params(10.2)  # at most every 0.5 s
+    assert apm.sent.count("PARAM_SET") == 1
+    d.mode, d.mode_name, d.engage_event = ModeKind.HOLD, "LOITER", False
+    d._ensure_params(10.7)  # in LOITER nobody's thrust changes meaning
+    assert apm.sent.count("PARAM_SET") == 2

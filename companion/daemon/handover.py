@@ -50,6 +50,8 @@ class HandoverMixin:
         self.safe_said: str | None = None
         self.first_t: float | None = None
         self.engage_takeover = self.rc.daemon.takeover
+        self.param_set_t: dict[str, float] = {}
+        self.param_hold_said: str | None = None
 
     # ------------------------------------------------------------- the safe mode
     def _sensors(self: Any, t: float) -> safemode.Sensors:
@@ -109,6 +111,30 @@ class HandoverMixin:
         if use and name != self.mode_name:
             self.mode_by_ack = False
         return bool(use)
+
+    # ------------------------------------------------------------- parameters
+    def _ensure_params(self: Any, t: float) -> None:
+        """Set the parameters the law needs (GUID_OPTIONS bit 3 on ArduPilot), at most
+        every 0.5 s until the echo verifies them. Not while another controller flies
+        GUIDED / GUIDED_NOGPS and no engage is pending: the bit changes what that
+        controller's thrust means (a climb rate becomes a throttle)."""
+        for name, v in self.prof.required_params():
+            got = self.params.get(name)
+            if got is not None and self.prof.param_ok(name, v, got):
+                continue
+            pending = self.ms.engage_pending or self.engage_event or self.engage_flag
+            if self.mode_name in ("GUIDED", "GUIDED_NOGPS") and not pending and \
+                    self.ms.phase not in (Phase.PRESTREAM, Phase.ENGAGING, Phase.SERVO):
+                if self.param_hold_said != name:
+                    self.param_hold_said = name
+                    self._status(f"t={t:.2f} warning: {name} = {got} is not set while "
+                                 f"another controller flies {self.mode_name} (it would "
+                                 "change what that controller's thrust means); it is set "
+                                 "when an engage arrives", 4)
+                continue
+            if t - self.param_set_t.get(name, -1e9) >= 0.5:
+                self.param_set_t[name] = t
+                self.link.param_set(name, v, 6)
 
     # ------------------------------------------------------------- engage checks
     def _prereq(self: Any, feats: Features | None, engaging: bool) -> tuple[bool, str]:

@@ -175,8 +175,8 @@ class Daemon(HandoverMixin, InboundMixin):
         link.param_request(self.prof.hover_param)
         for name in safety_params(peer.flavour):
             link.param_request(name)
-        for name, v in self.prof.required_params():
-            link.param_set(name, v, 6)
+        for name, _ in self.prof.required_params():  # set by _ensure_params
+            link.param_request(name)
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
         try:
             return self._loop()
@@ -304,10 +304,7 @@ class Daemon(HandoverMixin, InboundMixin):
             self.link.request_streams(self.prof, self.streams)
         if self.rc.link.hover_throttle == "param" and self.hover_throttle is None:
             self.link.param_request(self.prof.hover_param)
-        for name, v in self.prof.required_params():
-            got = self.params.get(name)
-            if got is None or not self.prof.param_ok(name, v, got):
-                self.link.param_set(name, v, 6)
+        self._ensure_params(t)
 
     def _att_rate(self) -> float | None:
         ts = self.att_times
@@ -356,6 +353,8 @@ class Daemon(HandoverMixin, InboundMixin):
             self.stop_reason = self.stop_reason or f"servoed {self.max_servo_s:.1f} s"
         self._update_safe(t)
         engage = self.engage_event or self.engage_flag
+        if engage or self.ms.engage_pending:
+            self._ensure_params(t)
         prereq, detail = self._prereq(feats, engage or self.ms.engage_pending)
         trip = self.sess.fs.tripped if self.ms.phase is Phase.SERVO and self.sess else None
         inp = Inputs(t, link_ok, att_ok, self.armed, self.mode, age, prereq, detail, engage,
