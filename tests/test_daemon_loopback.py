@@ -81,6 +81,20 @@ def test_hover_throttle_is_measured_not_the_parameter(px4: Flight) -> None:
     assert float(line.split("measured")[1].split()[0]) == pytest.approx(0.365, abs=0.003)
 
 
+def test_mode_changes_confirmed_by_command_ack_once_each(px4: Flight) -> None:
+    """The daemon waited for PX4's 1 Hz heartbeat: DO_SET_MODE went out twice and
+    OFFBOARD was confirmed ~0.8 s late. Now one DO_SET_MODE per switch, confirmed by its
+    COMMAND_ACK (the emulator answers within a tick)."""
+    sent = [m for m in tlog_messages(px4.out / "companion.tlog", {"COMMAND_LONG"})
+            if m.command == 176 and m.get_srcComponent() == 191]
+    assert [(m.param2, m.param3) for m in sent] == [(6.0, 0.0), (4.0, 3.0)]  # OFFBOARD, Hold
+    assert "ENGAGING -> SERVO: control mode confirmed by COMMAND_ACK" in px4.stdout
+    tr = px4.transitions()
+    t_eng = next(t for t, _, dst in tr if dst == "ENGAGING")
+    t_srv = next(t for t, _, dst in tr if dst == "SERVO")
+    assert t_srv - t_eng <= 0.1  # two ticks, not a heartbeat period
+
+
 def test_setpoint_stream_rate_and_gaps(px4: Flight) -> None:
     t0, t1 = servo_window(px4)
     sp = tlog_messages(px4.out / "companion.tlog", {"SET_ATTITUDE_TARGET"})
