@@ -27,7 +27,7 @@ TRUTH_NAME = {"HOLD": "AUTO_LOITER"}  # the emulator's ground truth names PX4's 
 
 
 def _daemon(tmp: Path, name: str, flavour: str, r: Router, camera: str, *extra: str,
-            until: str, linger_s: float = 2.0, timeout_s: float = 40.0) -> str:
+            until: str, linger_s: float = 1.7, timeout_s: float = 40.0) -> str:
     """`companion run --engage` through the router until ``until`` shows in its output
     (then ``linger_s`` more) or it exits; its stdout."""
     out = tmp / name
@@ -62,11 +62,13 @@ def _line(stdout: str, marker: str) -> str:
 
 def _held(truth: dict[str, np.ndarray], modes: list[str], t0: float, safe: str) -> float:
     """Seconds from ``t0`` until the truth shows ``safe``; and asserts the altitude is
-    held from then for 2 s (within 0.15 m: BRAKE / Hold stop a ~0.1 m/s drift)."""
+    held from then for 1.5 s (within 0.15 m: BRAKE / Hold stop a ~0.1 m/s drift; the
+    2.4 m/s descent of LOITER with RC3 low would leave it in 0.1 s)."""
     t = truth["t_s"]
     safe = TRUTH_NAME.get(safe, safe)
     k = next(i for i in range(len(t)) if t[i] >= t0 and modes[i] == safe)
-    win = (t >= t[k]) & (t <= t[k] + 2.0)
+    win = (t >= t[k]) & (t <= t[k] + 1.5)
+    assert t[win][-1] - t[k] > 1.4  # the truth covers the window
     z = truth["z_m"][win]
     assert np.ptp(z) < 0.15, (safe, np.ptp(z))
     assert all(m == safe for m, w in zip(modes, win, strict=True) if w)
@@ -82,15 +84,15 @@ def _fly(tmp: Path, flavour: str) -> tuple[list[str], dict[str, np.ndarray], lis
     outs = []
     try:
         cam = serve.camera_url
-        r.wait_held(2.0, 20.0)
+        r.wait_held(1.0, 20.0)
         if flavour == "ardupilot":  # 1. no take-over allowed: refused, handed to BRAKE
             outs.append(_daemon(tmp, "refused", flavour, r, cam, until="-> FAILSAFE"))
         else:  # 1. the law would trip at once: waits, times out, handed to Hold
             outs.append(_daemon(tmp, "timeout", flavour, r, cam, "--takeover", "--set",
                                 "daemon.failsafe.delta1_max=0.05", "--set",
-                                "daemon.machine.engage_timeout_s=6", until="-> FAILSAFE"))
+                                "daemon.machine.engage_timeout_s=5", until="-> FAILSAFE"))
         r.take()
-        r.wait_held(2.0, 20.0)
+        r.wait_held(1.0, 20.0)
         # 2. the plain hand-over: take-over from the other controller, 3 s of servoing
         outs.append(_daemon(tmp, "takeover", flavour, r, cam, "--takeover", "--duration",
                             "3", until="exit:", linger_s=0.5))
@@ -114,7 +116,7 @@ def test_handover_from_another_controller_and_every_failure_holds_altitude(
         assert "set daemon.takeover: true (--takeover)" in first
     else:
         assert "engage waits: |delta1| =" in first, first
-        assert "engage timed out after 6." in first, first
+        assert "engage timed out after 5." in first, first
         assert "daemon.failsafe.delta1_max 0.05 (the image" in _line(first, "timed out")
     assert f"handing the vehicle to {safe}" in first
     dt = _held(truth, modes, _t(first, "-> FAILSAFE"), safe)

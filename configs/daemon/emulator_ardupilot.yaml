@@ -38,4 +38,4 @@ vision:
 daemon:
   engage: flag
   attitude_tracking: true
-  tlog: companion.tlog
+  tlog: companion.tlog             # relative: in --out DIR, else this file's directory
