@@ -96,6 +96,7 @@ def _fly(tmp: Path, flavour: str) -> tuple[list[str], dict[str, np.ndarray], lis
         # 2. the plain hand-over: take-over from the other controller, 3 s of servoing
         outs.append(_daemon(tmp, "takeover", flavour, r, cam, "--takeover", "--duration",
                             "3", until="exit:", linger_s=0.5))
+        time.sleep(1.8)  # the truth of the safe mode's first 1.5 s
     finally:
         serve.stop()
         r.close()
