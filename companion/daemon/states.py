@@ -152,9 +152,11 @@ def _servo_fault(i: Inputs, p: MachineParams) -> str | None:
 
 def _ready_problem(i: Inputs, p: MachineParams) -> str | None:
     if i.target_age_s is None or i.target_age_s > p.target_lost_max_s:
-        return "target not in view"
+        age = "never seen" if i.target_age_s is None else f"last seen {i.target_age_s:.1f} s ago"
+        return (f"target not in view: {age} (the whole target must be in the image; "
+                "bring the vehicle near the desired pose)")
     if not i.armed:
-        return "vehicle not armed"
+        return "vehicle not armed (arm it and let the autopilot or a controller hold it)"
     if i.mode is ModeKind.OTHER:
         return (f"vehicle in {i.mode_name or 'a mode that does not hold it'}: an engage "
                 f"starts only from a mode that holds it ({i.hold_modes or 'safe modes'}, "
