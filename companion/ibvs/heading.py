@@ -1,0 +1,286 @@
+"""Compass-free heading: the vehicle's yaw relative to the target, from the image and the
+gyro (a departure from the paper: docs/derivation.md section 8).
+
+The paper's features need the inertial frame in the body frame: ``n = R^T eta`` and
+``q* = R^T b*`` (eqs. 3 and 6). With ``R`` from the autopilot, a heading error of the
+autopilot (a magnetometer, an EKF: 5-15 deg on PX4 SIH) turns the desired image about the
+vertical and moves the goal by ``d sin(err)``. Here the frame takes roll and pitch from the
+autopilot and yaw from the target itself: the desired image fixes it.
+
+**Image fix** (:func:`heading_fix`). Leveled bearings ``l_i = R_tilt p_i`` (``R_tilt =
+Ry(pitch) Rx(roll)``: ``R_WB = Rz(psi) R_tilt``), desired world-frame bearings ``b_i`` of
+the same marks from the desired position ``xi*``, target normal ``eta``. For marks on the
+plane ``eta^T (P - xi*) = d*``, ``P_i - xi = (I + tau eta^T)(P_i - xi*)`` with
+``tau = (xi* - xi) / d*`` (a homography; the target's size cancels), so
+
+    l_i  ~  Rz(-psi) (b_i + (eta^T b_i) tau)         (positive multiple)
+
+Writing ``c = cos psi``, ``s = sin psi`` and ``sv = Rz(-psi) tau``, the right side is
+``v_i = c u_i + s w_i + w0 z_i + a_i sv`` (``w0 = 1``) with ``u_i = (bx, by, 0)``,
+``w_i = (by, -bx, 0)``, ``z_i = (0, 0, bz)``, ``a_i = eta^T b_i``: linear and homogeneous
+in ``y = (c, s, sv, w0)``. Each mark gives two equations (the components of ``v_i`` across
+``l_i``), so N >= 3 marks give ``2N >= 6`` equations. The fit minimises their sum of
+squares over ``c^2 + s^2 = 1`` with the nuisance ``(sv, w0)`` eliminated: the smallest
+eigenvector of a 2x2 matrix, its sign the one that puts the marks in front
+(``l_i . v_i > 0``); ``psi = atan2(s, c)``. (For a horizontal target ``z_i = a_i e3``:
+``w0`` and the vertical part of ``tau`` merge, which the homogeneous form leaves harmless.)
+
+**Correspondence and disambiguation.** The marks come in any order. Both images are
+sorted by angle about their mean bearing (right-handed): a convex planar polygon seen from
+its front side keeps its cyclic order and orientation under any view, so the match is one
+of the N cyclic shifts; each is solved and kept when it fits: rms angular residual within
+``max_residual_rad``, every mark in front of the camera (``l_i . v_i > 0``) and of the
+target's front side (``l_i . Rz(-psi) eta > 0``, as the features require). Of the fits, the one nearest a prior
+heading is taken: the running estimate, or the autopilot's yaw before the first fix.
+
+**When it is unobservable.** Fewer than 3 marks, or a degenerate image (collinear marks,
+the target edge-on): no fit. A target with an N-fold symmetry about the vertical (a
+square pad under a downward camera) gives the heading only modulo 360/N deg: the prior
+picks it, so the autopilot's yaw at the first fix must be within 180/N deg of the truth
+(45 deg for a square). Non-convex mark layouts can change their angular order with the
+view: not supported (the features' area assumes a convex target too). Precision: a
+downward camera sees the heading as the image's rotation about the normal (well
+conditioned); a forward camera facing a vertical target sees it only through perspective
+(the keystone of the image: a yaw and a lateral offset differ at second order in the
+target's angular size), so the fix is noisier by ``d / l`` and is averaged by the filter.
+
+**Fusion** (:func:`heading_update`). A complementary filter with gyro-bias estimation:
+``dpsi/dt = psidot_gyro - b + k_p e``, ``db/dt = -k_i e``, ``e = wrap(psi_fix - psi)``,
+``psidot_gyro = (q sin(roll) + r cos(roll)) / cos(pitch)`` (ZYX Euler rate from the body
+rates, trapezoid between ticks). Its error obeys ``[psi~, b~]' = [[-k_p, -1], [k_i, 0]]
+[psi~, b~]`` (poles of ``s^2 + k_p s + k_i``): exponentially stable, independent of the
+vehicle's translation, and a constant gyro bias leaves no offset. Ticks without a usable
+fix (a rejected image) only predict with the gyro.
+
+Pure numpy: no I/O, no clocks.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.frames import euler_to_R_WB
+
+Array = NDArray[np.float64]
+
+#: cos(pitch) floor of the Euler yaw rate (pitch beyond 84 deg is not servoing)
+MIN_COS_PITCH = 0.1
+
+
+_EYE4 = np.eye(4)
+
+
+def leveling_R(roll_rad: float, pitch_rad: float) -> Array:
+    """``R_tilt = Ry(pitch) Rx(roll)``: body to the leveled frame (``R_WB = Rz(yaw) R_tilt``)."""
+    cr, sr, cp, sp = (math.cos(roll_rad), math.sin(roll_rad), math.cos(pitch_rad),
+                      math.sin(pitch_rad))
+    return np.array([[cp, sp * sr, sp * cr], [0.0, cr, -sr], [-sp, cp * sr, cp * cr]])
+
+
+def _view_basis(v: Array) -> tuple[Array, Array, Array]:
+    """A right-handed basis ``(e1, e2, m)`` with ``m`` the unit mean of the unit vectors
+    ``v`` (N, 3)."""
+    m = v.sum(axis=0)
+    m = m / math.sqrt(float(m @ m))
+    i = int(np.argmin(np.abs(m)))  # e1 = m x (the axis least along m), normalised
+    ref = np.zeros(3)
+    ref[i] = 1.0
+    e1 = np.array([m[1] * ref[2] - m[2] * ref[1], m[2] * ref[0] - m[0] * ref[2],
+                   m[0] * ref[1] - m[1] * ref[0]])
+    e1 /= math.sqrt(float(e1 @ e1))
+    e2 = np.array([m[1] * e1[2] - m[2] * e1[1], m[2] * e1[0] - m[0] * e1[2],
+                   m[0] * e1[1] - m[1] * e1[0]])
+    return e1, e2, m
+
+
+def _angular_order(v: Array) -> Array:
+    """Indices sorting the unit vectors ``v`` (N, 3) by angle about their mean direction
+    (right-handed), so that two views of a convex target differ by a cyclic shift."""
+    e1, e2, _m = _view_basis(v)
+    return np.argsort(np.arctan2(v @ e2, v @ e1), kind="stable")
+
+
+@dataclass(frozen=True)
+class DesiredView:
+    """The desired image for the heading fix: unit world-frame bearings of the marks from
+    the desired position, sorted by angle, and each cyclic shift's coefficients."""
+
+    b_W: Array  # (N, 3) sorted desired bearings
+    eta_W: Array  # (3,) target normal, camera -> target
+    C: Array  # (K=N, N, 3, 6): v_ki = C_ki y, y = (c, s, sv, w0), desired mark (i + k) % N
+    eta_terms: Array  # (3, 3): l @ eta_terms = (l.(e0, e1, 0), l.(e1, -e0, 0), l.(0, 0, e2))
+
+    @property
+    def n_marks(self) -> int:
+        return int(self.b_W.shape[0])
+
+    @staticmethod
+    def of(b_W: Array, eta_W: Array) -> DesiredView:
+        """From the desired bearings (N, 3), world frame, and the target normal; raises
+        ValueError for fewer than 3 marks, non-unit vectors or a mark behind the plane."""
+        b = np.asarray(b_W, dtype=float)
+        eta = np.asarray(eta_W, dtype=float)
+        if b.ndim != 2 or b.shape[1] != 3 or b.shape[0] < 3:
+            raise ValueError(f"desired bearings must have shape (N >= 3, 3), got {b.shape}")
+        if not (np.all(np.isfinite(b)) and np.all(np.isfinite(eta))):
+            raise ValueError("desired bearings or normal are not finite")
+        if np.any(np.abs(np.linalg.norm(b, axis=1) - 1.0) > 1e-6) or \
+                abs(float(np.linalg.norm(eta)) - 1.0) > 1e-6:
+            raise ValueError("desired bearings and the normal must be unit vectors")
+        if np.any(b @ eta <= 0.0):
+            raise ValueError("a desired bearing does not point at the target plane "
+                             "(eta^T b <= 0)")
+        b = b[_angular_order(b)]
+        n = b.shape[0]
+        bk = b[(np.arange(n)[None, :] + np.arange(n)[:, None]) % n]  # [k, i] = (i + k) % n
+        a = bk @ eta
+        C = np.zeros((n, n, 3, 6))
+        C[..., 0, 0], C[..., 1, 0] = bk[..., 0], bk[..., 1]  # u = (bx, by, 0)
+        C[..., 0, 1], C[..., 1, 1] = bk[..., 1], -bk[..., 0]  # w = (by, -bx, 0)
+        for j in range(3):  # a sv
+            C[..., j, 2 + j] = a
+        C[..., 2, 5] = bk[..., 2]  # w0 z, z = (0, 0, bz)
+        eta_terms = np.array([[eta[0], eta[1], 0.0], [eta[1], -eta[0], 0.0],
+                              [0.0, 0.0, eta[2]]])
+        return DesiredView(b, eta, C, eta_terms)
+
+
+def desired_bearings_W(marks_W_m: Array, xi_star_W_m: Array) -> Array:
+    """Unit world-frame bearings of the marks from the desired position."""
+    d = np.asarray(marks_W_m, dtype=float) - np.asarray(xi_star_W_m, dtype=float)
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+@dataclass(frozen=True)
+class HeadingFix:
+    """One image's heading relative to the target (NaN when not usable)."""
+
+    yaw_rad: float  # heading in the desired image's world frame, (-pi, pi]
+    residual_rad: float  # rms angular residual of the best match
+    n_fits: int  # cyclic matches that fit (> 1: a symmetric target, the prior chose)
+    reason: str = ""  # why not usable ("" when usable)
+
+    @property
+    def ok(self) -> bool:
+        return not self.reason
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def heading_fix(p_B: Array, roll_rad: float, pitch_rad: float, view: DesiredView,
+                prior_yaw_rad: float, max_residual_rad: float) -> HeadingFix:
+    """The heading ``psi`` with ``R_WB = Rz(psi) Ry(pitch) Rx(roll)`` that matches the
+    bearings ``p_B`` (N, 3, body frame) to the desired image (module docstring)."""
+    p = np.asarray(p_B, dtype=float)
+    n = view.n_marks
+    if p.shape != (n, 3):
+        return HeadingFix(math.nan, math.nan, 0, f"{p.shape[0] if p.ndim == 2 else p.shape} "
+                          f"marks seen, the desired image has {n}")
+    lv = p @ leveling_R(roll_rad, pitch_rad).T  # l_i = R_tilt p_i
+    e1, e2, m = _view_basis(lv)
+    E = np.stack([e1, e2, m])
+    x = lv @ E.T  # coordinates on (e1, e2, m)
+    order = np.argsort(np.arctan2(x[:, 1], x[:, 0]), kind="stable")
+    lv, x = lv[order], x[order]
+    # the two equations of mark i, T_i v_i = 0: v_i's image-plane coordinates (on the
+    # plane across the mean bearing m) equal l_i's, (e_j . v)(m . l) - (m . v)(e_j . l)
+    T = x[:, 2, None, None] * E[None, :2] - x[:, :2, None] * m  # (N, 2, 3)
+    M = (T[None] @ view.C).reshape(n, 2 * n, 6)  # per shift: M y = 0
+    G = np.swapaxes(M, -1, -2) @ M  # (K, 6, 6)
+    # minimise |M y|^2 over c^2 + s^2 = 1: the nuisance (sv, w0) eliminated (regularised:
+    # for a horizontal target the w0 and sv_z columns coincide), S the 2x2 remainder
+    Gcn = G[:, :2, 2:]
+    X = np.linalg.solve(G[:, 2:, 2:] + (1e-12 * n) * _EYE4, np.swapaxes(Gcn, -1, -2))
+    S = G[:, :2, :2] - Gcn @ X
+    # smallest eigenvector of S = [[p, q], [q, r]]: angle of the largest + 90 deg
+    psi = 0.5 * np.arctan2(2.0 * S[:, 0, 1], S[:, 0, 0] - S[:, 1, 1]) + 0.5 * np.pi
+    cp, sp = np.cos(psi), np.sin(psi)
+    cs = np.stack([cp, sp], axis=-1)[..., None]  # (K, 2, 1)
+    y = np.concatenate([cs, -(X @ cs)], axis=1)  # (K, 6, 1)
+    v = (view.C @ y[:, None])[..., 0]  # (K, N, 3)
+    dots = np.sum(v * lv, axis=-1)
+    # the eigenvector's sign: the one with the marks in front
+    sign = np.where(np.sum(dots, axis=-1) < 0.0, -1.0, 1.0)
+    dots *= sign[:, None]
+    cp, sp = cp * sign, sp * sign
+    # the target's front side faces the camera: n^T l_i > 0, n = Rz(-psi) eta (the
+    # homogeneous form also fits the view from behind the plane, turned by 180 deg)
+    P = lv @ view.eta_terms
+    front = cp[:, None] * P[:, 0] + sp[:, None] * P[:, 1] + P[:, 2]
+    # squared sine of the angle between l_i and v_i (|l_i| = 1)
+    sin2 = 1.0 - dots**2 / np.maximum(np.sum(v * v, axis=-1), 1e-300)
+    rms = np.sqrt(np.maximum(np.mean(sin2, axis=-1), 0.0))
+    fits = (np.min(dots, axis=-1) > 0.0) & (np.min(front, axis=-1) > 0.0) & \
+        (rms <= max_residual_rad)
+    if not np.any(fits):
+        best = float(np.nanmin(rms)) if np.any(np.isfinite(rms)) else math.nan
+        return HeadingFix(math.nan, best, 0,
+                          f"the image does not match the desired one (rms residual "
+                          f"{best:.3g} rad > {max_residual_rad:g} rad)")
+    psi = np.arctan2(sp, cp)
+    cand = np.flatnonzero(fits)
+    dist = np.abs((psi[cand] - prior_yaw_rad + np.pi) % (2.0 * np.pi) - np.pi)
+    k = int(cand[int(np.argmin(dist))])
+    return HeadingFix(_wrap(float(psi[k])), float(rms[k]), int(cand.size))
+
+
+# ------------------------------------------------------------------ fusion with the gyro
+@dataclass(frozen=True)
+class HeadingGains:
+    """Complementary filter: ``correction_gain_1_s`` (k_p) pulls the heading to the image
+    fix, ``bias_gain_1_s2`` (k_i) estimates the gyro's yaw-rate bias (0: none)."""
+
+    correction_gain_1_s: float = 0.2
+    bias_gain_1_s2: float = 0.01
+    max_residual_rad: float = 0.03
+    max_bias_rad_s: float = 0.05  # projection of the bias estimate
+
+
+@dataclass(frozen=True)
+class HeadingState:
+    t_s: float
+    yaw_rad: float  # estimate, (-pi, pi]
+    gyro_bias_rad_s: float  # estimated bias of the gyro's Euler yaw rate
+    yaw_rate_rad_s: float  # the gyro's Euler yaw rate at t_s (start of the next trapezoid)
+    fix: HeadingFix  # this tick's image fix
+
+    def R_WB(self, roll_rad: float, pitch_rad: float) -> Array:
+        """The features' inertial frame: roll and pitch as given, yaw from the estimate."""
+        return euler_to_R_WB(roll_rad, pitch_rad, self.yaw_rad)
+
+
+def euler_yaw_rate(roll_rad: float, pitch_rad: float, omega_B_rad_s: Array) -> float:
+    """ZYX Euler yaw rate from the body rates: ``(q sin(roll) + r cos(roll)) / cos(pitch)``."""
+    q, r = float(omega_B_rad_s[1]), float(omega_B_rad_s[2])
+    cp = max(math.cos(pitch_rad), MIN_COS_PITCH)
+    return (q * math.sin(roll_rad) + r * math.cos(roll_rad)) / cp
+
+
+def heading_start(t_s: float, roll_rad: float, pitch_rad: float, omega_B_rad_s: Array,
+                  fix: HeadingFix) -> HeadingState:
+    """The estimate at the first usable fix (ValueError without one)."""
+    if not fix.ok:
+        raise ValueError(f"no heading relative to the target: {fix.reason}")
+    return HeadingState(t_s, fix.yaw_rad, 0.0, euler_yaw_rate(roll_rad, pitch_rad,
+                                                               omega_B_rad_s), fix)
+
+
+def heading_update(s: HeadingState, t_s: float, roll_rad: float, pitch_rad: float,
+                   omega_B_rad_s: Array, fix: HeadingFix, g: HeadingGains) -> HeadingState:
+    """Predict with the gyro over ``[s.t_s, t_s]`` (trapezoid), then correct with ``fix``
+    when it is usable. A negative interval predicts nothing (the law refuses that tick)."""
+    dt = max(0.0, t_s - s.t_s)
+    rate = euler_yaw_rate(roll_rad, pitch_rad, omega_B_rad_s)
+    yaw = s.yaw_rad + dt * (0.5 * (s.yaw_rate_rad_s + rate) - s.gyro_bias_rad_s)
+    bias = s.gyro_bias_rad_s
+    if fix.ok:
+        e = _wrap(fix.yaw_rad - yaw)
+        yaw += min(1.0, g.correction_gain_1_s * dt) * e
+        bias = min(max(bias - g.bias_gain_1_s2 * dt * e, -g.max_bias_rad_s), g.max_bias_rad_s)
+    return HeadingState(t_s, _wrap(yaw), bias, rate, fix)
