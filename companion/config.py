@@ -18,6 +18,7 @@ Example (the paper's section 4)::
         normal_W: [1, 0, 0]
         marks_W_m: [[0, 0.5, -3.5], [0, -0.5, -3.5], [0, -0.5, -2.5], [0, 0.5, -2.5]]
         xi_star_W_m: [-3, 0, -3]
+      heading: {source: target}    # compass-free yaw (default); autopilot: the paper's R
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import numpy as np
 from companion.configtools import ConfigError, build, load_yaml
 from companion.ibvs.backstepping import ControlGains
 from companion.ibvs.features import FeatureError, image_length_scale
+from companion.ibvs.heading import DesiredView, HeadingGains, desired_bearings_W
 from companion.ibvs.law import LawParams, Limits, Projection, b_star_from_pose
 from companion.ibvs.observer import ObserverGains, check_conditions_12
 
@@ -111,6 +113,9 @@ class DesiredConfig:
     marks_W_m: tuple[tuple[float, float, float], ...] | None = None
     xi_star_W_m: tuple[float, float, float] | None = None
     b_star_W: tuple[float, float, float] | None = None
+    # the desired image's unit bearings in the world frame (``companion teach``); with
+    # ``b_star_W`` they give the compass-free heading (``heading.source: target``)
+    bearings_W: tuple[tuple[float, float, float], ...] | None = None
     yaw_deg: float | None = None  # heading to hold; None: facing the target
 
     def __post_init__(self) -> None:
@@ -121,6 +126,55 @@ class DesiredConfig:
             raise ValueError("give b_star_W, or marks_W_m and xi_star_W_m")
         if self.marks_W_m is not None and len(self.marks_W_m) < 3:
             raise ValueError("marks_W_m needs at least 3 marks")
+        if self.bearings_W is not None and len(self.bearings_W) < 3:
+            raise ValueError("bearings_W needs at least 3 marks")
+
+    def bearings(self) -> np.ndarray | None:
+        """The desired image's unit world-frame bearings: ``bearings_W``, else from the
+        marks seen from ``xi_star_W_m`` when b* comes from that pose too; else None."""
+        if self.bearings_W is not None:
+            return np.asarray(self.bearings_W, dtype=float)
+        if self.b_star_W is None and self.marks_W_m is not None and \
+                self.xi_star_W_m is not None:
+            return desired_bearings_W(np.asarray(self.marks_W_m, dtype=float),
+                                      np.asarray(self.xi_star_W_m, dtype=float))
+        return None
+
+
+HEADING_SOURCES = ("target", "autopilot")
+
+
+@dataclass(frozen=True)
+class HeadingConfig:
+    """Where the features' inertial frame takes its yaw (docs/derivation.md section 8).
+    ``target`` (the default, compass-free): from the image of the target against the
+    desired image, fused with the gyro (``companion.ibvs.heading``); ``autopilot``: the
+    autopilot's yaw estimate, as the paper's ``R``. Gains of the complementary filter:
+    ``correction_gain_1_s`` pulls the heading to the image fix, ``bias_gain_1_s2``
+    estimates the gyro's yaw-rate bias (0: off); an image whose best match leaves an rms
+    residual above ``max_misfit`` of the image's angular radius gives no fix (the gyro
+    carries the heading)."""
+
+    source: str = "target"
+    correction_gain_1_s: float = 0.2
+    bias_gain_1_s2: float = 0.01
+    max_misfit: float = 0.1
+
+    def __post_init__(self) -> None:
+        if self.source not in HEADING_SOURCES:
+            raise ValueError(f"source must be one of {list(HEADING_SOURCES)}, got "
+                             f"{self.source!r}")
+        if not 0.0 < self.correction_gain_1_s <= 10.0:
+            raise ValueError("correction_gain_1_s must be in (0, 10]")
+        if not 0.0 <= self.bias_gain_1_s2 <= self.correction_gain_1_s**2:
+            raise ValueError("bias_gain_1_s2 must be in [0, correction_gain_1_s^2] (an "
+                             "underdamped filter beyond)")
+        if not 0.0 < self.max_misfit <= 0.5:
+            raise ValueError("max_misfit must be in (0, 0.5]")
+
+    def gains(self) -> HeadingGains:
+        return HeadingGains(self.correction_gain_1_s, self.bias_gain_1_s2,
+                            self.max_misfit)
 
 
 @dataclass(frozen=True)
@@ -138,6 +192,7 @@ class ControllerConfig:
     gravity_m_s2: float = 9.81
     rate_hz: float = 50.0  # setpoint tick (the law integrates at every tick)
     yaw_gain_1_s: float = 1.0
+    heading: HeadingConfig = field(default_factory=HeadingConfig)
     unproven: tuple[str, ...] = field(default=(), init=False)
 
     def __post_init__(self) -> None:
@@ -151,6 +206,20 @@ class ControllerConfig:
                 + " (set allow_unproven_gains: true to run outside the proof)"
             )
         object.__setattr__(self, "unproven", tuple(bad))
+        if self.heading.source == "target" and self.desired.bearings() is None:
+            raise ValueError(
+                "heading.source: target (compass-free yaw) needs the desired image's "
+                "bearings: desired.marks_W_m with xi_star_W_m, or desired.bearings_W with "
+                "b_star_W (`companion teach` records both); or set heading.source: "
+                "autopilot")
+
+    def desired_view(self) -> DesiredView | None:
+        """The desired image for the compass-free heading (None: the autopilot's yaw)."""
+        if self.heading.source != "target":
+            return None
+        b = self.desired.bearings()
+        assert b is not None  # validated
+        return DesiredView.of(b, np.asarray(self.desired.normal_W, dtype=float))
 
     @property
     def hover_thrust_N(self) -> float:
@@ -224,6 +293,7 @@ def load_controller(path_or_dict: str | os.PathLike[str] | dict[str, Any],
     try:
         cfg.b_star_W()
         cfg.target_size_m()
+        cfg.desired_view()
     except (FeatureError, ValueError) as exc:
         raise ConfigError(src, "controller.desired", str(exc)) from None
     return cfg

@@ -65,7 +65,7 @@ def write_flight(path: Path, n_ticks: int = 300, seed: int = 0, engage_at: int =
                                k == engage_at)
         if k < engage_at:
             continue
-        feats = lawrun.features(inp, sp)
+        feats = lawrun.features(inp, sp, None if inp.init else sess)
         if inp.init:
             sess = lawrun.start(sp, inp, feats)
         assert sess is not None

@@ -11,6 +11,13 @@ code on the same numbers:
   tick. The daemon rounds to those precisions *before* use, and logs the record (see
   :func:`companion.daemon.logmsgs.input_message`), so a replay reproduces the commands bit
   for bit: the float32 rounding is far below the sensors' noise (1e-7 rad of bearing).
+- :func:`features` computes a tick's features in the features' inertial frame: roll and
+  pitch from the autopilot, yaw from the target (``controller.heading.source: target``,
+  the default: the compass-free heading of companion.ibvs.heading, fused with the gyro
+  over the session; docs/derivation.md section 8), or the autopilot's yaw
+  (``autopilot``). The heading estimate is a function of the session's logged inputs, so
+  replay reproduces it; the autopilot's yaw is used only to pick among the symmetric
+  matches of a symmetric target at the session's first tick.
 - :func:`start`, :func:`step` and :func:`command` are the paper's law (companion.ibvs)
   plus the daemon's additions: the failsafe monitors, the attitude-tracking correction
   and the newtons-to-throttle map.
@@ -19,7 +26,7 @@ code on the same numbers:
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, fields, replace
 from functools import cached_property
 from typing import Any
 
@@ -31,8 +38,16 @@ from companion.configtools import ConfigError, build
 from companion.daemon import failsafe
 from companion.daemon.attitude import AttitudeTracker
 from companion.daemon.failsafe import FailsafeParams, FailsafeState
-from companion.frames import euler_to_R_WB
+from companion.frames import euler_to_R_WB, wrap_pi
 from companion.ibvs.features import FeatureError, Features, compute_features
+from companion.ibvs.heading import (
+    DesiredView,
+    HeadingGains,
+    HeadingState,
+    heading_fix,
+    heading_start,
+    heading_update,
+)
 from companion.ibvs.law import LawError, LawInput, LawOutput, LawParams, LawState, init_state
 from companion.ibvs.law import step as law_step
 from companion.link.autopilot import ThrustMap
@@ -84,6 +99,14 @@ class SessionParams:
         lp = replace(lp, max_dt_s=max(lp.max_dt_s, gap))
         return SessionParams(lp, controller, failsafe_p, tracking, tracking_gain_1_s)
 
+    @cached_property
+    def desired_view(self) -> DesiredView | None:  # None: the autopilot's yaw
+        return self.controller.desired_view()
+
+    @cached_property
+    def heading_gains(self) -> HeadingGains:
+        return self.controller.heading.gains()
+
 
 @dataclass(frozen=True)
 class Session:
@@ -94,6 +117,17 @@ class Session:
     tracker: AttitudeTracker | None
     omega_law_prev_B_rad_s: Array
     t_start_s: float
+    heading: HeadingState | None = None  # the compass-free heading (None: autopilot yaw)
+
+
+@dataclass(frozen=True)
+class TickFeatures(Features):
+    """A tick's features with the inertial frame they were computed in."""
+
+    R_WB: Array  # the features' frame: the tick's roll and pitch, yaw from the heading
+    heading: HeadingState | None  # the heading estimate at this tick (None: autopilot yaw)
+    heading_prev: HeadingState | None  # the estimate it advanced (None: the first fix)
+    heading_offset_rad: float  # estimated heading - the autopilot's yaw, (-pi, pi]
 
 
 @dataclass(frozen=True)
@@ -105,37 +139,82 @@ class Command:
     throttle: float
 
 
-def features(inp: TickInput, sp: SessionParams) -> Features:
-    """The features of a tick (raises FeatureError on a degenerate image)."""
-    n_B = inp.R_WB.T @ np.asarray(sp.controller.desired.normal_W, dtype=float)
-    return compute_features(inp.p_B, n_B)
+_FEATURE_FIELDS = tuple(f.name for f in fields(Features))
+
+
+def frame(inp: TickInput, sp: SessionParams, prev: HeadingState | None
+          ) -> tuple[Array, HeadingState | None]:
+    """The features' inertial frame ``R_WB`` at this tick and the heading estimate:
+    advanced from ``prev`` (the session's), or started from this image alone; with the
+    autopilot's yaw, ``inp.R_WB``. Raises FeatureError when a first fix is impossible."""
+    view = sp.desired_view
+    if view is None:
+        return inp.R_WB, None
+    roll, pitch, yaw_ap = inp.rpy_rad
+    g = sp.heading_gains
+    fix = heading_fix(inp.p_B, roll, pitch, view, yaw_ap if prev is None else prev.yaw_rad,
+                      g.max_misfit)
+    if prev is None:
+        if not fix.ok:
+            raise FeatureError(f"no heading relative to the target: {fix.reason}")
+        h = heading_start(inp.t_s, roll, pitch, inp.omega_B_rad_s, fix)
+    else:
+        h = heading_update(prev, inp.t_s, roll, pitch, inp.omega_B_rad_s, fix, g)
+    return h.R_WB(roll, pitch), h
+
+
+def features(inp: TickInput, sp: SessionParams, sess: Session | None) -> TickFeatures:
+    """The features of a tick, in the session's frame (:func:`frame`): ``sess`` is the
+    running session, None before and at engage (the frame of this tick alone). Raises
+    FeatureError on a degenerate image or, without a session, no heading fix."""
+    prev = sess.heading if sess is not None else None
+    R, h = frame(inp, sp, prev)
+    f = compute_features(inp.p_B, R.T @ np.asarray(sp.controller.desired.normal_W,
+                                                   dtype=float))
+    off = 0.0 if h is None else wrap_pi(h.yaw_rad - inp.rpy_rad[2])
+    return TickFeatures(**{k: getattr(f, k) for k in _FEATURE_FIELDS}, R_WB=R, heading=h,
+                        heading_prev=prev, heading_offset_rad=off)
+
+
+def _for_session(sp: SessionParams, s: Session | None, inp: TickInput, feats: Features
+                 ) -> TickFeatures:
+    """``feats`` when computed for this session's heading at this tick, else recomputed
+    (a caller that passed other features gets the session's)."""
+    prev = s.heading if s is not None else None
+    if isinstance(feats, TickFeatures) and (feats.heading_prev is prev or (
+            feats.heading is prev and (prev is None or prev.t_s == inp.t_s))):
+        return feats
+    return features(inp, sp, s)
 
 
 def start(sp: SessionParams, inp: TickInput, feats: Features) -> Session:
-    """Engage: the law's initial state at this tick."""
+    """Engage: the law's initial state at this tick (the heading from this image)."""
     c = sp.controller
     rho0, a0 = c.initial_estimates()
-    R = inp.R_WB
-    law = init_state(LawInput(inp.t_s, feats, R, np.asarray(inp.omega_B_rad_s)), sp.law,
+    f = _for_session(sp, None, inp, feats)
+    R = f.R_WB
+    law = init_state(LawInput(inp.t_s, f, R, np.asarray(inp.omega_B_rad_s)), sp.law,
                      c.hover_thrust_N, rho0, a0)
     tr = AttitudeTracker.start(R, inp.t_s, sp.tracking_gain_1_s) if sp.tracking else None
-    return Session(law, FailsafeState(), tr, np.zeros(3), inp.t_s)
+    return Session(law, FailsafeState(), tr, np.zeros(3), inp.t_s, f.heading)
 
 
 def step(sp: SessionParams, s: Session, inp: TickInput, feats: Features
          ) -> tuple[LawOutput | None, str | None, Session]:
     """One law step and the failsafe monitors: ``(output, fault, session with the
-    monitors advanced)``; a fault (non-finite result, bad time step) gives no output. The
-    law's state advances only with :func:`command` (when the output is sent)."""
+    monitors and the heading advanced)``; a fault (non-finite result, bad time step) gives
+    no output. The law's state advances only with :func:`command` (when the output is
+    sent)."""
     try:
-        out = law_step(s.law, LawInput(inp.t_s, feats, inp.R_WB,
-                                       np.asarray(inp.omega_B_rad_s)), sp.law)
+        f = _for_session(sp, s, inp, feats)
+        out = law_step(s.law, LawInput(inp.t_s, f, f.R_WB, np.asarray(inp.omega_B_rad_s)),
+                       sp.law)
     except (LawError, FeatureError) as exc:
         return None, str(exc), s
     d1 = float(np.linalg.norm(out.terms.delta1))
-    fs = failsafe.update(s.fs, sp.failsafe, inp.t_s, float(feats.lambda_min_Q),
+    fs = failsafe.update(s.fs, sp.failsafe, inp.t_s, float(f.lambda_min_Q),
                          bool(out.saturated), d1)
-    return out, None, replace(s, fs=fs)
+    return out, None, replace(s, fs=fs, heading=f.heading)
 
 
 def command(sp: SessionParams, s: Session, inp: TickInput, out: LawOutput
@@ -145,13 +224,13 @@ def command(sp: SessionParams, s: Session, inp: TickInput, out: LawOutput
     corr = np.zeros(3)
     tr = s.tracker
     if tr is not None:
-        R = inp.R_WB
+        R = out.state.R_WB  # the step's frame (its roll and pitch are the autopilot's)
         tr = tr.advance(inp.t_s, s.omega_law_prev_B_rad_s, R)
         corr = tr.correction(R)
     tm = ThrustMap(inp.hover_throttle, sp.controller.hover_thrust_N)
     thr = tm.throttle(float(out.setpoint.thrust_N))
     cmd = Command(out, omega_law, omega_law + corr, corr, thr)
-    return Session(out.state, s.fs, tr, omega_law, s.t_start_s), cmd
+    return Session(out.state, s.fs, tr, omega_law, s.t_start_s, s.heading), cmd
 
 
 # ------------------------------------------------------------------ configuration record
@@ -188,7 +267,10 @@ def params_from_json(text: str, src: str, overrides: dict[str, Any] | None = Non
             top[key] = ov.pop(key)
         elif head == "controller" and rest:
             ov[rest] = ov.pop(key)
-    ctl = load_controller({"controller": d["controller"]}, ov)
+    ctl_raw = dict(d["controller"])
+    # a log from before the compass-free heading flew with the autopilot's yaw
+    ctl_raw.setdefault("heading", {"source": "autopilot"})
+    ctl = load_controller({"controller": ctl_raw}, ov)
     fsp = build(FailsafeParams, fs_raw, src, "failsafe")
     return SessionParams.from_config(ctl, fsp, bool(top["attitude_tracking"]),
                                      float(top["attitude_tracking_gain_1_s"]),

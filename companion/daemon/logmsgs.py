@@ -4,7 +4,8 @@ two in step.
 
 - NAMED_VALUE_FLOAT (time_boot_ms = autopilot clock): ``state`` every tick; while the
   law runs also ``img_err`` (|delta1|), ``lminQ``, ``a_hat``, ``rho_hat``, ``T_N``,
-  ``thr`` (throttle sent), ``lat_ms`` (vision latency: tick time - capture time);
+  ``thr`` (throttle sent), ``lat_ms`` (vision latency: tick time - capture time),
+  ``hdg_off`` (compass-free heading - the autopilot's yaw, deg);
   ``hover_thr`` once, when the hover throttle is known.
 - DEBUG_FLOAT_ARRAY ``ibvs`` (array_id 1, time_usec = autopilot clock): every law tick,
   the full vector of :data:`IBVS_LAYOUT`.
@@ -17,6 +18,7 @@ two in step.
 
 from __future__ import annotations
 
+import math
 import struct
 import zlib
 from dataclasses import dataclass
@@ -25,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from companion.daemon.lawrun import TickInput
+from companion.daemon.lawrun import TickFeatures, TickInput
 from companion.ibvs.features import Features
 from companion.ibvs.law import LawOutput
 
@@ -38,7 +40,7 @@ IBVS_LAYOUT: tuple[tuple[str, int, int], ...] = (
     ("W2", 30, 3), ("F1", 33, 3), ("F2", 36, 3), ("a_hat", 39, 1), ("rho_hat", 40, 1),
     ("T_N", 41, 1), ("L", 42, 1), ("lambda_min_Q", 43, 1), ("omega_law", 44, 3),
     ("omega_sent", 47, 3), ("throttle", 50, 1), ("latency_s", 51, 1), ("phase", 52, 1),
-    ("saturated", 53, 1), ("tracking_corr", 54, 3), ("spare", 57, 1),
+    ("saturated", 53, 1), ("tracking_corr", 54, 3), ("heading_offset", 57, 1),
 )
 IBVS_ARRAY_ID = 1
 
@@ -74,6 +76,12 @@ def statustexts(text: str, severity: int, msg_id: int) -> list[mav.MAVLink_statu
             for k, c in enumerate(chunks)]
 
 
+def _heading_offset(r: TickRecord) -> float:
+    """The compass-free heading minus the autopilot's yaw (rad; 0 with the autopilot's)."""
+    f = r.features
+    return f.heading_offset_rad if isinstance(f, TickFeatures) else 0.0
+
+
 def ibvs_vector(r: TickRecord) -> list[float]:
     o, f = r.out, r.features
     st = o.state
@@ -81,7 +89,7 @@ def ibvs_vector(r: TickRecord) -> list[float]:
     parts = [f.q, st.q_star, o.terms.delta1, o.terms.delta2, o.terms.delta3, o.W_hat, o.F_hat,
              x, [st.a_hat, st.rho_hat, st.T_N, f.L, f.lambda_min_Q], o.setpoint.omega_B_rad_s,
              r.omega_sent_B_rad_s, [r.throttle, r.latency_s, r.phase, float(o.saturated)],
-             r.tracking_corr_B_rad_s, [0.0]]
+             r.tracking_corr_B_rad_s, [_heading_offset(r)]]
     v = np.concatenate([np.ravel(np.asarray(p, dtype=float)) for p in parts])
     assert v.shape == (58,)
     return v.tolist()
@@ -100,6 +108,7 @@ def tick_messages(r: TickRecord) -> list[object]:
         nvf(t, "T_N", float(o.state.T_N)),
         nvf(t, "thr", r.throttle),
         nvf(t, "lat_ms", 1000.0 * r.latency_s),
+        nvf(t, "hdg_off", math.degrees(_heading_offset(r))),
     ]
 
 

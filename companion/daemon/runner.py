@@ -328,7 +328,8 @@ class Daemon(InboundMixin):
             self.inp = lawrun.TickInput(t, self.att_rpy, tuple(self.omega.tolist()), p_now,
                                         self.hover_throttle or 0.0, False)
             try:
-                feats = lawrun.features(self.inp, self.sp)
+                feats = lawrun.features(self.inp, self.sp,
+                                        self.sess if self.ms.phase is Phase.SERVO else None)
             except FeatureError as exc:
                 _log(f"features refused: {exc}")
                 age, self.inp = None, None

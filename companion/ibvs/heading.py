@@ -28,8 +28,8 @@ eigenvector of a 2x2 matrix, its sign the one that puts the marks in front
 **Correspondence and disambiguation.** The marks come in any order. Both images are
 sorted by angle about their mean bearing (right-handed): a convex planar polygon seen from
 its front side keeps its cyclic order and orientation under any view, so the match is one
-of the N cyclic shifts; each is solved and kept when it fits: rms angular residual within
-``max_residual_rad``, every mark in front of the camera (``l_i . v_i > 0``) and of the
+of the N cyclic shifts; each is solved and kept when it fits: its rms angular residual
+within ``max_misfit`` of the image's angular radius (a size-free test), every mark in front of the camera (``l_i . v_i > 0``) and of the
 target's front side (``l_i . Rz(-psi) eta > 0``, as the features require). Of the fits, the one nearest a prior
 heading is taken: the running estimate, or the autopilot's yaw before the first fix.
 
@@ -161,7 +161,7 @@ class HeadingFix:
 
     yaw_rad: float  # heading in the desired image's world frame, (-pi, pi]
     residual_rad: float  # rms angular residual of the best match
-    n_fits: int  # cyclic matches that fit (> 1: a symmetric target, the prior chose)
+    n_fits: int  # matches as good as the best (> 1: a symmetric target, the prior chose)
     reason: str = ""  # why not usable ("" when usable)
 
     @property
@@ -174,7 +174,7 @@ def _wrap(a: float) -> float:
 
 
 def heading_fix(p_B: Array, roll_rad: float, pitch_rad: float, view: DesiredView,
-                prior_yaw_rad: float, max_residual_rad: float) -> HeadingFix:
+                prior_yaw_rad: float, max_misfit: float) -> HeadingFix:
     """The heading ``psi`` with ``R_WB = Rz(psi) Ry(pitch) Rx(roll)`` that matches the
     bearings ``p_B`` (N, 3, body frame) to the desired image (module docstring)."""
     p = np.asarray(p_B, dtype=float)
@@ -196,7 +196,9 @@ def heading_fix(p_B: Array, roll_rad: float, pitch_rad: float, view: DesiredView
     # minimise |M y|^2 over c^2 + s^2 = 1: the nuisance (sv, w0) eliminated (regularised:
     # for a horizontal target the w0 and sv_z columns coincide), S the 2x2 remainder
     Gcn = G[:, :2, 2:]
-    X = np.linalg.solve(G[:, 2:, 2:] + (1e-12 * n) * _EYE4, np.swapaxes(Gcn, -1, -2))
+    Gnn = G[:, 2:, 2:]
+    eps = 1e-14 * (Gnn[:, 0, 0] + Gnn[:, 1, 1] + Gnn[:, 2, 2] + Gnn[:, 3, 3])
+    X = np.linalg.solve(Gnn + eps[:, None, None] * _EYE4, np.swapaxes(Gcn, -1, -2))
     S = G[:, :2, :2] - Gcn @ X
     # smallest eigenvector of S = [[p, q], [q, r]]: angle of the largest + 90 deg
     psi = 0.5 * np.arctan2(2.0 * S[:, 0, 1], S[:, 0, 0] - S[:, 1, 1]) + 0.5 * np.pi
@@ -216,15 +218,22 @@ def heading_fix(p_B: Array, roll_rad: float, pitch_rad: float, view: DesiredView
     # squared sine of the angle between l_i and v_i (|l_i| = 1)
     sin2 = 1.0 - dots**2 / np.maximum(np.sum(v * v, axis=-1), 1e-300)
     rms = np.sqrt(np.maximum(np.mean(sin2, axis=-1), 0.0))
+    # misfit: the residual as a fraction of the image's angular radius (rms sine of the
+    # marks' angles from their mean direction), so that the test does not depend on the
+    # target's size or distance
+    misfit = rms / math.sqrt(max(float(np.mean(1.0 - x[:, 2] ** 2)), 1e-300))
     fits = (np.min(dots, axis=-1) > 0.0) & (np.min(front, axis=-1) > 0.0) & \
-        (rms <= max_residual_rad)
+        (misfit <= max_misfit)
     if not np.any(fits):
-        best = float(np.nanmin(rms)) if np.any(np.isfinite(rms)) else math.nan
-        return HeadingFix(math.nan, best, 0,
-                          f"the image does not match the desired one (rms residual "
-                          f"{best:.3g} rad > {max_residual_rad:g} rad)")
+        best = float(np.nanmin(misfit)) if np.any(np.isfinite(misfit)) else math.nan
+        return HeadingFix(math.nan, math.nan, 0,
+                          f"the image does not match the desired one (misfit {best:.3g} of "
+                          f"the image's radius > {max_misfit:g})")
     psi = np.arctan2(sp, cp)
+    # the matches as good as the best (a symmetry of the target), the nearest the prior
     cand = np.flatnonzero(fits)
+    best = float(np.min(misfit[cand]))
+    cand = cand[misfit[cand] <= 2.0 * best + 0.1 * max_misfit]
     dist = np.abs((psi[cand] - prior_yaw_rad + np.pi) % (2.0 * np.pi) - np.pi)
     k = int(cand[int(np.argmin(dist))])
     return HeadingFix(_wrap(float(psi[k])), float(rms[k]), int(cand.size))
@@ -238,7 +247,7 @@ class HeadingGains:
 
     correction_gain_1_s: float = 0.2
     bias_gain_1_s2: float = 0.01
-    max_residual_rad: float = 0.03
+    max_misfit: float = 0.1  # rms residual / the image's angular radius of a usable fix
     max_bias_rad_s: float = 0.05  # projection of the bias estimate
 
 

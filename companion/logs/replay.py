@@ -39,7 +39,7 @@ Array = NDArray[np.float64]
 #: compared output fields: (name, slice of the 58-float ``ibvs`` vector)
 COMPARED: tuple[tuple[str, int, int], ...] = tuple(
     (n, i, k) for n, i, k in logmsgs.IBVS_LAYOUT
-    if n not in ("latency_s", "phase", "spare", "q_star"))
+    if n not in ("latency_s", "phase", "q_star"))
 
 
 class ReplayError(ValueError):
@@ -174,7 +174,7 @@ def _run(path: str, lg: _Logged, sp: lawrun.SessionParams, src: str,
     trip: str | None = None
     for inp, logged_out in zip(lg.inputs, lg.outputs, strict=True):
         try:
-            feats = lawrun.features(inp, sp)
+            feats = lawrun.features(inp, sp, None if inp.init else sess)
         except FeatureError:
             n_faults += 1
             continue
