@@ -29,9 +29,12 @@ eigenvector of a 2x2 matrix, its sign the one that puts the marks in front
 sorted by angle about their mean bearing (right-handed): a convex planar polygon seen from
 its front side keeps its cyclic order and orientation under any view, so the match is one
 of the N cyclic shifts; each is solved and kept when it fits: its rms angular residual
-within ``max_misfit`` of the image's angular radius (a size-free test), every mark in front of the camera (``l_i . v_i > 0``) and of the
-target's front side (``l_i . Rz(-psi) eta > 0``, as the features require). Of the fits, the one nearest a prior
-heading is taken: the running estimate, or the autopilot's yaw before the first fix.
+within ``max_misfit`` of the image's angular radius (a size-free test), every mark in
+front of the camera (``l_i . v_i > 0``) and of the target's front side
+(``l_i . Rz(-psi) eta > 0``, as the features require; the homogeneous form also fits the
+view from behind the plane). Of the fits as good as the best (misfit within
+``2 best + max_misfit / 10``), the one nearest a prior heading is taken: the running
+estimate, or the autopilot's yaw before the first fix.
 
 **When it is unobservable.** Fewer than 3 marks, or a degenerate image (collinear marks,
 the target edge-on): no fit. A target with an N-fold symmetry about the vertical (a
