@@ -1,6 +1,9 @@
 """One control step of the IBVS law: features from bearings, then observer + law
 (`companion.ibvs.law.step`), on the realistic scenario's gains (pole-placement
-observer) and on the paper's. Prints the median and 90th percentile in microseconds.
+observer) and on the paper's; and the daemon's whole tick (`companion.daemon.lawrun`:
+features in the law's frame, step, command) with the compass-free heading
+(`controller.heading.source: target`: the image fix and its fusion) and with the
+autopilot's yaw. Prints the median and 90th percentile in microseconds.
 
     .venv/bin/python benchmarks/bench_law_step.py
 """
@@ -44,11 +47,44 @@ def bench(config: str, n: int = 4000) -> tuple[float, float, float]:
     return float(np.median(law)), float(np.percentile(law, 90)), float(np.median(t_feat) * 1e6)
 
 
+def bench_tick(source: str, n: int = 3000) -> tuple[float, float]:
+    """The daemon's tick on the realistic controller, vehicle near (-4.5, -2, -4)."""
+    from companion.daemon import lawrun
+    from companion.daemon.failsafe import FailsafeParams
+    from companion.frames import euler_to_R_WB
+
+    cfg = load_controller(os.path.join(REPO, "configs", "realistic.yaml"),
+                          {"heading.source": source})
+    sp = lawrun.SessionParams.from_config(cfg, FailsafeParams(), True, 2.0, 0.2)
+    rng = np.random.default_rng(0)
+    sess = None
+    times = []
+    for k in range(n):
+        rpy = tuple(float(v) for v in 0.02 * rng.normal(size=3))
+        xi = np.array([-4.5, -2.0, -4.0]) + 0.01 * rng.normal(size=3)
+        p = lawrun.f32(bearings_from_points(MARKS, xi, euler_to_R_WB(*rpy)))
+        inp = lawrun.TickInput(0.02 * k, rpy, (0.0, 0.0, 0.0), p, 0.5, k == 0)  # type: ignore[arg-type]
+        t0 = time.perf_counter()
+        f = lawrun.features(inp, sp, sess)
+        if sess is None:
+            sess = lawrun.start(sp, inp, f)
+        out, _, sess = lawrun.step(sp, sess, inp, f)
+        assert out is not None
+        sess, _cmd = lawrun.command(sp, sess, inp, out)
+        times.append(time.perf_counter() - t0)
+    us = np.array(times[100:]) * 1e6
+    return float(np.median(us)), float(np.percentile(us, 90))
+
+
 def main() -> None:
     for cfg in ("realistic.yaml", "paper.yaml"):
         med, p90, feat = bench(cfg)
         print(f"{cfg:16s} observer + law step: median {med:6.1f} us, p90 {p90:6.1f} us; "
               f"features from 4 bearings: median {feat:5.1f} us (target: step <= 100 us)")
+    for source in ("autopilot", "target"):
+        med, p90 = bench_tick(source)
+        print(f"daemon tick, heading from the {source:9s}: median {med:6.1f} us, "
+              f"p90 {p90:6.1f} us")
 
 
 if __name__ == "__main__":

@@ -102,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.cmd == "run" and args.desired:
             from companion.daemon.teach import load_desired
 
-            ov["desired.b_star_W"] = load_desired(args.desired)
+            ov.update(load_desired(args.desired))
         rc = load_run_config(args.config, mavlink=args.mavlink, camera=args.camera,
                              overrides=ov)
         check_sources(rc, mavlink=bool(args.mavlink), camera=bool(args.camera))

@@ -3,6 +3,10 @@ current (desired) pose and save it for `companion run --desired FILE`.
 
 ``b*_W = R_WB q`` with ``q`` the features of the current image (body frame) and
 ``R_WB`` the attitude at the frame's capture time; averaged over ``n_frames`` frames.
+The image's bearings in the world frame (``bearings_W = R_WB p_i``, averaged, marks matched
+to the first frame's) are saved too: they are the desired image of the compass-free
+heading (``controller.heading.source: target``, docs/derivation.md section 8), which then
+holds the heading relative to the target that the autopilot reported at teach time.
 """
 
 from __future__ import annotations
@@ -24,14 +28,29 @@ from companion.vision.calibration import load_calibration
 from companion.vision.camera import CameraError, CameraReader, open_camera
 
 
-def load_desired(path: str) -> list[float]:
-    """The ``b_star_W`` saved by :func:`teach`."""
+def load_desired(path: str) -> dict[str, object]:
+    """The desired image saved by :func:`teach`, as controller overrides:
+    ``desired.b_star_W`` and, when the file has them, ``desired.bearings_W``."""
     data = load_yaml(path)
     v = data.get("b_star_W")
     if not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, int | float)
                                                           for x in v)):
         raise ConfigError(path, "b_star_W", "expected a list of 3 numbers")
-    return [float(x) for x in v]
+    ov: dict[str, object] = {"desired.b_star_W": [float(x) for x in v]}
+    b = data.get("bearings_W")
+    if b is not None:
+        if not (isinstance(b, list) and len(b) >= 3 and all(
+                isinstance(r, list) and len(r) == 3 and all(isinstance(x, int | float)
+                                                            for x in r) for r in b)):
+            raise ConfigError(path, "bearings_W", "expected a list of >= 3 lists of 3 numbers")
+        ov["desired.bearings_W"] = [[float(x) for x in r] for r in b]
+    return ov
+
+
+def _matched(first: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``b``'s rows in the order of their nearest rows of ``first`` (a static vehicle)."""
+    d = np.linalg.norm(first[:, None, :] - b[None, :, :], axis=-1)
+    return b[np.argmin(d, axis=1)]
 
 
 def teach(rc: RunConfig, out_path: str, n_frames: int = 30, timeout_s: float = 30.0) -> int:
@@ -63,6 +82,7 @@ def teach(rc: RunConfig, out_path: str, n_frames: int = 30, timeout_s: float = 3
     hist, clock = AttitudeHistory(), ClockMap()
     eta = np.asarray(rc.controller.desired.normal_W, dtype=float)
     got: list[np.ndarray] = []
+    bearings: list[np.ndarray] = []
     seen = 0
     deadline = time.monotonic() + timeout_s
     try:
@@ -85,6 +105,8 @@ def teach(rc: RunConfig, out_path: str, n_frames: int = 30, timeout_s: float = 3
             except (ValueError, FeatureError):
                 continue
             got.append(R @ np.asarray(f.q))
+            bw = np.asarray(m.bearings_B, dtype=float) @ R.T
+            bearings.append(bw if not bearings else _matched(bearings[0], bw))
     finally:
         reader.close()
         link.close()
@@ -94,9 +116,13 @@ def teach(rc: RunConfig, out_path: str, n_frames: int = 30, timeout_s: float = 3
         return 4
     b = np.mean(got, axis=0)
     spread = float(np.max(np.linalg.norm(np.asarray(got) - b, axis=1)))
+    bw = np.mean(bearings, axis=0)
+    bw /= np.linalg.norm(bw, axis=1, keepdims=True)
     with open(out_path, "w", encoding="utf-8") as fh:
-        yaml.safe_dump({"b_star_W": [float(x) for x in b], "normal_W": eta.tolist(),
-                        "frames": len(got), "max_deviation": spread}, fh)
+        yaml.safe_dump({"b_star_W": [float(x) for x in b],
+                        "bearings_W": [[float(x) for x in r] for r in bw],
+                        "normal_W": eta.tolist(), "frames": len(got),
+                        "max_deviation": spread}, fh)
     print(f"companion: taught b* = {np.round(b, 5).tolist()} from {len(got)} frames "
           f"(max deviation {spread:.2g}) -> {out_path}")
     return 0

@@ -57,10 +57,30 @@ def mv(A: Array, x: Array) -> Array:
     return (A @ x[..., None])[..., 0]
 
 
+def _polygon_area_one(pbar: Array, n: Array) -> float:
+    """:func:`_polygon_area_on_plane` for one polygon (``pbar`` (N, 3), ``n`` (3,)): the
+    same construction with a fraction of the numpy calls (the daemon's hot path)."""
+    r = pbar - pbar.mean(axis=0)
+    i_far = int(np.argmax(np.einsum("ij,ij->i", r, r)))
+    e1 = r[i_far] - n * float(n @ r[i_far])
+    ne1 = float(np.sqrt(e1 @ e1))
+    if not ne1 > 1e-12:
+        return 0.0
+    e1 = e1 / ne1
+    e2 = np.array([n[1] * e1[2] - n[2] * e1[1], n[2] * e1[0] - n[0] * e1[2],
+                   n[0] * e1[1] - n[1] * e1[0]])
+    xy = r @ np.stack([e1, e2], axis=1)  # (N, 2)
+    xy = xy[np.argsort(np.arctan2(xy[:, 1], xy[:, 0]))]
+    x, y = xy[:, 0], xy[:, 1]
+    return 0.5 * abs(float(x[:-1] @ y[1:] - y[:-1] @ x[1:]) + float(x[-1] * y[0] - y[-1] * x[0]))
+
+
 def _polygon_area_on_plane(pbar: Array, n: Array) -> Array:
     """Area of the convex polygon through the points ``pbar`` (..., N, 3) lying on a
     plane of normal ``n`` (..., 3); the vertices are ordered by angle around their
     centroid, so the result does not depend on the order of the marks."""
+    if pbar.ndim == 2:
+        return np.asarray(_polygon_area_one(pbar, n))
     r = pbar - pbar.mean(axis=-2, keepdims=True)
     # an orthonormal basis (e1, e2) of the plane, e1 along the farthest vertex
     i_far = np.argmax(np.einsum("...ij,...ij->...i", r, r), axis=-1)
