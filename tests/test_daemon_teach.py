@@ -37,3 +37,16 @@ def test_teach_records_b_star_at_the_current_pose(tmp_path: Path) -> None:
     # the emulator's reported attitude is biased (+0.1, -0.1, +1 deg): b* rotates by ~1 deg
     assert np.linalg.norm(b - want) < 0.03 * np.linalg.norm(want)
     assert got["frames"] == 15 and got["max_deviation"] < 0.01
+    # the desired image of the compass-free heading: the marks' world bearings (each
+    # within 0.03 rad: the emulator's 1 deg attitude bias and the detection), usable by
+    # `companion run --desired`
+    d = MARKS - np.array([-4.5, -2.0, -4.0])
+    want_b = d / np.linalg.norm(d, axis=1, keepdims=True)
+    bw = np.array(got["bearings_W"])
+    assert bw.shape == (4, 3)
+    assert np.max(np.min(np.linalg.norm(bw[:, None] - want_b[None], axis=-1), axis=1)) < 0.03
+    from companion.config import load_controller
+    from companion.daemon.teach import load_desired
+
+    ctl = load_controller(ROOT / "configs/daemon/emulator_px4.yaml", load_desired(str(out)))
+    assert ctl.desired_view() is not None and ctl.desired.b_star_W is not None
