@@ -87,17 +87,18 @@ def leveling_R(roll_rad: float, pitch_rad: float) -> Array:
 def _view_basis(v: Array) -> tuple[Array, Array, Array]:
     """A right-handed basis ``(e1, e2, m)`` with ``m`` the unit mean of the unit vectors
     ``v`` (N, 3)."""
-    m = v.sum(axis=0)
-    m = m / math.sqrt(float(m @ m))
-    i = int(np.argmin(np.abs(m)))  # e1 = m x (the axis least along m), normalised
-    ref = np.zeros(3)
-    ref[i] = 1.0
-    e1 = np.array([m[1] * ref[2] - m[2] * ref[1], m[2] * ref[0] - m[0] * ref[2],
-                   m[0] * ref[1] - m[1] * ref[0]])
-    e1 /= math.sqrt(float(e1 @ e1))
-    e2 = np.array([m[1] * e1[2] - m[2] * e1[1], m[2] * e1[0] - m[0] * e1[2],
-                   m[0] * e1[1] - m[1] * e1[0]])
-    return e1, e2, m
+    s = v.sum(axis=0).tolist()
+    k = math.sqrt(s[0] ** 2 + s[1] ** 2 + s[2] ** 2)
+    m0, m1, m2 = s[0] / k, s[1] / k, s[2] / k
+    a = (abs(m0), abs(m1), abs(m2))
+    i = a.index(min(a))  # e1 = m x (the axis least along m), normalised
+    r0, r1, r2 = float(i == 0), float(i == 1), float(i == 2)
+    e = (m1 * r2 - m2 * r1, m2 * r0 - m0 * r2, m0 * r1 - m1 * r0)
+    k = math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2)
+    a0, a1, a2 = e[0] / k, e[1] / k, e[2] / k
+    return (np.array([a0, a1, a2]),
+            np.array([m1 * a2 - m2 * a1, m2 * a0 - m0 * a2, m0 * a1 - m1 * a0]),
+            np.array([m0, m1, m2]))
 
 
 def _angular_order(v: Array) -> Array:
@@ -187,31 +188,32 @@ def heading_fix(p_B: Array, roll_rad: float, pitch_rad: float, view: DesiredView
                           f"marks seen, the desired image has {n}")
     lv = p @ leveling_R(roll_rad, pitch_rad).T  # l_i = R_tilt p_i
     e1, e2, m = _view_basis(lv)
-    E = np.stack([e1, e2, m])
+    E = np.array([e1, e2, m])
     x = lv @ E.T  # coordinates on (e1, e2, m)
-    order = np.argsort(np.arctan2(x[:, 1], x[:, 0]), kind="stable")
+    order = np.arctan2(x[:, 1], x[:, 0]).argsort(kind="stable")
     lv, x = lv[order], x[order]
     # the two equations of mark i, T_i v_i = 0: v_i's image-plane coordinates (on the
     # plane across the mean bearing m) equal l_i's, (e_j . v)(m . l) - (m . v)(e_j . l)
     T = x[:, 2, None, None] * E[None, :2] - x[:, :2, None] * m  # (N, 2, 3)
     M = (T[None] @ view.C).reshape(n, 2 * n, 6)  # per shift: M y = 0
-    G = np.swapaxes(M, -1, -2) @ M  # (K, 6, 6)
+    G = M.transpose(0, 2, 1) @ M  # (K, 6, 6)
     # minimise |M y|^2 over c^2 + s^2 = 1: the nuisance (sv, w0) eliminated (regularised:
     # for a horizontal target the w0 and sv_z columns coincide), S the 2x2 remainder
     Gcn = G[:, :2, 2:]
     Gnn = G[:, 2:, 2:]
-    eps = 1e-14 * (Gnn[:, 0, 0] + Gnn[:, 1, 1] + Gnn[:, 2, 2] + Gnn[:, 3, 3])
-    X = np.linalg.solve(Gnn + eps[:, None, None] * _EYE4, np.swapaxes(Gcn, -1, -2))
+    eps = 1e-14 * Gnn.diagonal(0, 1, 2).sum(axis=-1)
+    X = np.linalg.solve(Gnn + eps[:, None, None] * _EYE4, Gcn.transpose(0, 2, 1))
     S = G[:, :2, :2] - Gcn @ X
     # smallest eigenvector of S = [[p, q], [q, r]]: angle of the largest + 90 deg
     psi = 0.5 * np.arctan2(2.0 * S[:, 0, 1], S[:, 0, 0] - S[:, 1, 1]) + 0.5 * np.pi
     cp, sp = np.cos(psi), np.sin(psi)
-    cs = np.stack([cp, sp], axis=-1)[..., None]  # (K, 2, 1)
-    y = np.concatenate([cs, -(X @ cs)], axis=1)  # (K, 6, 1)
+    y = np.empty((n, 6, 1))
+    y[:, 0, 0], y[:, 1, 0] = cp, sp
+    y[:, 2:] = -(X @ y[:, :2])
     v = (view.C @ y[:, None])[..., 0]  # (K, N, 3)
-    dots = np.sum(v * lv, axis=-1)
+    dots = (v * lv).sum(axis=-1)
     # the eigenvector's sign: the one with the marks in front
-    sign = np.where(np.sum(dots, axis=-1) < 0.0, -1.0, 1.0)
+    sign = 1.0 - 2.0 * (dots.sum(axis=-1) < 0.0)
     dots *= sign[:, None]
     cp, sp = cp * sign, sp * sign
     # the target's front side faces the camera: n^T l_i > 0, n = Rz(-psi) eta (the
@@ -219,26 +221,25 @@ def heading_fix(p_B: Array, roll_rad: float, pitch_rad: float, view: DesiredView
     P = lv @ view.eta_terms
     front = cp[:, None] * P[:, 0] + sp[:, None] * P[:, 1] + P[:, 2]
     # squared sine of the angle between l_i and v_i (|l_i| = 1)
-    sin2 = 1.0 - dots**2 / np.maximum(np.sum(v * v, axis=-1), 1e-300)
-    rms = np.sqrt(np.maximum(np.mean(sin2, axis=-1), 0.0))
+    sin2 = 1.0 - dots**2 / np.maximum((v * v).sum(axis=-1), 1e-300)
+    rms = np.sqrt(np.maximum(sin2.mean(axis=-1), 0.0))
     # misfit: the residual as a fraction of the image's angular radius (rms sine of the
     # marks' angles from their mean direction), so that the test does not depend on the
     # target's size or distance
-    misfit = rms / math.sqrt(max(float(np.mean(1.0 - x[:, 2] ** 2)), 1e-300))
-    fits = (np.min(dots, axis=-1) > 0.0) & (np.min(front, axis=-1) > 0.0) & \
-        (misfit <= max_misfit)
-    if not np.any(fits):
+    misfit = rms / math.sqrt(max(1.0 - float((x[:, 2] ** 2).mean()), 1e-300))
+    fits = (dots.min(axis=-1) > 0.0) & (front.min(axis=-1) > 0.0) & (misfit <= max_misfit)
+    if not fits.any():
         best = float(np.nanmin(misfit)) if np.any(np.isfinite(misfit)) else math.nan
         return HeadingFix(math.nan, math.nan, 0,
                           f"the image does not match the desired one (misfit {best:.3g} of "
                           f"the image's radius > {max_misfit:g})")
     psi = np.arctan2(sp, cp)
     # the matches as good as the best (a symmetry of the target), the nearest the prior
-    cand = np.flatnonzero(fits)
-    best = float(np.min(misfit[cand]))
+    cand = fits.nonzero()[0]
+    best = float(misfit[cand].min())
     cand = cand[misfit[cand] <= 2.0 * best + 0.1 * max_misfit]
     dist = np.abs((psi[cand] - prior_yaw_rad + np.pi) % (2.0 * np.pi) - np.pi)
-    k = int(cand[int(np.argmin(dist))])
+    k = int(cand[int(dist.argmin())])
     return HeadingFix(_wrap(float(psi[k])), float(rms[k]), int(cand.size))
 
 
