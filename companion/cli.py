@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.cmd == "run" and args.desired:
             from companion.daemon.teach import load_desired
 
-            ov["desired.b_star_W"] = load_desired(args.desired)
+            ov.update(load_desired(args.desired))
         out_dir = getattr(args, "out", None) if args.cmd == "run" else None
         if out_dir:
             try:

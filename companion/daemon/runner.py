@@ -338,7 +338,8 @@ class Daemon(HandoverMixin, InboundMixin):
             self.inp = lawrun.TickInput(t, self.att_rpy, tuple(self.omega.tolist()), p_now,
                                         self.hover_throttle or 0.0, False)
             try:
-                feats = lawrun.features(self.inp, self.sp)
+                feats = lawrun.features(self.inp, self.sp,
+                                        self.sess if self.ms.phase is Phase.SERVO else None)
                 self.feature_error = ""
             except FeatureError as exc:
                 if str(exc) != self.feature_error:
