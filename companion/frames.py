@@ -39,36 +39,50 @@ def sk(w: Vec3) -> Mat3:
 
 
 def vee(S: Mat3) -> Vec3:
-    """Inverse of :func:`sk` (takes the skew part of ``S``)."""
-    return 0.5 * np.array([S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]])
+    """Inverse of :func:`sk` (takes the skew part of ``S``; ``S`` may be (..., 3, 3))."""
+    return 0.5 * np.stack([S[..., 2, 1] - S[..., 1, 2], S[..., 0, 2] - S[..., 2, 0],
+                           S[..., 1, 0] - S[..., 0, 1]], axis=-1)
+
+
+def _mat3(rows: list[list[object]]) -> Mat3:
+    """A 3x3 matrix from entries that may be arrays of one shape (then (..., 3, 3))."""
+    flat = [e for r in rows for e in r]
+    if all(np.ndim(e) == 0 for e in flat):
+        return np.array(rows, dtype=float)
+    b = np.broadcast_arrays(*[np.asarray(e, dtype=float) for e in flat])
+    return np.stack(b, axis=-1).reshape(b[0].shape + (3, 3))
 
 
 def rot_x(a_rad: float) -> Mat3:
     c, s = np.cos(a_rad), np.sin(a_rad)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    return _mat3([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
 
 
 def rot_y(a_rad: float) -> Mat3:
     c, s = np.cos(a_rad), np.sin(a_rad)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    return _mat3([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 def rot_z(a_rad: float) -> Mat3:
     c, s = np.cos(a_rad), np.sin(a_rad)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return _mat3([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def euler_to_R_WB(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Mat3:
-    """ZYX Euler angles (MAVLink ATTITUDE) to ``R_WB``."""
+    """ZYX Euler angles (MAVLink ATTITUDE) to ``R_WB`` (angles may be arrays of one
+    shape: then (..., 3, 3))."""
     return rot_z(yaw_rad) @ rot_y(pitch_rad) @ rot_x(roll_rad)
 
 
 def R_WB_to_euler(R_WB: Mat3) -> tuple[float, float, float]:
-    """``R_WB`` to ZYX Euler ``(roll_rad, pitch_rad, yaw_rad)``."""
-    pitch = float(-np.arcsin(np.clip(R_WB[2, 0], -1.0, 1.0)))
-    roll = float(np.arctan2(R_WB[2, 1], R_WB[2, 2]))
-    yaw = float(np.arctan2(R_WB[1, 0], R_WB[0, 0]))
-    return roll, pitch, yaw
+    """``R_WB`` to ZYX Euler ``(roll_rad, pitch_rad, yaw_rad)`` (arrays for (..., 3, 3))."""
+    R = np.asarray(R_WB, dtype=float)
+    pitch = -np.arcsin(np.clip(R[..., 2, 0], -1.0, 1.0))
+    roll = np.arctan2(R[..., 2, 1], R[..., 2, 2])
+    yaw = np.arctan2(R[..., 1, 0], R[..., 0, 0])
+    if R.ndim == 2:
+        return float(roll), float(pitch), float(yaw)
+    return roll, pitch, yaw  # type: ignore[return-value]
 
 
 def exp_so3(phi: Vec3) -> Mat3:
@@ -86,21 +100,26 @@ def exp_so3(phi: Vec3) -> Mat3:
 
 
 def log_so3(R: Mat3) -> Vec3:
-    """Inverse of :func:`exp_so3` (rotation vector, angle in [0, pi])."""
-    c = np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0)
-    th = float(np.arccos(c))
-    if th < 1e-8:
-        return vee(R - R.T)
-    if np.pi - th < 1e-6:
+    """Inverse of :func:`exp_so3` (rotation vector, angle in [0, pi]); ``R`` may be
+    (..., 3, 3)."""
+    R = np.asarray(R, dtype=float)
+    c = np.clip(0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0), -1.0, 1.0)
+    th = np.arccos(c)
+    # th / (2 sin th) -> 1/2 as th -> 0
+    f = np.where(th < 1e-8, 0.5, th / (2.0 * np.sin(np.where(th < 1e-8, 1.0, th))))
+    out = f[..., None] * (2.0 * vee(R))
+    near_pi = np.pi - th < 1e-6
+    if np.any(near_pi):
         # near pi: axis from the symmetric part
+        if R.ndim > 2:
+            out[near_pi] = [log_so3(r) for r in R[near_pi]]
+            return out
         B = 0.5 * (R + np.eye(3))
         axis = np.sqrt(np.clip(np.diag(B), 0.0, None))
         i = int(np.argmax(axis))
         axis = B[:, i] / np.sqrt(B[i, i])
-        return th * axis / np.linalg.norm(axis)
-    return th / (2.0 * np.sin(th)) * np.array(
-        [R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]
-    )
+        return float(th) * axis / np.linalg.norm(axis)
+    return out
 
 
 def quat_wxyz_to_R(q_wxyz: NDArray[np.float64]) -> Mat3:

@@ -53,4 +53,6 @@ controller:
 simulation:
   duration_s: 120.0
   hover_thrust_error: 0.01         # the measured hover thrust is 1 % off
+
+daemon:
   failsafe: {sigma_min: 0.06}

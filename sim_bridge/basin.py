@@ -9,8 +9,11 @@ the set point's height, vehicle hovering level at rest), it computes:
   ``L(0) ~ a/2 d^T (Q + (k1b + k2b d^T Q d) I) d + (a + k1^2)/(2a) |d|^2`` with
   ``k1b = k1 k2 / a``, ``k2b = kappa_rho k1^2 / a^2``, inside ``L(0) < m_delta^2 / 2``;
 - which initial conditions actually converge: the closed loop (ideal plant, exact
-  features, the scenario's law and gains) simulated from every grid point at once,
-  vectorised across initial conditions and split over a process pool.
+  features, the daemon's own tick ``companion.daemon.lawrun`` with the scenario's gains,
+  attitude tracking and failsafe monitors) simulated from every grid point at once,
+  vectorised across initial conditions and split over a process pool. ``converged`` is
+  the product's answer (converged and no monitor tripped); ``converged_monitors_off``
+  what the law alone does (the batch runs go on after a trip, so both come from one run).
 """
 
 from __future__ import annotations
@@ -27,15 +30,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.configtools import build, load_yaml
+from companion.daemon import lawrun
+from companion.daemon.failsafe import MONITORS, FailsafeBatch
+from companion.frames import R_WB_to_euler
 from companion.ibvs.features import (
     bearings_from_points,
     compute_features,
     features_valid,
     image_length_scale,
 )
-from companion.ibvs.law import LawInput, init_state, step
 from sim_bridge import plant
-from sim_bridge.simulate import Scenario, load_scenario
+from sim_bridge.simulate import Scenario, load_scenario, sim_hover_throttle
 
 Array = NDArray[np.float64]
 
@@ -69,8 +74,11 @@ class BasinResult:
     lambda_min_Q: Array  # (nx, ny)
     delta1_norm: Array
     L0_estimate: Array  # eq. (51)
-    converged: Array  # bool (nx, ny)
-    final_error_m: Array
+    converged: Array  # bool (nx, ny): the product's answer (converged, no failsafe)
+    final_error_m: Array  # at the end (the law's runs go on after a trip)
+    converged_monitors_off: Array  # the law converged, whether or not a monitor tripped
+    failsafe_code: Array  # int: 0 none, else 1 + index in failsafe.MONITORS (first trip)
+    failsafe_t_s: Array  # when (NaN: none)
     sigma: float
     m_delta: float
     xi_star_W_m: Array
@@ -83,49 +91,71 @@ class BasinResult:
     d_delta_inside_d_sigma: bool = False  # the paper's requirement on m_delta
 
 
-def _chunk_run(args: tuple[Any, ...]) -> tuple[Array, Array]:
+@dataclass(frozen=True)
+class BatchOutcome:
+    """Per initial condition: the final position error (inf where the run broke down),
+    whether the run stayed valid, and the failsafe the product's monitors raised (code 0:
+    none, else 1 + index in ``companion.daemon.failsafe.MONITORS``), when, and the
+    position error then. The runs go on after a trip, so the final error says what the
+    law alone would have done."""
+
+    final_error_m: Array
+    valid: Array
+    trip_code: Array
+    trip_t_s: Array
+    error_at_trip_m: Array
+
+
+def _chunk_run(args: tuple[Any, ...]) -> BatchOutcome:
     sc, xi0, duration_s, rate_hz = args
     return run_batch(sc, xi0, duration_s, rate_hz)
 
 
 def run_batch(sc: Scenario, xi0_W_m: Array, duration_s: float,
-              rate_hz: float) -> tuple[Array, Array]:
-    """Closed loop from many initial positions at once (ideal plant and sensing).
-    Returns the final position error [m] and a validity flag per initial condition."""
-    w, c = sc.world, sc.controller
+              rate_hz: float) -> BatchOutcome:
+    """Closed loop from many initial positions at once (ideal plant and sensing), through
+    the daemon's tick (``companion.daemon.lawrun`` on a batch: law, attitude tracking,
+    saturation, throttle map, failsafe monitors) at ``rate_hz``."""
+    w = sc.world
+    sc = replace(sc, controller=replace(sc.controller, rate_hz=rate_hz))
+    sp = sc.session_params()
     vp = replace(w.vehicle, drag_1_s=0.0)
-    marks, eta = w.target.marks_W_m, w.target.normal_W
+    hover_thr = sim_hover_throttle(w.vehicle)
+    marks = w.target.marks_W_m
     B = xi0_W_m.shape[0]
     p = np.array(xi0_W_m, dtype=float)
     v = np.zeros((B, 3))
     R = np.broadcast_to(w.initial.R_WB, (B, 3, 3)).copy()
-    T0 = c.hover_thrust_N
-    lp = replace(c.law_params(T_hover_N=T0), nominal_dt_s=1.0 / rate_hz)
-    rho0, a0 = c.initial_estimates()
+    T0 = sc.controller.hover_thrust_N
+    xs = np.asarray(sc.controller.desired.xi_star_W_m, dtype=float)
     dt = 1.0 / rate_hz
     valid = np.ones(B, dtype=bool)
-
-    def feats(p: Array, R: Array) -> Any:
-        return compute_features(bearings_from_points(marks, p, R),
-                                np.swapaxes(R, -1, -2) @ eta, check=False)
-
-    f = feats(p, R)
-    s = init_state(LawInput(0.0, f, R, np.zeros((B, 3))), lp, T0, rho0, a0)
+    gyro = np.zeros((B, 3))
+    err_trip = np.full(B, np.nan)
+    sess: lawrun.Session | None = None
     n = round(duration_s / dt)
     for k in range(n + 1):
-        if k > 0:
-            f = feats(p, R)
+        inp = lawrun.TickInput(k * dt, R_WB_to_euler(R), gyro,
+                               bearings_from_points(marks, p, R), hover_thr, k == 0)
+        f = lawrun.features(inp, sp, check=False)
         valid &= features_valid(f)
-        out = step(s, LawInput(k * dt, f, R, np.zeros((B, 3))), lp, check=False)
-        s = out.state
-        om = np.where(valid[:, None], out.setpoint.omega_B_rad_s, 0.0)
-        T = np.where(valid, out.setpoint.thrust_N, T0)
+        if sess is None:
+            sess = lawrun.start(sp, inp, f)
+        was = sess.fs.tripped.copy()  # type: ignore[union-attr]
+        out, _, sess = lawrun.step(sp, sess, inp, f)
+        assert out is not None  # a batch raises only on a bad time step
+        sess, cmd = lawrun.command(sp, sess, inp, out)
+        new = sess.fs.tripped & ~was  # type: ignore[union-attr]
+        err_trip = np.where(new, np.linalg.norm(p - xs, axis=1), err_trip)
+        om = np.where(valid[:, None], cmd.omega_sent_B_rad_s, 0.0)
+        T = np.where(valid, plant.throttle_to_thrust_N(cmd.throttle, w.vehicle), T0)
         if k < n:
             p, v, R = plant.step_ideal_batch(p, v, R, om, T, dt, vp, n_sub=2)
-        valid &= np.all(np.isfinite(p), axis=1) & np.all(np.isfinite(s.filt.x), axis=(1, 2))
-    xs = np.asarray(c.desired.xi_star_W_m, dtype=float)
+        valid &= np.all(np.isfinite(p), axis=1) & np.all(np.isfinite(sess.law.filt.x),
+                                                         axis=(1, 2))
     err = np.where(valid, np.linalg.norm(p - xs, axis=1), np.inf)
-    return err, valid
+    assert sess is not None and isinstance(sess.fs, FailsafeBatch)
+    return BatchOutcome(err, valid, sess.fs.code, sess.fs.tripped_at_s, err_trip)
 
 
 def basin_map(sc: Scenario, cfg: BasinConfig, workers: int | None = None,
@@ -154,23 +184,27 @@ def basin_map(sc: Scenario, cfg: BasinConfig, workers: int | None = None,
 
     chunks = [xi0[i:i + cfg.chunk] for i in range(0, len(xi0), cfg.chunk)]
     workers = workers or os.cpu_count() or 1
-    errs: list[Array] = []
+    outs: list[BatchOutcome] = []
     with ProcessPoolExecutor(max_workers=workers) as ex:
         jobs = [(sc, ch, cfg.duration_s, cfg.rate_hz) for ch in chunks]
-        for i, (err, _) in enumerate(ex.map(_chunk_run, jobs)):
-            errs.append(err)
+        for i, o in enumerate(ex.map(_chunk_run, jobs)):
+            outs.append(o)
             if progress:
                 print(f"\rbasin: {min((i + 1) * cfg.chunk, len(xi0))}/{len(xi0)} initial "
                       f"conditions, {time.perf_counter() - t0:.1f} s", end="", file=sys.stderr)
     if progress:
         print(file=sys.stderr)
-    err = np.concatenate(errs)
-    conv = err < cfg.converged_error_m
+    err = np.concatenate([o.final_error_m for o in outs])
+    code = np.concatenate([o.trip_code for o in outs])
+    conv_law = err < cfg.converged_error_m
     shape = X.shape
     res = BasinResult(
         x_m=x, y_m=y, z_m=float(z), lambda_min_Q=lam.reshape(shape),
         delta1_norm=np.sqrt(dd).reshape(shape), L0_estimate=L0.reshape(shape),
-        converged=conv.reshape(shape), final_error_m=err.reshape(shape), sigma=c.sigma,
+        converged=(conv_law & (code == 0)).reshape(shape), final_error_m=err.reshape(shape),
+        converged_monitors_off=conv_law.reshape(shape), failsafe_code=code.reshape(shape),
+        failsafe_t_s=np.concatenate([o.trip_t_s for o in outs]).reshape(shape),
+        sigma=c.sigma,
         m_delta=cfg.m_delta, xi_star_W_m=xs, wall_time_s=time.perf_counter() - t0,
         n_initial_conditions=int(xi0.shape[0]),
     )
@@ -221,8 +255,9 @@ def basin_to_dir(config: str, out_dir: str, grid: int | None = None,
     js = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()}
     js["final_error_m"] = [[None if not np.isfinite(e) else e for e in row]
                            for row in res.final_error_m.tolist()]
-    js["lambda_min_Q"] = [[None if not np.isfinite(e) else e for e in row]
-                          for row in res.lambda_min_Q.tolist()]
+    for k in ("lambda_min_Q", "failsafe_t_s"):
+        js[k] = [[None if not np.isfinite(e) else e for e in row]
+                 for row in getattr(res, k).tolist()]
     with open(os.path.join(out_dir, "basin.json"), "w", encoding="utf-8") as fh:
         json.dump(js, fh)
     from sim_bridge.plots_basin import plot_basin
@@ -233,4 +268,8 @@ def basin_to_dir(config: str, out_dir: str, grid: int | None = None,
           f"{res.extent_y_m:.2f} m along y, {res.extent_x_m:.2f} m along x; D_sigma "
           f"{res.d_sigma_extent_y_m:.2f} m along y, {res.d_sigma_extent_x_m:.2f} m along x; "
           f"D_delta inside D_sigma: {res.d_delta_inside_d_sigma}")
+    trips = ", ".join(f"{m} {int(np.sum(res.failsafe_code == i + 1))}"
+                      for i, m in enumerate(MONITORS))
+    print(f"basin: failsafe monitors (the product's, at its defaults) tripped: {trips}; "
+          f"{int(res.converged_monitors_off.sum())} converge with the monitors off")
     return res

@@ -286,8 +286,10 @@ def hover_thrust_N(params: VehicleParams) -> float:
 def throttle_to_thrust_N(throttle: float, params: VehicleParams) -> float:
     """Collective throttle in [0, 1] to nominal thrust [N] through the thrust curve
     ``frac = (1 - e) thr + e thr^2`` (ArduCopter ``MOT_THST_EXPO``), times the
-    maximum collective thrust ``4 max_thrust_per_motor_N``."""
-    thr = _finite_float("throttle", throttle, 0.0, 1.0)
+    maximum collective thrust ``4 max_thrust_per_motor_N``. An array of throttles
+    (simulated batches) is mapped entry by entry, unchecked."""
+    thr = (_finite_float("throttle", throttle, 0.0, 1.0) if np.ndim(throttle) == 0
+           else np.asarray(throttle, dtype=float))
     e = params.thrust_expo
     return 4.0 * params.max_thrust_per_motor_N * ((1.0 - e) * thr + e * thr * thr)
 

@@ -63,9 +63,12 @@ class SimMetrics:
     max_thrust_N: float
     duration_s: float
     error_at_s: dict[str, float]
-    failsafe: str | None
+    failsafe: str | None  # the cause, as the daemon prints it; the run ended there
     failsafe_t_s: float | None
     fault: str | None
+    failsafe_monitor: str | None = None  # which monitor (companion.daemon.failsafe.MONITORS)
+    failsafe_value: float | None = None  # its monitored value when it tripped
+    ended_by: str = "duration"  # duration | failsafe | fault
 
     def to_json(self) -> dict[str, Any]:
         d = asdict(self)
@@ -112,4 +115,8 @@ def compute_metrics(res: SimResult, settle_threshold_m: float = 0.1) -> SimMetri
         failsafe=res.failsafe_cause,
         failsafe_t_s=res.failsafe_t_s,
         fault=res.fault,
+        failsafe_monitor=res.failsafe_monitor,
+        failsafe_value=res.failsafe_value,
+        ended_by="fault" if res.fault is not None else "failsafe"
+        if res.failsafe_cause is not None else "duration",
     )

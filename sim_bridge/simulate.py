@@ -1,12 +1,20 @@
 """In-process closed loop (no MAVLink): the plant of ``sim_bridge.plant`` and the
-companion's IBVS core (``companion.ibvs``), fed the features that the true geometry
-implies through the configured sensing model. This reproduces the paper's section 4.
+daemon's own controller tick (``companion.daemon.lawrun``: the IBVS law, the attitude
+tracking, saturation, the newtons-to-throttle map and the failsafe monitors), fed the
+features that the true geometry implies through the configured sensing model. This
+reproduces the paper's section 4 with the product's controller.
 
 Timing: physics at ``sensing.physics_rate_hz``; the camera samples the true bearings at
 ``sensing.camera_rate_hz`` and delivers them ``camera_latency_s`` later (with bearing
 noise); the law runs at ``controller.rate_hz`` from the newest delivered frame, with the
 frame's bearings re-expressed in the current body frame from the attitude estimate (as
-the daemon does), and the autopilot holds each setpoint until the next one.
+the daemon does), and the autopilot holds each setpoint until the next one, turning the
+throttle into thrust through the vehicle's thrust curve.
+
+A failsafe ends the run as it ends a flight (the daemon hands the vehicle to the
+autopilot's safe mode): the metrics say when, which monitor and its value. The
+``daemon:`` section (``failsafe``, ``attitude_tracking``, ...) and ``link.attitude_stale_s``
+are the daemon's own configuration keys and defaults.
 """
 
 from __future__ import annotations
@@ -20,17 +28,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.config import ControllerConfig, load_controller
-from companion.configtools import build, load_yaml
-from companion.daemon import failsafe
+from companion.configtools import ConfigError, build, load_yaml
+from companion.daemon import lawrun
+from companion.daemon.config import DaemonConfig, LinkConfig
+from companion.daemon.failsafe import FailsafeState
 from companion.frames import E3, R_WB_to_euler, euler_to_R_WB
 from companion.ibvs.features import (
     FeatureError,
     bearings_from_points,
-    compute_features,
     derotate_bearings,
     image_length_scale,
 )
-from companion.ibvs.law import LawInput, LawParams, init_state, step
+from companion.ibvs.law import LawParams
 from sim_bridge import plant
 from sim_bridge.sim_metrics import SimMetrics, compute_metrics, lyapunov_41
 from sim_bridge.wind import wind_at
@@ -51,8 +60,8 @@ class SimulationConfig:
     rho_hat0_scale: float = 1.0
     seed: int = 0
     settle_threshold_m: float = 0.1
-    stop_on_failsafe: bool = False
-    failsafe: failsafe.FailsafeParams = field(default_factory=failsafe.FailsafeParams)
+    # false (diagnostics only, not what the product does): the run goes on after a trip
+    stop_on_failsafe: bool = True
 
     def __post_init__(self) -> None:
         if not self.duration_s > 0.0:
@@ -67,21 +76,36 @@ class Scenario:
     controller: ControllerConfig
     simulation: SimulationConfig
     source: str = "<dict>"
+    daemon: DaemonConfig = field(default_factory=DaemonConfig)
+    link: LinkConfig = field(default_factory=LinkConfig)
+
+    def session_params(self) -> lawrun.SessionParams:
+        """The daemon's session parameters for this scenario (as ``companion run``)."""
+        d = self.daemon
+        return lawrun.SessionParams.from_config(
+            self.controller, d.failsafe, d.attitude_tracking, d.attitude_tracking_gain_1_s,
+            self.link.attitude_stale_s)
 
 
 def load_scenario(path_or_dict: str | os.PathLike[str] | dict[str, Any],
                   overrides: dict[str, Any] | None = None) -> Scenario:
-    """Load the world, controller and simulation sections of a scenario YAML."""
+    """Load the world, controller, simulation, daemon and link sections of a scenario."""
     if isinstance(path_or_dict, dict):
         data, src = path_or_dict, "<dict>"
     else:
         src = os.fspath(path_or_dict)
         data = load_yaml(src)
+    simsec = data.get("simulation")
+    if isinstance(simsec, dict) and "failsafe" in simsec:
+        raise ConfigError(src, "simulation.failsafe", "moved to daemon.failsafe (the "
+                          "daemon's monitors, same keys)")
     return Scenario(
         world=load_world(path_or_dict),
         controller=load_controller(data if src == "<dict>" else src, overrides),
-        simulation=build(SimulationConfig, data.get("simulation"), src, "simulation"),
+        simulation=build(SimulationConfig, simsec, src, "simulation"),
         source=src,
+        daemon=build(DaemonConfig, data.get("daemon"), src, "daemon"),
+        link=build(LinkConfig, data.get("link"), src, "link"),
     )
 
 
@@ -94,8 +118,9 @@ class SimResult:
     v_W_m_s: Array
     euler_rad: Array  # (K, 3) true roll, pitch, yaw
     omega_B_rad_s: Array  # true body rates
-    omega_sp_B_rad_s: Array
-    thrust_sp_N: Array
+    omega_sp_B_rad_s: Array  # sent: the law's + the attitude-tracking correction
+    tracking_corr_B_rad_s: Array  # the attitude-tracking part of it
+    thrust_sp_N: Array  # the thrust the sent throttle asks of the vehicle
     thrust_N: Array  # true collective thrust
     bearings_B: Array  # (K, N, 3) true bearings (for the image plot)
     delta1: Array
@@ -113,6 +138,15 @@ class SimResult:
     failsafe_cause: str | None
     failsafe_t_s: float | None
     fault: str | None  # a law fault (feature error, non-finite), which ends the run
+    failsafe_monitor: str | None = None  # companion.daemon.failsafe.MONITORS
+    failsafe_value: float | None = None  # the monitored value when it tripped
+
+
+def sim_hover_throttle(vehicle: plant.VehicleParams) -> float:
+    """The hover throttle the daemon would measure on the vehicle as configured (before
+    the scenario's hover-thrust error), float32 as the daemon keeps it."""
+    h = plant.thrust_to_throttle(plant.hover_thrust_N(vehicle), vehicle)
+    return float(lawrun.f32(h))
 
 
 def _noisy(p: Array, std: float, rng: np.random.Generator) -> Array:
@@ -129,7 +163,7 @@ def run(sc: Scenario, duration_s: float | None = None,
     T_end = sim.duration_s if duration_s is None else duration_s
     rng = np.random.default_rng(sim.seed)
     vp = replace(w.vehicle, thrust_scale=w.vehicle.thrust_scale * (1.0 + sim.hover_thrust_error))
-    marks, eta = w.target.marks_W_m, w.target.normal_W
+    marks = w.target.marks_W_m
     l_true = image_length_scale(marks)
     a_true = 1.0 / (vp.mass_kg * l_true)
     sens = w.sensing
@@ -137,11 +171,12 @@ def run(sc: Scenario, duration_s: float | None = None,
     p0 = np.asarray(w.initial.p_W_m if xi0_W_m is None else xi0_W_m, dtype=float)
     ps = plant.initial_state(p0, w.initial.R_WB, np.asarray(w.initial.v_W_m_s), params=vp)
 
-    # the controller believes its hover thrust is m g (in its own newtons); the plant's
-    # thrust scale carries the error
-    T0 = c.hover_thrust_N
-    lp: LawParams = c.law_params(T_hover_N=T0)
-    rho0, a0 = c.initial_estimates()
+    # the daemon's tick: it believes its hover thrust is m g (in its own newtons) and
+    # sends throttle through the measured hover throttle; the autopilot turns throttle
+    # into thrust by the vehicle's curve, and the plant's thrust scale carries the error
+    sp = sc.session_params()
+    lp: LawParams = sp.law
+    hover_thr = sim_hover_throttle(w.vehicle)
 
     dt_p = sens.physics_dt_s
     n_steps = round(T_end / dt_p)
@@ -152,9 +187,8 @@ def run(sc: Scenario, duration_s: float | None = None,
     latest: tuple[Array, Array] | None = None
 
     rec: dict[str, list[Any]] = {k: [] for k in SimResult.__dataclass_fields__}
-    ls = None
-    fs = failsafe.FailsafeState()
-    cmd = plant.PlantCommand(np.zeros(3), T0)
+    sess: lawrun.Session | None = None
+    cmd = plant.PlantCommand(np.zeros(3), c.hover_thrust_N)
     fault = None
     for k in range(n_steps + 1):
         t = k * dt_p
@@ -167,45 +201,56 @@ def run(sc: Scenario, duration_s: float | None = None,
             _, pc, Rc = frames.pop(0)
             latest = (pc, Rc)
         if k % ctl_every == 0 and latest is not None:
+            gyro = (ps.omega_B_rad_s + np.asarray(sens.gyro_bias_rad_s)
+                    + sens.gyro_noise_rad_s * rng.standard_normal(3))
+            rpy = tuple(lawrun.f32(R_WB_to_euler(R_est)).tolist())
+            R_now = euler_to_R_WB(*rpy)
+            inp = lawrun.TickInput(lawrun.tick_time_s(t), rpy, tuple(lawrun.f32(gyro).tolist()),
+                                   lawrun.f32(derotate_bearings(latest[0], latest[1], R_now)),
+                                   hover_thr, sess is None)
             try:
-                f = compute_features(derotate_bearings(latest[0], latest[1], R_est),
-                                     R_est.T @ eta)
-                gyro = (ps.omega_B_rad_s + np.asarray(sens.gyro_bias_rad_s)
-                        + sens.gyro_noise_rad_s * rng.standard_normal(3))
-                inp = LawInput(t, f, R_est, gyro)
-                if ls is None:
-                    ls = init_state(inp, lp, T0, rho0 * sim.rho_hat0_scale,
-                                    a0 * sim.a_hat0_scale)
-                out = step(ls, inp, lp)
-            except (FeatureError, ValueError) as exc:
+                f = lawrun.features(inp, sp)
+            except FeatureError as exc:
                 fault = f"t={t:.2f} s: {exc}"
                 break
-            ls = out.state
-            sp = out.setpoint
+            if sess is None:
+                sess = lawrun.start(sp, inp, f)
+                sess = replace(sess, law=replace(sess.law,
+                                                 rho_hat=sess.law.rho_hat * sim.rho_hat0_scale,
+                                                 a_hat=sess.law.a_hat * sim.a_hat0_scale))
+            out, err, sess = lawrun.step(sp, sess, inp, f)
+            if out is None:
+                fault = f"t={t:.2f} s: {err}"
+                break
+            sess, sent = lawrun.command(sp, sess, inp, out)
             T_before = cmd.thrust_sp_N
-            cmd = plant.PlantCommand(sp.omega_B_rad_s, sp.thrust_N)
-            d1n = float(np.linalg.norm(out.terms.delta1))
-            fs = failsafe.update(fs, sim.failsafe, t, f.lambda_min_Q, out.saturated, d1n)
-            _record(rec, ps, vp, w, t, sp, out, f, a_true, l_true, lp, c, T_before)
-            if fs.tripped is not None and sim.stop_on_failsafe:
+            cmd = plant.PlantCommand(sent.omega_sent_B_rad_s,
+                                     plant.throttle_to_thrust_N(sent.throttle, w.vehicle))
+            _record(rec, ps, vp, w, t, cmd, out, f, a_true, l_true, lp, c, T_before)
+            rec["tracking_corr_B_rad_s"].append(sent.tracking_corr_B_rad_s)
+            if sess.fs.tripped is not None and sim.stop_on_failsafe:
                 break
         if k < n_steps:
             ps = plant.step(ps, cmd, dt_p, vp, wind_at(t, w.wind))
     arrays = {k: np.asarray(v, dtype=float) for k, v in rec.items() if v}
+    fs = sess.fs if sess is not None else None
+    assert fs is None or isinstance(fs, FailsafeState)
     return SimResult(
         **arrays, xi_star_W_m=np.asarray(c.desired.xi_star_W_m if c.desired.xi_star_W_m
                                          is not None else np.full(3, np.nan)),
-        a_true=a_true, failsafe_cause=fs.tripped, failsafe_t_s=fs.tripped_at_s, fault=fault,
+        a_true=a_true, failsafe_cause=fs.tripped if fs else None,
+        failsafe_t_s=fs.tripped_at_s if fs else None, fault=fault,
+        failsafe_monitor=fs.monitor if fs else None, failsafe_value=fs.value if fs else None,
     )
 
 
 def _record(rec: dict[str, list[Any]], ps: plant.PlantState, vp: plant.VehicleParams,
-            w: WorldConfig, t: float, sp: Any, out: Any, f: Any, a: float, l: float,
-            lp: LawParams, c: ControllerConfig, T_before: float) -> None:
+            w: WorldConfig, t: float, cmd: plant.PlantCommand, out: Any, f: Any, a: float,
+            l: float, lp: LawParams, c: ControllerConfig, T_before: float) -> None:
     R = ps.R_WB
     # Without motor lag the thrust is a staircase that steps at the tick: take the mean
     # of its two one-sided values (the ramp the filter models passes through it).
-    T_true = (0.5 * (T_before + sp.thrust_N) * vp.thrust_scale if vp.motor_tau_s == 0.0
+    T_true = (0.5 * (T_before + cmd.thrust_sp_N) * vp.thrust_scale if vp.motor_tau_s == 0.0
               else float(np.sum(ps.motor_thrust_N)))
     v_rel = ps.v_W_m_s - wind_at(t, w.wind)
     f_B = -T_true * E3 + vp.mass_kg * vp.gravity_m_s2 * (R.T @ E3) \
@@ -218,8 +263,8 @@ def _record(rec: dict[str, list[Any]], ps: plant.PlantState, vp: plant.VehiclePa
     rec["v_W_m_s"].append(ps.v_W_m_s)
     rec["euler_rad"].append(R_WB_to_euler(R))
     rec["omega_B_rad_s"].append(ps.omega_B_rad_s)
-    rec["omega_sp_B_rad_s"].append(sp.omega_B_rad_s)
-    rec["thrust_sp_N"].append(sp.thrust_N)
+    rec["omega_sp_B_rad_s"].append(cmd.omega_sp_B_rad_s)
+    rec["thrust_sp_N"].append(cmd.thrust_sp_N)
     rec["thrust_N"].append(T_true)
     rec["bearings_B"].append(bearings_from_points(w.target.marks_W_m, ps.p_W_m, R))
     rec["delta1"].append(out.terms.delta1)

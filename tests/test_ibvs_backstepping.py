@@ -143,20 +143,46 @@ def test_M3_is_the_W_jacobian_of_delta3_rate(design, bw):
     assert np.linalg.norm(diff - expected) <= 1e-6 * np.linalg.norm(expected)
 
 
-def test_storage_function_cross_terms_cancel():
-    """With exact W (no observer error) dS1 + dS2 + dS3 reduces to the negative terms of
-    (30), (35), (40) (ERRATA: S2 = a/2 |d2|^2, S3 = a/2 (|d3|^2 + a~^2/kappa_a))."""
-    rng = np.random.default_rng(3)
-    d1, d2, d3 = rng.normal(size=(3, 3))
-    Q = np.diag([0.4, 1.26, 1.26])
-    a, k1, k2, k3 = 0.2, 0.1, 0.1, 0.1
-    # T1dot (26) + S2dot (35) with the a factors of ERRATA sec. 3
-    s1 = -k1 * d1 @ Q @ d1 - a * d1 @ Q @ d2
-    s2 = a * (-k2 * d2 @ d2 + d2 @ Q @ d1 + d2 @ d3)
-    s3 = a * (-d3 @ d2 - k3 * d3 @ d3)
-    total = s1 + s2 + s3
-    assert total == pytest.approx(-k1 * d1 @ Q @ d1 - a * k2 * d2 @ d2 - a * k3 * d3 @ d3,
-                                  abs=1e-14)
+@pytest.mark.parametrize("gains", [dict(k=0.3, kappa_rho=0.2, kappa_a=0.05, kappa0=0.3),
+                                   dict(k=0.5, design="pole_placement", bw=1.0)])
+def test_storage_function_rate_from_the_products_outputs(gains):
+    """Theorem 2's cross terms cancel for the law as implemented: along the closed loop
+    driven by the product's own u (38), rho_dot (29) and a_dot (39), the rate of
+    S = S1 + S2 + S3 (ERRATA: S1 = |d1|^2/2 + a rho~^2/(2 kappa_rho), S2 = a |d2|^2/2,
+    S3 = a (|d3|^2 + a~^2/kappa_a)/2), by finite differences of the product's
+    delta1..3, equals -k1 d1'Q d1 - a k2 |d2|^2 - a k3 |d3|^2 - a kappa0 |M3'd3|^2
+    plus the observer-error terms -d1'Q W~ + k1 d1'Q q~ + a d3'M3 W~ (true a, W)."""
+    p = params(**gains)
+    g = p.control
+    snaps, l = closed_loop_snapshots(p)
+    a = 1.0 / (p.mass_kg * l)
+    for xi, V_W, R, s, om, _T in snaps:
+        terms, f, A = _terms_at(p, xi, R, s.filt, s.rho_hat, s.a_hat)
+        dfilt = filter_derivative(s.filt, f.q, f.Q, A, terms.u, om)
+
+        def S(sig, xi=xi, R=R, V_W=V_W, s=s, terms=terms, dfilt=dfilt, om=om):
+            rho_h = s.rho_hat + sig * terms.rho_dot
+            a_h = s.a_hat + sig * terms.a_dot
+            t_, _, _ = _terms_at(p, xi + sig * V_W, R @ exp_so3(sig * om),
+                                 FilterState(s.filt.x + sig * dfilt.x), rho_h, a_h)
+            return np.array([0.5 * t_.delta1 @ t_.delta1
+                             + a * (1.0 / a - rho_h) ** 2 / (2.0 * g.kappa_rho)
+                             + 0.5 * a * t_.delta2 @ t_.delta2
+                             + 0.5 * a * (t_.delta3 @ t_.delta3 + (a - a_h) ** 2 / g.kappa_a)])
+
+        dS = float(central_diff(S, H)[0])
+        d1, d2, d3, M3 = terms.delta1, terms.delta2, terms.delta3, terms.M3
+        x = s.filt
+        W = R.T @ V_W / l
+        W_t = W - (x.W1 + a * x.W2)
+        q_t = f.q - (x.q1 + a * x.q2)
+        parts = [-g.k1 * d1 @ f.Q @ d1, -a * g.k2 * d2 @ d2, -a * g.k3 * d3 @ d3,
+                 -a * g.kappa0 * np.sum((M3.T @ d3) ** 2), -d1 @ f.Q @ W_t,
+                 g.k1 * d1 @ f.Q @ q_t, a * d3 @ M3 @ W_t]
+        scale = sum(abs(v) for v in parts)
+        assert abs(dS - sum(parts)) <= FD_REL * scale, (dS, parts)
+        # the k3 and kappa0 terms are exercised: each is far above the test's tolerance
+        assert min(abs(parts[2]), abs(parts[3])) > 10.0 * FD_REL * scale
 
 
 def test_input_mapping_round_trip():

@@ -218,3 +218,46 @@ def test_filter_derivative_matches_propagation_for_small_dt():
     fd = (propagate_filter(st, q, Q, A, u, dt).x - st.x) / dt
     exact = filter_derivative(st, q, Q, A, u, np.zeros(3)).x
     np.testing.assert_allclose(fd, exact, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_one_step_propagation_is_fourth_order(seed):
+    """One call over a step with ``|M| h`` at its 0.25 sub-step limit matches the exact
+    flow (the same call split into 64 steps, whose Taylor error is ~64^4 times smaller)
+    to 1e-6 of the state's change: Taylor-4 of expm and of its integral leave terms of
+    order 0.25^5/120 = 8e-6 (measured 0.5e-7..4.6e-7 here). A second-order input
+    integral (Gamma) would leave ~0.25^2/6 = 1e-2 of the input's contribution."""
+    rng = np.random.default_rng(10 + seed)
+    g = ObserverGains(design="pole_placement", bandwidth_rad_s=1.0, k=0, gamma1=0,
+                      gamma2=0, lam=0)
+    Q = random_spd(rng, 0.4, 1.3)
+    A = gain_matrices(gain_coefficients(g), Q)
+    st = FilterState(rng.normal(size=(6, 3)))
+    q, u = rng.normal(size=3), 10.0 * rng.normal(size=3)
+    M_norm = max(np.abs(np.block([[A[0], -Q, 0 * Q], [A[1], 0 * Q, np.eye(3)],
+                                  [A[2], 0 * Q, 0 * Q]])).sum(axis=1))
+    dt = 0.25 / M_norm  # exactly one sub-step
+    one = propagate_filter(st, q, Q, A, u, dt).x
+    ref = st
+    for _ in range(64):
+        ref = propagate_filter(ref, q, Q, A, u, dt / 64)
+    change = np.linalg.norm(ref.x - st.x)
+    assert np.linalg.norm(one - ref.x) < 1e-6 * change
+
+
+def test_held_body_input_is_the_mean_of_the_turning_input():
+    """A body-fixed input held over a step turns with the body: in the step's start
+    frame it is exp(sk(Omega) s) u. held_body_input must equal its mean over the step
+    to O(dt^2 |Omega|^2) (the bound (1/6 - 1/8) dt^2 |Omega|^2 = 1.0e-4 here, with a
+    factor 2); holding u fixed is off by ~|Omega| dt / 2 = 2.5e-2."""
+    om = np.array([0.8, -0.5, 0.3])
+    u = np.array([1.5, -0.7, 20.0])
+    dt = 0.05
+    s = np.linspace(0.0, dt, 2001)
+    turning = np.einsum("kij,j->ki", exp_so3(s[:, None] * om), u)
+    w = np.full(s.size, 2.0)
+    w[1::2], w[0], w[-1] = 4.0, 1.0, 1.0  # Simpson
+    mean = (w[:, None] * turning).sum(axis=0) / w.sum()
+    bound = (1 / 6 - 1 / 8) * dt**2 * (om @ om) * np.linalg.norm(u)
+    assert np.linalg.norm(held_body_input(u, om, dt) - mean) < 2.0 * bound
+    assert np.linalg.norm(u - mean) > 50.0 * bound  # the test can tell the two apart

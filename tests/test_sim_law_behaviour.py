@@ -52,7 +52,8 @@ def test_saturation_freezes_adaptation_and_does_not_wind_up():
     d_rho = np.diff(res.rho_hat)
     assert np.all(d_a[sat[:-1]] == 0.0) and np.all(d_rho[sat[:-1]] == 0.0)
     assert np.abs(d_a[~sat[:-1]]).max() > 0.0  # it does adapt when not saturated
-    assert np.linalg.norm(res.omega_sp_B_rad_s[:, :2], axis=1).max() <= 0.03 + 1e-12
+    law = res.omega_sp_B_rad_s - res.tracking_corr_B_rad_s  # the law's own command
+    assert np.linalg.norm(law[:, :2], axis=1).max() <= 0.03 + 1e-12
     hover = 5.0 * 9.81
     assert 0.2 * hover - 1e-9 <= res.thrust_sp_N.min() and res.thrust_sp_N.max() <= 2 * hover
     assert position_error(res)[-1] < 0.1

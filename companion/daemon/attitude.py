@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.frames import exp_so3, log_so3, slerp_R
+from companion.frames import exp_so3, log_so3, rot_z, slerp_R
 
 Array = NDArray[np.float64]
 
@@ -110,22 +110,19 @@ class AttitudeTracker:
 
     def correction(self, R_est: Array) -> Array:
         """Body-rate correction (rad/s) driving the roll/pitch of ``R_est`` to the
-        integral; yaw is left to the law's yaw loop."""
-        e = log_so3(np.asarray(R_est).T @ self.R_int)
-        c = self.k_1_s * np.array([e[0], e[1], 0.0])
-        n = float(np.linalg.norm(c))
-        if n > self.max_correction_rad_s:
-            c *= self.max_correction_rad_s / n
-        return c
+        integral; yaw is left to the law's yaw loop. A batch of trackers (``R_int``
+        (..., 3, 3)) gives (..., 3)."""
+        e = log_so3(np.swapaxes(np.asarray(R_est), -1, -2) @ self.R_int)
+        c = self.k_1_s * e * np.array([1.0, 1.0, 0.0])
+        n = np.linalg.norm(c, axis=-1, keepdims=True)
+        return c * np.minimum(1.0, self.max_correction_rad_s / np.maximum(n, 1e-300))
 
     def advance(self, t_s: float, omega_law_B_rad_s: Array, R_est: Array) -> AttitudeTracker:
         """Integrate the law's held command over ``[self.t_s, t_s]``; the integral's yaw is
         re-aligned to the estimate (only roll/pitch are tracked)."""
         dt = max(0.0, t_s - self.t_s)
         R = self.R_int @ exp_so3(np.asarray(omega_law_B_rad_s, dtype=float) * dt)
-        yaw_int = np.arctan2(R[1, 0], R[0, 0])
-        yaw_est = np.arctan2(R_est[1, 0], R_est[0, 0])
-        dpsi = yaw_est - yaw_int
-        c, s = np.cos(dpsi), np.sin(dpsi)
-        Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        return AttitudeTracker(Rz @ R, t_s, self.k_1_s, self.max_correction_rad_s)
+        yaw_int = np.arctan2(R[..., 1, 0], R[..., 0, 0])
+        yaw_est = np.arctan2(R_est[..., 1, 0], R_est[..., 0, 0])
+        return AttitudeTracker(rot_z(yaw_est - yaw_int) @ R, t_s, self.k_1_s,
+                               self.max_correction_rad_s)

@@ -16,6 +16,12 @@ State in, state out: no clocks; the caller passes the time.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
@@ -31,12 +37,63 @@ class FailsafeParams:
                 raise ValueError(f"{k} = {getattr(self, k)} must be > 0")
 
 
+_EPS_S = 1e-9
+
+#: the monitors, in the order they are checked; a trip names one of them
+MONITORS = ("delta1", "q_low", "saturation")
+
+
 @dataclass(frozen=True)
 class FailsafeState:
     q_low_since_s: float | None = None
     saturated_since_s: float | None = None
     tripped: str | None = None  # cause, once tripped (latched)
     tripped_at_s: float | None = None
+    monitor: str | None = None  # which of MONITORS tripped
+    value: float | None = None  # its monitored value then (|delta1|, lambda_min, seconds)
+
+
+@dataclass(frozen=True)
+class FailsafeBatch:
+    """The monitors of many simulated vehicles at once (arrays over the batch; NaN where
+    a timer is not running; ``code`` 0 = not tripped, else 1 + index in MONITORS)."""
+
+    q_low_since_s: Array
+    saturated_since_s: Array
+    code: Array
+    tripped_at_s: Array
+    value: Array
+
+    @staticmethod
+    def start(shape: tuple[int, ...]) -> FailsafeBatch:
+        nan = np.full(shape, np.nan)
+        return FailsafeBatch(nan, nan, np.zeros(shape, dtype=int), nan, nan)
+
+    @property
+    def tripped(self) -> Array:
+        return self.code > 0
+
+
+def _advance(p: FailsafeParams, t_s: float, lam: Any, sat: Any, d1: Any, q_since: Any,
+             sat_since: Any) -> tuple[Any, Any, Any, Any]:
+    """The monitors' logic, on scalars or arrays alike (NaN: a timer not running):
+    ``(q_low_since, saturated_since, code, value)``."""
+    lam, d1 = np.asarray(lam, dtype=float), np.asarray(d1, dtype=float)
+    q_since = np.where(lam < p.sigma_min, np.where(np.isnan(q_since), t_s, q_since), np.nan)
+    sat = np.asarray(sat, dtype=bool)
+    sat_since = np.where(sat, np.where(np.isnan(sat_since), t_s, sat_since), np.nan)
+    # tick times are whole microseconds: float rounding of the difference must not cost
+    # a tick (NaN compares False below)
+    q_for, sat_for = t_s - q_since + _EPS_S, t_s - sat_since + _EPS_S
+    trips = [np.logical_not(d1 < p.delta1_max), q_for >= p.q_low_max_s,
+             sat_for >= p.saturation_max_s]
+    code = np.select(trips, [1, 2, 3], 0)
+    value = np.select(trips, [d1, lam, sat_for - _EPS_S], np.nan)
+    return q_since, sat_since, code, value
+
+
+def _opt(x: float | None) -> float:
+    return np.nan if x is None else x
 
 
 def update(s: FailsafeState, p: FailsafeParams, t_s: float, lambda_min_Q: float,
@@ -44,17 +101,29 @@ def update(s: FailsafeState, p: FailsafeParams, t_s: float, lambda_min_Q: float,
     """Advance the monitors; once tripped the state stays tripped (latched)."""
     if s.tripped is not None:
         return s
-    q_since = s.q_low_since_s
-    q_since = (t_s if q_since is None else q_since) if lambda_min_Q < p.sigma_min else None
-    sat_since = (t_s if s.saturated_since_s is None else s.saturated_since_s) if saturated \
-        else None
-    cause = None
-    if not delta1_norm < p.delta1_max:
-        cause = f"image error |delta1| = {delta1_norm:.3g} beyond {p.delta1_max}"
-    elif q_since is not None and t_s - q_since >= p.q_low_max_s:
-        cause = (f"Q > sigma I lost: lambda_min(Q) = {lambda_min_Q:.3g} < {p.sigma_min} "
-                 f"for {t_s - q_since:.2f} s")
-    elif sat_since is not None and t_s - sat_since >= p.saturation_max_s:
-        cause = f"command saturated for {t_s - sat_since:.2f} s"
-    return FailsafeState(q_low_since_s=q_since, saturated_since_s=sat_since, tripped=cause,
-                         tripped_at_s=t_s if cause is not None else None)
+    q_since, sat_since, code, value = _advance(
+        p, t_s, lambda_min_Q, saturated, delta1_norm, _opt(s.q_low_since_s),
+        _opt(s.saturated_since_s))
+    qs = None if np.isnan(q_since) else float(q_since)
+    ss = None if np.isnan(sat_since) else float(sat_since)
+    if code == 0:
+        return FailsafeState(q_low_since_s=qs, saturated_since_s=ss)
+    v = float(value)
+    cause = {
+        1: lambda: f"image error |delta1| = {v:.3g} beyond {p.delta1_max}",
+        2: lambda: (f"Q > sigma I lost: lambda_min(Q) = {v:.3g} < {p.sigma_min} "
+                    f"for {t_s - float(q_since):.2f} s"),
+        3: lambda: f"command saturated for {v:.2f} s",
+    }[int(code)]()
+    return FailsafeState(q_low_since_s=qs, saturated_since_s=ss, tripped=cause,
+                         tripped_at_s=t_s, monitor=MONITORS[int(code) - 1], value=v)
+
+
+def update_batch(s: FailsafeBatch, p: FailsafeParams, t_s: float, lambda_min_Q: Array,
+                 saturated: Array, delta1_norm: Array) -> FailsafeBatch:
+    """:func:`update` for a batch (the same monitors; a trip is latched per entry)."""
+    q_since, sat_since, code, value = _advance(p, t_s, lambda_min_Q, saturated, delta1_norm,
+                                               s.q_low_since_s, s.saturated_since_s)
+    new = (code > 0) & (s.code == 0)
+    return FailsafeBatch(q_since, sat_since, np.where(s.code > 0, s.code, code),
+                         np.where(new, t_s, s.tripped_at_s), np.where(new, value, s.value))

@@ -14,6 +14,13 @@ code on the same numbers:
 - :func:`start`, :func:`step` and :func:`command` are the paper's law (companion.ibvs)
   plus the daemon's additions: the failsafe monitors, the attitude-tracking correction
   and the newtons-to-throttle map.
+
+The simulator (``sim-bridge simulate``, ``sweep``) runs these same functions on one
+vehicle, and ``sim-bridge basin`` on a batch of vehicles at once: every field of
+:class:`TickInput` but ``t_s``, ``hover_throttle`` and ``init`` may then carry a leading
+batch dimension (``rpy_rad`` three arrays, ``omega_B_rad_s`` (B, 3), ``p_B`` (B, N, 3));
+the law's non-finite checks are then the caller's (entries are screened, not raised),
+and the failsafe state is a :class:`~companion.daemon.failsafe.FailsafeBatch`.
 """
 
 from __future__ import annotations
@@ -30,7 +37,7 @@ from companion.config import ControllerConfig, load_controller
 from companion.configtools import ConfigError, build
 from companion.daemon import failsafe
 from companion.daemon.attitude import AttitudeTracker
-from companion.daemon.failsafe import FailsafeParams, FailsafeState
+from companion.daemon.failsafe import FailsafeBatch, FailsafeParams, FailsafeState
 from companion.frames import euler_to_R_WB
 from companion.ibvs.features import FeatureError, Features, compute_features
 from companion.ibvs.law import LawError, LawInput, LawOutput, LawParams, LawState, init_state
@@ -63,6 +70,10 @@ class TickInput:
     def R_WB(self) -> Array:  # once per tick: features, step and command all use it
         return euler_to_R_WB(*self.rpy_rad)
 
+    @property
+    def batched(self) -> bool:
+        return self.R_WB.ndim > 2
+
 
 @dataclass(frozen=True)
 class SessionParams:
@@ -90,7 +101,7 @@ class Session:
     """The law's state while servoing."""
 
     law: LawState
-    fs: FailsafeState
+    fs: FailsafeState | FailsafeBatch
     tracker: AttitudeTracker | None
     omega_law_prev_B_rad_s: Array
     t_start_s: float
@@ -105,10 +116,12 @@ class Command:
     throttle: float
 
 
-def features(inp: TickInput, sp: SessionParams) -> Features:
-    """The features of a tick (raises FeatureError on a degenerate image)."""
-    n_B = inp.R_WB.T @ np.asarray(sp.controller.desired.normal_W, dtype=float)
-    return compute_features(inp.p_B, n_B)
+def features(inp: TickInput, sp: SessionParams, check: bool = True) -> Features:
+    """The features of a tick (raises FeatureError on a degenerate image; a batch
+    passes ``check=False`` and screens with :func:`companion.ibvs.features.features_valid`)."""
+    n_B = np.swapaxes(inp.R_WB, -1, -2) @ np.asarray(sp.controller.desired.normal_W,
+                                                     dtype=float)
+    return compute_features(inp.p_B, n_B, check=check)
 
 
 def start(sp: SessionParams, inp: TickInput, feats: Features) -> Session:
@@ -119,7 +132,8 @@ def start(sp: SessionParams, inp: TickInput, feats: Features) -> Session:
     law = init_state(LawInput(inp.t_s, feats, R, np.asarray(inp.omega_B_rad_s)), sp.law,
                      c.hover_thrust_N, rho0, a0)
     tr = AttitudeTracker.start(R, inp.t_s, sp.tracking_gain_1_s) if sp.tracking else None
-    return Session(law, FailsafeState(), tr, np.zeros(3), inp.t_s)
+    fs = FailsafeBatch.start(R.shape[:-2]) if inp.batched else FailsafeState()
+    return Session(law, fs, tr, np.zeros(R.shape[:-2] + (3,)), inp.t_s)
 
 
 def step(sp: SessionParams, s: Session, inp: TickInput, feats: Features
@@ -127,14 +141,20 @@ def step(sp: SessionParams, s: Session, inp: TickInput, feats: Features
     """One law step and the failsafe monitors: ``(output, fault, session with the
     monitors advanced)``; a fault (non-finite result, bad time step) gives no output. The
     law's state advances only with :func:`command` (when the output is sent)."""
+    batch = inp.batched
     try:
         out = law_step(s.law, LawInput(inp.t_s, feats, inp.R_WB,
-                                       np.asarray(inp.omega_B_rad_s)), sp.law)
+                                       np.asarray(inp.omega_B_rad_s)), sp.law,
+                       check=not batch)
     except (LawError, FeatureError) as exc:
         return None, str(exc), s
-    d1 = float(np.linalg.norm(out.terms.delta1))
-    fs = failsafe.update(s.fs, sp.failsafe, inp.t_s, float(feats.lambda_min_Q),
-                         bool(out.saturated), d1)
+    d1 = np.linalg.norm(out.terms.delta1, axis=-1)
+    if isinstance(s.fs, FailsafeBatch):
+        fs: FailsafeState | FailsafeBatch = failsafe.update_batch(
+            s.fs, sp.failsafe, inp.t_s, np.asarray(feats.lambda_min_Q), out.saturated, d1)
+    else:
+        fs = failsafe.update(s.fs, sp.failsafe, inp.t_s, float(feats.lambda_min_Q),
+                             bool(out.saturated), float(d1))
     return out, None, replace(s, fs=fs)
 
 
@@ -142,14 +162,14 @@ def command(sp: SessionParams, s: Session, inp: TickInput, out: LawOutput
             ) -> tuple[Session, Command]:
     """The setpoint that is sent for ``out``, and the session after sending it."""
     omega_law = np.asarray(out.setpoint.omega_B_rad_s, dtype=float)
-    corr = np.zeros(3)
+    corr = np.zeros_like(omega_law)
     tr = s.tracker
     if tr is not None:
         R = inp.R_WB
         tr = tr.advance(inp.t_s, s.omega_law_prev_B_rad_s, R)
         corr = tr.correction(R)
     tm = ThrustMap(inp.hover_throttle, sp.controller.hover_thrust_N)
-    thr = tm.throttle(float(out.setpoint.thrust_N))
+    thr = tm.throttle(out.setpoint.thrust_N)
     cmd = Command(out, omega_law, omega_law + corr, corr, thr)
     return Session(out.state, s.fs, tr, omega_law, s.t_start_s), cmd
 

@@ -23,6 +23,8 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
+import numpy as np
+
 TYPE_MASK_RATES_THRUST = 128  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_PX4 = 12
@@ -204,10 +206,13 @@ class ThrustMap:
             raise ValueError("need 0 <= throttle_min < hover throttle < throttle_max <= 1")
 
     def throttle(self, thrust_N: float) -> float:
-        if not math.isfinite(thrust_N):
+        """One thrust (a non-finite one is refused), or an array (simulated batches:
+        non-finite entries stay non-finite)."""
+        if np.ndim(thrust_N) == 0 and not math.isfinite(thrust_N):
             raise ValueError(f"thrust {thrust_N} N is not finite")
-        x = self.hover_throttle * thrust_N / self.hover_thrust_N
-        return min(max(x, self.throttle_min), self.throttle_max)
+        x = np.clip(self.hover_throttle * np.asarray(thrust_N, dtype=float)
+                    / self.hover_thrust_N, self.throttle_min, self.throttle_max)
+        return float(x) if x.ndim == 0 else x  # type: ignore[return-value]
 
     def thrust_N(self, throttle: float) -> float:
         return throttle * self.hover_thrust_N / self.hover_throttle

@@ -1,0 +1,267 @@
+"""Mutation check: does a test fail when a term of the law, the observer or the daemon's
+tick is deleted or has its sign flipped? Each mutation is a textual patch of one source
+line in a temporary copy of the repository; the listed fast tests run against the copy
+(stopping at the first failure) and the table says which test caught it, or SURVIVED.
+
+    .venv/bin/python benchmarks/mutations.py [--only SUBSTRING] [--list] [--jobs 2]
+
+Exit status 1 if any mutation survived (or a patch no longer applies: the source moved).
+"""
+
+# ruff: noqa: E501  (MUTATIONS is a table of source snippets, one mutation per entry)
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+BS = "companion/ibvs/backstepping.py"
+OBS = "companion/ibvs/observer.py"
+LAW = "companion/ibvs/law.py"
+FS = "companion/daemon/failsafe.py"
+LR = "companion/daemon/lawrun.py"
+
+T_BS = ["tests/test_ibvs_backstepping.py"]
+T_OBS = ["tests/test_ibvs_observer.py::test_filter_derivative_matches_propagation_for_small_dt",
+         "tests/test_ibvs_observer.py::test_one_step_propagation_is_fourth_order",
+         "tests/test_ibvs_observer.py::test_held_body_input_is_the_mean_of_the_turning_input",
+         "tests/test_ibvs_observer.py::test_gains_11_make_16_equal_17",
+         "tests/test_ibvs_backstepping.py", "tests/test_ibvs_observer.py"]
+T_LAW = ["tests/test_ibvs_law_projection.py", "tests/test_ibvs_backstepping.py",
+         "tests/test_sim_law_behaviour.py"]
+T_FS = ["tests/test_failsafe_monitors.py", "tests/test_sim_one_controller.py"]
+
+
+@dataclass(frozen=True)
+class Mutation:
+    name: str
+    path: str
+    old: str
+    new: str
+    tests: tuple[str, ...]
+
+
+def _m(name: str, path: str, old: str, new: str, tests: list[str]) -> Mutation:
+    return Mutation(name, path, old, new, tuple(tests))
+
+
+MUTATIONS: list[Mutation] = [
+    # --- the deletions named in issue 11
+    _m("(38) delete -k3 delta3", BS, "        - g.k3 * delta3\n", "", T_BS),
+    _m("projection removed", LAW, "    rho = _clip(rho, pr.rho_min, pr.rho_max)\n"
+       "    a = _clip(a, pr.a_min, pr.a_max)\n", "", T_LAW),
+    _m("held_body_input = identity", OBS,
+       "    return mv(exp_so3(0.5 * dt_s * np.asarray(omega_B_rad_s, dtype=float)), u_B)",
+       "    return u_B", T_OBS),
+    _m("Gamma cut to 2nd order", OBS,
+       "Gam = h * (eye9 + Mh @ (eye9 + Mh @ (eye9 + Mh @ (eye9 + Mh / 5.0) / 4.0) / 3.0) / 2.0)",
+       "Gam = h * (eye9 + Mh / 2.0)", T_OBS),
+    _m("monitor delta1 disabled", FS, "np.logical_not(d1 < p.delta1_max)",
+       "np.zeros(np.shape(d1), dtype=bool)", T_FS),
+    _m("monitor q_low disabled", FS, "q_for >= p.q_low_max_s", "q_for > np.inf", T_FS),
+    _m("monitor saturation disabled", FS, "sat_for >= p.saturation_max_s", "sat_for > np.inf",
+       T_FS),
+    _m("lawrun: monitors not advanced", LR, "    return out, None, replace(s, fs=fs)\n",
+       "    return out, None, s\n", T_FS),
+    _m("lawrun: attitude tracking dropped", LR, "    cmd = Command(out, omega_law, omega_law + corr,",
+       "    cmd = Command(out, omega_law, omega_law + 0.0 * corr,", T_FS),
+    # --- (38) sign flips
+    _m("(38) -delta2 flipped", BS, "        -delta2\n", "        +delta2\n", T_BS),
+    _m("(38) -k3 delta3 flipped", BS, "        - g.k3 * delta3\n", "        + g.k3 * delta3\n", T_BS),
+    _m("(38) -Delta3 flipped", BS, "        - Delta3\n", "        + Delta3\n", T_BS),
+    _m("(38) -M3 W^ flipped", BS, "        - mv(M3, W1 + np.asarray(", "        + mv(M3, W1 + np.asarray(",
+       T_BS),
+    _m("(38) a^ W2 inside W^ flipped", BS, "W1 + np.asarray(a_hat, dtype=float)[..., None] * W2",
+       "W1 - np.asarray(a_hat, dtype=float)[..., None] * W2", T_BS),
+    _m("(38) -kappa0 M3 M3^T d3 flipped", BS, "        - g.kappa0 * mv(M3, M3T_d3)",
+       "        + g.kappa0 * mv(M3, M3T_d3)", T_BS),
+    _m("(39) a_dot flipped", BS, "a_dot = g.kappa_a * _dot(M3T_d3, W2)",
+       "a_dot = -g.kappa_a * _dot(M3T_d3, W2)", T_BS),
+    _m("(29) rho_dot flipped", BS, "rho_dot = -kr * s  # (29)", "rho_dot = kr * s  # (29)", T_BS),
+    # --- (24), (27), (33), (34)
+    _m("(24) eps1 k1 term flipped", BS, "eps1 = W1 - k1 * (q1 - q_star)", "eps1 = W1 + k1 * (q1 - q_star)",
+       T_BS),
+    _m("(24) eps2 k1 term flipped", BS, "eps2 = W2 - k1 * q2", "eps2 = W2 + k1 * q2", T_BS),
+    _m("(27) delta2 rho^ eps1 flipped", BS, "delta2 = eps2 + rho * eps1", "delta2 = eps2 - rho * eps1",
+       T_BS),
+    _m("(33) F2d -Delta2 flipped", BS, "F2d = -Delta2 + mv(Q, delta1) - k2 * delta2",
+       "F2d = Delta2 + mv(Q, delta1) - k2 * delta2", T_BS),
+    _m("(33) F2d Q delta1 flipped", BS, "F2d = -Delta2 + mv(Q, delta1) - k2 * delta2",
+       "F2d = -Delta2 - mv(Q, delta1) - k2 * delta2", T_BS),
+    _m("(33) F2d -k2 delta2 flipped", BS, "F2d = -Delta2 + mv(Q, delta1) - k2 * delta2",
+       "F2d = -Delta2 + mv(Q, delta1) + k2 * delta2", T_BS),
+    _m("(34) delta3 F2d flipped", BS, "delta3 = F2 - F2d", "delta3 = F2 + F2d", T_BS),
+    # --- (54) Delta2
+    _m("(54) kappa_rho s eps1 flipped", BS, "Delta2 = -kr * s * eps1 + mv(B, z)",
+       "Delta2 = +kr * s * eps1 + mv(B, z)", T_BS),
+    _m("(54) B z flipped", BS, "Delta2 = -kr * s * eps1 + mv(B, z)", "Delta2 = -kr * s * eps1 - mv(B, z)",
+       T_BS),
+    _m("(54) k1 Q w flipped", BS, "+ mv(B, z) + k1 * Qw + rho * F1  # (54)",
+       "+ mv(B, z) - k1 * Qw + rho * F1  # (54)", T_BS),
+    _m("(54) rho^ F1 flipped", BS, "+ k1 * Qw + rho * F1  # (54)", "+ k1 * Qw - rho * F1  # (54)", T_BS),
+    _m("B = k1 A1 - A2 flipped", BS, "    B = k1 * A1 - A2\n", "    B = k1 * A1 + A2\n", T_BS),
+    _m("z = rho^ e - q2 flipped", BS, "    z = rho * e - q2\n", "    z = rho * e + q2\n", T_BS),
+    _m("w = rho^ W1 + W2 flipped", BS, "    w = rho * W1 + W2\n", "    w = rho * W1 - W2\n", T_BS),
+    # --- Delta3 (re-derived (56))
+    _m("Delta3: y_eps1 B e flipped", BS, "y_eps1 = mv(B, e) + F1", "y_eps1 = -mv(B, e) + F1", T_BS),
+    _m("Delta3: y_eps1 F1 flipped", BS, "y_eps1 = mv(B, e) + F1", "y_eps1 = mv(B, e) - F1", T_BS),
+    _m("Delta3: y_eps1 k1 Q W1 flipped", BS, "+ F1 + k1 * mv(Q, W1)", "+ F1 - k1 * mv(Q, W1)", T_BS),
+    _m("Delta3: y_w rho_dot W1 flipped", BS, "y_w = rho_dot * W1 - mv(A2, z)",
+       "y_w = -rho_dot * W1 - mv(A2, z)", T_BS),
+    _m("Delta3: y_w A2 z flipped", BS, "y_w = rho_dot * W1 - mv(A2, z)", "y_w = rho_dot * W1 + mv(A2, z)",
+       T_BS),
+    _m("Delta3: y_w rho^ F1 flipped", BS, "- mv(A2, z) + rho * F1 + F2", "- mv(A2, z) - rho * F1 + F2",
+       T_BS),
+    _m("Delta3: y_w F2 flipped", BS, "+ rho * F1 + F2\n", "+ rho * F1 - F2\n", T_BS),
+    _m("Delta3: kappa_rho (d1'Q y) eps1 flipped", BS,
+       "        -kr * _dot(delta1, mv(Q, y_eps1))", "        +kr * _dot(delta1, mv(Q, y_eps1))", T_BS),
+    _m("Delta3: kappa_rho s y_eps1 flipped", BS, "        - kr * s * y_eps1\n",
+       "        + kr * s * y_eps1\n", T_BS),
+    _m("Delta3: B(...) flipped", BS, "        + mv(B, rho_dot * e + mv(A1, z) + Qw)\n",
+       "        - mv(B, rho_dot * e + mv(A1, z) + Qw)\n", T_BS),
+    _m("Delta3: k1 Q y_w flipped", BS, "        + k1 * mv(Q, y_w)\n", "        - k1 * mv(Q, y_w)\n", T_BS),
+    _m("Delta3: rho_dot F1 flipped", BS, "        + rho_dot * F1\n", "        - rho_dot * F1\n", T_BS),
+    _m("Delta3: rho^ A3 e flipped", BS, "        - rho * mv(A3, e)\n", "        + rho * mv(A3, e)\n", T_BS),
+    _m("Delta3: A3 q2 flipped", BS, "Delta3 = mv(A3, q2) + D0_Delta2", "Delta3 = -mv(A3, q2) + D0_Delta2",
+       T_BS),
+    _m("Delta3: D0 flipped", BS, "Delta3 = mv(A3, q2) + D0_Delta2", "Delta3 = mv(A3, q2) - D0_Delta2",
+       T_BS),
+    _m("Delta3: k2 (Delta2 + F2) flipped", BS, "+ D0_Delta2 + k2 * (Delta2 + F2)",
+       "+ D0_Delta2 - k2 * (Delta2 + F2)", T_BS),
+    # --- M3 (re-derived (55))
+    _m("M3: Q^2 flipped", BS, "    M3 = (QQ - rho[..., None]", "    M3 = (-QQ - rho[..., None]", T_BS),
+    _m("M3: rho^ B Q flipped", BS, "    M3 = (QQ - rho[..., None]", "    M3 = (QQ + rho[..., None]", T_BS),
+    _m("M3: M1(alpha2 z + k1 w) flipped", BS, "* (B @ Q) + M1_c - M1_d1", "* (B @ Q) - M1_c - M1_d1", T_BS),
+    _m("M3: M1(delta1) flipped", BS, "* (B @ Q) + M1_c - M1_d1", "* (B @ Q) + M1_c + M1_d1", T_BS),
+    _m("M3: kappa_rho eps1 row flipped", BS, "          - kr * eps1[..., :, None]",
+       "          + kr * eps1[..., :, None]", T_BS),
+    _m("M3: row Q^2 part flipped", BS, "eps1) - mv(QQ, eps1)", "eps1) + mv(QQ, eps1)", T_BS),
+    _m("M3: pole-placement Q^-1 term flipped", BS, "M3 = M3 - cB * (Qi @ Ms[2])",
+       "M3 = M3 + cB * (Qi @ Ms[2])", T_BS),
+    # --- input mapping (5)
+    _m("(5) u1 = -Omega2 T flipped", BS, "np.stack([-om[..., 1] * T_N,", "np.stack([om[..., 1] * T_N,",
+       T_BS),
+    _m("(5) u3 = -dT/dt flipped", BS, "                     -np.broadcast_to(T_dot_N_s,",
+       "                     np.broadcast_to(T_dot_N_s,", T_BS),
+    _m("(5) inverse Omega2 = -u1/T flipped", BS, "return u[..., 1] / T_N, -u[..., 0] / T_N,",
+       "return u[..., 1] / T_N, u[..., 0] / T_N,", T_BS),
+    # --- observer (10a-f), its discrete form, and the gains (11)
+    *[_m(f"(10{k}) {desc} flipped", OBS, old, new, T_OBS) for k, desc, old, new in [
+        ("a", "A1 e", "- mv(A1, e) - mv(Q, W1),  # (10a)", "+ mv(A1, e) - mv(Q, W1),  # (10a)"),
+        ("a", "Q W1", "- mv(A1, e) - mv(Q, W1),  # (10a)", "- mv(A1, e) + mv(Q, W1),  # (10a)"),
+        ("b", "A1 q2", "+ mv(A1, q2) - mv(Q, W2),  # (10b)", "- mv(A1, q2) - mv(Q, W2),  # (10b)"),
+        ("b", "Q W2", "+ mv(A1, q2) - mv(Q, W2),  # (10b)", "+ mv(A1, q2) + mv(Q, W2),  # (10b)"),
+        ("c", "A2 e", "- mv(A2, e) + F1,  # (10c)", "+ mv(A2, e) + F1,  # (10c)"),
+        ("c", "F1", "- mv(A2, e) + F1,  # (10c)", "- mv(A2, e) - F1,  # (10c)"),
+        ("d", "A2 q2", "+ mv(A2, q2) + F2,  # (10d)", "- mv(A2, q2) + F2,  # (10d)"),
+        ("d", "F2", "+ mv(A2, q2) + F2,  # (10d)", "+ mv(A2, q2) - F2,  # (10d)"),
+        ("e", "A3 e", "- mv(A3, e),  # (10e)", "+ mv(A3, e),  # (10e)"),
+        ("f", "A3 q2", "+ mv(A3, q2) + u,  # (10f)", "- mv(A3, q2) + u,  # (10f)"),
+        ("f", "u", "+ mv(A3, q2) + u,  # (10f)", "+ mv(A3, q2) - u,  # (10f)"),
+        ("a", "rotation", "-np.cross(omega, q1)", "np.cross(omega, q1)"),
+    ]],
+    _m("discrete: M block A1 flipped", OBS, "M[..., 0:3, 0:3] = A1", "M[..., 0:3, 0:3] = -A1", T_OBS),
+    _m("discrete: M block -Q flipped", OBS, "M[..., 0:3, 3:6] = -Q", "M[..., 0:3, 3:6] = Q", T_OBS),
+    _m("discrete: M block A2 flipped", OBS, "M[..., 3:6, 0:3] = A2", "M[..., 3:6, 0:3] = -A2", T_OBS),
+    _m("discrete: M block I flipped", OBS, "M[..., 3:6, 6:9] = np.eye(3)", "M[..., 3:6, 6:9] = -np.eye(3)",
+       T_OBS),
+    _m("discrete: M block A3 flipped", OBS, "M[..., 6:9, 0:3] = A3", "M[..., 6:9, 0:3] = -A3", T_OBS),
+    _m("discrete: input -A q flipped", OBS, "b1 = -np.concatenate(", "b1 = np.concatenate(", T_OBS),
+    _m("discrete: input u flipped", OBS, "np.zeros(u.shape[:-1] + (6,)), u]",
+       "np.zeros(u.shape[:-1] + (6,)), -u]", T_OBS),
+    _m("held_body_input rotation flipped", OBS, "exp_so3(0.5 * dt_s", "exp_so3(-0.5 * dt_s", T_OBS),
+    _m("(11) beta1 flipped", OBS, "beta1=-4.0 * g1 / D,", "beta1=4.0 * g1 / D,", T_OBS),
+    _m("(11) beta2 flipped", OBS, "beta2=8.0 / D,", "beta2=-8.0 / D,", T_OBS),
+    _m("(11) beta3 flipped", OBS, "beta3=lam * 4.0 * g2 / D,", "beta3=-lam * 4.0 * g2 / D,", T_OBS),
+    _m("pole placement A1 flipped", OBS, "alpha1=-3.0 * w,", "alpha1=3.0 * w,", T_OBS),
+    _m("pole placement A2 flipped", OBS, "c2=3.0 * w * w,", "c2=-3.0 * w * w,", T_OBS),
+    _m("pole placement A3 flipped", OBS, "c3=w**3)", "c3=-w**3)", T_OBS),
+    # --- the discrete law step
+    _m("step: rho^ Heun flipped", LAW, "rho = s.rho_hat + 0.5 * dt * (s.rho_dot + rho_dot_end)",
+       "rho = s.rho_hat - 0.5 * dt * (s.rho_dot + rho_dot_end)", T_LAW),
+    _m("step: a^ Euler flipped", LAW, "a = s.a_hat + dt * s.a_dot", "a = s.a_hat - dt * s.a_dot", T_LAW),
+    _m("step: T integration flipped", LAW, "T = _clip(s.T_N + dt * s.T_dot_N_s,",
+       "T = _clip(s.T_N - dt * s.T_dot_N_s,", T_LAW),
+    _m("step: frame change inverted", LAW, "filt = filt.rotated(_T(R) @ s.R_WB)",
+       "filt = filt.rotated(_T(s.R_WB) @ R)", T_LAW),
+    _m("step: mid-ramp T flipped", LAW, "s.T_N + 0.5 * dt * s.T_dot_N_s,", "s.T_N - 0.5 * dt * s.T_dot_N_s,",
+       T_LAW),
+    _m("step: anti-windup freeze removed", LAW, "        return 0.0 if sat else float(rate)",
+       "        return float(rate)", T_LAW),
+]
+
+
+def _copy_repo(dst: str) -> None:
+    for d in ("companion", "sim_bridge", "tests", "configs"):
+        shutil.copytree(os.path.join(REPO, d), os.path.join(dst, d),
+                        ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    for f in ("pyproject.toml", "conftest.py"):
+        if os.path.exists(os.path.join(REPO, f)):
+            shutil.copy(os.path.join(REPO, f), dst)
+
+
+def _run_one(m: Mutation, timeout_s: float) -> tuple[str, str, float]:
+    t0 = time.perf_counter()
+    src = os.path.join(REPO, m.path)
+    with open(src, encoding="utf-8") as fh:
+        text = fh.read()
+    n = text.count(m.old)
+    if n != 1:
+        return "PATCH?", f"the patched text occurs {n} times in {m.path}", 0.0
+    with tempfile.TemporaryDirectory(prefix="mut_") as tmp:
+        _copy_repo(tmp)
+        with open(os.path.join(tmp, m.path), "w", encoding="utf-8") as fh:
+            fh.write(text.replace(m.old, m.new))
+        env = dict(os.environ, PYTHONPATH=tmp, PYTHONDONTWRITEBYTECODE="1")
+        cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
+               "--no-header", "-rf", *dict.fromkeys(m.tests)]
+        try:
+            r = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True,
+                               timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            return "caught", f"timeout after {timeout_s:.0f} s (hung)", time.perf_counter() - t0
+    dt = time.perf_counter() - t0
+    failed = re.findall(r"^(?:FAILED|ERROR) (\S+)", r.stdout, re.M)
+    if r.returncode == 0:
+        return "SURVIVED", "all listed tests pass", dt
+    if failed:
+        return "caught", failed[0].split(" - ")[0], dt
+    return "caught", f"pytest exit {r.returncode}: {r.stdout.strip().splitlines()[-1:]}", dt
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--only", default="", help="run the mutations whose name contains this")
+    ap.add_argument("--list", action="store_true")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--timeout", type=float, default=600.0)
+    a = ap.parse_args()
+    ms = [m for m in MUTATIONS if a.only.lower() in m.name.lower()]
+    if a.list:
+        for m in ms:
+            print(f"{m.name:45s} {m.path}")
+        return 0
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(max_workers=a.jobs) as ex:
+        results = list(ex.map(lambda m: _run_one(m, a.timeout), ms))
+    print("| mutation | result | caught by | s |\n|---|---|---|---|")
+    for m, (res, by, dt) in zip(ms, results, strict=True):
+        print(f"| {m.name} | {res} | {by} | {dt:.0f} |")
+    bad = sum(r[0] != "caught" for r in results)
+    print(f"\n{len(ms) - bad}/{len(ms)} caught, {bad} survived or did not apply; "
+          f"{time.perf_counter() - t0:.0f} s")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

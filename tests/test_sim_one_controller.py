@@ -1,0 +1,105 @@
+"""`sim-bridge simulate` runs the daemon's own tick (companion.daemon.lawrun): its
+attitude tracking is on, and a failsafe ends the run as it ends a flight, with
+metrics.json saying when, which monitor and its value. Short runs (2 s simulated)."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+import yaml
+
+from companion.daemon import lawrun
+from companion.frames import euler_to_R_WB
+from companion.ibvs.features import bearings_from_points
+from sim_bridge.sim_metrics import compute_metrics
+from sim_bridge.simulate import load_scenario, run, simulate_to_dir
+
+REAL = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "configs",
+                    "realistic.yaml")
+
+
+def realistic(**daemon) -> dict:
+    with open(REAL, encoding="utf-8") as fh:
+        d = yaml.safe_load(fh)
+    d["simulation"]["duration_s"] = 2.0
+    if daemon:
+        d["daemon"] = daemon
+    return d
+
+
+def test_attitude_tracking_runs_in_simulation():
+    """The daemon's default attitude tracking (on, 2 1/s) acts on the realistic plant (50 ms
+    rate loop: the attitude lags the integral of the law's rates)."""
+    res = run(load_scenario(realistic()))
+    corr = np.linalg.norm(res.tracking_corr_B_rad_s, axis=1)
+    assert corr.max() > 1e-4  # measured ~3e-3 rad/s in the first 2 s
+    assert res.failsafe_cause is None
+    off = run(load_scenario(realistic(attitude_tracking=False)))
+    assert np.all(off.tracking_corr_B_rad_s == 0.0)
+
+
+def test_a_failsafe_ends_the_run_and_metrics_say_when_and_why(tmp_path):
+    """sigma_min 0.5 above the start's lambda_min(Q) (0.18): the Q > sigma I monitor
+    trips q_low_max_s = 0.5 s after the first tick (0.04 s: the first frame arrives after
+    the camera's 30 ms latency), and the run stops there."""
+    cfg = tmp_path / "s.yaml"
+    cfg.write_text(yaml.safe_dump(realistic(failsafe={"sigma_min": 0.5})))
+    m = simulate_to_dir(str(cfg), str(tmp_path / "out"), plots=False)
+    js = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert js["ended_by"] == "failsafe" and js["failsafe_monitor"] == "q_low"
+    assert js["failsafe_t_s"] == pytest.approx(0.04 + 0.5, abs=1e-9)
+    assert 0.0 < js["failsafe_value"] < 0.5 and "lambda_min" in js["failsafe"]  # < sigma_min
+    assert js["duration_s"] == pytest.approx(js["failsafe_t_s"]) and not m.converged
+
+
+def test_image_error_monitor_ends_the_run_at_once():
+    res = run(load_scenario(realistic(failsafe={"delta1_max": 0.5})))
+    m = compute_metrics(res)
+    assert m.ended_by == "failsafe" and m.failsafe_monitor == "delta1"
+    assert m.failsafe_t_s == pytest.approx(0.04) and len(res.t_s) == 1  # the first tick
+    assert m.failsafe_value == pytest.approx(np.linalg.norm(res.delta1[0]))
+
+
+def test_old_simulation_failsafe_key_is_refused_with_its_new_place():
+    d = realistic()
+    d["simulation"]["failsafe"] = {"sigma_min": 0.1}
+    with pytest.raises(ValueError, match=r"daemon\.failsafe"):
+        load_scenario(d)
+
+
+def test_lawrun_batch_equals_one_vehicle_ticks():
+    """The batch form of the daemon's tick (basin) gives, entry by entry, the commands and
+    monitor states of the one-vehicle form (daemon, simulate). Tolerance 1e-6 relative:
+    a batch's filter sub-steps follow its stiffest entry (observer.propagate_filter),
+    which moves the result by the filter's step accuracy (~1e-7; measured 1.6e-8)."""
+    sc = load_scenario(realistic())
+    sp = sc.session_params()
+    marks = sc.world.target.marks_W_m
+    xi = np.array([[-4.5, -2.0, -4.0], [-6.0, 1.0, -3.0], [-2.0, 2.9, -3.0]])
+    rpy = np.array([[0.02, -0.01, 0.1], [0.0, 0.03, -0.2], [0.01, 0.0, 0.0]])
+    R = np.stack([euler_to_R_WB(*r) for r in rpy])
+    om = np.array([[0.01, 0.02, -0.01], [0.0, 0.0, 0.0], [-0.02, 0.01, 0.0]])
+    singles, batch = [None] * 3, None
+    for k in range(30):
+        t = k * 0.02
+        pb = bearings_from_points(marks, xi + 0.01 * k, R)
+        binp = lawrun.TickInput(t, tuple(rpy.T), om, pb, 0.49, k == 0)
+        bf = lawrun.features(binp, sp, check=False)
+        batch = batch or lawrun.start(sp, binp, bf)
+        bout, _, batch = lawrun.step(sp, batch, binp, bf)
+        batch, bcmd = lawrun.command(sp, batch, binp, bout)
+        for i in range(3):
+            inp = lawrun.TickInput(t, tuple(rpy[i]), tuple(om[i]), pb[i], 0.49, k == 0)
+            f = lawrun.features(inp, sp)
+            singles[i] = singles[i] or lawrun.start(sp, inp, f)
+            out, _, singles[i] = lawrun.step(sp, singles[i], inp, f)
+            singles[i], cmd = lawrun.command(sp, singles[i], inp, out)
+            np.testing.assert_allclose(bcmd.omega_sent_B_rad_s[i], cmd.omega_sent_B_rad_s,
+                                       rtol=1e-6, atol=1e-12)
+            assert bcmd.throttle[i] == pytest.approx(cmd.throttle, rel=1e-6)
+    # the third starts 3 m from the set point (|delta1| beyond 2.5): tripped at t = 0
+    assert batch.fs.code.tolist() == [0, 0, 1]
+    assert [s.fs.monitor for s in singles] == [None, None, "delta1"]
