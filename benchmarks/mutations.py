@@ -31,14 +31,16 @@ LAW = "companion/ibvs/law.py"
 FS = "companion/daemon/failsafe.py"
 LR = "companion/daemon/lawrun.py"
 
-T_BS = ["tests/test_ibvs_backstepping.py"]
+STORAGE = "tests/test_ibvs_backstepping.py::test_storage_function_rate_from_the_products_outputs"
+# the fastest discriminating tests first (pytest -x stops at the first failure)
+T_BS = [STORAGE, "tests/test_ibvs_backstepping.py"]
 T_OBS = ["tests/test_ibvs_observer.py::test_filter_derivative_matches_propagation_for_small_dt",
          "tests/test_ibvs_observer.py::test_one_step_propagation_is_fourth_order",
          "tests/test_ibvs_observer.py::test_held_body_input_is_the_mean_of_the_turning_input",
          "tests/test_ibvs_observer.py::test_gains_11_make_16_equal_17",
-         "tests/test_ibvs_backstepping.py", "tests/test_ibvs_observer.py"]
-T_LAW = ["tests/test_ibvs_law_projection.py", "tests/test_ibvs_backstepping.py",
-         "tests/test_sim_law_behaviour.py"]
+         "tests/test_ibvs_law_step.py", STORAGE, "tests/test_ibvs_backstepping.py",
+         "tests/test_ibvs_observer.py"]
+T_LAW = ["tests/test_ibvs_law_step.py", STORAGE, "tests/test_sim_law_behaviour.py"]
 T_FS = ["tests/test_failsafe_monitors.py", "tests/test_sim_one_controller.py"]
 
 

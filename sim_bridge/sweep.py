@@ -1,10 +1,12 @@
 """Hover-thrust offset sweep: how far the controller's hover thrust (its initial ``T``
-and thrust scale) may be from the vehicle's true one and still converge, and, where it
-does not, whether the daemon's failsafe monitors (Q > sigma I, saturation timers,
-|delta1| bound) would have caught it, and how far the vehicle had gone by then.
+and thrust scale) may be from the vehicle's true one and the product still converge,
+with the daemon's failsafe monitors on at the scenario's settings (Q > sigma I,
+saturation timers, |delta1| bound): a run that trips ends there, as a flight would
+(handed to the autopilot's safe mode), and the row says when, why, and how far the
+vehicle was from the set point then.
 
-Each offset is a full closed-loop run of :func:`sim_bridge.simulate.run`; runs are
-spread over a process pool.
+Each offset is a full closed-loop run of :func:`sim_bridge.simulate.run` (the daemon's
+tick, ``companion.daemon.lawrun``); runs are spread over a process pool.
 """
 
 from __future__ import annotations
@@ -25,10 +27,10 @@ from sim_bridge.simulate import Scenario, load_scenario, run, with_simulation
 @dataclass(frozen=True)
 class SweepRow:
     hover_thrust_error: float
-    converged: bool  # the law converged (below the settle threshold, to the end)
+    converged: bool  # below the settle threshold to the end, no failsafe, no fault
     final_position_error_m: float
     max_position_error_m: float
-    failsafe: str | None  # the first monitor that tripped (the run is not stopped)
+    failsafe: str | None  # the monitor's cause if one tripped (the run ended there)
     failsafe_t_s: float | None
     error_at_failsafe_m: float | None  # |xi - xi*| when it tripped
 
@@ -38,7 +40,7 @@ class SweepResult:
     rows: tuple[SweepRow, ...]
     initial_error_m: float
     converging_range: tuple[float, float] | None  # contiguous range around 0
-    all_failures_caught: bool  # every non-converging run tripped a failsafe
+    all_failures_caught: bool  # every non-converging run ended by a failsafe
     wall_time_s: float
 
 
@@ -50,8 +52,8 @@ def _one(args: tuple[Scenario, float]) -> SweepRow:
     at = None
     if res.failsafe_t_s is not None:
         at = float(err[int(np.searchsorted(res.t_s, res.failsafe_t_s))])
-    return SweepRow(hover_thrust_error=e, converged=m.settle_time_s is not None
-                    and res.fault is None, final_position_error_m=m.final_position_error_m,
+    return SweepRow(hover_thrust_error=e, converged=m.converged,
+                    final_position_error_m=m.final_position_error_m,
                     max_position_error_m=m.max_position_error_m, failsafe=res.failsafe_cause,
                     failsafe_t_s=res.failsafe_t_s, error_at_failsafe_m=at)
 
