@@ -90,7 +90,7 @@ def _range_around_zero(rows: list[SweepRow]) -> tuple[float, float] | None:
         lo -= 1
     while hi < len(rows) - 1 and rows[hi + 1].converged:
         hi += 1
-    return es[lo], es[hi]
+    return float(es[lo]), float(es[hi])
 
 
 def parse_offsets(spec: str) -> list[float]:
