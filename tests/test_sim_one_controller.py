@@ -39,6 +39,9 @@ def test_attitude_tracking_runs_in_simulation():
     assert res.failsafe_cause is None
     off = run(load_scenario(realistic(attitude_tracking=False)))
     assert np.all(off.tracking_corr_B_rad_s == 0.0)
+    # the correction is sent: the flights differ by about its size
+    diff = np.linalg.norm(res.omega_sp_B_rad_s - off.omega_sp_B_rad_s, axis=1)
+    assert diff.max() > 0.3 * corr.max()
 
 
 def test_a_failsafe_ends_the_run_and_metrics_say_when_and_why(tmp_path):
