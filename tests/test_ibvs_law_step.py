@@ -88,3 +88,32 @@ def test_discrete_step_tracks_the_true_state_along_the_closed_loop():
     assert max(eT) < 1e-6 * m * G
     assert s.rho_hat - rho0 == pytest.approx(int_rho, rel=0.03) and abs(int_rho) > 1e-3
     assert s.a_hat - a0 == pytest.approx(int_a, rel=0.03) and abs(int_a) > 1e-4
+
+
+def test_filter_integrates_the_applied_thrust_ramp_turning_with_the_body():
+    """Over one step the filter's F2 integrates the input really applied (eq. 5): held
+    rates Omega, the thrust ramping T(t) = T + t dT/dt, the body-fixed vector turning with
+    the body, then re-expressed in the new body frame. Reference: Simpson quadrature of
+    exp(sk(Omega) t) (-Omega2 T(t), Omega1 T(t), -dT/dt) over the step, from F2 = q2 = W2 =
+    0 (the A3 q2 feedback then enters at O(dt^4)). Bound 1e-4 of |F2|: the held-input
+    mean is O(dt^2 |Omega|^2 / 24) = 4e-6 here; a thrust taken at the ramp's start or end
+    would be off by |Omega| dt |dT/dt| dt / 2 ~ 1 %, a fixed (not turning) input by
+    |Omega| dt / 2 = 0.6 %."""
+    p, R, s = _state(0.0, 0.0)
+    om, T0, Tdot = np.array([0.4, -0.5, 0.2]), 49.05, 60.0
+    x = s.filt.x.copy()
+    x[1::2] = 0.0  # q2, W2, F2
+    s = replace(s, filt=replace(s.filt, x=x), omega_applied_B_rad_s=om, T_N=T0,
+                T_dot_N_s=Tdot)
+    R_new = R @ exp_so3(om * DT)
+    out = step(s, LawInput(DT, feats(PAPER_XI0_W_M, R_new), R_new, om), p)
+    t = np.linspace(0.0, DT, 401)
+    T = T0 + t * Tdot
+    u_B = np.stack([-om[1] * T, om[0] * T, np.full_like(t, -Tdot)], axis=1)
+    u_start = np.einsum("kij,kj->ki", exp_so3(t[:, None] * om), u_B)
+    w = np.full(t.size, 2.0)
+    w[1::2], w[0], w[-1] = 4.0, 1.0, 1.0
+    integral = (w[:, None] * u_start).sum(axis=0) * DT / (3.0 * (t.size - 1))
+    expected = (R_new.T @ R) @ integral
+    F2 = out.state.filt.F2
+    assert np.linalg.norm(F2 - expected) < 1e-4 * np.linalg.norm(expected)
