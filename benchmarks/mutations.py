@@ -233,6 +233,8 @@ def _run_one(m: Mutation, timeout_s: float) -> tuple[str, str, float]:
         except subprocess.TimeoutExpired:
             return "caught", f"timeout after {timeout_s:.0f} s (hung)", time.perf_counter() - t0
     dt = time.perf_counter() - t0
+    print(f"{m.name}: {'passed' if r.returncode == 0 else 'failed'} ({dt:.0f} s)",
+          file=sys.stderr)
     failed = re.findall(r"^(?:FAILED|ERROR) (\S+)", r.stdout, re.M)
     if r.returncode == 0:
         return "SURVIVED", "all listed tests pass", dt
