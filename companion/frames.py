@@ -45,27 +45,31 @@ def vee(S: Mat3) -> Vec3:
 
 
 def _mat3(rows: list[list[object]]) -> Mat3:
-    """A 3x3 matrix from entries that may be arrays of one shape (then (..., 3, 3))."""
-    flat = [e for r in rows for e in r]
-    if all(np.ndim(e) == 0 for e in flat):
-        return np.array(rows, dtype=float)
-    b = np.broadcast_arrays(*[np.asarray(e, dtype=float) for e in flat])
-    return np.stack(b, axis=-1).reshape(b[0].shape + (3, 3))
+    """A 3x3 matrix from entries of which some are arrays of one shape (..., 3, 3)."""
+    shape = np.broadcast_shapes(*(np.shape(e) for r in rows for e in r))
+    out = np.empty(shape + (3, 3))
+    for i, r in enumerate(rows):
+        for j, e in enumerate(r):
+            out[..., i, j] = e
+    return out
 
 
 def rot_x(a_rad: float) -> Mat3:
     c, s = np.cos(a_rad), np.sin(a_rad)
-    return _mat3([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    rows = [[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]
+    return np.array(rows) if np.ndim(c) == 0 else _mat3(rows)
 
 
 def rot_y(a_rad: float) -> Mat3:
     c, s = np.cos(a_rad), np.sin(a_rad)
-    return _mat3([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    rows = [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]
+    return np.array(rows) if np.ndim(c) == 0 else _mat3(rows)
 
 
 def rot_z(a_rad: float) -> Mat3:
     c, s = np.cos(a_rad), np.sin(a_rad)
-    return _mat3([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    rows = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    return np.array(rows) if np.ndim(c) == 0 else _mat3(rows)
 
 
 def euler_to_R_WB(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Mat3:
