@@ -19,6 +19,8 @@ Everything here is pure numpy.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -107,22 +109,35 @@ def log_so3(R: Mat3) -> Vec3:
     """Inverse of :func:`exp_so3` (rotation vector, angle in [0, pi]); ``R`` may be
     (..., 3, 3)."""
     R = np.asarray(R, dtype=float)
-    c = np.clip(0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0), -1.0, 1.0)
-    th = np.arccos(c)
-    # th / (2 sin th) -> 1/2 as th -> 0
-    f = np.where(th < 1e-8, 0.5, th / (2.0 * np.sin(np.where(th < 1e-8, 1.0, th))))
-    out = f[..., None] * (2.0 * vee(R))
-    near_pi = np.pi - th < 1e-6
-    if np.any(near_pi):
+    if R.ndim > 2:
+        return _log_so3_batch(R)
+    c = min(max(0.5 * (float(R[0, 0] + R[1, 1] + R[2, 2]) - 1.0), -1.0), 1.0)
+    th = math.acos(c)
+    if th < 1e-8:
+        return 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if np.pi - th < 1e-6:
         # near pi: axis from the symmetric part
-        if R.ndim > 2:
-            out[near_pi] = [log_so3(r) for r in R[near_pi]]
-            return out
         B = 0.5 * (R + np.eye(3))
         axis = np.sqrt(np.clip(np.diag(B), 0.0, None))
         i = int(np.argmax(axis))
         axis = B[:, i] / np.sqrt(B[i, i])
-        return float(th) * axis / np.linalg.norm(axis)
+        return th * axis / np.linalg.norm(axis)
+    return th / (2.0 * math.sin(th)) * np.array(
+        [R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]
+    )
+
+
+def _log_so3_batch(R: Mat3) -> Vec3:
+    """:func:`log_so3` over leading dimensions (the same formula; entries near pi go
+    through the one-matrix form)."""
+    c = np.clip(0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0), -1.0, 1.0)
+    th = np.arccos(c)
+    small = th < 1e-8
+    f = np.where(small, 0.5, th / (2.0 * np.sin(np.where(small, 1.0, th))))
+    out = f[..., None] * (2.0 * vee(R))
+    near_pi = np.pi - th < 1e-6
+    if np.any(near_pi):
+        out[near_pi] = [log_so3(r) for r in R[near_pi]]
     return out
 
 

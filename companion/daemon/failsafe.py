@@ -15,6 +15,7 @@ State in, state out: no clocks; the caller passes the time.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -74,26 +75,40 @@ class FailsafeBatch:
         return self.code > 0
 
 
+class _Ops:
+    """Elementwise operations for :func:`_advance`: plain Python for one vehicle (the
+    daemon's tick, microseconds), numpy for a batch; the monitors' logic is written once."""
+
+    def __init__(self, batch: bool) -> None:
+        if batch:
+            self.where, self.isnan, self.not_ = np.where, np.isnan, np.logical_not
+        else:
+            self.where = lambda c, a, b: a if c else b
+            self.isnan, self.not_ = math.isnan, (lambda x: not x)
+
+
+_ONE, _BATCH = _Ops(False), _Ops(True)
+
+
 def _advance(p: FailsafeParams, t_s: float, lam: Any, sat: Any, d1: Any, q_since: Any,
-             sat_since: Any) -> tuple[Any, Any, Any, Any]:
+             sat_since: Any, o: _Ops) -> tuple[Any, Any, Any, Any]:
     """The monitors' logic, on scalars or arrays alike (NaN: a timer not running):
     ``(q_low_since, saturated_since, code, value)``."""
-    lam, d1 = np.asarray(lam, dtype=float), np.asarray(d1, dtype=float)
-    q_since = np.where(lam < p.sigma_min, np.where(np.isnan(q_since), t_s, q_since), np.nan)
-    sat = np.asarray(sat, dtype=bool)
-    sat_since = np.where(sat, np.where(np.isnan(sat_since), t_s, sat_since), np.nan)
+    w, nan = o.where, math.nan
+    q_since = w(lam < p.sigma_min, w(o.isnan(q_since), t_s, q_since), nan)
+    sat_since = w(sat, w(o.isnan(sat_since), t_s, sat_since), nan)
     # tick times are whole microseconds: float rounding of the difference must not cost
     # a tick (NaN compares False below)
     q_for, sat_for = t_s - q_since + _EPS_S, t_s - sat_since + _EPS_S
-    trips = [np.logical_not(d1 < p.delta1_max), q_for >= p.q_low_max_s,
-             sat_for >= p.saturation_max_s]
-    code = np.select(trips, [1, 2, 3], 0)
-    value = np.select(trips, [d1, lam, sat_for - _EPS_S], np.nan)
+    t1, t2, t3 = (o.not_(d1 < p.delta1_max), q_for >= p.q_low_max_s,
+                  sat_for >= p.saturation_max_s)
+    code = w(t1, 1, w(t2, 2, w(t3, 3, 0)))
+    value = w(t1, d1, w(t2, lam, w(t3, sat_for - _EPS_S, nan)))
     return q_since, sat_since, code, value
 
 
 def _opt(x: float | None) -> float:
-    return np.nan if x is None else x
+    return math.nan if x is None else x
 
 
 def update(s: FailsafeState, p: FailsafeParams, t_s: float, lambda_min_Q: float,
@@ -102,10 +117,10 @@ def update(s: FailsafeState, p: FailsafeParams, t_s: float, lambda_min_Q: float,
     if s.tripped is not None:
         return s
     q_since, sat_since, code, value = _advance(
-        p, t_s, lambda_min_Q, saturated, delta1_norm, _opt(s.q_low_since_s),
-        _opt(s.saturated_since_s))
-    qs = None if np.isnan(q_since) else float(q_since)
-    ss = None if np.isnan(sat_since) else float(sat_since)
+        p, t_s, float(lambda_min_Q), bool(saturated), float(delta1_norm),
+        _opt(s.q_low_since_s), _opt(s.saturated_since_s), _ONE)
+    qs = None if math.isnan(q_since) else float(q_since)
+    ss = None if math.isnan(sat_since) else float(sat_since)
     if code == 0:
         return FailsafeState(q_low_since_s=qs, saturated_since_s=ss)
     v = float(value)
@@ -122,8 +137,9 @@ def update(s: FailsafeState, p: FailsafeParams, t_s: float, lambda_min_Q: float,
 def update_batch(s: FailsafeBatch, p: FailsafeParams, t_s: float, lambda_min_Q: Array,
                  saturated: Array, delta1_norm: Array) -> FailsafeBatch:
     """:func:`update` for a batch (the same monitors; a trip is latched per entry)."""
-    q_since, sat_since, code, value = _advance(p, t_s, lambda_min_Q, saturated, delta1_norm,
-                                               s.q_low_since_s, s.saturated_since_s)
+    q_since, sat_since, code, value = _advance(
+        p, t_s, np.asarray(lambda_min_Q, dtype=float), np.asarray(saturated, dtype=bool),
+        np.asarray(delta1_norm, dtype=float), s.q_low_since_s, s.saturated_since_s, _BATCH)
     new = (code > 0) & (s.code == 0)
     return FailsafeBatch(q_since, sat_since, np.where(s.code > 0, s.code, code),
                          np.where(new, t_s, s.tripped_at_s), np.where(new, value, s.value))
