@@ -19,6 +19,8 @@ Everything here is pure numpy.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -39,36 +41,54 @@ def sk(w: Vec3) -> Mat3:
 
 
 def vee(S: Mat3) -> Vec3:
-    """Inverse of :func:`sk` (takes the skew part of ``S``)."""
-    return 0.5 * np.array([S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]])
+    """Inverse of :func:`sk` (takes the skew part of ``S``; ``S`` may be (..., 3, 3))."""
+    return 0.5 * np.stack([S[..., 2, 1] - S[..., 1, 2], S[..., 0, 2] - S[..., 2, 0],
+                           S[..., 1, 0] - S[..., 0, 1]], axis=-1)
+
+
+def _mat3(rows: list[list[object]]) -> Mat3:
+    """A 3x3 matrix from entries of which some are arrays of one shape (..., 3, 3)."""
+    shape = np.broadcast_shapes(*(np.shape(e) for r in rows for e in r))
+    out = np.empty(shape + (3, 3))
+    for i, r in enumerate(rows):
+        for j, e in enumerate(r):
+            out[..., i, j] = e
+    return out
 
 
 def rot_x(a_rad: float) -> Mat3:
     c, s = np.cos(a_rad), np.sin(a_rad)
-    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    rows = [[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]
+    return np.array(rows) if np.ndim(c) == 0 else _mat3(rows)
 
 
 def rot_y(a_rad: float) -> Mat3:
     c, s = np.cos(a_rad), np.sin(a_rad)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+    rows = [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]
+    return np.array(rows) if np.ndim(c) == 0 else _mat3(rows)
 
 
 def rot_z(a_rad: float) -> Mat3:
     c, s = np.cos(a_rad), np.sin(a_rad)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    rows = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+    return np.array(rows) if np.ndim(c) == 0 else _mat3(rows)
 
 
 def euler_to_R_WB(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Mat3:
-    """ZYX Euler angles (MAVLink ATTITUDE) to ``R_WB``."""
+    """ZYX Euler angles (MAVLink ATTITUDE) to ``R_WB`` (angles may be arrays of one
+    shape: then (..., 3, 3))."""
     return rot_z(yaw_rad) @ rot_y(pitch_rad) @ rot_x(roll_rad)
 
 
 def R_WB_to_euler(R_WB: Mat3) -> tuple[float, float, float]:
-    """``R_WB`` to ZYX Euler ``(roll_rad, pitch_rad, yaw_rad)``."""
-    pitch = float(-np.arcsin(np.clip(R_WB[2, 0], -1.0, 1.0)))
-    roll = float(np.arctan2(R_WB[2, 1], R_WB[2, 2]))
-    yaw = float(np.arctan2(R_WB[1, 0], R_WB[0, 0]))
-    return roll, pitch, yaw
+    """``R_WB`` to ZYX Euler ``(roll_rad, pitch_rad, yaw_rad)`` (arrays for (..., 3, 3))."""
+    R = np.asarray(R_WB, dtype=float)
+    pitch = -np.arcsin(np.clip(R[..., 2, 0], -1.0, 1.0))
+    roll = np.arctan2(R[..., 2, 1], R[..., 2, 2])
+    yaw = np.arctan2(R[..., 1, 0], R[..., 0, 0])
+    if R.ndim == 2:
+        return float(roll), float(pitch), float(yaw)
+    return roll, pitch, yaw  # type: ignore[return-value]
 
 
 def exp_so3(phi: Vec3) -> Mat3:
@@ -86,11 +106,15 @@ def exp_so3(phi: Vec3) -> Mat3:
 
 
 def log_so3(R: Mat3) -> Vec3:
-    """Inverse of :func:`exp_so3` (rotation vector, angle in [0, pi])."""
-    c = np.clip(0.5 * (np.trace(R) - 1.0), -1.0, 1.0)
-    th = float(np.arccos(c))
+    """Inverse of :func:`exp_so3` (rotation vector, angle in [0, pi]); ``R`` may be
+    (..., 3, 3)."""
+    R = np.asarray(R, dtype=float)
+    if R.ndim > 2:
+        return _log_so3_batch(R)
+    c = min(max(0.5 * (float(R[0, 0] + R[1, 1] + R[2, 2]) - 1.0), -1.0), 1.0)
+    th = math.acos(c)
     if th < 1e-8:
-        return vee(R - R.T)
+        return 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
     if np.pi - th < 1e-6:
         # near pi: axis from the symmetric part
         B = 0.5 * (R + np.eye(3))
@@ -98,9 +122,23 @@ def log_so3(R: Mat3) -> Vec3:
         i = int(np.argmax(axis))
         axis = B[:, i] / np.sqrt(B[i, i])
         return th * axis / np.linalg.norm(axis)
-    return th / (2.0 * np.sin(th)) * np.array(
+    return th / (2.0 * math.sin(th)) * np.array(
         [R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]
     )
+
+
+def _log_so3_batch(R: Mat3) -> Vec3:
+    """:func:`log_so3` over leading dimensions (the same formula; entries near pi go
+    through the one-matrix form)."""
+    c = np.clip(0.5 * (np.trace(R, axis1=-2, axis2=-1) - 1.0), -1.0, 1.0)
+    th = np.arccos(c)
+    small = th < 1e-8
+    f = np.where(small, 0.5, th / (2.0 * np.sin(np.where(small, 1.0, th))))
+    out = f[..., None] * (2.0 * vee(R))
+    near_pi = np.pi - th < 1e-6
+    if np.any(near_pi):
+        out[near_pi] = [log_so3(r) for r in R[near_pi]]
+    return out
 
 
 def quat_wxyz_to_R(q_wxyz: NDArray[np.float64]) -> Mat3:

@@ -21,6 +21,13 @@ code on the same numbers:
 - :func:`start`, :func:`step` and :func:`command` are the paper's law (companion.ibvs)
   plus the daemon's additions: the failsafe monitors, the attitude-tracking correction
   and the newtons-to-throttle map.
+
+The simulator (``sim-bridge simulate``, ``sweep``) runs these same functions on one
+vehicle, and ``sim-bridge basin`` on a batch of vehicles at once: every field of
+:class:`TickInput` but ``t_s``, ``hover_throttle`` and ``init`` may then carry a leading
+batch dimension (``rpy_rad`` three arrays, ``omega_B_rad_s`` (B, 3), ``p_B`` (B, N, 3));
+the law's non-finite checks are then the caller's (entries are screened, not raised),
+and the failsafe state is a :class:`~companion.daemon.failsafe.FailsafeBatch`.
 """
 
 from __future__ import annotations
@@ -37,7 +44,7 @@ from companion.config import ControllerConfig, load_controller
 from companion.configtools import ConfigError, build
 from companion.daemon import failsafe
 from companion.daemon.attitude import AttitudeTracker
-from companion.daemon.failsafe import FailsafeParams, FailsafeState
+from companion.daemon.failsafe import FailsafeBatch, FailsafeParams, FailsafeState
 from companion.frames import euler_to_R_WB, wrap_pi
 from companion.ibvs.features import FeatureError, Features, compute_features
 from companion.ibvs.heading import (
@@ -78,6 +85,10 @@ class TickInput:
     def R_WB(self) -> Array:  # once per tick: features, step and command all use it
         return euler_to_R_WB(*self.rpy_rad)
 
+    @property
+    def batched(self) -> bool:
+        return self.R_WB.ndim > 2
+
 
 @dataclass(frozen=True)
 class SessionParams:
@@ -113,7 +124,7 @@ class Session:
     """The law's state while servoing."""
 
     law: LawState
-    fs: FailsafeState
+    fs: FailsafeState | FailsafeBatch
     tracker: AttitudeTracker | None
     omega_law_prev_B_rad_s: Array
     t_start_s: float
@@ -148,7 +159,7 @@ def frame(inp: TickInput, sp: SessionParams, prev: HeadingState | None
     advanced from ``prev`` (the session's), or started from this image alone; with the
     autopilot's yaw, ``inp.R_WB``. Raises FeatureError when a first fix is impossible."""
     view = sp.desired_view
-    if view is None:
+    if view is None or inp.batched:  # a batch (basin) keeps the autopilot's yaw
         return inp.R_WB, None
     roll, pitch, yaw_ap = inp.rpy_rad
     g = sp.heading_gains
@@ -163,14 +174,17 @@ def frame(inp: TickInput, sp: SessionParams, prev: HeadingState | None
     return h.R_WB(roll, pitch), h
 
 
-def features(inp: TickInput, sp: SessionParams, sess: Session | None) -> TickFeatures:
+def features(inp: TickInput, sp: SessionParams, sess: Session | None,
+             check: bool = True) -> TickFeatures:
     """The features of a tick, in the session's frame (:func:`frame`): ``sess`` is the
     running session, None before and at engage (the frame of this tick alone). Raises
-    FeatureError on a degenerate image or, without a session, no heading fix."""
+    FeatureError on a degenerate image or, without a session, no heading fix. A batch
+    passes ``check=False`` and screens with :func:`companion.ibvs.features.features_valid`;
+    it keeps the autopilot's yaw (the heading fix is per vehicle)."""
     prev = sess.heading if sess is not None else None
     R, h = frame(inp, sp, prev)
-    f = compute_features(inp.p_B, R.T @ np.asarray(sp.controller.desired.normal_W,
-                                                   dtype=float))
+    n_B = np.swapaxes(R, -1, -2) @ np.asarray(sp.controller.desired.normal_W, dtype=float)
+    f = compute_features(inp.p_B, n_B, check=check)
     off = 0.0 if h is None else wrap_pi(h.yaw_rad - inp.rpy_rad[2])
     return TickFeatures(**{k: getattr(f, k) for k in _FEATURE_FIELDS}, R_WB=R, heading=h,
                         heading_prev=prev, heading_offset_rad=off)
@@ -181,6 +195,8 @@ def _for_session(sp: SessionParams, s: Session | None, inp: TickInput, feats: Fe
     """``feats`` when computed for this session's heading at this tick, else recomputed
     (a caller that passed other features gets the session's)."""
     prev = s.heading if s is not None else None
+    if isinstance(feats, TickFeatures) and inp.batched:
+        return feats
     if isinstance(feats, TickFeatures) and (feats.heading_prev is prev or (
             feats.heading is prev and (prev is None or prev.t_s == inp.t_s))):
         return feats
@@ -196,7 +212,8 @@ def start(sp: SessionParams, inp: TickInput, feats: Features) -> Session:
     law = init_state(LawInput(inp.t_s, f, R, np.asarray(inp.omega_B_rad_s)), sp.law,
                      c.hover_thrust_N, rho0, a0)
     tr = AttitudeTracker.start(R, inp.t_s, sp.tracking_gain_1_s) if sp.tracking else None
-    return Session(law, FailsafeState(), tr, np.zeros(3), inp.t_s, f.heading)
+    fs = FailsafeBatch.start(R.shape[:-2]) if inp.batched else FailsafeState()
+    return Session(law, fs, tr, np.zeros(R.shape[:-2] + (3,)), inp.t_s, f.heading)
 
 
 def step(sp: SessionParams, s: Session, inp: TickInput, feats: Features
@@ -205,15 +222,20 @@ def step(sp: SessionParams, s: Session, inp: TickInput, feats: Features
     monitors and the heading advanced)``; a fault (non-finite result, bad time step) gives
     no output. The law's state advances only with :func:`command` (when the output is
     sent)."""
+    batch = inp.batched
     try:
         f = _for_session(sp, s, inp, feats)
         out = law_step(s.law, LawInput(inp.t_s, f, f.R_WB, np.asarray(inp.omega_B_rad_s)),
-                       sp.law)
+                       sp.law, check=not batch)
     except (LawError, FeatureError) as exc:
         return None, str(exc), s
-    d1 = float(np.linalg.norm(out.terms.delta1))
-    fs = failsafe.update(s.fs, sp.failsafe, inp.t_s, float(f.lambda_min_Q),
-                         bool(out.saturated), d1)
+    d1 = np.linalg.norm(out.terms.delta1, axis=-1)
+    if isinstance(s.fs, FailsafeBatch):
+        fs: FailsafeState | FailsafeBatch = failsafe.update_batch(
+            s.fs, sp.failsafe, inp.t_s, np.asarray(f.lambda_min_Q), out.saturated, d1)
+    else:
+        fs = failsafe.update(s.fs, sp.failsafe, inp.t_s, float(f.lambda_min_Q),
+                             bool(out.saturated), float(d1))
     return out, None, replace(s, fs=fs, heading=f.heading)
 
 
@@ -221,14 +243,14 @@ def command(sp: SessionParams, s: Session, inp: TickInput, out: LawOutput
             ) -> tuple[Session, Command]:
     """The setpoint that is sent for ``out``, and the session after sending it."""
     omega_law = np.asarray(out.setpoint.omega_B_rad_s, dtype=float)
-    corr = np.zeros(3)
+    corr = np.zeros_like(omega_law)
     tr = s.tracker
     if tr is not None:
         R = out.state.R_WB  # the step's frame (its roll and pitch are the autopilot's)
         tr = tr.advance(inp.t_s, s.omega_law_prev_B_rad_s, R)
         corr = tr.correction(R)
     tm = ThrustMap(inp.hover_throttle, sp.controller.hover_thrust_N)
-    thr = tm.throttle(float(out.setpoint.thrust_N))
+    thr = tm.throttle(out.setpoint.thrust_N)
     cmd = Command(out, omega_law, omega_law + corr, corr, thr)
     return Session(out.state, s.fs, tr, omega_law, s.t_start_s, s.heading), cmd
 
