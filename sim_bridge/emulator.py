@@ -59,9 +59,12 @@ def make_personality(cfg: EmulatorConfig, view0: VehicleView) -> Personality:
     a = cfg.autopilot
     kw = dict(start_mode=cfg.start_mode, armed=a.start_armed,
               hover_reported=a.hover_throttle_reported, params=a.params,
-              stream_rates_hz=a.stream_rates_hz, max_rate_rad_s=a.max_rate_rad_s, view0=view0)
+              stream_rates_hz=a.stream_rates_hz, max_rate_rad_s=a.max_rate_rad_s, view0=view0,
+              strict_params=a.strict_params)
     if a.flavour == "px4":
-        return Px4Personality(a.system_id, a.component_id, **kw)  # type: ignore[arg-type]
+        return Px4Personality(a.system_id, a.component_id, boot_s=cfg.boot_s,  # type: ignore[arg-type]
+                              strict_offboard_entry=a.strict_offboard_entry,
+                              strict_setpoints=a.strict_setpoints, **kw)
     return ArduCopterPersonality(a.system_id, a.component_id, **kw)  # type: ignore[arg-type]
 
 
@@ -88,6 +91,7 @@ class Emulator:
                                       if e.kind == "pilot_mode")
         self._fault_ramps = cfg.faults.has_ramps
         self.wind_W_m_s = self._wind(0.0)
+        self.rc_throttle_us = cfg.rc_throttle_us  # None: no RC receiver
         self._sensor_errors()
         self.throttle = plant.thrust_to_throttle(plant.hover_thrust_N(self.vparams),
                                                  self.vparams)
@@ -137,7 +141,8 @@ class Emulator:
         acc = R.T @ np.array([-dr * (v0 - w0), -dr * (v1 - w1), -dr * (v2 - w2)])
         acc[2] -= float(s.motor_thrust_N.sum()) / vp.mass_kg
         self._view = VehicleView(s.t_s, s.p_W_m, v, R_est, gyro, acc, self._armed(),
-                                 is_landed_state(s), self.throttle, *self.home)
+                                 is_landed_state(s), self.throttle, *self.home, R_WB_true=R,
+                                 rc_throttle_us=self.rc_throttle_us)
         return self._view
 
     def _armed(self) -> bool:
@@ -164,10 +169,9 @@ class Emulator:
         return out
 
     def sends_camera_trigger(self) -> bool:
-        p = self.personality
-        if p.flavour == "px4":
-            return True
-        return M.MAVLINK_MSG_ID_CAMERA_TRIGGER in p.streams.interval_s
+        """CAMERA_TRIGGER per frame only when asked for (SET_MESSAGE_INTERVAL): neither
+        autopilot sends it without a camera-trigger driver / camera configured."""
+        return M.MAVLINK_MSG_ID_CAMERA_TRIGGER in self.personality.streams.interval_s
 
     # --- time ------------------------------------------------------------------------
 
@@ -179,6 +183,7 @@ class Emulator:
         if abs(self.loops.hover - p.hover_throttle_belief) > 1e-9:
             self.loops.hover = p.hover_throttle_belief
         w, thr = self.loops.command(self.demand, view, 1.0 / CONTROL_RATE_HZ)
+        p.controlled(self.t_s, self.demand, w, thr, self.loops.last_q_sp_wxyz)
         self.throttle = thr
         self.omega_sp = w
         # the rate loop regulates the *measured* rate: a gyro bias shifts the true rate

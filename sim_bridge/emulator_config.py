@@ -31,6 +31,12 @@ from sim_bridge.faults import FaultSchedule, fault_event_from_mapping
 FLAVOURS = ("px4", "ardupilot")
 DEFAULT_URL = {"px4": "udpout:127.0.0.1:14540", "ardupilot": "tcpin:127.0.0.1:5760"}
 DEFAULT_START_MODE = {"px4": "hold", "ardupilot": "loiter"}
+#: estimator start-up after power-on, when starting disarmed (PX4 SIH: ~35 s before
+#: ATTITUDE streams and arming is allowed; ArduPilot streams at once)
+DEFAULT_BOOT_S = {"px4": 35.0, "ardupilot": 0.0}
+#: an RC receiver by default? PX4 SITL has none (as measured); the ArduPilot default is a
+#: pilot's RC with the throttle stick centred (SITL's own RC3 sits at 1000 us: descends)
+DEFAULT_RC_CONNECTED = {"px4": False, "ardupilot": True}
 WORLD_SECTIONS = ("vehicle", "target", "initial", "sensing", "wind")
 OTHER_SECTIONS = ("controller", "simulation", "basin", "name", "description", "duration_s")
 OUR_SECTIONS = ("autopilot", "link", "camera", "faults", "status")
@@ -87,8 +93,15 @@ class AutopilotConfig:
     hover_throttle_reported: float = 0.39  # MPC_THR_HOVER / MOT_THST_HOVER
     params: Mapping[str, float] = field(default_factory=dict)  # modelled-param overrides
     stream_rates_hz: Mapping[str, float] = field(default_factory=dict)  # by message name
-    max_rate_rad_s: float = 20.0  # setpoints beyond this are rejected as out of range
+    max_rate_rad_s: float = 20.0  # rate setpoints are clipped to this (strict: rejected)
     home_lat_lon_alt: tuple[float, float, float] | None = None
+    boot_s: float | None = None  # None: DEFAULT_BOOT_S when starting disarmed, else 0
+    rc_connected: bool | None = None  # None: DEFAULT_RC_CONNECTED of the flavour
+    rc_throttle_us: float = 1500.0  # RC3 (throttle stick) when an RC is connected
+    # stricter than the firmware (off = as the firmware):
+    strict_offboard_entry: bool = False  # PX4: OFFBOARD only after > 2 Hz during >= 1 s
+    strict_setpoints: bool = False  # PX4: NaN / out-of-range setpoints rejected
+    strict_params: bool = False  # PARAM_SET outside the parameter's range refused
 
 
 @dataclass(frozen=True)
@@ -147,6 +160,22 @@ class EmulatorConfig:
     def start_mode(self) -> str:
         return self.autopilot.start_mode or DEFAULT_START_MODE[self.autopilot.flavour]
 
+    @property
+    def boot_s(self) -> float:
+        """Seconds after boot before the estimator's outputs stream and arming is allowed
+        (a start armed in flight is a vehicle booted long ago: 0)."""
+        a = self.autopilot
+        if a.boot_s is not None:
+            return a.boot_s
+        return 0.0 if a.start_armed else DEFAULT_BOOT_S[a.flavour]
+
+    @property
+    def rc_throttle_us(self) -> float | None:
+        """The RC throttle channel, ``None`` without an RC receiver."""
+        a = self.autopilot
+        rc = DEFAULT_RC_CONNECTED[a.flavour] if a.rc_connected is None else a.rc_connected
+        return a.rc_throttle_us if rc else None
+
 
 def _section(cls: type, name: str, raw: Any, src: str) -> Any:
     return build(cls, raw, src, name)
@@ -165,6 +194,10 @@ def _validate(c: EmulatorConfig, src: str) -> None:
     _check(0.05 < a.hover_throttle_reported < 0.95, src, "autopilot.hover_throttle_reported",
            "must be in (0.05, 0.95)")
     _check(a.max_rate_rad_s > 0.0, src, "autopilot.max_rate_rad_s", "must be > 0")
+    _check(a.boot_s is None or 0.0 <= a.boot_s <= 600.0, src, "autopilot.boot_s",
+           "must be in [0, 600] s")
+    _check(800.0 <= a.rc_throttle_us <= 2200.0, src, "autopilot.rc_throttle_us",
+           "must be in [800, 2200] us")
     for k, hz in a.stream_rates_hz.items():
         _check(0.0 <= hz <= 1000.0, src, f"autopilot.stream_rates_hz.{k}", "must be 0..1000 Hz")
     _check(cam.mount in ("forward", "downward"), src, "camera.mount",

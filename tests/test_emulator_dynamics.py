@@ -12,7 +12,7 @@ from pymavlink.dialects.v20 import ardupilotmega as M  # noqa: N812
 from companion.frames import R_WB_to_euler
 from sim_bridge import plant
 from sim_bridge.emulator import Emulator
-from sim_bridge.emulator_config import load_emulator
+from sim_bridge.emulator_config import default_scenario, load_emulator
 from sim_bridge.world_config import load_world
 
 _tx = M.MAVLink(None, srcSystem=255, srcComponent=190)
@@ -23,10 +23,12 @@ def wire(msg):
     return _rx.parse_buffer(msg.pack(_tx))[0]
 
 
-def make(flavour: str = "px4", **world_overrides) -> Emulator:
-    cfg, doc = load_emulator(None, flavour)
+def make(flavour: str = "px4", params: dict | None = None, **world_overrides) -> Emulator:
+    doc = default_scenario(flavour)
+    doc["autopilot"]["params"] = params or {}
     for sec, kv in world_overrides.items():
         doc.setdefault(sec, {}).update(kv)
+    cfg, doc = load_emulator(doc)
     return Emulator(load_world(doc), cfg)
 
 
@@ -109,7 +111,8 @@ def test_constant_hover_thrust_holds_altitude() -> None:
 
 
 def test_px4_fallback_levels_and_holds_altitude() -> None:
-    e = make("px4")
+    """COM_OBL_RC_ACT = 5 (Hold; the default 0 lands without RC: test_emulator_parity)."""
+    e = make("px4", params={"COM_OBL_RC_ACT": 5})
     offboard(e, 0.365)
     run(e, 0.4, sp(rates=(0.5, 0.0, 0.0)), hz=50)  # roll ~11 deg
     z_loss = e.state.p_W_m[2]

@@ -26,9 +26,10 @@ def wire(msg):
     return out[0]
 
 
-def view(t: float, z: float = -4.0, landed: bool = False, armed: bool = True) -> VehicleView:
+def view(t: float, z: float = -4.0, landed: bool = False, armed: bool = True,
+         rc: float | None = None) -> VehicleView:
     return VehicleView(t, np.array([0.0, 0.0, z]), np.zeros(3), np.eye(3), np.zeros(3),
-                       np.array([0.0, 0.0, -9.81]), armed, landed, 0.365)
+                       np.array([0.0, 0.0, -9.81]), armed, landed, 0.365, rc_throttle_us=rc)
 
 
 def sp(mask=128, rates=(0.0, 0.0, 0.0), thrust=0.5, target=1, q=(1.0, 0.0, 0.0, 0.0)):
@@ -45,11 +46,11 @@ def acks(out):
     return [m for m in out if m.get_type() == "COMMAND_ACK"]
 
 
-def stream(ap, t0: float, t1: float, hz: float, **kw) -> float:
+def stream(ap, t0: float, t1: float, hz: float, rc: float | None = None, **kw) -> float:
     t = t0
     while t < t1 - 1e-9:
-        ap.handle(sp(**kw), view(t))
-        ap.tick(view(t))
+        ap.handle(sp(**kw), view(t, rc=rc))
+        ap.tick(view(t, rc=rc))
         t += 1.0 / hz
     return t
 
@@ -65,8 +66,10 @@ def test_px4_heartbeat_and_mode_encoding() -> None:
     assert hb.base_mode & 1 and hb.base_mode & 128
 
 
-def test_px4_offboard_needs_more_than_2hz_for_1s() -> None:
-    ap = Px4Personality(view0=view(0.0))
+def test_px4_strict_offboard_entry_option_needs_more_than_2hz_for_1s() -> None:
+    """``strict_offboard_entry`` (off by default: PX4 wants one setpoint, see
+    test_emulator_parity): a > 2 Hz stream during >= 1 s."""
+    ap = Px4Personality(view0=view(0.0), strict_offboard_entry=True)
     set_off = cmd(M.MAV_CMD_DO_SET_MODE, 1, 6, 0)
     a = acks(ap.handle(set_off, view(0.1)))[0]
     assert a.result == M.MAV_RESULT_TEMPORARILY_REJECTED
@@ -80,23 +83,29 @@ def test_px4_offboard_needs_more_than_2hz_for_1s() -> None:
     assert ap.mode_name == "OFFBOARD"
 
 
-@pytest.mark.parametrize("act,mode", [(5, "AUTO_LOITER"), (4, "AUTO_LAND"), (1, "ALTCTL")])
-def test_px4_offboard_loss_after_com_of_loss_t(act: int, mode: str) -> None:
+@pytest.mark.parametrize("act,rc,mode", [
+    (5, None, "AUTO_LOITER"), (4, None, "AUTO_LAND"), (1, 1500.0, "ALTCTL"),
+    (1, None, "AUTO_LAND"), (0, 1500.0, "POSCTL"), (0, None, "AUTO_LAND")])
+def test_px4_offboard_loss_after_com_of_loss_t(act: int, rc: float | None, mode: str) -> None:
+    """COM_OBL_RC_ACT's mode; the manual-control ones (0 Position, 1 Altitude) need RC,
+    without it PX4's failsafe falls through to Land."""
     ap = Px4Personality(params={"COM_OBL_RC_ACT": act}, view0=view(0.0))
-    t = stream(ap, 0.0, 1.5, 50.0)
-    ap.handle(cmd(M.MAV_CMD_DO_SET_MODE, 1, 6, 0), view(t))
+    t = stream(ap, 0.0, 1.5, 50.0, rc=rc)
+    ap.handle(cmd(M.MAV_CMD_DO_SET_MODE, 1, 6, 0), view(t, rc=rc))
     t_last = t - 0.02  # last setpoint
     assert ap.next_deadline_s() == pytest.approx(t_last + 1.0)
     tt = t
     while ap.mode_name == "OFFBOARD":
-        ap.tick(view(tt))
+        ap.tick(view(tt, rc=rc))
         tt += 0.001
     assert tt - 0.001 - t_last == pytest.approx(1.0, abs=0.0015)
     assert ap.mode_name == mode
 
 
-def test_px4_setpoint_interpretation() -> None:
-    ap = Px4Personality(view0=view(0.0))
+def test_px4_setpoint_interpretation_strict_option() -> None:
+    """With ``strict_setpoints`` unusable values are rejected (the default applies them
+    as PX4 does: test_emulator_parity)."""
+    ap = Px4Personality(view0=view(0.0), strict_setpoints=True)
     t = stream(ap, 0.0, 1.2, 50.0)
     ap.handle(cmd(M.MAV_CMD_DO_SET_MODE, 1, 6, 0), view(t))
     ap.handle(sp(rates=(0.1, 0.2, 0.3), thrust=0.4), view(t))
@@ -134,7 +143,7 @@ def test_px4_commands_params_streams() -> None:
     assert out[0].param_value == pytest.approx(0.39)
     out = ap.handle(wire(M.MAVLink_param_request_read_message(1, 1, b"COM_OBL_RC_ACT", -1)),
                     view(0))
-    assert struct.unpack("<i", struct.pack("<f", out[0].param_value))[0] == 5
+    assert struct.unpack("<i", struct.pack("<f", out[0].param_value))[0] == 0  # Position
     out = ap.handle(wire(M.MAVLink_param_set_message(1, 1, b"COM_OF_LOSS_T", 0.5, 9)), view(0))
     assert out[0].param_value == pytest.approx(0.5) and ap.params["COM_OF_LOSS_T"] == 0.5
     n = len(ap.handle(wire(M.MAVLink_param_request_list_message(1, 1)), view(0)))

@@ -57,16 +57,22 @@ START_MODES = {MODES[m].lower(): m for m in EMULATED}
 _ID = {n: getattr(M, f"MAVLINK_MSG_ID_{n}") for n in (
     "RAW_IMU", "SCALED_IMU", "SYS_STATUS", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED",
     "ATTITUDE", "VFR_HUD", "SYSTEM_TIME", "ATTITUDE_QUATERNION", "HIGHRES_IMU",
-    "EXTENDED_SYS_STATE", "HOME_POSITION", "ATTITUDE_TARGET", "CAMERA_TRIGGER")}
-#: REQUEST_DATA_STREAM groups (the subset of ArduCopter's that is emulated)
+    "EXTENDED_SYS_STATE", "HOME_POSITION", "ATTITUDE_TARGET", "CAMERA_TRIGGER", "SIMSTATE",
+    "SIM_STATE", "AHRS2", "ESC_TELEMETRY_1_TO_4", "GPS_RAW_INT", "RC_CHANNELS",
+    "SERVO_OUTPUT_RAW", "BATTERY_STATUS")}
+#: REQUEST_DATA_STREAM groups: ArduCopter's STREAM_*_msgs (GCS_Mavlink.cpp), the messages
+#: of each that the emulated vehicle has (EXTRA1 brings SIMSTATE, AHRS2 and ESC telemetry
+#: at the ATTITUDE rate, as measured on SITL)
 STREAM_GROUPS = {
     M.MAV_DATA_STREAM_RAW_SENSORS: ("RAW_IMU", "SCALED_IMU"),
-    M.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS",),
+    M.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "GPS_RAW_INT"),
     M.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
-    M.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
+    M.MAV_DATA_STREAM_RC_CHANNELS: ("SERVO_OUTPUT_RAW", "RC_CHANNELS"),
+    M.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE", "SIMSTATE", "AHRS2", "ESC_TELEMETRY_1_TO_4"),
     M.MAV_DATA_STREAM_EXTRA2: ("VFR_HUD",),
-    M.MAV_DATA_STREAM_EXTRA3: ("SYSTEM_TIME",),
+    M.MAV_DATA_STREAM_EXTRA3: ("SYSTEM_TIME", "BATTERY_STATUS"),
 }
+PILOT_MODES = {LOITER, ALT_HOLD, POSHOLD}  # the throttle stick sets the climb rate
 GUID_THRUST_IS_THRUST = 8
 
 
@@ -86,6 +92,9 @@ def ardupilot_params(hover_reported: float) -> list[Param]:
         Param("FRAME_CLASS", 1, I8, 0, 20),
         Param("FRAME_TYPE", 1, I8, 0, 20),
         Param("DISARM_DELAY", 10, I8, 0, 127),
+        Param("PILOT_SPEED_UP", 250, I16, 50, 500),
+        Param("PILOT_SPEED_DN", 0, I16, 0, 500),  # 0 = PILOT_SPEED_UP
+        Param("THR_DZ", 100, I16, 0, 300),
     ]
 
 
@@ -105,8 +114,10 @@ class ArduCopterPersonality(Personality):
                  armed: bool = True, hover_reported: float = 0.39,
                  params: Mapping[str, float] | None = None,
                  stream_rates_hz: Mapping[str, float] | None = None,
-                 max_rate_rad_s: float = 20.0, view0: VehicleView | None = None) -> None:
-        store = ParamStore(ardupilot_params(hover_reported), bytewise=False)
+                 max_rate_rad_s: float = 20.0, view0: VehicleView | None = None,
+                 strict_params: bool = False) -> None:
+        store = ParamStore(ardupilot_params(hover_reported), bytewise=False,
+                           strict=strict_params)
         for k, v in (params or {}).items():
             if k not in store:
                 raise ValueError(f"autopilot.params.{k}: not a parameter the ArduPilot "
@@ -301,6 +312,35 @@ class ArduCopterPersonality(Personality):
             out += self.disarm_when_landed(view, 1.0, "Disarming motors")
         return out
 
+    def pilot_climb_m_s(self, view: VehicleView) -> float:
+        """``Copter::get_pilot_desired_climb_rate``: the throttle stick (RC3, 1000..2000
+        us; no RC = stick at the bottom) outside the THR_DZ dead band around mid."""
+        us = 1000.0 if view.rc_throttle_us is None else view.rc_throttle_us
+        c = min(max((us - 1000.0) / 1000.0 * 1000.0, 0.0), 1000.0)
+        dz = float(self.params["THR_DZ"])
+        up = float(self.params["PILOT_SPEED_UP"]) / 100.0
+        dn = float(self.params["PILOT_SPEED_DN"]) / 100.0 or up
+        lo, hi = 500.0 - dz, 500.0 + dz
+        if c < lo:
+            return dn * (c - lo) / lo
+        if c > hi:
+            return up * (c - hi) / (1000.0 - hi)
+        return 0.0
+
+    def _pilot_demand(self, view: VehicleView) -> ControlDemand:
+        """LOITER / POSHOLD hold position, ALT_HOLD only levels; all three follow the
+        throttle stick's climb rate and hold the altitude where it returns to mid."""
+        climb = self.pilot_climb_m_s(view)
+        kind = "level" if self.mode == ALT_HOLD else "hold_position"
+        hold_p = None if kind == "level" else self.hold_p
+        if climb != 0.0 and not (climb < 0.0 and view.landed):
+            z = float(view.p_W_m[2])
+            self.hold_p = (self.hold_p[0], self.hold_p[1], z)
+            return ControlDemand(kind, yaw_rad=self.hold_yaw, hold_p_W_m=hold_p,
+                                 climb_rate_m_s=climb)
+        return ControlDemand(kind, yaw_rad=self.hold_yaw, hold_p_W_m=hold_p,
+                             hold_z_W_m=self.hold_p[2])
+
     def param_changed(self, name: str) -> None:
         if name == "MOT_THST_HOVER":
             self.hover_throttle_belief = float(self.params[name])
@@ -312,7 +352,9 @@ class ArduCopterPersonality(Personality):
             self.rates_sp_B_rad_s = np.asarray(self.sp.omega_B_rad_s, dtype=float)
             return self.sp
         self.rates_sp_B_rad_s = np.zeros(3)
-        if self.mode in GUIDED_MODES or self.mode == ALT_HOLD:
+        if self.mode in PILOT_MODES:
+            return self._pilot_demand(view)
+        if self.mode in GUIDED_MODES:
             return ControlDemand("level", yaw_rad=self.hold_yaw, hold_z_W_m=self.hold_p[2])
         if self.mode == LAND:
             if view.landed:

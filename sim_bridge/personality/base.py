@@ -28,7 +28,8 @@ from sim_bridge.personality.common import (
     addressed_to_us,
     statustext,
 )
-from sim_bridge.personality.messages import build, msg_attitude_target, timesync_reply
+from sim_bridge.personality.messages import msg_attitude_target, timesync_reply
+from sim_bridge.personality.messages_extra import build_any as build
 
 M = mavlink
 MAX_TILT_COS_LANDED = 0.98
@@ -43,6 +44,8 @@ class Personality:
     capabilities: ClassVar[int] = 0
     #: messages this autopilot can stream on request (SET_MESSAGE_INTERVAL)
     streamable: ClassVar[frozenset[int]] = frozenset()
+    #: COMMAND_ACK result of REQUEST_MESSAGE for a message it cannot send
+    request_unknown_result: ClassVar[int] = M.MAV_RESULT_FAILED
 
     def __init__(self, sysid: int, compid: int, params: ParamStore, streams: StreamTable,
                  max_rate_rad_s: float, armed: bool) -> None:
@@ -60,6 +63,10 @@ class Personality:
         self.mode_log: list[tuple[float, str]] = []  # (t_s, mode name) transitions
         self.hover_throttle_belief = 0.39
         self.gcs_seen = False
+        # the attitude controller's last setpoint (t_s, q_wxyz, thrust) and rate setpoint,
+        # as the outer loops report them (:meth:`controlled`)
+        self.loop_rates_B_rad_s = np.zeros(3)
+        self.att_sp: tuple[float, tuple[float, float, float, float], float] | None = None
 
     # --- to override ----------------------------------------------------------------
 
@@ -115,6 +122,14 @@ class Personality:
             self.demand_changed = True
             return [self.info(disarm_text)]
         return []
+
+    def controlled(self, t_s: float, demand: ControlDemand, rates_B_rad_s: np.ndarray,
+                   throttle: float, q_sp_wxyz: tuple[float, float, float, float] | None) -> None:
+        """Hook: the outer loops ran ``demand``; ``q_sp_wxyz`` is the attitude setpoint they
+        tracked (``None`` for a rate demand: no attitude controller ran)."""
+        self.loop_rates_B_rad_s = np.asarray(rates_B_rad_s, dtype=float)
+        if q_sp_wxyz is not None:
+            self.att_sp = (t_s, q_sp_wxyz, float(throttle))
 
     def note_mode(self, t_s: float) -> None:
         self.mode_log.append((t_s, self.mode_name))
@@ -207,7 +222,7 @@ class Personality:
         if cmd == M.MAV_CMD_REQUEST_MESSAGE:
             m = self.requested(int(p[0]) if math.isfinite(p[0]) else -1, view)
             if m is None:
-                return [ack(msg, M.MAV_RESULT_UNSUPPORTED)]
+                return [ack(msg, self.request_unknown_result)]
             return [ack(msg, M.MAV_RESULT_ACCEPTED), m]
         if cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             return [ack(msg, M.MAV_RESULT_ACCEPTED), self.autopilot_version()]

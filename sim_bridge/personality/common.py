@@ -51,6 +51,12 @@ class VehicleView:
     home_lat_deg: float = 47.397742
     home_lon_deg: float = 8.545594
     home_alt_m: float = 488.0
+    R_WB_true: Mat3 | None = None  # true attitude (SIH / SITL ground-truth messages)
+    rc_throttle_us: float | None = None  # RC throttle channel; None = no RC receiver
+
+    @property
+    def R_WB_truth(self) -> Mat3:
+        return self.R_WB_est if self.R_WB_true is None else self.R_WB_true
 
     @property
     def time_boot_ms(self) -> int:
@@ -103,6 +109,7 @@ class Counters:
     camera_frames: int = 0
     camera_frames_dropped: int = 0
     camera_frames_skipped_overload: int = 0
+    clipped_setpoints: int = 0  # out-of-range values applied clipped (the firmware's way)
 
     def count_bad_data(self, reason: str) -> None:
         """Classify a pymavlink BAD_DATA ``reason``."""
@@ -159,14 +166,26 @@ class Param:
 
 
 class ParamStore:
-    """The PARAM protocol for a fixed set of parameters."""
+    """The PARAM protocol for a fixed set of parameters.
 
-    def __init__(self, params: Iterable[Param], bytewise: bool) -> None:
+    PARAM_SET stores any finite value, out of range too, as PX4 and ArduPilot do (neither
+    checks the metadata range on a MAVLink set); reading a parameter for use
+    (``store[name]``) clamps it into its range, as the modules using them do. With
+    ``strict`` (an emulator option) out-of-range values are refused: the old value is
+    echoed and ``bad_params`` counted."""
+
+    def __init__(self, params: Iterable[Param], bytewise: bool, strict: bool = False) -> None:
         self._p: dict[str, Param] = {p.name: p for p in params}
         self._names = list(self._p)
         self.bytewise = bytewise
+        self.strict = strict
 
     def __getitem__(self, name: str) -> float:
+        p = self._p[name]
+        return min(max(p.value, p.lo), p.hi)
+
+    def raw(self, name: str) -> float:
+        """The stored value (as PARAM_VALUE reports it), not clamped."""
         return self._p[name].value
 
     def __contains__(self, name: str) -> bool:
@@ -216,7 +235,7 @@ class ParamStore:
                 counters.bad_params += 1
                 return [], None
             v = self._decode(p, msg.param_value)
-            if not math.isfinite(v) or not p.lo <= v <= p.hi:
+            if not math.isfinite(v) or (self.strict and not p.lo <= v <= p.hi):
                 counters.bad_params += 1
                 return [self.value_msg(name)], None  # echo the unchanged value
             p.value = float(round(v)) if self._is_int(p) else v

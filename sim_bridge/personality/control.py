@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.frames import R_WB_to_euler, euler_to_R_WB, quat_wxyz_to_R, rot_z
+from companion.frames import R_to_quat_wxyz, R_WB_to_euler, euler_to_R_WB, quat_wxyz_to_R, rot_z
 from sim_bridge.personality.common import GRAVITY_M_S2, ControlDemand, Vec3, VehicleView
 
 
@@ -75,6 +75,8 @@ class OuterLoops:
         self.vz_sp_up = 0.0  # slewed climb-rate setpoint
         self.last_throttle = hover_throttle_belief
         self._vkind = ""
+        #: the attitude setpoint of the last step (None after a rate demand)
+        self.last_q_sp_wxyz: tuple[float, float, float, float] | None = None
 
     def _vertical(self, d: ControlDemand, view: VehicleView, dt_s: float) -> float:
         kind = ("throttle" if d.throttle is not None else
@@ -88,12 +90,12 @@ class OuterLoops:
             return d.throttle
         g = self.g
         vz_up = -float(view.v_W_m_s[2])
-        if d.climb_rate_m_s is not None:
-            target = d.climb_rate_m_s
+        if d.climb_rate_m_s is not None:  # a demanded rate: the mode has limited it
+            target = _clip(d.climb_rate_m_s, -g.max_climb_m_s, g.max_climb_m_s)
         else:
             z_hold = d.hold_z_W_m if d.hold_z_W_m is not None else float(view.p_W_m[2])
-            target = g.z_p * (float(view.p_W_m[2]) - z_hold)
-        target = _clip(target, -g.max_descent_m_s, g.max_climb_m_s)
+            target = _clip(g.z_p * (float(view.p_W_m[2]) - z_hold), -g.max_descent_m_s,
+                           g.max_climb_m_s)
         step = g.accel_z_max_m_s2 * dt_s
         self.vz_sp_up += _clip(target - self.vz_sp_up, -step, step)
         err = self.vz_sp_up - vz_up
@@ -126,14 +128,20 @@ class OuterLoops:
         if d.kind == "idle":
             self.last_throttle = 0.0
             self._vkind = ""
+            self.last_q_sp_wxyz = None
             return np.zeros(3), 0.0
         if d.kind == "rates":
             w = np.asarray(d.omega_B_rad_s, dtype=float)
+            self.last_q_sp_wxyz = None
         elif d.kind == "attitude" and d.q_sp_wxyz is not None:
             w = attitude_rates(view.R_WB_est, quat_wxyz_to_R(np.asarray(d.q_sp_wxyz)), self.g)
             w = w + np.asarray(d.omega_B_rad_s, dtype=float)
+            self.last_q_sp_wxyz = d.q_sp_wxyz
         else:  # level / hold_position
-            w = attitude_rates(view.R_WB_est, self._level_R(d, view), self.g)
+            R_sp = self._level_R(d, view)
+            w = attitude_rates(view.R_WB_est, R_sp, self.g)
+            q = R_to_quat_wxyz(R_sp)
+            self.last_q_sp_wxyz = (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
         thr = _clip(float(self._vertical(d, view, dt_s)), 0.0, self.g.throttle_max)
         if d.throttle is None and not view.landed:
             thr = max(thr, self.g.throttle_min)

@@ -1,21 +1,26 @@
-"""PX4 multicopter personality (pure): what PX4 v1.14 accepts, refuses and sends.
+"""PX4 multicopter personality (pure): what PX4 v1.15 accepts, refuses and sends on its
+onboard link. Each rule's source (SITL measurement or firmware function) is in
+docs/emulator.md, "Parity with the real autopilots".
 
-- HEARTBEAT autopilot 12 (PX4), type 2 (quadrotor); ``custom_mode = main << 16 |
-  sub << 24`` (POSCTL 3, ALTCTL 2, OFFBOARD 6, AUTO 4 with LOITER 3 = Hold, LAND 6).
-- ``MAV_CMD_DO_SET_MODE``: param1 with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (1), param2 main
-  mode, param3 sub mode. A refused switch is TEMPORARILY_REJECTED plus the STATUSTEXT
-  "Switching to <mode> is currently not available", as PX4's commander does.
-- OFFBOARD is granted only when setpoints have streamed at more than 2 Hz (gaps <= 0.5
-  s) for at least 1 s. Offboard loss: ``COM_OF_LOSS_T`` (1.0 s) after the last setpoint
-  it switches to the ``COM_OBL_RC_ACT`` mode (default 5 = Hold; 0 Position, 1 Altitude,
-  4 Land); re-engaging OFFBOARD needs a new DO_SET_MODE.
-- SET_ATTITUDE_TARGET: attitude when bit 7 (attitude ignore) is clear; else body rates
-  when roll and pitch rates are not ignored (yaw rate 0 when ignored). Thrust 0..1.
-  Non-finite values count as ``nan_setpoints``, out-of-range ones as
-  ``rejected_setpoints``; neither refreshes the offboard stream.
-- Streams as PX4's onboard link: ATTITUDE 100 Hz, ATTITUDE_QUATERNION 50,
-  HIGHRES_IMU 50, LOCAL_POSITION_NED 30, ODOMETRY 30, SYS_STATUS 5, EXTENDED_SYS_STATE 5,
-  HOME_POSITION 0.5, TIMESYNC 10, ATTITUDE_TARGET 10; SET_MESSAGE_INTERVAL changes them.
+- HEARTBEAT autopilot 12, type 2; ``custom_mode = main << 16 | sub << 24`` (POSCTL 3,
+  ALTCTL 2, OFFBOARD 6, AUTO 4 with LOITER 3 = Hold, LAND 6). base_mode 1 (custom) + 128
+  (armed) + the control flags: POSCTL/ALTCTL 64 + 16 (209 armed), AUTO 4 + 8 + 16 (157),
+  OFFBOARD rates nothing (129), OFFBOARD attitude 16 (145). system_status 0 until the
+  estimator is ready (``boot_s``), 5 while a failsafe action runs, else 3 / 4.
+- OFFBOARD (DO_SET_MODE 1, 6): armed, granted when the last offboard setpoint is at most
+  COM_OF_LOSS_T old (one is enough), else TEMPORARILY_REJECTED; disarmed, always granted.
+  ``strict_offboard_entry`` (an emulator option) asks for > 2 Hz during >= 1 s instead.
+- A SET_ATTITUDE_TARGET using attitude or roll + pitch rates is an offboard signal
+  whatever its values: non-finite values keep the last usable ones, thrust and rates out
+  of range are clipped. Mask 255 (nothing used) is no signal. ``strict_setpoints``
+  rejects unusable values instead (they then refresh nothing).
+- Offboard loss (armed, COM_OF_LOSS_T without a signal): COM_OBL_RC_ACT, default 0 =
+  Position. Without RC the manual modes cannot run and the failsafe lands: AUTO_LAND,
+  descend at MPC_LAND_SPEED, disarm COM_DISARM_LAND after touch-down.
+- No STATUSTEXT at all (PX4 sends its texts as events / on the GCS link).
+- Streams: the onboard set (:mod:`.px4_tables`); the estimator's outputs start after
+  ``boot_s``. ATTITUDE_TARGET: type_mask 0, the rate setpoint, and q / thrust /
+  time_boot_ms of the last attitude setpoint (frozen in OFFBOARD rates).
 """
 
 from __future__ import annotations
@@ -31,12 +36,18 @@ from sim_bridge.personality.common import (
     IDLE,
     ControlDemand,
     Msg,
-    Param,
     ParamStore,
     StreamTable,
     VehicleView,
     ack,
+    quat_usable,
     setpoint_problem,
+)
+from sim_bridge.personality.px4_tables import (
+    ESTIMATOR_STREAMS,
+    ONBOARD_RATES_HZ,
+    STREAM_IDS,
+    px4_params,
 )
 
 MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_OFFBOARD = 2, 3, 4, 6
@@ -44,35 +55,10 @@ SUB_LOITER, SUB_LAND = 3, 6
 MODE_NAMES = {(2, 0): "ALTCTL", (3, 0): "POSCTL", (6, 0): "OFFBOARD", (4, 3): "AUTO_LOITER",
               (4, 6): "AUTO_LAND"}
 START_MODES = {"hold": (4, 3), "posctl": (3, 0), "altctl": (2, 0), "land": (4, 6)}
-PRETTY = {"OFFBOARD": "Offboard", "AUTO_LOITER": "Hold", "POSCTL": "Position",
-          "ALTCTL": "Altitude", "AUTO_LAND": "Land"}
-OBL_ACTION = {0: (3, 0), 1: (2, 0), 4: (4, 6), 5: (4, 3)}
-
-DEFAULT_RATES_HZ = {
-    "ATTITUDE": 100.0, "ATTITUDE_QUATERNION": 50.0, "HIGHRES_IMU": 50.0,
-    "LOCAL_POSITION_NED": 30.0, "ODOMETRY": 30.0, "SYS_STATUS": 5.0,
-    "EXTENDED_SYS_STATE": 5.0, "HOME_POSITION": 0.5, "TIMESYNC": 10.0,
-    "ATTITUDE_TARGET": 10.0, "GLOBAL_POSITION_INT": 0.0,
-}
-STREAM_GAP_MAX_S = 0.5  # > 2 Hz
-STREAM_MIN_S = 1.0
-
-
-def px4_params(hover_reported: float) -> list[Param]:
-    I32, F = M.MAV_PARAM_TYPE_INT32, M.MAV_PARAM_TYPE_REAL32
-    return [
-        Param("COM_OF_LOSS_T", 1.0, F, 0.0, 60.0),
-        Param("COM_OBL_RC_ACT", 5, I32, 0, 7),
-        Param("MPC_THR_HOVER", hover_reported, F, 0.1, 0.8),
-        Param("MPC_LAND_SPEED", 0.7, F, 0.6, 3.0),
-        Param("MC_ROLLRATE_MAX", 220.0, F, 0.0, 1800.0),
-        Param("MC_PITCHRATE_MAX", 220.0, F, 0.0, 1800.0),
-        Param("MC_YAWRATE_MAX", 200.0, F, 0.0, 1800.0),
-        Param("COM_DISARM_LAND", 2.0, F, -1.0, 20.0),
-        Param("MAV_SYS_ID", 1, I32, 1, 250),
-        Param("MAV_TYPE", 2, I32, 0, 50),
-        Param("SYS_AUTOSTART", 4001, I32, 0, 9999999),
-    ]
+HOLD, LAND, POSCTL, ALTCTL = (4, 3), (4, 6), (3, 0), (2, 0)
+STREAM_GAP_MAX_S = 0.5  # strict entry: > 2 Hz
+STREAM_MIN_S = 1.0  # strict entry: for >= 1 s
+BOOT_S_PX4_SITL = 35.0  # PX4 SITL (SIH): no attitude and no arming before ~35 s
 
 
 def stream_ids(rates_hz: Mapping[str, float]) -> dict[int, float]:
@@ -85,25 +71,42 @@ def stream_ids(rates_hz: Mapping[str, float]) -> dict[int, float]:
     return out
 
 
+def offboard_loss_mode(action: int, rc: bool) -> tuple[int, int] | None:
+    """The mode COM_OBL_RC_ACT picks (``None`` = disarm): Position / Altitude /
+    Stabilized (emulated as Altitude) need RC, else the failsafe falls through to Land
+    (failsafe ``framework.cpp`` getSelectedAction); Return is emulated as Land."""
+    if action in (0, 1, 2):
+        return ((POSCTL if action == 0 else ALTCTL) if rc else LAND)
+    if action == 5:
+        return HOLD
+    if action in (6, 7):  # Terminate / Disarm
+        return None
+    return LAND  # 3 Return (not emulated), 4 Land
+
+
 class Px4Personality(Personality):
     flavour = "px4"
     autopilot_type = M.MAV_AUTOPILOT_PX4
-    flight_sw_version = (1 << 24) | (14 << 16) | (3 << 8) | 255  # v1.14.3 official
+    flight_sw_version = (1 << 24) | (15 << 16) | (2 << 8) | 255  # v1.15.2 official
     capabilities = (M.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                     | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                     | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                     | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                     | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
                     | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
+    streamable = STREAM_IDS
+    request_unknown_result = M.MAV_RESULT_DENIED  # handle_request_message_command
 
     def __init__(self, sysid: int = 1, compid: int = 1, *, start_mode: str = "hold",
                  armed: bool = True, hover_reported: float = 0.39,
                  params: Mapping[str, float] | None = None,
                  stream_rates_hz: Mapping[str, float] | None = None,
-                 max_rate_rad_s: float = 20.0, view0: VehicleView | None = None) -> None:
-        rates = dict(DEFAULT_RATES_HZ)
+                 max_rate_rad_s: float = 20.0, view0: VehicleView | None = None,
+                 boot_s: float = 0.0, strict_offboard_entry: bool = False,
+                 strict_setpoints: bool = False, strict_params: bool = False) -> None:
+        rates = dict(ONBOARD_RATES_HZ)
         rates.update(stream_rates_hz or {})
-        store = ParamStore(px4_params(hover_reported), bytewise=True)
+        store = ParamStore(px4_params(hover_reported), bytewise=True, strict=strict_params)
         for k, v in (params or {}).items():
             if k not in store:
                 raise ValueError(f"autopilot.params.{k}: not a parameter the PX4 emulation "
@@ -111,18 +114,18 @@ class Px4Personality(Personality):
             store.set_value(k, v)
         super().__init__(sysid, compid, store, StreamTable(stream_ids(rates)),
                          max_rate_rad_s, armed)
-        self.streamable = frozenset(self.streams.defaults_hz) | {
-            M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_VFR_HUD,
-            M.MAVLINK_MSG_ID_SYSTEM_TIME, M.MAVLINK_MSG_ID_SCALED_IMU,
-            M.MAVLINK_MSG_ID_HOME_POSITION}
         if start_mode not in START_MODES:
             raise ValueError(f"autopilot.start_mode {start_mode!r}: PX4 start modes are "
                              f"{sorted(START_MODES)}")
         self.main, self.sub = START_MODES[start_mode]
+        self.boot_s = float(boot_s)
+        self.strict_entry = strict_offboard_entry
+        self.strict_setpoints = strict_setpoints
         self.hover_throttle_belief = float(store["MPC_THR_HOVER"])
         self.last_sp_s = -math.inf
         self.stream_start_s = -math.inf
-        self.sp: ControlDemand | None = None  # last valid offboard setpoint
+        self.sp: ControlDemand | None = None  # last offboard setpoint (usable values)
+        self.failsafe = False  # a failsafe action is running (system_status 5)
         self.hold_p: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.hold_yaw = 0.0
         self.landed_since_s = math.inf
@@ -140,19 +143,43 @@ class Px4Personality(Personality):
     def custom_mode(self) -> int:
         return (self.main << 16) | (self.sub << 24)
 
+    def booting(self, t_s: float) -> bool:
+        return t_s < self.boot_s
+
     def heartbeat(self, view: VehicleView) -> Msg:
-        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
-        if self.main in (MAIN_AUTO, MAIN_OFFBOARD):
-            base |= M.MAV_MODE_FLAG_AUTO_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED
-        elif self.main == MAIN_POSCTL:
-            base |= M.MAV_MODE_FLAG_GUIDED_ENABLED | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
-        else:
-            base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.main in (MAIN_POSCTL, MAIN_ALTCTL):
+            base |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
+        elif self.main == MAIN_AUTO:
+            base |= (M.MAV_MODE_FLAG_AUTO_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED
+                     | M.MAV_MODE_FLAG_STABILIZE_ENABLED)
+        elif self.sp is not None and self.sp.kind == "attitude":  # OFFBOARD attitude
+            base |= M.MAV_MODE_FLAG_STABILIZE_ENABLED
         if self.armed:
             base |= M.MAV_MODE_FLAG_SAFETY_ARMED
-        state = M.MAV_STATE_ACTIVE if self.armed else M.MAV_STATE_STANDBY
+        if self.booting(view.t_s):
+            state = M.MAV_STATE_UNINIT
+        elif self.failsafe and self.armed:
+            state = M.MAV_STATE_CRITICAL
+        else:
+            state = M.MAV_STATE_ACTIVE if self.armed else M.MAV_STATE_STANDBY
         return M.MAVLink_heartbeat_message(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, base,
                                            self.custom_mode, state, 3)
+
+    def stream_msg(self, mid: int, view: VehicleView) -> Msg | None:
+        if mid in ESTIMATOR_STREAMS and self.booting(view.t_s):
+            return None
+        if mid == M.MAVLINK_MSG_ID_ATTITUDE_TARGET:
+            return self._attitude_target_msg(view)
+        return super().stream_msg(mid, view)
+
+    def _attitude_target_msg(self, view: VehicleView) -> Msg:
+        """ATTITUDE_TARGET as PX4's stream: the rate setpoint now, the attitude setpoint's
+        q, thrust and time as last published (frozen while OFFBOARD flies rates)."""
+        w = self.loop_rates_B_rad_s
+        t, q, thr = self.att_sp or (view.t_s, (1.0, 0.0, 0.0, 0.0), view.throttle)
+        return M.MAVLink_attitude_target_message(int(t * 1000.0) & 0xFFFFFFFF, 0, list(q),
+                                                 float(w[0]), float(w[1]), float(w[2]), thr)
 
     def _capture_hold(self, view: VehicleView) -> None:
         self.hold_p = (float(view.p_W_m[0]), float(view.p_W_m[1]), float(view.p_W_m[2]))
@@ -164,6 +191,7 @@ class Px4Personality(Personality):
         self.main, self.sub = main, sub
         if main != MAIN_OFFBOARD:
             self._capture_hold(view)
+        self.landed_since_s = math.inf
         self.demand_changed = True
         self.note_mode(view.t_s)
 
@@ -172,16 +200,20 @@ class Px4Personality(Personality):
         by_name = {v: k for k, v in MODE_NAMES.items()}
         if mode_name not in by_name:
             raise ValueError(f"PX4 mode {mode_name!r} is not one of {sorted(by_name)}")
+        self.failsafe = False
         self._set_mode(*by_name[mode_name], view)
 
-    def stream_ok(self, t_s: float) -> bool:
-        return (t_s - self.last_sp_s <= STREAM_GAP_MAX_S
-                and t_s - self.stream_start_s >= STREAM_MIN_S - 1e-9)
+    def signal_ok(self, t_s: float) -> bool:
+        """The offboard signal as commander's offboard check sees it."""
+        if self.strict_entry:
+            return (t_s - self.last_sp_s <= STREAM_GAP_MAX_S
+                    and t_s - self.stream_start_s >= STREAM_MIN_S - 1e-9)
+        return t_s - self.last_sp_s <= float(self.params["COM_OF_LOSS_T"]) + 1e-9
 
     # --- commands ----------------------------------------------------------------------
 
     def command(self, msg: Msg, view: VehicleView) -> list[Msg] | None:
-        cmd, p = msg.command, msg.p
+        cmd = msg.command
         if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
             return self._arm(msg, view)
         if cmd == M.MAV_CMD_DO_SET_MODE:
@@ -192,7 +224,6 @@ class Px4Personality(Personality):
             return self._switch(msg, MAIN_AUTO, SUB_LOITER, view)
         if cmd == M.MAV_CMD_DO_SET_HOME:
             return [ack(msg, M.MAV_RESULT_DENIED)]
-        del p
         return None
 
     def _arm(self, msg: Msg, view: VehicleView) -> list[Msg]:
@@ -203,19 +234,23 @@ class Px4Personality(Personality):
         if arm == self.armed:
             return [ack(msg, M.MAV_RESULT_ACCEPTED)]
         if arm:
-            if self.main == MAIN_OFFBOARD and not self.stream_ok(view.t_s):
-                return [ack(msg, M.MAV_RESULT_TEMPORARILY_REJECTED),
-                        self.info("Arming denied: offboard signal lost", M.MAV_SEVERITY_CRITICAL)]
+            if self.booting(view.t_s) or (self.main == MAIN_OFFBOARD
+                                          and not self.signal_ok(view.t_s)):
+                return [ack(msg, M.MAV_RESULT_TEMPORARILY_REJECTED)]  # preflight checks
             self.armed = True
+            self.failsafe = False
             self._capture_hold(view)
             self.demand_changed = True
-            return [ack(msg, M.MAV_RESULT_ACCEPTED), self.info("Armed by external command")]
+            return [ack(msg, M.MAV_RESULT_ACCEPTED)]
         if not view.landed and not force:
-            return [ack(msg, M.MAV_RESULT_TEMPORARILY_REJECTED),
-                    self.info("Disarming denied: not landed", M.MAV_SEVERITY_CRITICAL)]
+            return [ack(msg, M.MAV_RESULT_TEMPORARILY_REJECTED)]
+        self._disarm()
+        return [ack(msg, M.MAV_RESULT_ACCEPTED)]
+
+    def _disarm(self) -> None:
         self.armed = False
+        self.failsafe = False
         self.demand_changed = True
-        return [ack(msg, M.MAV_RESULT_ACCEPTED), self.info("Disarmed by external command")]
 
     def _do_set_mode(self, msg: Msg, view: VehicleView) -> list[Msg]:
         p = msg.p
@@ -227,15 +262,11 @@ class Px4Personality(Personality):
         return self._switch(msg, main, sub, view)
 
     def _switch(self, msg: Msg, main: int, sub: int, view: VehicleView) -> list[Msg]:
-        name = MODE_NAMES.get((main, sub))
-        if name is None:
-            return [ack(msg, M.MAV_RESULT_TEMPORARILY_REJECTED),
-                    self.info(f"Switching to mode {main}/{sub} is currently not available",
-                              M.MAV_SEVERITY_CRITICAL)]
-        if main == MAIN_OFFBOARD and not self.stream_ok(view.t_s):
-            return [ack(msg, M.MAV_RESULT_TEMPORARILY_REJECTED),
-                    self.info("Switching to Offboard is currently not available",
-                              M.MAV_SEVERITY_CRITICAL)]
+        if (main, sub) not in MODE_NAMES:
+            return [ack(msg, M.MAV_RESULT_TEMPORARILY_REJECTED)]
+        if main == MAIN_OFFBOARD and self.armed and not self.signal_ok(view.t_s):
+            return [ack(msg, M.MAV_RESULT_TEMPORARILY_REJECTED)]
+        self.failsafe = False  # a commanded mode change ends the failsafe action
         self._set_mode(main, sub, view)
         return [ack(msg, M.MAV_RESULT_ACCEPTED)]
 
@@ -247,7 +278,7 @@ class Px4Personality(Personality):
         use_rates = (not tm & M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
                      and not tm & M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE)
         if not use_att and not use_rates:
-            self.counters.rejected_setpoints += 1
+            self.counters.rejected_setpoints += 1  # no offboard_control_mode published
             return []
         yaw_rate = 0.0 if tm & M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE \
             else msg.body_yaw_rate
@@ -255,17 +286,18 @@ class Px4Personality(Personality):
         q = tuple(msg.q) if use_att else None
         problem = setpoint_problem(None if use_att else rates, msg.thrust, q,
                                    self.max_rate_rad_s)
-        if problem:
+        if problem and self.strict_setpoints:
             self.reject(problem)
             return []
+        if problem == "nan":
+            self.counters.nan_setpoints += 1
+        elif problem:
+            self.counters.clipped_setpoints += 1
+        d = self._usable(use_att, rates, q, float(msg.thrust))
         t = view.t_s
         if t - self.last_sp_s > STREAM_GAP_MAX_S:
             self.stream_start_s = t
         self.last_sp_s = t
-        if use_att:
-            d = ControlDemand("attitude", q_sp_wxyz=q, throttle=float(msg.thrust))  # type: ignore[arg-type]
-        else:
-            d = ControlDemand("rates", omega_B_rad_s=rates, throttle=float(msg.thrust))
         self.sp = d
         if self.main == MAIN_OFFBOARD:
             self.counters.setpoints_accepted += 1
@@ -274,10 +306,36 @@ class Px4Personality(Personality):
             self.counters.setpoints_ignored_mode += 1
         return []
 
+    def _usable(self, use_att: bool, rates: tuple[float, float, float],
+                q: tuple[float, ...] | None, thrust: float) -> ControlDemand:
+        """The setpoint the vehicle flies: values clipped, non-finite ones replaced by the
+        last usable setpoint's (or hover / level when there is none)."""
+        prev = self.sp
+        if math.isfinite(thrust):
+            thr = min(max(thrust, 0.0), 1.0)
+        else:
+            thr = prev.throttle if prev is not None and prev.throttle is not None \
+                else self.hover_throttle_belief
+        if use_att:
+            if q is not None and quat_usable(q):
+                qa = np.asarray(q, dtype=float)
+                qn = tuple(float(x) for x in qa / np.linalg.norm(qa))
+            else:
+                qn = prev.q_sp_wxyz if prev is not None and prev.q_sp_wxyz is not None \
+                    else (1.0, 0.0, 0.0, 0.0)
+            return ControlDemand("attitude", q_sp_wxyz=qn, throttle=thr)  # type: ignore[arg-type]
+        if all(math.isfinite(r) for r in rates):
+            lim = self.max_rate_rad_s
+            w = tuple(min(max(float(r), -lim), lim) for r in rates)
+        else:
+            w = prev.omega_B_rad_s if prev is not None and prev.kind == "rates" \
+                else (0.0, 0.0, 0.0)
+        return ControlDemand("rates", omega_B_rad_s=w, throttle=thr)  # type: ignore[arg-type]
+
     # --- time ----------------------------------------------------------------------
 
     def next_deadline_s(self) -> float:
-        if self.main == MAIN_OFFBOARD:
+        if self.main == MAIN_OFFBOARD and self.armed:
             return self.last_sp_s + float(self.params["COM_OF_LOSS_T"])
         if self.main == MAIN_AUTO and self.sub == SUB_LAND and self.armed:
             return 0.0 if not math.isfinite(self.landed_since_s) else \
@@ -286,18 +344,20 @@ class Px4Personality(Personality):
 
     def update(self, view: VehicleView) -> list[Msg]:
         t = view.t_s
-        out: list[Msg] = []
-        if self.main == MAIN_OFFBOARD and t - self.last_sp_s >= \
+        if self.main == MAIN_OFFBOARD and self.armed and t - self.last_sp_s >= \
                 float(self.params["COM_OF_LOSS_T"]) - 1e-9:
-            act = int(self.params["COM_OBL_RC_ACT"])
-            main, sub = OBL_ACTION.get(act, (MAIN_AUTO, SUB_LOITER))
-            out.append(self.info("Failsafe activated: offboard signal lost",
-                                 M.MAV_SEVERITY_CRITICAL))
-            self._set_mode(main, sub, view)
+            mode = offboard_loss_mode(int(self.params["COM_OBL_RC_ACT"]),
+                                      view.rc_throttle_us is not None)
+            self.failsafe = True
+            if mode is None:
+                self._disarm()
+            else:
+                self._set_mode(*mode, view)
         if self.main == MAIN_AUTO and self.sub == SUB_LAND and self.armed:
-            out += self.disarm_when_landed(view, float(self.params["COM_DISARM_LAND"]),
-                                           "Disarmed by landing", "Landing detected")
-        return out
+            self.disarm_when_landed(view, float(self.params["COM_DISARM_LAND"]), "")
+            if not self.armed:
+                self.failsafe = False
+        return []
 
     def param_changed(self, name: str) -> None:
         if name == "MPC_THR_HOVER":
@@ -322,4 +382,4 @@ class Px4Personality(Personality):
                              hold_z_W_m=self.hold_p[2])
 
 
-__all__ = ["Px4Personality", "is_landed"]
+__all__ = ["BOOT_S_PX4_SITL", "Px4Personality", "is_landed"]
