@@ -1,7 +1,7 @@
 """`companion analyze` on a tlog written by a real `sim-bridge serve --tlog` run (PX4 flavour,
 real UDP): a pymavlink client streams SET_ATTITUDE_TARGET at 50 Hz, switches to OFFBOARD,
-stops streaming for 2 s (PX4's offboard loss, COM_OF_LOSS_T = 1 s, falls back to Hold with
-"Failsafe activated: offboard signal lost"), then streams again for 0.6 s."""
+stops streaming for 2 s (PX4's offboard loss, COM_OF_LOSS_T = 1 s: COM_OBL_RC_ACT 0
+without RC lands, and PX4 sends no STATUSTEXT on this link), then streams again for 0.6 s."""
 
 from __future__ import annotations
 
@@ -57,7 +57,7 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, fl
     return tlog, {"sent": float(n1 + n2 + n3)}
 
 
-def test_setpoint_rate_gap_and_fallback_to_hold(flight: tuple[Path, dict[str, float]]) -> None:
+def test_setpoint_rate_gap_and_failsafe_land(flight: tuple[Path, dict[str, float]]) -> None:
     tlog, info = flight
     s = analyze_log(tlog).summary
     assert s.vehicle is not None and s.vehicle.autopilot == "PX4"
@@ -72,13 +72,12 @@ def test_setpoint_rate_gap_and_fallback_to_hold(flight: tuple[Path, dict[str, fl
     long = [g for g in sp.gaps if g.duration_s > 0.5]
     assert len(long) == 1 and len(sp.gaps) <= 3, sp.gaps
     assert abs(long[0].duration_s - GAP_S) < 0.3, sp.gaps
-    # the mode timeline: Hold -> OFFBOARD -> Hold (PX4 offboard loss after COM_OF_LOSS_T)
-    assert s.mode_sequence == ("LOITER", "OFFBOARD", "LOITER")  # pymavlink's name for Hold
-    hold = s.modes[-1]
+    # the mode timeline: Hold -> OFFBOARD -> Land (PX4 offboard loss after COM_OF_LOSS_T)
+    assert s.mode_sequence == ("LOITER", "OFFBOARD", "LAND")  # pymavlink's names
+    land = s.modes[-1]
     t_gap = long[0].t_start_s
-    assert 0.9 <= hold.t_start_s - t_gap <= 1.5, (hold, t_gap)  # COM_OF_LOSS_T 1 s + latency
-    fs = [t for t in s.statustexts if "offboard signal lost" in t.text]
-    assert len(fs) == 1 and abs(fs[0].t_s - hold.t_start_s) < 0.1
+    assert 0.9 <= land.t_start_s - t_gap <= 1.5, (land, t_gap)  # COM_OF_LOSS_T 1 s + latency
+    assert not any(t.sysid == 1 for t in s.statustexts)  # PX4: no STATUSTEXT
     assert s.damage is not None and s.damage.crc_errors == 0 and s.damage.garbage_bytes == 0
     lq = {(q.sysid, q.compid): q for q in s.links}
     assert lq[(1, 1)].lost == 0 and lq[(255, 190)].lost == 0
@@ -93,12 +92,11 @@ def test_report_shows_gap_and_failsafe(flight: tuple[Path, dict[str, float]],
     assert run_cli([str(tlog), "--out", str(out), "--json",
                     "--csv", "SET_ATTITUDE_TARGET.body_roll_rate,thrust"]) == 0
     page = (out / "report.html").read_text()
-    assert "Failsafe activated: offboard signal lost" in page
-    assert "OFFBOARD" in page and "Setpoint stream" in page
+    assert "OFFBOARD" in page and "LAND" in page and "Setpoint stream" in page
     m = json.loads((out / "metrics.json").read_text())
     assert abs(m["setpoints"]["rate_hz"] - RATE_HZ) < 2.5
     assert len([g for g in m["setpoints"]["gaps"] if g["duration_s"] > 0.5]) == 1
-    assert any("offboard signal lost" in t["text"] for t in m["failsafe_events"])
+    assert m["failsafe_events"] == []  # PX4 sent no text; the mode timeline shows it
     sp = read_tlog(tlog, ["SET_ATTITUDE_TARGET"])["SET_ATTITUDE_TARGET"]
     rows = np.genfromtxt(out / "SET_ATTITUDE_TARGET.csv", delimiter=",", names=True)
     assert np.array_equal(rows["thrust"].astype(np.float32), sp.fields["thrust"])

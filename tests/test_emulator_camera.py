@@ -12,11 +12,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import ardupilotmega as M  # noqa: N812
 
 from companion.frames import R_BC_FORWARD, quat_wxyz_to_R
 from companion.vision.calibration import load_calibration
 from companion.vision.mjpeg_client import MjpegClient
-from tests.emulator_helpers import REPO, client, drain, served, wait_msg
+from tests.emulator_helpers import REPO, client, command, drain, served, wait_msg
 
 MARKS = np.array([[0.0, 0.5, -3.5], [0.0, -0.5, -3.5], [0.0, -0.5, -2.5], [0.0, 0.5, -2.5]])
 
@@ -95,6 +96,9 @@ def _check_frames(s, calib_path: str | None, tol_px: float) -> float:
 def test_marks_at_the_pinhole_projection_and_timestamps_match(tmp_path: Path) -> None:
     with served(tmp_path, flavour="px4", camera=True) as s:
         c = client(s)
+        # CAMERA_TRIGGER only when asked for (PX4 sends it only with a trigger driver)
+        assert command(c, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_CAMERA_TRIGGER,
+                       33333).result == M.MAV_RESULT_ACCEPTED
         err = _check_frames(s, None, 0.5)
         # per-part headers vs CAMERA_TRIGGER vs the frames log
         triggers = {}

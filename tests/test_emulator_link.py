@@ -11,6 +11,9 @@ import socket
 import time
 from pathlib import Path
 
+import yaml
+
+from sim_bridge.emulator_config import default_scenario
 from tests.emulator_helpers import (
     client,
     command,
@@ -26,6 +29,7 @@ from pymavlink import mavutil
 M = mavutil.mavlink
 OFFBOARD = 6 << 16
 HOLD = (4 << 16) | (3 << 24)
+LAND = (4 << 16) | (6 << 24)
 
 
 def _sp(c, rates=(0.0, 0.0, 0.0), thrust=0.365, mask=128, target=1, q=(1.0, 0.0, 0.0, 0.0)):
@@ -40,7 +44,10 @@ def _stream(c, duration_sim_s: float, speed: float, hz: float = 20.0, **kw) -> N
         sleep_draining(c, t0 + (i + 1) / hz / speed - time.monotonic())
 
 
-def test_px4_offboard_needs_a_stream_and_falls_back_to_hold(tmp_path: Path) -> None:
+def test_px4_offboard_needs_a_recent_setpoint_and_lands_on_loss(tmp_path: Path) -> None:
+    """As PX4 1.15 (issue 10): OFFBOARD wants one setpoint at most COM_OF_LOSS_T old, is
+    refused without text otherwise; on offboard loss COM_OBL_RC_ACT 0 (Position) without
+    RC lands."""
     speed = 2.0
     with served(tmp_path, flavour="px4", speed=speed) as s:
         c = client(s)
@@ -48,14 +55,15 @@ def test_px4_offboard_needs_a_stream_and_falls_back_to_hold(tmp_path: Path) -> N
         assert (hb.autopilot, hb.type) == (M.MAV_AUTOPILOT_PX4, M.MAV_TYPE_QUADROTOR)
         assert hb.custom_mode == HOLD and hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
-        # refused without a prior setpoint stream
+        # refused without a setpoint, and with one 1.2 s old
         a = command(c, M.MAV_CMD_DO_SET_MODE, 1, 6, 0)
         assert a.result == M.MAV_RESULT_TEMPORARILY_REJECTED
-        # a 1 Hz stream is not enough (PX4 wants > 2 Hz)
-        _stream(c, 2.5, speed, hz=1.0)
-        assert command(c, M.MAV_CMD_DO_SET_MODE, 1, 6, 0).result != M.MAV_RESULT_ACCEPTED
-        # 20 Hz for 1.2 s: granted
-        _stream(c, 1.2, speed)
+        _sp(c)
+        sleep_draining(c, 1.25 / speed)
+        assert command(c, M.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == \
+            M.MAV_RESULT_TEMPORARILY_REJECTED
+        # one fresh setpoint: granted at once
+        _sp(c)
         a = command(c, M.MAV_CMD_DO_SET_MODE, 1, 6, 0)
         assert a.result == M.MAV_RESULT_ACCEPTED
         assert wait_msg(c, "HEARTBEAT", 3.0, lambda m: m.custom_mode == OFFBOARD)
@@ -63,23 +71,27 @@ def test_px4_offboard_needs_a_stream_and_falls_back_to_hold(tmp_path: Path) -> N
         t_last = time_boot_s(c)
         _sp(c)  # the last setpoint
         t_att = t_last
-        hold_seen = None
+        land_seen = None
+        texts = []
         t_end = time.monotonic() + 5.0
-        while time.monotonic() < t_end and hold_seen is None:
-            m = c.recv_match(type=["ATTITUDE", "HEARTBEAT"], blocking=True, timeout=0.1)
+        while time.monotonic() < t_end and land_seen is None:
+            m = c.recv_match(type=["ATTITUDE", "HEARTBEAT", "STATUSTEXT"], blocking=True,
+                             timeout=0.1)
             if m is None:
                 continue
             if m.get_type() == "ATTITUDE":
                 t_att = m.time_boot_ms / 1000.0
-            elif m.get_srcSystem() == 1 and m.custom_mode == HOLD:
-                hold_seen = t_att
+            elif m.get_type() == "STATUSTEXT":
+                texts.append(m.text)
+            elif m.get_srcSystem() == 1 and m.custom_mode == LAND:
+                land_seen = (t_att, m.system_status)
         st = s.stop()
-    assert hold_seen is not None, "no fallback to Hold"
-    # client's view: Hold within 1.0 +- 0.15 s of the last setpoint (COM_OF_LOSS_T = 1 s)
-    assert abs(hold_seen - t_last - 1.0) <= 0.15, (t_last, hold_seen)
-    # the emulator's own log agrees
+    assert land_seen is not None, "no failsafe Land"
+    # client's view: Land within 1.0 +- 0.15 s of the last setpoint (COM_OF_LOSS_T = 1 s)
+    assert abs(land_seen[0] - t_last - 1.0) <= 0.15, (t_last, land_seen)
+    assert land_seen[1] == M.MAV_STATE_CRITICAL and texts == []
     modes = st["mode_log"]
-    assert [m for _, m in modes][-2:] == ["OFFBOARD", "AUTO_LOITER"]
+    assert [m for _, m in modes][-2:] == ["OFFBOARD", "AUTO_LAND"]
     assert abs(modes[-1][0] - t_last - 1.0) <= 0.15
 
 
@@ -149,7 +161,13 @@ def test_ardupilot_rules(tmp_path: Path) -> None:
 
 
 def test_bad_input_is_survived_counted_and_moves_nothing(tmp_path: Path) -> None:
-    with served(tmp_path, flavour="px4", speed=1.0) as s:
+    """With ``strict_setpoints`` (out-of-range values rejected; PX4 itself applies them
+    clipped: test_emulator_parity) nothing invalid moves the vehicle."""
+    cfg = tmp_path / "strict.yaml"
+    doc = default_scenario("px4")
+    doc["autopilot"]["strict_setpoints"] = True
+    cfg.write_text(yaml.safe_dump(doc))
+    with served(tmp_path, flavour="px4", speed=1.0, config=str(cfg)) as s:
         c = client(s)
         _stream(c, 1.3, 1.0)
         assert command(c, M.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == M.MAV_RESULT_ACCEPTED
@@ -222,6 +240,6 @@ faults:
         st = s.stop()
     assert t_ack - t_cmd >= 0.19  # 0.1 s each way
     modes = st["mode_log"]
-    assert [m for _, m in modes][-2:] == ["OFFBOARD", "AUTO_LOITER"]
+    assert [m for _, m in modes][-2:] == ["OFFBOARD", "AUTO_LAND"]  # no RC: lands
     assert abs(modes[-1][0] - 7.0) < 0.1  # outage at 6 s (+ latency) + COM_OF_LOSS_T
     assert st["counters"]["link_dropped_in"] > 20

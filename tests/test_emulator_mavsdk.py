@@ -1,5 +1,7 @@
-"""MAVSDK (4.x native binding) accepts `sim-bridge serve` as a PX4 multicopter: real
-processes, real UDP on loopback."""
+"""MAVSDK (4.x native binding) accepts `sim-bridge serve` as a PX4 multicopter and its
+canonical offboard flow works as on PX4 (connect, arm, ``set_attitude_rate`` then
+``offboard.start()`` at once: one setpoint within COM_OF_LOSS_T is enough, issue 10):
+real processes, real UDP on loopback."""
 
 from __future__ import annotations
 
@@ -41,8 +43,8 @@ async def _session(port: int) -> dict[str, object]:
         res["euler_hz"] = n / (time.monotonic() - t0)
         await act.arm()
         await off.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, HOVER))
-        await asyncio.sleep(1.5)  # PX4 wants the setpoint stream for 1 s before OFFBOARD
-        await off.start()
+        await off.start()  # at once, as MAVSDK's examples do (raises OffboardError if denied)
+        res["started"] = True
         async for fm in tel.subscribe_flight_mode():
             if fm == FlightMode.OFFBOARD:
                 res["flight_mode"] = fm
@@ -80,7 +82,7 @@ def test_mavsdk_sees_px4_multicopter_and_flies_offboard(tmp_path: Path) -> None:
     assert res["vehicle"] == Vehicle.MULTICOPTER
     assert res["version"].flight_sw_major == 1  # type: ignore[attr-defined]
     assert res["euler_hz"] >= 50.0, res["euler_hz"]  # ATTITUDE 100 Hz + ATTITUDE_QUATERNION 50
-    assert res["flight_mode"] == FlightMode.OFFBOARD
+    assert res["started"] and res["flight_mode"] == FlightMode.OFFBOARD
     # the emulated attitude follows the commanded yaw rate (30 deg/s) within 10 %
     assert abs(res["yaw_rate_measured"] - 30.0) < 3.0, res  # type: ignore[operator]
     assert res["roll_pitch_max"] < 1.0  # type: ignore[operator]
