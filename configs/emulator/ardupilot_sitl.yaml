@@ -35,6 +35,8 @@ autopilot:
   hover_throttle_reported: 0.39    # MOT_THST_HOVER (the true hover is 0.369)
   params: {GUID_OPTIONS: 0, GUID_TIMEOUT: 3.0}
   stream_rates_hz: {}              # ArduPilot streams nothing until asked
+  rc_connected: true               # a pilot's RC ...
+  rc_throttle_us: 1500             # ... throttle centred: LOITER holds (1000, as SITL: descends)
 
 link:
   url: tcpin:127.0.0.1:5760        # ArduPilot SITL serial 0

@@ -12,7 +12,7 @@ faults:
   events:
     - {kind: link_latency, start_s: 10, end_s: 20, latency_s: 0.05}
     - {kind: link_loss, start_s: 20, end_s: 25, probability: 0.3, direction: up}
-    - {kind: link_outage, start_s: 30, end_s: 31.5}          # > COM_OF_LOSS_T: Hold
+    - {kind: link_outage, start_s: 30, end_s: 31.5}          # > COM_OF_LOSS_T: the failsafe (Land without RC)
     - {kind: camera_freeze, start_s: 40, end_s: 41}
     - {kind: camera_drop, start_s: 45, end_s: 47, probability: 0.5}
     - {kind: occlusion, start_s: 50, end_s: 52, marks: [2]}

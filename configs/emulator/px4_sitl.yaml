@@ -33,7 +33,12 @@ autopilot:
   start_armed: true
   start_mode: hold                 # px4: hold | posctl | altctl | land
   hover_throttle_reported: 0.39    # MPC_THR_HOVER (the true hover is 0.365)
-  params: {COM_OF_LOSS_T: 1.0, COM_OBL_RC_ACT: 5}
+  params: {COM_OF_LOSS_T: 1.0, COM_OBL_RC_ACT: 0}   # 0 = Position: without RC it lands
+  boot_s: null                     # 35 s when starting disarmed (start_armed: false), else 0
+  rc_connected: false              # as PX4 SITL: no RC receiver
+  strict_offboard_entry: false     # true: OFFBOARD only after > 2 Hz during >= 1 s
+  strict_setpoints: false          # true: NaN / out-of-range setpoints rejected
+  strict_params: false             # true: PARAM_SET out of range refused
   stream_rates_hz: {ATTITUDE: 100, ATTITUDE_QUATERNION: 50, HIGHRES_IMU: 50}
 
 link:
