@@ -8,6 +8,7 @@ from __future__ import annotations
 import copy
 import math
 from collections import Counter
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -18,6 +19,7 @@ from sim_bridge.emulator import Emulator
 from sim_bridge.emulator_config import default_scenario, load_emulator
 from sim_bridge.world_config import load_world
 
+REPO = Path(__file__).resolve().parents[1]
 _tx = M.MAVLink(None, srcSystem=255, srcComponent=190)
 _rx = M.MAVLink(None)
 HOVER = 0.365  # true hover throttle of the built-in PX4-flavour vehicle
@@ -279,8 +281,12 @@ def test_param_set_out_of_range_is_accepted(flavour: str, name: str, value: floa
 def test_px4_hover_0493_with_mpc_thr_hover_05() -> None:
     """configs/emulator/px4_sih.yaml: SIH's quad hovers at 0.493 with MPC_THR_HOVER 0.5
     (issue 10); the vertical loop converges on the true hover."""
-    cfg, doc = load_emulator("configs/emulator/px4_sih.yaml")
-    assert cfg.boot_s == 35.0 or not cfg.autopilot.start_armed
+    cfg, doc = load_emulator(REPO / "configs" / "emulator" / "px4_sih.yaml")
+    assert cfg.boot_s == 0.0  # starts hovering: booted long ago
+    off = copy.deepcopy(doc)
+    off["autopilot"]["start_armed"] = False
+    off["camera"]["calibration"] = cfg.camera.calibration
+    assert load_emulator(off)[0].boot_s == 35.0  # a power-on: PX4 SIH's ~35 s
     e = Emulator(load_world(doc), cfg)
     assert e.personality.params["MPC_THR_HOVER"] == 0.5
     run(e, 8.0)

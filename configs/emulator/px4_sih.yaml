@@ -30,7 +30,7 @@ autopilot:
   start_mode: hold
   hover_throttle_reported: 0.5     # MPC_THR_HOVER (PX4 default)
   params: {COM_OF_LOSS_T: 1.0, COM_OBL_RC_ACT: 0}
-  boot_s: 35.0                     # used when start_armed is false
+  boot_s: null                     # 35 s when starting disarmed (start_armed: false), else 0
   rc_connected: false
 
 camera:
