@@ -7,7 +7,7 @@ A real :class:`Serve` on a real UDP socket (``udpin``); cases arrive over that s
 after it). The checks after every case: every message the personality got is a valid
 packet of the input; the state a command can change (mode, arming, setpoint, stream,
 parameters) changed only with a valid message that may change it; counters account for
-every BAD_DATA the parser produced; no non-finite or out-of-range value is kept; the
+every BAD_DATA the parser produced; no non-finite value is kept, nor used out of range; the
 plant stays finite.
 """
 
@@ -189,8 +189,11 @@ class EmulatorTarget:
                     (sp.q_sp_wxyz is not None and not quat_usable(sp.q_sp_wxyz)):
                 raise FuzzError(f"unusable setpoint kept: {sp}; {case}")
         for name in p.params._names:
-            prm = p.params._p[name]
-            if not (math.isfinite(prm.value) and prm.lo <= prm.value <= prm.hi):
+            # any finite value is stored, as the firmware does; the value in use is in range
+            prm, used = p.params._p[name], p.params[name]
+            in_range = prm.lo <= prm.value <= prm.hi
+            if not (math.isfinite(prm.value) and prm.lo <= used <= prm.hi) or \
+                    (p.params.strict and not in_range):
                 raise FuzzError(f"parameter {name} = {prm.value} kept; {case}")
         for mid, iv in p.streams.interval_s.items():
             if not (math.isfinite(iv) and iv > 0.0):
