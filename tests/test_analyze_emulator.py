@@ -1,7 +1,8 @@
 """`companion analyze` on a tlog written by a real `sim-bridge serve --tlog` run (PX4 flavour,
 real UDP): a pymavlink client streams SET_ATTITUDE_TARGET at 50 Hz, switches to OFFBOARD,
-stops streaming for 2 s (PX4's offboard loss, COM_OF_LOSS_T = 1 s: COM_OBL_RC_ACT 0
-without RC lands, and PX4 sends no STATUSTEXT on this link), then streams again for 0.6 s."""
+stops streaming for 2 s (PX4's offboard loss, COM_OF_LOSS_T = 1 s: COM_OBL_RC_ACT 0,
+POSCTL, which without RC descends; PX4 sends no STATUSTEXT on this link), then streams
+again for 0.6 s."""
 
 from __future__ import annotations
 
@@ -57,7 +58,7 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, fl
     return tlog, {"sent": float(n1 + n2 + n3)}
 
 
-def test_setpoint_rate_gap_and_failsafe_land(flight: tuple[Path, dict[str, float]]) -> None:
+def test_setpoint_rate_gap_and_failsafe(flight: tuple[Path, dict[str, float]]) -> None:
     tlog, info = flight
     s = analyze_log(tlog).summary
     assert s.vehicle is not None and s.vehicle.autopilot == "PX4"
@@ -72,8 +73,8 @@ def test_setpoint_rate_gap_and_failsafe_land(flight: tuple[Path, dict[str, float
     long = [g for g in sp.gaps if g.duration_s > 0.5]
     assert len(long) == 1 and len(sp.gaps) <= 3, sp.gaps
     assert abs(long[0].duration_s - GAP_S) < 0.3, sp.gaps
-    # the mode timeline: Hold -> OFFBOARD -> Land (PX4 offboard loss after COM_OF_LOSS_T)
-    assert s.mode_sequence == ("LOITER", "OFFBOARD", "LAND")  # pymavlink's names
+    # the mode timeline: Hold -> OFFBOARD -> Position (offboard loss after COM_OF_LOSS_T)
+    assert s.mode_sequence == ("LOITER", "OFFBOARD", "POSCTL")  # pymavlink's names
     land = s.modes[-1]
     t_gap = long[0].t_start_s
     assert 0.9 <= land.t_start_s - t_gap <= 1.5, (land, t_gap)  # COM_OF_LOSS_T 1 s + latency
@@ -92,7 +93,7 @@ def test_report_shows_gap_and_failsafe(flight: tuple[Path, dict[str, float]],
     assert run_cli([str(tlog), "--out", str(out), "--json",
                     "--csv", "SET_ATTITUDE_TARGET.body_roll_rate,thrust"]) == 0
     page = (out / "report.html").read_text()
-    assert "OFFBOARD" in page and "LAND" in page and "Setpoint stream" in page
+    assert "OFFBOARD" in page and "POSCTL" in page and "Setpoint stream" in page
     m = json.loads((out / "metrics.json").read_text())
     assert abs(m["setpoints"]["rate_hz"] - RATE_HZ) < 2.5
     assert len([g for g in m["setpoints"]["gaps"] if g["duration_s"] > 0.5]) == 1

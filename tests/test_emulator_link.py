@@ -29,7 +29,7 @@ from pymavlink import mavutil
 M = mavutil.mavlink
 OFFBOARD = 6 << 16
 HOLD = (4 << 16) | (3 << 24)
-LAND = (4 << 16) | (6 << 24)
+POSCTL = 3 << 16
 
 
 def _sp(c, rates=(0.0, 0.0, 0.0), thrust=0.365, mask=128, target=1, q=(1.0, 0.0, 0.0, 0.0)):
@@ -46,8 +46,8 @@ def _stream(c, duration_sim_s: float, speed: float, hz: float = 20.0, **kw) -> N
 
 def test_px4_offboard_needs_a_recent_setpoint_and_lands_on_loss(tmp_path: Path) -> None:
     """As PX4 1.15 (issue 10): OFFBOARD wants one setpoint at most COM_OF_LOSS_T old, is
-    refused without text otherwise; on offboard loss COM_OBL_RC_ACT 0 (Position) without
-    RC lands."""
+    refused without text otherwise; on offboard loss COM_OBL_RC_ACT 0: POSCTL, status 5
+    (without RC it descends and lands: test_emulator_parity)."""
     speed = 2.0
     with served(tmp_path, flavour="px4", speed=speed) as s:
         c = client(s)
@@ -71,10 +71,10 @@ def test_px4_offboard_needs_a_recent_setpoint_and_lands_on_loss(tmp_path: Path) 
         t_last = time_boot_s(c)
         _sp(c)  # the last setpoint
         t_att = t_last
-        land_seen = None
+        fs_seen = None
         texts = []
         t_end = time.monotonic() + 5.0
-        while time.monotonic() < t_end and land_seen is None:
+        while time.monotonic() < t_end and fs_seen is None:
             m = c.recv_match(type=["ATTITUDE", "HEARTBEAT", "STATUSTEXT"], blocking=True,
                              timeout=0.1)
             if m is None:
@@ -83,15 +83,15 @@ def test_px4_offboard_needs_a_recent_setpoint_and_lands_on_loss(tmp_path: Path) 
                 t_att = m.time_boot_ms / 1000.0
             elif m.get_type() == "STATUSTEXT":
                 texts.append(m.text)
-            elif m.get_srcSystem() == 1 and m.custom_mode == LAND:
-                land_seen = (t_att, m.system_status)
+            elif m.get_srcSystem() == 1 and m.custom_mode == POSCTL:
+                fs_seen = (t_att, m.system_status)
         st = s.stop()
-    assert land_seen is not None, "no failsafe Land"
-    # client's view: Land within 1.0 +- 0.15 s of the last setpoint (COM_OF_LOSS_T = 1 s)
-    assert abs(land_seen[0] - t_last - 1.0) <= 0.15, (t_last, land_seen)
-    assert land_seen[1] == M.MAV_STATE_CRITICAL and texts == []
+    assert fs_seen is not None, "no failsafe POSCTL"
+    # client's view: POSCTL within 1.0 +- 0.15 s of the last setpoint (COM_OF_LOSS_T = 1 s)
+    assert abs(fs_seen[0] - t_last - 1.0) <= 0.15, (t_last, fs_seen)
+    assert fs_seen[1] == M.MAV_STATE_CRITICAL and texts == []
     modes = st["mode_log"]
-    assert [m for _, m in modes][-2:] == ["OFFBOARD", "AUTO_LAND"]
+    assert [m for _, m in modes][-2:] == ["OFFBOARD", "POSCTL"]
     assert abs(modes[-1][0] - t_last - 1.0) <= 0.15
 
 
@@ -240,6 +240,6 @@ faults:
         st = s.stop()
     assert t_ack - t_cmd >= 0.19  # 0.1 s each way
     modes = st["mode_log"]
-    assert [m for _, m in modes][-2:] == ["OFFBOARD", "AUTO_LAND"]  # no RC: lands
+    assert [m for _, m in modes][-2:] == ["OFFBOARD", "POSCTL"]  # COM_OBL_RC_ACT 0
     assert abs(modes[-1][0] - 7.0) < 0.1  # outage at 6 s (+ latency) + COM_OF_LOSS_T
     assert st["counters"]["link_dropped_in"] > 20

@@ -134,9 +134,11 @@ def test_px4_thrust_2_and_nan_rate_are_offboard_signal_mask_255_is_not() -> None
 
 
 def test_px4_offboard_loss_default_position_without_rc_lands_and_disarms() -> None:
-    """COM_OBL_RC_ACT = 0 (Position) needs RC; without it the vehicle descends at
-    MPC_LAND_SPEED (0.7 m/s), lands and disarms COM_DISARM_LAND (2 s) after touch-down
-    (issue 10); system_status 5 during the failsafe, 3 once disarmed; no STATUSTEXT."""
+    """COM_OBL_RC_ACT = 0: the heartbeat shows POSCTL, system_status 5, and without
+    manual control the vehicle descends (SITL 0.5-0.65 m/s EKF; here MPC_LAND_SPEED 0.7),
+    lands and disarms COM_DISARM_LAND (2 s) after touch-down (SITL: 10.3 s after the loss
+    from 4.2 m); then it reads OFFBOARD again, base_mode 1, system_status 0; no STATUSTEXT
+    (NOTES.md, px4_flight probe)."""
     e = make("px4")
     assert e.personality.params["COM_OBL_RC_ACT"] == 0
     out = run(e, 0.5, sp())
@@ -145,8 +147,10 @@ def test_px4_offboard_loss_default_position_without_rc_lands_and_disarms() -> No
     t_last = e.t_s
     out += run(e, 1.05)
     ml = e.personality.mode_log
-    assert ml[-1][1] == "AUTO_LAND" and ml[-1][0] - t_last == pytest.approx(1.0, abs=0.03)
-    assert heartbeat(e).system_status == M.MAV_STATE_CRITICAL
+    assert ml[-1][1] == "POSCTL" and ml[-1][0] - t_last == pytest.approx(1.0, abs=0.03)
+    hb = heartbeat(e)
+    assert (hb.custom_mode, hb.base_mode, hb.system_status) == (3 << 16, 209,
+                                                                 M.MAV_STATE_CRITICAL)
     out += run(e, 3.0)
     z0, t0 = e.state.p_W_m[2], e.t_s
     out += run(e, 1.0)
@@ -159,8 +163,12 @@ def test_px4_offboard_loss_default_position_without_rc_lands_and_disarms() -> No
             t_touch = e.t_s
     assert t_touch is not None and not e.personality.armed
     assert e.t_s - t_touch == pytest.approx(2.0, abs=0.1)  # COM_DISARM_LAND
+    # loss -> disarm: 4 m at 0.7 m/s + the 0.3 s ramp + 2 s (SITL: 10.3 s from 4.2 m at
+    # its slower 0.5-0.65 m/s and with its land detector's own delay)
+    assert e.t_s - (t_last + 1.0) == pytest.approx(4.0 / 0.7 + 0.3 + 2.0, abs=0.3)
     assert abs(e.state.p_W_m[2]) < 0.03
-    assert heartbeat(e).system_status == M.MAV_STATE_STANDBY
+    hb = heartbeat(e)
+    assert (e.personality.mode_name, hb.base_mode, hb.system_status) == ("OFFBOARD", 1, 0)
     assert types(out)["STATUSTEXT"] == 0
 
 
@@ -172,6 +180,19 @@ def test_px4_offboard_loss_position_with_rc_holds() -> None:
     run(e, 4.0)
     assert e.personality.mode_name == "POSCTL"
     assert abs(e.state.p_W_m[2] - z) < 0.2 and e.personality.armed
+
+
+def test_px4_posctl_needs_manual_control() -> None:
+    """POSCTL / ALTCTL without manual control: TEMPORARILY_REJECTED; with MANUAL_CONTROL
+    at 20 Hz: ACCEPTED, base_mode 209 (NOTES.md, px4_flight / px4_modes probes)."""
+    e = make("px4")
+    for main in (3, 2):
+        assert ack_of(e.handle(cmd(M.MAV_CMD_DO_SET_MODE, 1, main, 0))).result == \
+            M.MAV_RESULT_TEMPORARILY_REJECTED
+    mc = wire(M.MAVLink_manual_control_message(1, 0, 0, 500, 0, 0))
+    run(e, 0.5, mc, hz=20.0)
+    assert ack_of(e.handle(cmd(M.MAV_CMD_DO_SET_MODE, 1, 3, 0))).result == 0
+    assert heartbeat(e).base_mode == 209 and e.personality.mode_name == "POSCTL"
 
 
 def test_px4_base_mode_and_system_status() -> None:
@@ -201,16 +222,18 @@ def test_px4_base_mode_and_system_status() -> None:
 
 
 def test_px4_default_streams_and_rates() -> None:
-    """The onboard-link set: GLOBAL_POSITION_INT 50 Hz and the others (rates +- 1
-    message over 2 s); no CAMERA_TRIGGER; RC_CHANNELS only with an RC."""
+    """The onboard-link set measured on SITL (NOTES.md, px4_boot / px4_flight):
+    GLOBAL_POSITION_INT 50 Hz and the others (+- 1 message over 2 s); no CAMERA_TRIGGER;
+    RC_CHANNELS only with an RC."""
     e = make("px4")
     run(e, 0.5)
     n = types(run(e, 2.0))
     want = {"ATTITUDE": 200, "GLOBAL_POSITION_INT": 100, "ATTITUDE_QUATERNION": 100,
             "HIGHRES_IMU": 100, "LOCAL_POSITION_NED": 60, "ODOMETRY": 60, "ALTITUDE": 20,
-            "VFR_HUD": 20, "ATTITUDE_TARGET": 20, "SERVO_OUTPUT_RAW": 20, "GPS_RAW_INT": 20,
+            "VFR_HUD": 20, "ATTITUDE_TARGET": 20, "SERVO_OUTPUT_RAW": 20, "GPS_RAW_INT": 16,
             "TIMESYNC": 20, "SYS_STATUS": 10, "EXTENDED_SYS_STATE": 10, "SYSTEM_TIME": 2,
-            "ESTIMATOR_STATUS": 2, "HEARTBEAT": 2, "HOME_POSITION": 1, "BATTERY_STATUS": 1}
+            "ESTIMATOR_STATUS": 2, "HEARTBEAT": 2, "HOME_POSITION": 1, "BATTERY_STATUS": 1,
+            "SCALED_PRESSURE": 2, "VIBRATION": 1}
     for k, v in want.items():
         assert abs(n[k] - v) <= 1, (k, n[k])
     assert n["RC_CHANNELS"] == 0 and n["STATUSTEXT"] == 0 and n["CAMERA_TRIGGER"] == 0
@@ -227,7 +250,7 @@ def test_px4_set_message_interval_and_request_message() -> None:
     hil = M.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
     assert ack_of(e.handle(cmd(M.MAV_CMD_SET_MESSAGE_INTERVAL, hil, 2e4))).result == 0
     got = [m for m in run(e, 1.0) if m.get_type() == "HIL_STATE_QUATERNION"]
-    assert len(got) == 50
+    assert len(got) == 50 and got[-1].time_usec == 0  # PX4 leaves it 0 (NOTES.md)
     q = np.array(got[-1].attitude_quaternion)
     assert abs(q[0]) > 0.99 and got[-1].alt == pytest.approx(488.0e3 + 4.0e3, abs=20)
     simstate = M.MAVLINK_MSG_ID_SIMSTATE  # ArduPilot's: PX4 has no stream for it

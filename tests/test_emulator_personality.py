@@ -85,10 +85,10 @@ def test_px4_strict_offboard_entry_option_needs_more_than_2hz_for_1s() -> None:
 
 @pytest.mark.parametrize("act,rc,mode", [
     (5, None, "AUTO_LOITER"), (4, None, "AUTO_LAND"), (1, 1500.0, "ALTCTL"),
-    (1, None, "AUTO_LAND"), (0, 1500.0, "POSCTL"), (0, None, "AUTO_LAND")])
+    (1, None, "ALTCTL"), (0, 1500.0, "POSCTL"), (0, None, "POSCTL")])
 def test_px4_offboard_loss_after_com_of_loss_t(act: int, rc: float | None, mode: str) -> None:
-    """COM_OBL_RC_ACT's mode; the manual-control ones (0 Position, 1 Altitude) need RC,
-    without it PX4's failsafe falls through to Land."""
+    """COM_OBL_RC_ACT's mode, shown in the heartbeat with or without RC (without RC the
+    manual modes descend: test_emulator_parity)."""
     ap = Px4Personality(params={"COM_OBL_RC_ACT": act}, view0=view(0.0))
     t = stream(ap, 0.0, 1.5, 50.0, rc=rc)
     ap.handle(cmd(M.MAV_CMD_DO_SET_MODE, 1, 6, 0), view(t, rc=rc))

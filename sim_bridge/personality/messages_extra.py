@@ -1,9 +1,10 @@
 """More telemetry builders (pure): the messages of the real autopilots' stream sets that
 :mod:`sim_bridge.personality.messages` does not build -- PX4's onboard-link set
 (ALTITUDE, BATTERY_STATUS, ESTIMATOR_STATUS, GPS_RAW_INT, SERVO_OUTPUT_RAW, RC_CHANNELS,
-HIL_STATE_QUATERNION) and ArduCopter's EXTRA1 group (SIMSTATE, AHRS2, ESC telemetry) and
-SIM_STATE. Ground-truth messages (HIL_STATE_QUATERNION, SIMSTATE, SIM_STATE) use the
-true attitude, as SIH and ArduPilot's SITL do; the others the estimate."""
+SCALED_PRESSURE, VIBRATION, HIL_STATE_QUATERNION) and ArduCopter's EXTRA1 group
+(SIMSTATE, AHRS2, ESC telemetry) and SIM_STATE. Ground-truth messages
+(HIL_STATE_QUATERNION, SIMSTATE, SIM_STATE) use the true attitude, as SIH and
+ArduPilot's SITL do; the others the estimate."""
 
 from __future__ import annotations
 
@@ -72,10 +73,19 @@ def msg_hil_state_quaternion(view: VehicleView) -> Msg:
     v = view.v_W_m_s
     g = view.gyro_B_rad_s
     a = view.accel_B_m_s2 / GRAVITY_M_S2 * 1000.0
-    return M.MAVLink_hil_state_quaternion_message(
-        view.time_usec, [float(x) for x in q], float(g[0]), float(g[1]), float(g[2]), lat, lon,
+    return M.MAVLink_hil_state_quaternion_message(  # time_usec 0: PX4 leaves it unset
+        0, [float(x) for x in q], float(g[0]), float(g[1]), float(g[2]), lat, lon,
         alt_mm, int(v[0] * 100), int(v[1] * 100), int(v[2] * 100), 0, 0,
         int(a[0]), int(a[1]), int(a[2]))
+
+
+def msg_scaled_pressure(view: VehicleView) -> Msg:
+    press_hpa = 1013.25 * (1.0 - 2.25577e-5 * _alt_amsl_m(view)) ** 5.25588
+    return M.MAVLink_scaled_pressure_message(view.time_boot_ms, press_hpa, 0.0, 3500)
+
+
+def msg_vibration(view: VehicleView) -> Msg:
+    return M.MAVLink_vibration_message(view.time_usec, 0.02, 0.02, 0.02, 0, 0, 0)
 
 
 def msg_simstate(view: VehicleView) -> Msg:
@@ -118,6 +128,8 @@ EXTRA_BUILDERS = {
     M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: msg_servo_output_raw,
     M.MAVLINK_MSG_ID_RC_CHANNELS: msg_rc_channels,
     M.MAVLINK_MSG_ID_HIL_STATE_QUATERNION: msg_hil_state_quaternion,
+    M.MAVLINK_MSG_ID_SCALED_PRESSURE: msg_scaled_pressure,
+    M.MAVLINK_MSG_ID_VIBRATION: msg_vibration,
     M.MAVLINK_MSG_ID_SIMSTATE: msg_simstate,
     M.MAVLINK_MSG_ID_SIM_STATE: msg_sim_state,
     M.MAVLINK_MSG_ID_AHRS2: msg_ahrs2,

@@ -15,8 +15,10 @@ docs/emulator.md, "Parity with the real autopilots".
   of range are clipped. Mask 255 (nothing used) is no signal. ``strict_setpoints``
   rejects unusable values instead (they then refresh nothing).
 - Offboard loss (armed, COM_OF_LOSS_T without a signal): COM_OBL_RC_ACT, default 0 =
-  Position. Without RC the manual modes cannot run and the failsafe lands: AUTO_LAND,
-  descend at MPC_LAND_SPEED, disarm COM_DISARM_LAND after touch-down.
+  Position: heartbeat POSCTL, system_status 5; without manual control (RC or
+  MANUAL_CONTROL) it descends at MPC_LAND_SPEED, disarms COM_DISARM_LAND after
+  touch-down and reads OFFBOARD again (status 0). POSCTL / ALTCTL by DO_SET_MODE need
+  manual control (else TEMPORARILY_REJECTED).
 - No STATUSTEXT at all (PX4 sends its texts as events / on the GCS link).
 - Streams: the onboard set (:mod:`.px4_tables`); the estimator's outputs start after
   ``boot_s``. ATTITUDE_TARGET: type_mask 0, the rate setpoint, and q / thrust /
@@ -45,9 +47,12 @@ from sim_bridge.personality.common import (
 )
 from sim_bridge.personality.px4_tables import (
     ESTIMATOR_STREAMS,
+    LAND,
     ONBOARD_RATES_HZ,
     STREAM_IDS,
+    offboard_loss_mode,
     px4_params,
+    stream_ids,
 )
 
 MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_OFFBOARD = 2, 3, 4, 6
@@ -55,33 +60,10 @@ SUB_LOITER, SUB_LAND = 3, 6
 MODE_NAMES = {(2, 0): "ALTCTL", (3, 0): "POSCTL", (6, 0): "OFFBOARD", (4, 3): "AUTO_LOITER",
               (4, 6): "AUTO_LAND"}
 START_MODES = {"hold": (4, 3), "posctl": (3, 0), "altctl": (2, 0), "land": (4, 6)}
-HOLD, LAND, POSCTL, ALTCTL = (4, 3), (4, 6), (3, 0), (2, 0)
 STREAM_GAP_MAX_S = 0.5  # strict entry: > 2 Hz
 STREAM_MIN_S = 1.0  # strict entry: for >= 1 s
 BOOT_S_PX4_SITL = 35.0  # PX4 SITL (SIH): no attitude and no arming before ~35 s
-
-
-def stream_ids(rates_hz: Mapping[str, float]) -> dict[int, float]:
-    out = {}
-    for name, hz in rates_hz.items():
-        mid = getattr(M, f"MAVLINK_MSG_ID_{name}", None)
-        if mid is None:
-            raise ValueError(f"stream_rates_hz: unknown MAVLink message {name!r}")
-        out[int(mid)] = float(hz)
-    return out
-
-
-def offboard_loss_mode(action: int, rc: bool) -> tuple[int, int] | None:
-    """The mode COM_OBL_RC_ACT picks (``None`` = disarm): Position / Altitude /
-    Stabilized (emulated as Altitude) need RC, else the failsafe falls through to Land
-    (failsafe ``framework.cpp`` getSelectedAction); Return is emulated as Land."""
-    if action in (0, 1, 2):
-        return ((POSCTL if action == 0 else ALTCTL) if rc else LAND)
-    if action == 5:
-        return HOLD
-    if action in (6, 7):  # Terminate / Disarm
-        return None
-    return LAND  # 3 Return (not emulated), 4 Land
+COM_RC_LOSS_T_S = 0.5  # PX4 default
 
 
 class Px4Personality(Personality):
@@ -118,6 +100,7 @@ class Px4Personality(Personality):
             raise ValueError(f"autopilot.start_mode {start_mode!r}: PX4 start modes are "
                              f"{sorted(START_MODES)}")
         self.main, self.sub = START_MODES[start_mode]
+        self.pilot_rc = start_mode in ("posctl", "altctl")  # a pilot flies it (RC)
         self.boot_s = float(boot_s)
         self.strict_entry = strict_offboard_entry
         self.strict_setpoints = strict_setpoints
@@ -126,10 +109,15 @@ class Px4Personality(Personality):
         self.stream_start_s = -math.inf
         self.sp: ControlDemand | None = None  # last offboard setpoint (usable values)
         self.failsafe = False  # a failsafe action is running (system_status 5)
+        self.failsafe_from: tuple[int, int] | None = None  # the mode the failsafe left
+        self.manual_s = -math.inf  # last MANUAL_CONTROL (PX4 COM_RC_IN_MODE 1: MAVLink)
+        # pilot_rc (set above): the pilot has used the RC mode switch
         self.hold_p: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.hold_yaw = 0.0
         self.landed_since_s = math.inf
+        self._no_manual = False
         if view0 is not None:
+            self._no_manual = not self.manual_control(view0)
             self._capture_hold(view0)
             self.mode_log.append((view0.t_s, self.mode_name))
 
@@ -157,8 +145,9 @@ class Px4Personality(Personality):
             base |= M.MAV_MODE_FLAG_STABILIZE_ENABLED
         if self.armed:
             base |= M.MAV_MODE_FLAG_SAFETY_ARMED
-        if self.booting(view.t_s):
-            state = M.MAV_STATE_UNINIT
+        if self.booting(view.t_s) or (not self.armed and self.main == MAIN_OFFBOARD
+                                      and not self.signal_ok(view.t_s)):
+            state = M.MAV_STATE_UNINIT  # preflight checks fail: ARMING_STATE_STANDBY_ERROR
         elif self.failsafe and self.armed:
             state = M.MAV_STATE_CRITICAL
         else:
@@ -201,7 +190,19 @@ class Px4Personality(Personality):
         if mode_name not in by_name:
             raise ValueError(f"PX4 mode {mode_name!r} is not one of {sorted(by_name)}")
         self.failsafe = False
+        self.pilot_rc = True
         self._set_mode(*by_name[mode_name], view)
+
+    def manual_control(self, view: VehicleView) -> bool:
+        """Manual control present: an RC receiver, the pilot's switch, or MANUAL_CONTROL
+        within COM_RC_LOSS_T (0.5 s)."""
+        return (view.rc_throttle_us is not None or self.pilot_rc
+                or view.t_s - self.manual_s <= COM_RC_LOSS_T_S)
+
+    def other(self, msg: Msg, view: VehicleView) -> list[Msg]:
+        if msg.get_type() == "MANUAL_CONTROL":
+            self.manual_s = view.t_s
+        return []
 
     def signal_ok(self, t_s: float) -> bool:
         """The offboard signal as commander's offboard check sees it."""
@@ -247,10 +248,14 @@ class Px4Personality(Personality):
         self._disarm()
         return [ack(msg, M.MAV_RESULT_ACCEPTED)]
 
-    def _disarm(self) -> None:
+    def _disarm(self, view: VehicleView | None = None) -> None:
+        """Disarm; a failsafe ends, the mode it left comes back (SITL: OFFBOARD again)."""
         self.armed = False
         self.failsafe = False
         self.demand_changed = True
+        if self.failsafe_from is not None and view is not None:
+            self._set_mode(*self.failsafe_from, view)
+        self.failsafe_from = None
 
     def _do_set_mode(self, msg: Msg, view: VehicleView) -> list[Msg]:
         p = msg.p
@@ -266,7 +271,9 @@ class Px4Personality(Personality):
             return [ack(msg, M.MAV_RESULT_TEMPORARILY_REJECTED)]
         if main == MAIN_OFFBOARD and self.armed and not self.signal_ok(view.t_s):
             return [ack(msg, M.MAV_RESULT_TEMPORARILY_REJECTED)]
-        self.failsafe = False  # a commanded mode change ends the failsafe action
+        if main in (MAIN_POSCTL, MAIN_ALTCTL) and not self.manual_control(view):
+            return [ack(msg, M.MAV_RESULT_TEMPORARILY_REJECTED)]  # needs manual control
+        self.failsafe, self.failsafe_from = False, None  # a commanded mode change ends it
         self._set_mode(main, sub, view)
         return [ack(msg, M.MAV_RESULT_ACCEPTED)]
 
@@ -337,26 +344,32 @@ class Px4Personality(Personality):
     def next_deadline_s(self) -> float:
         if self.main == MAIN_OFFBOARD and self.armed:
             return self.last_sp_s + float(self.params["COM_OF_LOSS_T"])
-        if self.main == MAIN_AUTO and self.sub == SUB_LAND and self.armed:
+        if self.armed and self._landing_mode():
             return 0.0 if not math.isfinite(self.landed_since_s) else \
                 self.landed_since_s + max(0.0, float(self.params["COM_DISARM_LAND"]))
         return math.inf
+
+    def _landing_mode(self) -> bool:
+        """Land, or a manual mode flown without manual control (a failsafe fallback):
+        the vehicle descends and disarms COM_DISARM_LAND after touch-down."""
+        return (self.main, self.sub) == LAND or (self.main in (MAIN_POSCTL, MAIN_ALTCTL)
+                                                 and self._no_manual)
 
     def update(self, view: VehicleView) -> list[Msg]:
         t = view.t_s
         if self.main == MAIN_OFFBOARD and self.armed and t - self.last_sp_s >= \
                 float(self.params["COM_OF_LOSS_T"]) - 1e-9:
-            mode = offboard_loss_mode(int(self.params["COM_OBL_RC_ACT"]),
-                                      view.rc_throttle_us is not None)
-            self.failsafe = True
+            mode = offboard_loss_mode(int(self.params["COM_OBL_RC_ACT"]))
+            self.failsafe, self.failsafe_from = True, (self.main, self.sub)
             if mode is None:
-                self._disarm()
+                self._disarm(view)
             else:
                 self._set_mode(*mode, view)
-        if self.main == MAIN_AUTO and self.sub == SUB_LAND and self.armed:
+        self._no_manual = not self.manual_control(view)
+        if self.armed and self._landing_mode():
             self.disarm_when_landed(view, float(self.params["COM_DISARM_LAND"]), "")
             if not self.armed:
-                self.failsafe = False
+                self._disarm(view)
         return []
 
     def param_changed(self, name: str) -> None:
@@ -371,9 +384,9 @@ class Px4Personality(Personality):
             self.rates_sp_B_rad_s = np.asarray(d.omega_B_rad_s, dtype=float)
             return d
         self.rates_sp_B_rad_s = np.zeros(3)
-        if self.main == MAIN_ALTCTL:
+        if self.main == MAIN_ALTCTL and not self._no_manual:
             return ControlDemand("level", yaw_rad=self.hold_yaw, hold_z_W_m=self.hold_p[2])
-        if self.main == MAIN_AUTO and self.sub == SUB_LAND:
+        if self._landing_mode():
             if view.landed:
                 return ControlDemand("level", yaw_rad=self.hold_yaw, throttle=0.0)
             return ControlDemand("hold_position", yaw_rad=self.hold_yaw, hold_p_W_m=self.hold_p,

@@ -1,26 +1,30 @@
-"""PX4 v1.15 tables the PX4 personality uses (data only): its onboard-link stream set,
-the messages its MAVLink module can stream at all, its parameters."""
+"""PX4 v1.15 tables the PX4 personality uses: its onboard-link stream set, the messages
+its MAVLink module can stream at all, its parameters, the offboard-loss action table."""
 
 from __future__ import annotations
+
+from collections.abc import Mapping
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim_bridge.personality.common import Param
 
 M = mavlink
+HOLD, LAND, POSCTL, ALTCTL = (4, 3), (4, 6), (3, 0), (2, 0)  # (main, sub) modes
 
-#: ``Mavlink::configure_streams_to_default`` for MAVLINK_MODE_ONBOARD (mavlink_main.cpp,
-#: v1.15) restricted to what the emulated vehicle has data for (no distance sensor, flow,
-#: ADS-B, gimbal, debug values...). GPS_RAW_INT is "unlimited" there, i.e. at the GPS
-#: rate (10 Hz); RC_CHANNELS is only sent with an RC receiver. CAMERA_TRIGGER is in
-#: the set but only sent on a trigger: never here (no camera-trigger driver).
+#: The onboard link's default streams as measured on PX4 1.15.2 SIH (/work/sitl/NOTES.md,
+#: probes px4_boot / px4_flight; ``configure_streams_to_default``, MAVLINK_MODE_ONBOARD),
+#: restricted to what the emulated vehicle has data for (not sent: DISTANCE_SENSOR,
+#: POSITION_TARGET_*, MISSION_CURRENT, OPEN_DRONE_ID_*, PING, LINK_NODE_STATUS,
+#: CURRENT_MODE, TIME_ESTIMATE_TO_TARGET, CURRENT_EVENT_SEQUENCE). RC_CHANNELS only with an
+#: RC receiver. CAMERA_TRIGGER is in PX4's set but only sent on a trigger: never here.
 ONBOARD_RATES_HZ = {
     "TIMESYNC": 10.0, "HIGHRES_IMU": 50.0, "LOCAL_POSITION_NED": 30.0, "ATTITUDE": 100.0,
     "ALTITUDE": 10.0, "ODOMETRY": 30.0, "ATTITUDE_QUATERNION": 50.0, "ATTITUDE_TARGET": 10.0,
     "BATTERY_STATUS": 0.5, "ESTIMATOR_STATUS": 1.0, "EXTENDED_SYS_STATE": 5.0,
-    "GLOBAL_POSITION_INT": 50.0, "GPS_RAW_INT": 10.0, "HOME_POSITION": 0.5,
+    "GLOBAL_POSITION_INT": 50.0, "GPS_RAW_INT": 8.0, "HOME_POSITION": 0.5,
     "RC_CHANNELS": 20.0, "SERVO_OUTPUT_RAW": 10.0, "SYS_STATUS": 5.0, "SYSTEM_TIME": 1.0,
-    "VFR_HUD": 10.0,
+    "VFR_HUD": 10.0, "SCALED_PRESSURE": 1.0, "VIBRATION": 0.5,
 }
 
 #: the estimator's outputs: not sent until the EKF has converged (``boot_s``)
@@ -70,3 +74,26 @@ def px4_params(hover_reported: float) -> list[Param]:
         Param("MAV_TYPE", 2, I32, 0, 50),
         Param("SYS_AUTOSTART", 4001, I32, 0, 9999999),
     ]
+
+
+def stream_ids(rates_hz: Mapping[str, float]) -> dict[int, float]:
+    out = {}
+    for name, hz in rates_hz.items():
+        mid = getattr(M, f"MAVLINK_MSG_ID_{name}", None)
+        if mid is None:
+            raise ValueError(f"stream_rates_hz: unknown MAVLink message {name!r}")
+        out[int(mid)] = float(hz)
+    return out
+
+
+def offboard_loss_mode(action: int) -> tuple[int, int] | None:
+    """The mode COM_OBL_RC_ACT picks (``None`` = disarm): 0 Position, 1 Altitude, 2
+    Stabilized (emulated as Altitude) -- without manual control these descend and land
+    (:meth:`Px4Personality.compute_demand`) --, 4 Land, 3 Return (emulated as Land)."""
+    if action in (0, 1, 2):
+        return POSCTL if action == 0 else ALTCTL
+    if action == 5:
+        return HOLD
+    if action in (6, 7):  # Terminate / Disarm
+        return None
+    return LAND  # 3 Return (not emulated), 4 Land
