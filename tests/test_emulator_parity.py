@@ -312,8 +312,13 @@ def test_px4_hover_0493_with_mpc_thr_hover_05() -> None:
     assert load_emulator(off)[0].boot_s == 35.0  # a power-on: PX4 SIH's ~35 s
     e = Emulator(load_world(doc), cfg)
     assert e.personality.params["MPC_THR_HOVER"] == 0.5
-    run(e, 8.0)
+    out = run(e, 8.0)
     assert e.throttle == pytest.approx(0.493, abs=0.003)
+    # SIH's gyro in Hold (NOTES.md): |omega| median 0.113, p90 0.196 rad/s (+- 10 %)
+    w = [math.hypot(m.rollspeed, m.pitchspeed, m.yawspeed) for m in out[4000:]
+         if m.get_type() == "ATTITUDE"]
+    assert np.median(w) == pytest.approx(0.113, rel=0.1)
+    assert np.percentile(w, 90) == pytest.approx(0.196, rel=0.1)
 
 
 # --- ArduCopter -----------------------------------------------------------------------
