@@ -315,8 +315,8 @@ def test_px4_hover_0493_with_mpc_thr_hover_05() -> None:
     out = run(e, 8.0)
     assert e.throttle == pytest.approx(0.493, abs=0.003)
     # SIH's gyro in Hold (NOTES.md): |omega| median 0.113, p90 0.196 rad/s (+- 10 %)
-    w = [math.hypot(m.rollspeed, m.pitchspeed, m.yawspeed) for m in out[4000:]
-         if m.get_type() == "ATTITUDE"]
+    w = [math.hypot(m.rollspeed, m.pitchspeed, m.yawspeed) for m in out
+         if m.get_type() == "ATTITUDE"][-400:]
     assert np.median(w) == pytest.approx(0.113, rel=0.1)
     assert np.percentile(w, 90) == pytest.approx(0.196, rel=0.1)
 
