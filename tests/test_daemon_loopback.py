@@ -161,9 +161,12 @@ def test_link_outage_fails_safe_and_never_reengages(tmp_path: Path) -> None:
     assert t_fault < t_fs <= t_fault + 0.8 + 0.1
     _no_setpoint_after(f, t_fs)
     t, ml = f.truth["t_s"], f.modes
-    # PX4's own offboard-loss failsafe (COM_OF_LOSS_T 1 s) holds the vehicle meanwhile
+    # PX4's own offboard-loss failsafe (COM_OF_LOSS_T 1 s) takes over meanwhile: with its
+    # default COM_OBL_RC_ACT 0 that is POSCTL, which without RC descends (as PX4 1.15 SIH
+    # does); the daemon's Hold once the link is back. Never OFFBOARD again.
     k = int(np.searchsorted(t, t_fault + 1.2))
-    assert all(m == "AUTO_LOITER" for m in ml[k:])
+    assert set(ml[k:]) <= {"POSCTL", "AUTO_LOITER"}, sorted(set(ml[k:]))
+    assert ml[-1] == "AUTO_LOITER"  # the daemon's safe mode holds the vehicle at the end
 
 
 def test_aruco_detector_loopback_converges_from_the_papers_start(tmp_path: Path) -> None:
