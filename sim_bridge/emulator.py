@@ -183,7 +183,7 @@ class Emulator:
         if abs(self.loops.hover - p.hover_throttle_belief) > 1e-9:
             self.loops.hover = p.hover_throttle_belief
         w, thr = self.loops.command(self.demand, view, 1.0 / CONTROL_RATE_HZ)
-        p.controlled(self.t_s, self.demand, w, thr, self.loops.last_q_sp_wxyz)
+        p.controlled(self.t_s, self.demand, w, thr, self.loops.last_att_sp)
         self.throttle = thr
         self.omega_sp = w
         # the rate loop regulates the *measured* rate: a gyro bias shifts the true rate

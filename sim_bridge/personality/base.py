@@ -16,6 +16,7 @@ from typing import ClassVar
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.frames import R_to_quat_wxyz
 from sim_bridge.personality.common import (
     IDLE,
     ControlDemand,
@@ -66,7 +67,7 @@ class Personality:
         # the attitude controller's last setpoint (t_s, q_wxyz, thrust) and rate setpoint,
         # as the outer loops report them (:meth:`controlled`)
         self.loop_rates_B_rad_s = np.zeros(3)
-        self.att_sp: tuple[float, tuple[float, float, float, float], float] | None = None
+        self._att_sp_raw: tuple[float, object, float] | None = None
 
     # --- to override ----------------------------------------------------------------
 
@@ -124,12 +125,25 @@ class Personality:
         return []
 
     def controlled(self, t_s: float, demand: ControlDemand, rates_B_rad_s: np.ndarray,
-                   throttle: float, q_sp_wxyz: tuple[float, float, float, float] | None) -> None:
-        """Hook: the outer loops ran ``demand``; ``q_sp_wxyz`` is the attitude setpoint they
-        tracked (``None`` for a rate demand: no attitude controller ran)."""
-        self.loop_rates_B_rad_s = np.asarray(rates_B_rad_s, dtype=float)
-        if q_sp_wxyz is not None:
-            self.att_sp = (t_s, q_sp_wxyz, float(throttle))
+                   throttle: float, att_sp: tuple[float, ...] | np.ndarray | None) -> None:
+        """Hook: the outer loops ran ``demand``; ``att_sp`` is the attitude setpoint they
+        tracked (wxyz quaternion or rotation matrix; ``None`` for a rate demand: no
+        attitude controller ran)."""
+        self.loop_rates_B_rad_s = rates_B_rad_s
+        if att_sp is not None:
+            self._att_sp_raw = (t_s, att_sp, float(throttle))
+
+    @property
+    def att_sp(self) -> tuple[float, tuple[float, float, float, float], float] | None:
+        """The last attitude setpoint as (t_s, q_wxyz, thrust)."""
+        raw = self._att_sp_raw
+        if raw is None:
+            return None
+        t, a, thr = raw
+        if isinstance(a, np.ndarray):
+            q = R_to_quat_wxyz(a)
+            a = (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+        return t, a, thr  # type: ignore[return-value]
 
     def note_mode(self, t_s: float) -> None:
         self.mode_log.append((t_s, self.mode_name))

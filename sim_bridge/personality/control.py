@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.frames import R_to_quat_wxyz, R_WB_to_euler, euler_to_R_WB, quat_wxyz_to_R, rot_z
+from companion.frames import R_WB_to_euler, euler_to_R_WB, quat_wxyz_to_R, rot_z
 from sim_bridge.personality.common import GRAVITY_M_S2, ControlDemand, Vec3, VehicleView
 
 
@@ -75,8 +75,9 @@ class OuterLoops:
         self.vz_sp_up = 0.0  # slewed climb-rate setpoint
         self.last_throttle = hover_throttle_belief
         self._vkind = ""
-        #: the attitude setpoint of the last step (None after a rate demand)
-        self.last_q_sp_wxyz: tuple[float, float, float, float] | None = None
+        #: the attitude setpoint of the last step: a wxyz quaternion or a rotation matrix
+        #: (converted only when reported); None after a rate demand
+        self.last_att_sp: tuple[float, ...] | np.ndarray | None = None
 
     def _vertical(self, d: ControlDemand, view: VehicleView, dt_s: float) -> float:
         kind = ("throttle" if d.throttle is not None else
@@ -128,20 +129,19 @@ class OuterLoops:
         if d.kind == "idle":
             self.last_throttle = 0.0
             self._vkind = ""
-            self.last_q_sp_wxyz = None
+            self.last_att_sp = None
             return np.zeros(3), 0.0
         if d.kind == "rates":
             w = np.asarray(d.omega_B_rad_s, dtype=float)
-            self.last_q_sp_wxyz = None
+            self.last_att_sp = None
         elif d.kind == "attitude" and d.q_sp_wxyz is not None:
             w = attitude_rates(view.R_WB_est, quat_wxyz_to_R(np.asarray(d.q_sp_wxyz)), self.g)
             w = w + np.asarray(d.omega_B_rad_s, dtype=float)
-            self.last_q_sp_wxyz = d.q_sp_wxyz
+            self.last_att_sp = d.q_sp_wxyz
         else:  # level / hold_position
             R_sp = self._level_R(d, view)
             w = attitude_rates(view.R_WB_est, R_sp, self.g)
-            q = R_to_quat_wxyz(R_sp)
-            self.last_q_sp_wxyz = (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+            self.last_att_sp = R_sp
         thr = _clip(float(self._vertical(d, view, dt_s)), 0.0, self.g.throttle_max)
         if d.throttle is None and not view.landed:
             thr = max(thr, self.g.throttle_min)
