@@ -347,3 +347,22 @@ def test_ardupilot_modes_follow_the_throttle_stick(mode: str, rc: float, vz: flo
     run(e, 0.5)
     v = (e.state.p_W_m[2] - z0) / 0.5
     assert v == pytest.approx(vz, abs=0.15)
+
+
+def test_ardupilot_message_interval_acks_and_sim_state() -> None:
+    """SITL (NOTES.md, ap_boot): SET_MESSAGE_INTERVAL SIM_STATE / SIMSTATE ACCEPTED,
+    HIL_STATE_QUATERNION DENIED + 'No ap_message for mavlink id (115)'; SIM_STATE's float
+    lat / lon carry degE7, lat_int / lon_int too, alt in metres AMSL."""
+    e = make("ardupilot")
+    for mid in (M.MAVLINK_MSG_ID_SIM_STATE, M.MAVLINK_MSG_ID_SIMSTATE):
+        assert ack_of(e.handle(cmd(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 2e4))).result == 0
+    out = e.handle(cmd(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
+                       2e4))
+    assert ack_of(out).result == M.MAV_RESULT_DENIED
+    assert [m.text for m in out if m.get_type() == "STATUSTEXT"] == [
+        "No ap_message for mavlink id (115)"]
+    ss = [m for m in run(e, 1.0) if m.get_type() == "SIM_STATE"]
+    assert len(ss) == 50
+    m = ss[-1]
+    assert m.lat == pytest.approx(m.lat_int, abs=64) and abs(m.lat_int + 353632610) < 1000
+    assert m.alt == pytest.approx(584.0 + 4.0, abs=0.05)

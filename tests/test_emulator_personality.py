@@ -174,7 +174,10 @@ def test_ardupilot_quiet_until_asked_and_heartbeat() -> None:
     assert (hb.autopilot, hb.type, hb.custom_mode) == (3, 2, 5)
     assert hb.base_mode == 81 + 8 + 128 and hb.system_status == 4
     ap.handle(cmd(M.MAV_CMD_DO_SET_MODE, 1, 20), view(3.0))
-    assert ap.heartbeat(view(3.0)).base_mode == 81 + 128  # GUIDED_NOGPS has no guided flag
+    assert ap.heartbeat(view(3.0)).base_mode == 89 + 128  # GUIDED_NOGPS: guided flag (SITL)
+    ap.handle(cmd(M.MAV_CMD_DO_SET_MODE, 1, 2), view(3.0))
+    assert ap.heartbeat(view(3.0)).base_mode == 81 + 128  # ALT_HOLD: none (SITL)
+    ap.handle(cmd(M.MAV_CMD_DO_SET_MODE, 1, 20), view(3.0))
     assert ap.heartbeat(view(3.0, z=0.0, landed=True)).system_status == 3
     ap.handle(wire(M.MAVLink_request_data_stream_message(1, 1, M.MAV_DATA_STREAM_EXTRA1, 10,
                                                          1)), view(3.0))
@@ -186,8 +189,10 @@ def test_ardupilot_quiet_until_asked_and_heartbeat() -> None:
     tgt = [m for k in range(200) for m in ap.tick(view(4.0 + k * 0.001))
            if m.get_type() == "ATTITUDE_TARGET"]
     assert tgt and tgt[0].type_mask == 0
-    a = acks(ap.handle(cmd(M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1e5), view(4.0)))[0]
-    assert a.result == M.MAV_RESULT_FAILED
+    out = ap.handle(cmd(M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1e5), view(4.0))
+    assert acks(out)[0].result == M.MAV_RESULT_DENIED  # SITL (NOTES.md, ap_boot)
+    assert [m.text for m in out if m.get_type() == "STATUSTEXT"] == [
+        "No ap_message for mavlink id (9999)"]
 
 
 def test_ardupilot_setpoint_rules_and_thrust_interpretation() -> None:

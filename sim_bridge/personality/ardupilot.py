@@ -5,7 +5,8 @@
   ``GCS_MAVLINK_Copter::base_mode()`` flags (GUIDED, LOITER, BRAKE, POSHOLD, ...; not
   GUIDED_NOGPS), plus 128 when armed. system_status 3 when landed, 4 airborne.
 - No telemetry until asked: REQUEST_DATA_STREAM (groups as the SRx_ parameters) or
-  SET_MESSAGE_INTERVAL (ACCEPTED per message it can send, FAILED otherwise). Until then
+  SET_MESSAGE_INTERVAL (ACCEPTED per message it can send, DENIED + "No ap_message for
+  mavlink id (N)" otherwise, as measured on SITL). Until then
   only HEARTBEAT, STATUSTEXT and PARAM_VALUE go out. ATTITUDE_TARGET (type_mask 0, the
   commanded rates and the throttle actually applied) only on request.
 - Modes (custom_mode): GUIDED 4, GUIDED_NOGPS 20, LOITER 5, BRAKE 17, LAND 9, ALT_HOLD 2,
@@ -50,7 +51,9 @@ MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "L
          25: "SYSTEMID", 26: "AUTOROTATE", 27: "AUTO_RTL", 28: "TURTLE"}
 GUIDED, LOITER, BRAKE, LAND, ALT_HOLD, POSHOLD, GUIDED_NOGPS = 4, 5, 17, 9, 2, 16, 20
 EMULATED = {GUIDED, GUIDED_NOGPS, LOITER, BRAKE, LAND, ALT_HOLD, POSHOLD}
-GUIDED_FLAG_MODES = {3, 4, 5, 6, 7, 16, 17, 19, 21, 23}
+#: modes whose heartbeat has MAV_MODE_FLAG_GUIDED_ENABLED: measured on SITL (NOTES.md,
+#: ap_boot: 89 = 81 + 8 in STABILIZE, GUIDED, GUIDED_NOGPS, LOITER, BRAKE; 81 in ALT_HOLD)
+GUIDED_FLAG_MODES = {0, 3, 4, 5, 6, 7, 16, 17, 19, 20, 21, 23}
 GUIDED_MODES = {GUIDED, GUIDED_NOGPS}
 START_MODES = {MODES[m].lower(): m for m in EMULATED}
 
@@ -109,6 +112,7 @@ class ArduCopterPersonality(Personality):
                     | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
                     | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
     streamable = frozenset(_ID.values())
+    interval_unknown_result = M.MAV_RESULT_DENIED  # SITL: + 'No ap_message for mavlink id'
 
     def __init__(self, sysid: int = 1, compid: int = 1, *, start_mode: str = "loiter",
                  armed: bool = True, hover_reported: float = 0.39,
@@ -228,6 +232,9 @@ class ArduCopterPersonality(Personality):
         self.armed = False
         self.demand_changed = True
         return [ack(msg, M.MAV_RESULT_ACCEPTED), self.info("Disarming motors")]
+
+    def unknown_interval_text(self, mid: int) -> list[Msg]:
+        return [self.info(f"No ap_message for mavlink id ({mid})")]
 
     def other(self, msg: Msg, view: VehicleView) -> list[Msg]:
         t = msg.get_type()

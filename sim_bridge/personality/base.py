@@ -47,6 +47,8 @@ class Personality:
     streamable: ClassVar[frozenset[int]] = frozenset()
     #: COMMAND_ACK result of REQUEST_MESSAGE for a message it cannot send
     request_unknown_result: ClassVar[int] = M.MAV_RESULT_FAILED
+    #: ... and of SET_MESSAGE_INTERVAL for a message it has no stream for
+    interval_unknown_result: ClassVar[int] = M.MAV_RESULT_FAILED
 
     def __init__(self, sysid: int, compid: int, params: ParamStore, streams: StreamTable,
                  max_rate_rad_s: float, armed: bool) -> None:
@@ -223,7 +225,10 @@ class Personality:
         cmd, p = msg.command, msg.p
         if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             mid = int(p[0]) if math.isfinite(p[0]) else -1
-            if mid not in self.streamable or not math.isfinite(p[1]):
+            if mid not in self.streamable:
+                return [ack(msg, self.interval_unknown_result),
+                        *self.unknown_interval_text(mid)]
+            if not math.isfinite(p[1]):
                 return [ack(msg, M.MAV_RESULT_FAILED)]
             self.streams.set_interval(mid, p[1], view.t_s)
             return [ack(msg, M.MAV_RESULT_ACCEPTED)]
@@ -244,6 +249,10 @@ class Personality:
             return [ack(msg, M.MAV_RESULT_ACCEPTED), build(M.MAVLINK_MSG_ID_HOME_POSITION, view)]
         self.counters.unknown_commands += 1
         return [ack(msg, M.MAV_RESULT_UNSUPPORTED)]
+
+    def unknown_interval_text(self, mid: int) -> list[Msg]:
+        """STATUSTEXT that comes with a refused SET_MESSAGE_INTERVAL (none by default)."""
+        return []
 
     def requested(self, mid: int, view: VehicleView) -> Msg | None:
         if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:

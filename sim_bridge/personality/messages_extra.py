@@ -102,9 +102,10 @@ def msg_sim_state(view: VehicleView) -> Msg:
     r, p, y = R_WB_to_euler(R)
     a, g, v = view.accel_B_m_s2, view.gyro_B_rad_s, view.v_W_m_s
     lat, lon, _ = latlon_of(view)
+    # lat / lon: float fields carrying degE7, as ArduPilot's SITL fills them (NOTES.md)
     return M.MAVLink_sim_state_message(
         float(q[0]), float(q[1]), float(q[2]), float(q[3]), r, p, y, float(a[0]), float(a[1]),
-        float(a[2]), float(g[0]), float(g[1]), float(g[2]), lat * 1e-7, lon * 1e-7,
+        float(a[2]), float(g[0]), float(g[1]), float(g[2]), float(lat), float(lon),
         _alt_amsl_m(view), 0.0, 0.0, float(v[0]), float(v[1]), float(v[2]), lat, lon)
 
 
