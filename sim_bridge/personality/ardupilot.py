@@ -5,7 +5,8 @@
   ``GCS_MAVLINK_Copter::base_mode()`` flags (GUIDED, LOITER, BRAKE, POSHOLD, ...; not
   GUIDED_NOGPS), plus 128 when armed. system_status 3 when landed, 4 airborne.
 - No telemetry until asked: REQUEST_DATA_STREAM (groups as the SRx_ parameters) or
-  SET_MESSAGE_INTERVAL (ACCEPTED per message it can send, FAILED otherwise). Until then
+  SET_MESSAGE_INTERVAL (ACCEPTED per message it can send, DENIED + "No ap_message for
+  mavlink id (N)" otherwise, as measured on SITL). Until then
   only HEARTBEAT, STATUSTEXT and PARAM_VALUE go out. ATTITUDE_TARGET (type_mask 0, the
   commanded rates and the throttle actually applied) only on request.
 - Modes (custom_mode): GUIDED 4, GUIDED_NOGPS 20, LOITER 5, BRAKE 17, LAND 9, ALT_HOLD 2,
@@ -50,23 +51,31 @@ MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "L
          25: "SYSTEMID", 26: "AUTOROTATE", 27: "AUTO_RTL", 28: "TURTLE"}
 GUIDED, LOITER, BRAKE, LAND, ALT_HOLD, POSHOLD, GUIDED_NOGPS = 4, 5, 17, 9, 2, 16, 20
 EMULATED = {GUIDED, GUIDED_NOGPS, LOITER, BRAKE, LAND, ALT_HOLD, POSHOLD}
-GUIDED_FLAG_MODES = {3, 4, 5, 6, 7, 16, 17, 19, 21, 23}
+#: modes whose heartbeat has MAV_MODE_FLAG_GUIDED_ENABLED: measured on SITL (NOTES.md,
+#: ap_boot: 89 = 81 + 8 in STABILIZE, GUIDED, GUIDED_NOGPS, LOITER, BRAKE; 81 in ALT_HOLD)
+GUIDED_FLAG_MODES = {0, 3, 4, 5, 6, 7, 16, 17, 19, 20, 21, 23}
 GUIDED_MODES = {GUIDED, GUIDED_NOGPS}
 START_MODES = {MODES[m].lower(): m for m in EMULATED}
 
 _ID = {n: getattr(M, f"MAVLINK_MSG_ID_{n}") for n in (
     "RAW_IMU", "SCALED_IMU", "SYS_STATUS", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED",
     "ATTITUDE", "VFR_HUD", "SYSTEM_TIME", "ATTITUDE_QUATERNION", "HIGHRES_IMU",
-    "EXTENDED_SYS_STATE", "HOME_POSITION", "ATTITUDE_TARGET", "CAMERA_TRIGGER")}
-#: REQUEST_DATA_STREAM groups (the subset of ArduCopter's that is emulated)
+    "EXTENDED_SYS_STATE", "HOME_POSITION", "ATTITUDE_TARGET", "CAMERA_TRIGGER", "SIMSTATE",
+    "SIM_STATE", "AHRS2", "ESC_TELEMETRY_1_TO_4", "GPS_RAW_INT", "RC_CHANNELS",
+    "SERVO_OUTPUT_RAW", "BATTERY_STATUS")}
+#: REQUEST_DATA_STREAM groups: ArduCopter's STREAM_*_msgs (GCS_Mavlink.cpp), the messages
+#: of each that the emulated vehicle has (EXTRA1 brings SIMSTATE, AHRS2 and ESC telemetry
+#: at the ATTITUDE rate, as measured on SITL)
 STREAM_GROUPS = {
     M.MAV_DATA_STREAM_RAW_SENSORS: ("RAW_IMU", "SCALED_IMU"),
-    M.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS",),
+    M.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "GPS_RAW_INT"),
     M.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
-    M.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE",),
+    M.MAV_DATA_STREAM_RC_CHANNELS: ("SERVO_OUTPUT_RAW", "RC_CHANNELS"),
+    M.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE", "SIMSTATE", "AHRS2", "ESC_TELEMETRY_1_TO_4"),
     M.MAV_DATA_STREAM_EXTRA2: ("VFR_HUD",),
-    M.MAV_DATA_STREAM_EXTRA3: ("SYSTEM_TIME",),
+    M.MAV_DATA_STREAM_EXTRA3: ("SYSTEM_TIME", "BATTERY_STATUS"),
 }
+PILOT_MODES = {LOITER, ALT_HOLD, POSHOLD}  # the throttle stick sets the climb rate
 GUID_THRUST_IS_THRUST = 8
 
 
@@ -86,6 +95,9 @@ def ardupilot_params(hover_reported: float) -> list[Param]:
         Param("FRAME_CLASS", 1, I8, 0, 20),
         Param("FRAME_TYPE", 1, I8, 0, 20),
         Param("DISARM_DELAY", 10, I8, 0, 127),
+        Param("PILOT_SPEED_UP", 250, I16, 50, 500),
+        Param("PILOT_SPEED_DN", 0, I16, 0, 500),  # 0 = PILOT_SPEED_UP
+        Param("THR_DZ", 100, I16, 0, 300),
     ]
 
 
@@ -100,13 +112,16 @@ class ArduCopterPersonality(Personality):
                     | M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
                     | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
     streamable = frozenset(_ID.values())
+    interval_unknown_result = M.MAV_RESULT_DENIED  # SITL: + 'No ap_message for mavlink id'
 
     def __init__(self, sysid: int = 1, compid: int = 1, *, start_mode: str = "loiter",
                  armed: bool = True, hover_reported: float = 0.39,
                  params: Mapping[str, float] | None = None,
                  stream_rates_hz: Mapping[str, float] | None = None,
-                 max_rate_rad_s: float = 20.0, view0: VehicleView | None = None) -> None:
-        store = ParamStore(ardupilot_params(hover_reported), bytewise=False)
+                 max_rate_rad_s: float = 20.0, view0: VehicleView | None = None,
+                 strict_params: bool = False) -> None:
+        store = ParamStore(ardupilot_params(hover_reported), bytewise=False,
+                           strict=strict_params)
         for k, v in (params or {}).items():
             if k not in store:
                 raise ValueError(f"autopilot.params.{k}: not a parameter the ArduPilot "
@@ -218,6 +233,9 @@ class ArduCopterPersonality(Personality):
         self.demand_changed = True
         return [ack(msg, M.MAV_RESULT_ACCEPTED), self.info("Disarming motors")]
 
+    def unknown_interval_text(self, mid: int) -> list[Msg]:
+        return [self.info(f"No ap_message for mavlink id ({mid})")]
+
     def other(self, msg: Msg, view: VehicleView) -> list[Msg]:
         t = msg.get_type()
         if t == "REQUEST_DATA_STREAM":
@@ -301,6 +319,35 @@ class ArduCopterPersonality(Personality):
             out += self.disarm_when_landed(view, 1.0, "Disarming motors")
         return out
 
+    def pilot_climb_m_s(self, view: VehicleView) -> float:
+        """``Copter::get_pilot_desired_climb_rate``: the throttle stick (RC3, 1000..2000
+        us; no RC = stick at the bottom) outside the THR_DZ dead band around mid."""
+        us = 1000.0 if view.rc_throttle_us is None else view.rc_throttle_us
+        c = min(max((us - 1000.0) / 1000.0 * 1000.0, 0.0), 1000.0)
+        dz = float(self.params["THR_DZ"])
+        up = float(self.params["PILOT_SPEED_UP"]) / 100.0
+        dn = float(self.params["PILOT_SPEED_DN"]) / 100.0 or up
+        lo, hi = 500.0 - dz, 500.0 + dz
+        if c < lo:
+            return dn * (c - lo) / lo
+        if c > hi:
+            return up * (c - hi) / (1000.0 - hi)
+        return 0.0
+
+    def _pilot_demand(self, view: VehicleView) -> ControlDemand:
+        """LOITER / POSHOLD hold position, ALT_HOLD only levels; all three follow the
+        throttle stick's climb rate and hold the altitude where it returns to mid."""
+        climb = self.pilot_climb_m_s(view)
+        kind = "level" if self.mode == ALT_HOLD else "hold_position"
+        hold_p = None if kind == "level" else self.hold_p
+        if climb != 0.0 and not (climb < 0.0 and view.landed):
+            z = float(view.p_W_m[2])
+            self.hold_p = (self.hold_p[0], self.hold_p[1], z)
+            return ControlDemand(kind, yaw_rad=self.hold_yaw, hold_p_W_m=hold_p,
+                                 climb_rate_m_s=climb)
+        return ControlDemand(kind, yaw_rad=self.hold_yaw, hold_p_W_m=hold_p,
+                             hold_z_W_m=self.hold_p[2])
+
     def param_changed(self, name: str) -> None:
         if name == "MOT_THST_HOVER":
             self.hover_throttle_belief = float(self.params[name])
@@ -312,7 +359,9 @@ class ArduCopterPersonality(Personality):
             self.rates_sp_B_rad_s = np.asarray(self.sp.omega_B_rad_s, dtype=float)
             return self.sp
         self.rates_sp_B_rad_s = np.zeros(3)
-        if self.mode in GUIDED_MODES or self.mode == ALT_HOLD:
+        if self.mode in PILOT_MODES:
+            return self._pilot_demand(view)
+        if self.mode in GUIDED_MODES:
             return ControlDemand("level", yaw_rad=self.hold_yaw, hold_z_W_m=self.hold_p[2])
         if self.mode == LAND:
             if view.landed:

@@ -16,6 +16,7 @@ from typing import ClassVar
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from companion.frames import R_to_quat_wxyz
 from sim_bridge.personality.common import (
     IDLE,
     ControlDemand,
@@ -28,7 +29,8 @@ from sim_bridge.personality.common import (
     addressed_to_us,
     statustext,
 )
-from sim_bridge.personality.messages import build, msg_attitude_target, timesync_reply
+from sim_bridge.personality.messages import msg_attitude_target, timesync_reply
+from sim_bridge.personality.messages_extra import build_any as build
 
 M = mavlink
 MAX_TILT_COS_LANDED = 0.98
@@ -43,6 +45,10 @@ class Personality:
     capabilities: ClassVar[int] = 0
     #: messages this autopilot can stream on request (SET_MESSAGE_INTERVAL)
     streamable: ClassVar[frozenset[int]] = frozenset()
+    #: COMMAND_ACK result of REQUEST_MESSAGE for a message it cannot send
+    request_unknown_result: ClassVar[int] = M.MAV_RESULT_FAILED
+    #: ... and of SET_MESSAGE_INTERVAL for a message it has no stream for
+    interval_unknown_result: ClassVar[int] = M.MAV_RESULT_FAILED
 
     def __init__(self, sysid: int, compid: int, params: ParamStore, streams: StreamTable,
                  max_rate_rad_s: float, armed: bool) -> None:
@@ -60,6 +66,10 @@ class Personality:
         self.mode_log: list[tuple[float, str]] = []  # (t_s, mode name) transitions
         self.hover_throttle_belief = 0.39
         self.gcs_seen = False
+        # the attitude controller's last setpoint (t_s, q_wxyz, thrust) and rate setpoint,
+        # as the outer loops report them (:meth:`controlled`)
+        self.loop_rates_B_rad_s = np.zeros(3)
+        self._att_sp_raw: tuple[float, object, float] | None = None
 
     # --- to override ----------------------------------------------------------------
 
@@ -115,6 +125,27 @@ class Personality:
             self.demand_changed = True
             return [self.info(disarm_text)]
         return []
+
+    def controlled(self, t_s: float, demand: ControlDemand, rates_B_rad_s: np.ndarray,
+                   throttle: float, att_sp: tuple[float, ...] | np.ndarray | None) -> None:
+        """Hook: the outer loops ran ``demand``; ``att_sp`` is the attitude setpoint they
+        tracked (wxyz quaternion or rotation matrix; ``None`` for a rate demand: no
+        attitude controller ran)."""
+        self.loop_rates_B_rad_s = rates_B_rad_s
+        if att_sp is not None:
+            self._att_sp_raw = (t_s, att_sp, float(throttle))
+
+    @property
+    def att_sp(self) -> tuple[float, tuple[float, float, float, float], float] | None:
+        """The last attitude setpoint as (t_s, q_wxyz, thrust)."""
+        raw = self._att_sp_raw
+        if raw is None:
+            return None
+        t, a, thr = raw
+        if isinstance(a, np.ndarray):
+            q = R_to_quat_wxyz(a)
+            a = (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+        return t, a, thr  # type: ignore[return-value]
 
     def note_mode(self, t_s: float) -> None:
         self.mode_log.append((t_s, self.mode_name))
@@ -194,7 +225,10 @@ class Personality:
         cmd, p = msg.command, msg.p
         if cmd == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             mid = int(p[0]) if math.isfinite(p[0]) else -1
-            if mid not in self.streamable or not math.isfinite(p[1]):
+            if mid not in self.streamable:
+                return [ack(msg, self.interval_unknown_result),
+                        *self.unknown_interval_text(mid)]
+            if not math.isfinite(p[1]):
                 return [ack(msg, M.MAV_RESULT_FAILED)]
             self.streams.set_interval(mid, p[1], view.t_s)
             return [ack(msg, M.MAV_RESULT_ACCEPTED)]
@@ -207,7 +241,7 @@ class Personality:
         if cmd == M.MAV_CMD_REQUEST_MESSAGE:
             m = self.requested(int(p[0]) if math.isfinite(p[0]) else -1, view)
             if m is None:
-                return [ack(msg, M.MAV_RESULT_UNSUPPORTED)]
+                return [ack(msg, self.request_unknown_result)]
             return [ack(msg, M.MAV_RESULT_ACCEPTED), m]
         if cmd == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             return [ack(msg, M.MAV_RESULT_ACCEPTED), self.autopilot_version()]
@@ -215,6 +249,10 @@ class Personality:
             return [ack(msg, M.MAV_RESULT_ACCEPTED), build(M.MAVLINK_MSG_ID_HOME_POSITION, view)]
         self.counters.unknown_commands += 1
         return [ack(msg, M.MAV_RESULT_UNSUPPORTED)]
+
+    def unknown_interval_text(self, mid: int) -> list[Msg]:
+        """STATUSTEXT that comes with a refused SET_MESSAGE_INTERVAL (none by default)."""
+        return []
 
     def requested(self, mid: int, view: VehicleView) -> Msg | None:
         if mid == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
