@@ -51,17 +51,21 @@ class _Frame:
     time_boot_us: int
 
 
-def _part(f: _Frame) -> bytes:
+def _part(f: _Frame, ts_header: str) -> bytes:
     head = (f"--{BOUNDARY}\r\nContent-Type: image/jpeg\r\nContent-Length: {len(f.jpeg)}\r\n"
-            f"X-Frame-Seq: {f.seq}\r\nX-Timestamp-Us: {f.time_boot_us}\r\n\r\n")
+            f"X-Frame-Seq: {f.seq}\r\n{ts_header}: {f.time_boot_us}\r\n\r\n")
     return b"".join((head.encode("ascii"), f.jpeg, b"\r\n"))
 
 
 class MjpegServer:
-    """Threaded MJPEG server; ``port=0`` picks a free port (see :attr:`url`)."""
+    """Threaded MJPEG server; ``port=0`` picks a free port (see :attr:`url`).
+    ``timestamp_header`` names the capture-time header (as other cameras name it)."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0,
-                 send_timeout_s: float = 5.0) -> None:
+                 send_timeout_s: float = 5.0, timestamp_header: str = "X-Timestamp-Us") -> None:
+        if not timestamp_header.replace("-", "").isalnum():
+            raise ValueError(f"timestamp_header {timestamp_header!r} is not a header name")
+        self.timestamp_header = timestamp_header
         self._host, self._port = host, int(port)
         self._send_timeout_s = float(send_timeout_s)
         self._cond = threading.Condition()
@@ -178,7 +182,7 @@ class MjpegServer:
             return
         h.send_response(200)
         for k, v in (("Content-Type", "image/jpeg"), ("Content-Length", str(len(f.jpeg))),
-                     ("X-Frame-Seq", str(f.seq)), ("X-Timestamp-Us", str(f.time_boot_us)),
+                     ("X-Frame-Seq", str(f.seq)), (self.timestamp_header, str(f.time_boot_us)),
                      ("Cache-Control", "no-cache")):
             h.send_header(k, v)
         h.end_headers()
@@ -204,7 +208,7 @@ class MjpegServer:
                 f = self._next(last)
                 if f is None:
                     break
-                h.wfile.write(_part(f))
+                h.wfile.write(_part(f, self.timestamp_header))
                 last = f
                 with self._cond:
                     self.frames_sent += 1

@@ -237,3 +237,45 @@ def test_parser_is_incremental_and_tolerant() -> None:
                                                        BOUNDARY))
     with pytest.raises(MjpegProtocolError, match="X-Frame-Seq"):
         bad[0].int_header("X-Frame-Seq")
+
+
+@pytest.mark.parametrize(("sent", "read", "want"), [
+    ("X-Timestamp-Us", None, 777_000),          # the product's own name, by default
+    ("X-Time-Boot-Us", None, 777_000),          # a SITL camera bridge's name, by default
+    ("X-Cam-Time-Us", None, None),              # an unknown name: no timestamp (latency)
+    ("X-Cam-Time-Us", ("X-Cam-Time-Us",), 777_000),  # ... unless the config names it
+    ("X-Timestamp-Us", ("X-Cam-Time-Us",), None),    # only the configured names are read
+], ids=["default", "time-boot", "unknown", "configured", "only-configured"])
+def test_timestamp_header_names_are_configurable(sent: str, read: tuple[str, ...] | None,
+                                                 want: int | None) -> None:
+    from companion.vision.camera import open_camera
+
+    jpeg = encode_jpeg(np.full((48, 64), 30, np.uint8), 80)
+    with MjpegServer(timestamp_header=sent) as srv:
+        pub = threading.Thread(target=lambda: [srv.publish(jpeg, 5, 777_000)
+                                               or time.sleep(0.02) for _ in range(100)],
+                               daemon=True)
+        pub.start()
+        kw = {} if read is None else {"timestamp_headers": read}
+        with MjpegClient(srv.url, timeout_s=5.0, **kw) as c:
+            f = c.read()
+        assert (f.seq, f.time_boot_us) == (5, want)
+        # the daemon's camera reader passes the configured names through
+        cam = open_camera(srv.url, lambda fr: fr, 2.0, 1.0, **kw)
+        try:
+            got = cam.wait_first(2.0)
+        finally:
+            cam.close()
+        assert got.capture_time_boot_us == want
+        pub.join(5.0)
+
+
+def test_daemon_camera_config_timestamp_headers() -> None:
+    from companion.daemon.config import CameraConfig
+
+    assert CameraConfig().timestamp_headers == ("X-Timestamp-Us", "X-Time-Boot-Us")
+    assert CameraConfig(timestamp_headers=("X-Cam-Us",)).timestamp_headers == ("X-Cam-Us",)
+    for bad, why in (((), "at least one"), (("X Us",), "not an HTTP header name"),
+                     (("X-Timestamp",), "wall-clock")):
+        with pytest.raises(ValueError, match=why):
+            CameraConfig(timestamp_headers=bad)

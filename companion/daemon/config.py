@@ -74,6 +74,22 @@ class LinkConfig:
                              "(0 = the first autopilot heartbeat's)")
 
 
+_HTTP_TOKEN = frozenset("!#$%&'*+-.^_`|~0123456789abcdefghijklmnopqrstuvwxyz"
+                        "ABCDEFGHIJKLMNOPQRSTUVWXYZ")
+
+
+def _check_timestamp_headers(names: tuple[str, ...]) -> None:
+    if not names:
+        raise ValueError("timestamp_headers must name at least one header, e.g. "
+                         "[X-Timestamp-Us]")
+    for n in names:
+        if not n or not set(n) <= _HTTP_TOKEN:
+            raise ValueError(f"timestamp_headers: {n!r} is not an HTTP header name")
+        if n.lower() == "x-timestamp":  # mjpg-streamer: wall-clock seconds, not time_boot
+            raise ValueError("timestamp_headers: X-Timestamp is mjpg-streamer's wall-clock "
+                             "time in seconds, not the autopilot's time_boot in us")
+
+
 @dataclass(frozen=True)
 class CameraConfig:
     source: str = "0"  # device index, path, file or URL (http MJPEG, rtsp)
@@ -81,6 +97,8 @@ class CameraConfig:
     mount: str = "forward"  # forward | downward
     mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     timestamps: str = "auto"  # auto (MJPEG headers when present) | latency
+    # MJPEG part headers carrying the capture time (autopilot time_boot, us); first wins
+    timestamp_headers: tuple[str, ...] = ("X-Timestamp-Us", "X-Time-Boot-Us")
     latency_s: float = 0.03  # capture -> receive, when there are no timestamps
     open_timeout_s: float = 5.0
     read_timeout_s: float = 2.0
@@ -92,6 +110,7 @@ class CameraConfig:
             raise ValueError("timestamps must be auto or latency")
         if not 0.0 <= self.latency_s < 1.0:
             raise ValueError("latency_s must be in [0, 1)")
+        _check_timestamp_headers(self.timestamp_headers)
         if not (self.open_timeout_s > 0.0 and self.read_timeout_s > 0.0):
             raise ValueError("open_timeout_s and read_timeout_s must be > 0")
 

@@ -157,7 +157,8 @@ class Daemon(InboundMixin):
                               rc.vision.aruco_id)
         try:
             self.cam: CameraReader[Measurement] = open_camera(
-                cam.source, proc, cam.open_timeout_s, cam.read_timeout_s)
+                cam.source, proc, cam.open_timeout_s, cam.read_timeout_s,
+                cam.timestamp_headers)
             self.cam.wait_first(cam.open_timeout_s)
         except CameraError as exc:
             _log(f"error: {exc}")

@@ -51,7 +51,8 @@ def teach(rc: RunConfig, out_path: str, n_frames: int = 30, timeout_s: float = 3
                           rc.n_marks(), rc.vision.aruco_dictionary, rc.vision.aruco_id)
     try:
         reader: CameraReader[Measurement] = open_camera(cam.source, proc, cam.open_timeout_s,
-                                                        cam.read_timeout_s)
+                                                        cam.read_timeout_s,
+                                                        cam.timestamp_headers)
     except CameraError as exc:
         print(f"companion: error: {exc}")
         return 4

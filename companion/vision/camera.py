@@ -8,7 +8,7 @@ returns its newest result.
 Sources (:func:`open_camera`):
 
 - ``http://...`` MJPEG: :class:`companion.vision.mjpeg_client.MjpegClient`, which keeps
-  the per-part ``X-Frame-Seq`` / ``X-Timestamp-Us`` headers (capture time in the
+  the per-part ``X-Frame-Seq`` / timestamp headers (``timestamp_headers``) (capture time in the
   autopilot's ``time_boot`` clock); only the newest buffered part is decoded.
 - a device index (``"0"``), a device path (``/dev/video0``), a video file or any other
   URL (``rtsp://...``): ``cv2.VideoCapture`` with open/read time-outs.
@@ -38,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.vision.mjpeg_client import (
+    DEFAULT_TIMESTAMP_HEADERS,
     MjpegClient,
     MjpegFrame,
     MjpegPartError,
@@ -72,9 +73,11 @@ class _Source:
 class _MjpegSource(_Source):
     """MJPEG over HTTP with headers; drains the socket and decodes only the newest part."""
 
-    def __init__(self, url: str, open_timeout_s: float, read_timeout_s: float) -> None:
+    def __init__(self, url: str, open_timeout_s: float, read_timeout_s: float,
+                 timestamp_headers: tuple[str, ...] = DEFAULT_TIMESTAMP_HEADERS) -> None:
         try:
-            self._c = MjpegClient(url, timeout_s=open_timeout_s)
+            self._c = MjpegClient(url, timeout_s=open_timeout_s,
+                                  timestamp_headers=timestamp_headers)
         except (OSError, MjpegProtocolError, ValueError) as exc:
             raise CameraError(f"cannot open camera {url!r}: {exc}") from None
         self._c._sock.settimeout(read_timeout_s)
@@ -221,15 +224,18 @@ class CameraReader(Generic[R]):
         self._wake_w.close()
 
 
-def open_source(source: str, open_timeout_s: float = 5.0, read_timeout_s: float = 2.0
-                ) -> _Source:
+def open_source(source: str, open_timeout_s: float = 5.0, read_timeout_s: float = 2.0,
+                timestamp_headers: tuple[str, ...] = DEFAULT_TIMESTAMP_HEADERS) -> _Source:
     if source.startswith("http://"):
-        return _MjpegSource(source, open_timeout_s, read_timeout_s)
+        return _MjpegSource(source, open_timeout_s, read_timeout_s, timestamp_headers)
     return _CvSource(source, open_timeout_s, read_timeout_s)
 
 
 def open_camera(source: str, process: Callable[[CameraFrame], R], open_timeout_s: float = 5.0,
-                read_timeout_s: float = 2.0) -> CameraReader[R]:
-    """Open ``source`` and start its reader thread."""
-    return CameraReader(open_source(source, open_timeout_s, read_timeout_s), process,
-                        read_timeout_s)
+                read_timeout_s: float = 2.0,
+                timestamp_headers: tuple[str, ...] = DEFAULT_TIMESTAMP_HEADERS
+                ) -> CameraReader[R]:
+    """Open ``source`` and start its reader thread; ``timestamp_headers`` name the MJPEG
+    part headers read as the capture time (first present wins)."""
+    return CameraReader(open_source(source, open_timeout_s, read_timeout_s,
+                                    timestamp_headers), process, read_timeout_s)

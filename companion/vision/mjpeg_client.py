@@ -1,8 +1,9 @@
 """Reader of an MJPEG-over-HTTP stream that keeps the per-part headers (edge: socket).
 
 ``cv2.VideoCapture`` decodes MJPEG streams but drops the part headers; this reader keeps
-``X-Frame-Seq`` and ``X-Timestamp-Us`` (capture time in the autopilot's ``time_boot``
-clock, see ``docs/camera_timestamps.md``), so the daemon knows when each frame was
+``X-Frame-Seq`` and the capture time in the autopilot's ``time_boot`` clock
+(``X-Timestamp-Us`` or ``X-Time-Boot-Us`` by default; the names are configurable, see
+``docs/camera_timestamps.md``), so the daemon knows when each frame was
 exposed. Streams without those headers still work (the fields are ``None``).
 
 A bad part (not a JPEG, undecodable, empty, malformed headers or header values) is a
@@ -28,6 +29,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 MAX_HEADER_BYTES = 16 * 1024
+#: part headers read as the capture time (autopilot ``time_boot``, microseconds), first
+#: present wins; ``camera.timestamp_headers`` in the daemon's config overrides it
+DEFAULT_TIMESTAMP_HEADERS: tuple[str, ...] = ("X-Timestamp-Us", "X-Time-Boot-Us")
 
 
 class MjpegProtocolError(RuntimeError):
@@ -159,13 +163,19 @@ class MjpegClient:
 
     ``timeout_s`` bounds connecting and each socket read (``TimeoutError`` if no bytes
     arrive for that long). ``grayscale`` decodes to (h, w), otherwise BGR (h, w, 3).
+    ``timestamp_headers``: the part headers that carry the capture time, in order of
+    preference (the first one a part has is used).
     """
 
-    def __init__(self, url: str, timeout_s: float = 5.0, grayscale: bool = True) -> None:
+    def __init__(self, url: str, timeout_s: float = 5.0, grayscale: bool = True,
+                 timestamp_headers: tuple[str, ...] = DEFAULT_TIMESTAMP_HEADERS) -> None:
         u = urlsplit(url)
         if u.scheme != "http" or not u.hostname:
             raise ValueError(f"MJPEG url must be http://host[:port]/path, got {url!r}")
+        if not timestamp_headers:
+            raise ValueError("timestamp_headers must name at least one header")
         self.url = url
+        self.timestamp_headers = tuple(h.lower() for h in timestamp_headers)
         self._flags = cv2.IMREAD_GRAYSCALE if grayscale else cv2.IMREAD_COLOR
         self._sock = socket.create_connection((u.hostname, u.port or 80), timeout=timeout_s)
         try:
@@ -226,7 +236,9 @@ class MjpegClient:
         ctype = part.headers.get("content-type", "image/jpeg").lower()
         if not ctype.startswith("image/jpeg"):
             raise MjpegPartError(f"part Content-Type {ctype!r}")
-        seq, t_us = part.int_header("X-Frame-Seq"), part.int_header("X-Timestamp-Us")
+        name = next((h for h in self.timestamp_headers if h in part.headers), None)
+        seq = part.int_header("X-Frame-Seq")
+        t_us = None if name is None else part.int_header(name)
         img = None
         if part.body:
             try:
