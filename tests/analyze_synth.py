@@ -56,7 +56,9 @@ def _vector(t: float) -> list[float]:
     return v.tolist()
 
 
-def write_daemon_tlog(path: Path, with_vector: bool = True) -> None:
+def write_daemon_tlog(path: Path, with_vector: bool = True, speed: float = 1.0) -> None:
+    """``speed``: the autopilot clock ran ``speed`` x the logger's (a SITL speed-up): the
+    record times are the scenario's times / speed, the stamps in the messages unchanged."""
     ap = mav.MAVLink(None, srcSystem=1, srcComponent=1)
     dm = mav.MAVLink(None, srcSystem=1, srcComponent=191)
     recs: list[tuple[float, bytes]] = []
@@ -97,7 +99,7 @@ def write_daemon_tlog(path: Path, with_vector: bool = True) -> None:
     recs.sort(key=lambda r: r[0])
     with open(path, "wb") as f:
         for t, pkt in recs:
-            f.write(struct.pack(">Q", T0_US + round(t * 1e6)) + pkt)
+            f.write(struct.pack(">Q", T0_US + round(t / speed * 1e6)) + pkt)
 
 
 def mav_phase_name(p: int) -> str:

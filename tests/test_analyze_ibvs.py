@@ -98,3 +98,31 @@ def test_report_embeds_every_png(logs: dict[str, Path], tmp_path: Path) -> None:
         assert base64.b64decode(b64) == (tmp_path / name).read_bytes()
     assert html.escape(syn.FAILSAFE_REASON) in page and "time to converge" in page
     assert "SERVO &rarr; FAILSAFE" in page
+
+
+def test_rates_and_convergence_in_autopilot_time_at_a_speed_up(tmp_path: Path) -> None:
+    """A daemon log recorded at a 4x SITL speed-up (records 4x closer in wall time, the
+    autopilot's stamps unchanged) reads as the same flight as at real time: setpoint and
+    law rates, durations, phase times and the time to converge in autopilot seconds.
+    Known answers: the synthetic scenario's (50 Hz law, converged 4.50 s after engaging)."""
+    p = tmp_path / "x4.tlog"
+    syn.write_daemon_tlog(p, speed=4.0)
+    s = analyze_log(p).summary
+    assert s.clock == "autopilot" and s.clock_rate == pytest.approx(4.0, rel=1e-4)
+    b = s.ibvs
+    assert b is not None
+    assert b.law_rate_hz == pytest.approx(syn.LAW_HZ, rel=1e-4)  # 200 Hz in wall time
+    assert b.t_converge_s == pytest.approx(syn.expected_t_converge_s(), abs=1e-4)
+    assert s.setpoints is not None and s.setpoints.rate_hz == pytest.approx(50.0, rel=1e-4)
+    assert s.rate("ATTITUDE").active_rate_hz == pytest.approx(50.0, rel=1e-3)
+    # first record: the heartbeat at 0.001 s; last: the "state" value of the last tick
+    assert s.duration_s == pytest.approx(syn.T_END_S - 1 / syn.LAW_HZ + 0.008 - 0.001,
+                                         abs=1e-4)
+    starts = [p.t_start_s for p in b.phases]
+    assert np.allclose(starts, [t for t, _ in syn.PHASES], atol=0.009)
+    assert b.failsafes[0].t_s == pytest.approx(syn.T_FAILSAFE_S + 0.011, abs=1e-4)
+    # the same log at real time keeps its record times (no re-stamping)
+    q = tmp_path / "x1.tlog"
+    syn.write_daemon_tlog(q)
+    s1 = analyze_log(q).summary
+    assert s1.clock == "log" and s1.clock_rate == pytest.approx(1.0, rel=1e-4)

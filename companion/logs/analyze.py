@@ -13,7 +13,10 @@ DataFlash ``.bin`` / PX4 ``.ulg`` logs, see :mod:`companion.logs.analyze_onboard
 
 All times in the results are **seconds since the first record of the log** (``t_s``);
 ``FlightSummary.t0_unix_s`` is that first record's UNIX time (None for onboard logs,
-whose clock is the autopilot's boot time).
+whose clock is the autopilot's boot time). When the vehicle's clock ran at a different
+rate than the logger's (a SITL or emulator speed-up), the tlog is re-stamped in the
+autopilot's clock first (``FlightSummary.clock``, :mod:`companion.logs.autopilot_time`),
+so rates and durations are autopilot rates and seconds.
 """
 
 from __future__ import annotations
@@ -147,6 +150,10 @@ class FlightSummary:
     setpoints: SetpointStream | None
     statustexts: tuple[StatusText, ...]
     ibvs: IbvsSummary | None
+    # "autopilot": every time is the vehicle's boot clock (companion.logs.autopilot_time),
+    # because it ran at clock_rate x the log's (a SITL speed-up); "log": record times
+    clock: str = "log"
+    clock_rate: float | None = None  # autopilot s per log s; None: no vehicle clock seen
 
     def rate(self, name: str) -> TypeRate:
         for r in self.rates:

@@ -19,7 +19,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from companion.logs.analyze import DEFAULT_MIN_GAP_S, FlightSummary, LinkScan, summarize_tlog
+from companion.logs.analyze import (
+    DEFAULT_MIN_GAP_S,
+    FlightSummary,
+    LinkScan,
+    summarize_tlog,
+    vehicle_heartbeats,
+)
 from companion.logs.analyze_ibvs import DEFAULT_CONVERGE_FRAC, IbvsSeries, summarize_ibvs
 from companion.logs.analyze_onboard import (
     DATAFLASH_TYPES,
@@ -27,6 +33,7 @@ from companion.logs.analyze_onboard import (
     summarize_dataflash,
     summarize_ulog,
 )
+from companion.logs.autopilot_time import REMAP_MIN_RATE_DIFF, remap_columns, vehicle_time_map
 from companion.logs.mavcand import PacketStatus
 from companion.logs.mavframe import TlogFramer
 from companion.logs.mavschema import load_dialect
@@ -117,6 +124,26 @@ def scan_links(path: str, dialect: str = "ardupilotmega", chunk_bytes: int = 8 <
     return LinkScan(cat[0], cat[1], cat[2], mid, b[:, 0].copy(), b[:, 1].copy())
 
 
+def _in_autopilot_time(data: TlogData) -> tuple[TlogData, str, float | None]:
+    """The tlog re-stamped in the vehicle's clock when that ran at another rate than the
+    logger's (a speed-up), else as it is; with the clock's name and rate."""
+    hb = data.columns.get("HEARTBEAT")
+    s = data.stats
+    if hb is None or s.t_first_s is None or s.t_last_s is None:
+        return data, "log", None
+    vehicle, _ = vehicle_heartbeats(hb)
+    if vehicle is None:
+        return data, "log", None
+    m = vehicle_time_map(data.columns, vehicle.sysid, vehicle.compid)
+    if m is None:
+        return data, "log", None
+    if abs(m.rate - 1.0) <= REMAP_MIN_RATE_DIFF:
+        return data, "log", m.rate
+    cols = remap_columns(data.columns, m, s.t_first_s)
+    t_last = s.t_first_s + float(m(np.array([s.t_last_s]))[0] - m(np.array([s.t_first_s]))[0])
+    return replace(data, columns=cols, stats=replace(s, t_last_s=t_last)), "autopilot", m.rate
+
+
 def analyze_log(path: str | os.PathLike[str], options: AnalyzeOptions | None = None,
                 progress: ProgressFn | None = None) -> Analysis:
     """Read and summarise one log. Raises :class:`LogFormatError` (or the readers'
@@ -133,7 +160,9 @@ def analyze_log(path: str | os.PathLike[str], options: AnalyzeOptions | None = N
     data = read_tlog(p, None, chunk_bytes=opt.chunk_bytes, progress=progress,
                      dialect=opt.dialect)
     scan = scan_links(p, opt.dialect, opt.chunk_bytes)
-    base = summarize_tlog(data, scan, None, opt.min_gap_s)
+    data, clock, rate = _in_autopilot_time(data)
+    base = replace(summarize_tlog(data, scan, None, opt.min_gap_s), clock=clock,
+                   clock_rate=rate)
     t0 = base.t0_unix_s or 0.0
     got = summarize_ibvs(data.columns.get("NAMED_VALUE_FLOAT"),
                          data.columns.get("DEBUG_FLOAT_ARRAY"), base.statustexts, t0,

@@ -170,7 +170,10 @@ def render_html(s: FlightSummary, pngs: list[str]) -> str:
     head = [["file", s.path], ["format", s.format], ["duration [s]", s.duration_s],
             ["messages", s.n_messages],
             ["autopilot", v.autopilot if v else "-"], ["vehicle", v.vehicle_type if v else "-"],
-            ["vehicle sysid/compid", f"{v.sysid}/{v.compid}" if v else "-"]]
+            ["vehicle sysid/compid", f"{v.sysid}/{v.compid}" if v else "-"],
+            ["times in", ("autopilot clock" if s.clock == "autopilot" else "log record time")
+             + ("" if s.clock_rate is None else f" (autopilot / log clock rate "
+                f"{s.clock_rate:.3f})")]]
     if s.damage is not None:
         d = s.damage
         head.append(["damage", f"{d.crc_errors} CRC errors, {d.garbage_bytes} garbage bytes, "
