@@ -195,3 +195,33 @@ def camera_mount_R_BC(mount: str, roll_deg: float = 0.0, pitch_deg: float = 0.0,
         raise ValueError(f"camera mount {mount!r} is not 'forward' or 'downward'")
     extra = euler_to_R_WB(np.radians(roll_deg), np.radians(pitch_deg), np.radians(yaw_deg))
     return extra @ base
+
+
+# --- geodetic <-> local NED (small area) ------------------------------------------------
+#: ArduPilot's Location: LATLON_TO_M = 0.011131884502145034 m per 1e-7 deg of latitude
+EARTH_RADIUS_ARDUPILOT_M = 0.011131884502145034e7 * 180.0 / np.pi  # 6378100 m
+#: PX4's CONSTANTS_RADIUS_OF_EARTH (lib/geo map projection)
+EARTH_RADIUS_PX4_M = 6_371_000.0
+
+
+def ned_from_geodetic(lat_deg: float, lon_deg: float, alt_m: float, lat0_deg: float,
+                      lon0_deg: float, alt0_m: float, radius_m: float) -> Vec3:
+    """Local NED metres of a point relative to the origin ``(lat0, lon0, alt0)``, on the
+    sphere of ``radius_m`` that the autopilot itself uses (ArduPilot's ``Location``
+    offsets, PX4's map projection; both flat-earth at these distances: within 1 mm of
+    each other over 100 m): north = R dlat, east = R cos(mean lat) dlon, down = -dalt.
+    Longitude differences are wrapped to [-180, 180) deg."""
+    dlat = np.radians(float(lat_deg) - float(lat0_deg))
+    dlon = np.radians((float(lon_deg) - float(lon0_deg) + 180.0) % 360.0 - 180.0)
+    c = np.cos(np.radians(0.5 * (float(lat_deg) + float(lat0_deg))))
+    return np.array([radius_m * dlat, radius_m * c * dlon, float(alt0_m) - float(alt_m)])
+
+
+def geodetic_from_ned(p_ned_m: Vec3, lat0_deg: float, lon0_deg: float, alt0_m: float,
+                      radius_m: float) -> tuple[float, float, float]:
+    """Inverse of :func:`ned_from_geodetic`: ``(lat_deg, lon_deg, alt_m)``."""
+    n, e, d = (float(x) for x in np.asarray(p_ned_m, dtype=np.float64).reshape(3))
+    lat = float(lat0_deg) + float(np.degrees(n / radius_m))
+    c = np.cos(np.radians(0.5 * (lat + float(lat0_deg))))
+    lon = float(lon0_deg) + float(np.degrees(e / (radius_m * c)))
+    return lat, (lon + 180.0) % 360.0 - 180.0, float(alt0_m) - d
