@@ -25,6 +25,7 @@ from sim_bridge.personality.base import M, Personality, is_landed
 from sim_bridge.personality.common import IDLE, ControlDemand, Msg, VehicleView
 from sim_bridge.personality.control import OuterLoops
 from sim_bridge.personality.px4 import Px4Personality
+from sim_bridge.truth_stream import TruthStream
 from sim_bridge.wind import wind_at
 from sim_bridge.world_config import WorldConfig
 
@@ -93,6 +94,8 @@ class Emulator:
                                                  self.vparams)
         self._view: VehicleView | None = None
         self.personality = make_personality(cfg, self.view())
+        self.truth = TruthStream(self.flavour, cfg.autopilot.system_id,  # SIM_STATE / HIL_..
+                                 cfg.autopilot.component_id, self.home)
         if not self.personality.armed:
             self.throttle = 0.0
         self.loops = OuterLoops(self.personality.hover_throttle_belief)
@@ -158,7 +161,7 @@ class Emulator:
     # --- protocol ------------------------------------------------------------------
 
     def handle(self, msg: Msg) -> list[Msg]:
-        out = self.personality.handle(msg, self.view())
+        out = self.truth.handle(msg, self.t_s) or self.personality.handle(msg, self.view())
         if self.personality.demand_changed:
             self.next_control_s = self.t_s  # apply at this step, not at the next tick
         return out
@@ -213,6 +216,7 @@ class Emulator:
         t = self.state.t_s  # the state only changes below
         if t + 1e-9 >= p.next_event_s():
             out = p.tick(self.view())
+        out += self.truth.due(self.state)
         if p.demand_changed or t + 1e-9 >= self.next_control_s:
             self._control()
             self.next_control_s = t + 1.0 / CONTROL_RATE_HZ
