@@ -6,6 +6,10 @@ Subcommands:
 - ``sweep CONFIG --out DIR``: hover-thrust offset sweep (convergence, failsafes).
 - ``loopback --out DIR``: the daemon against the emulator, two processes (SITL-style).
 - ``serve [CONFIG] [--autopilot px4|ardupilot]``: the MAVLink plant emulator.
+- ``sitl-camera [CONFIG] --autopilot ardupilot|px4 --mavlink URL``: the synthetic camera
+  rendered from a real SITL's ground truth (docs/sitl.md).
+- ``sitl-fly [CONFIG] --autopilot ardupilot|px4 ...``: take off, hand over to the
+  daemon, measure by SITL truth, land (docs/sitl.md).
 """
 
 from __future__ import annotations
@@ -53,6 +57,9 @@ def _build_parser() -> argparse.ArgumentParser:
     from sim_bridge import serve_cli  # the emulator's own argument section
 
     serve_cli.add_parser(sub)
+    from sim_bridge import sitl_camera
+
+    sitl_camera.add_parser(sub)
     return p
 
 
@@ -82,6 +89,10 @@ def main(argv: list[str] | None = None) -> int:
             from sim_bridge import serve_cli
 
             return serve_cli.run(args)
+        elif args.cmd == "sitl-camera":
+            from sim_bridge import sitl_camera
+
+            return sitl_camera.run(args)
     except (ValueError, FileNotFoundError) as exc:
         print(f"sim-bridge: error: {exc}", file=sys.stderr)
         return 2

@@ -119,6 +119,7 @@ class CameraConfig:
     aruco_id: int = 0
     aruco_corners: tuple[int, int, int, int] = (1, 0, 3, 2)  # marks as TL, TR, BR, BL
     seed: int = 0
+    timestamp_header: str = "X-Timestamp-Us"  # the MJPEG part header of the capture time
 
 
 @dataclass(frozen=True)

@@ -129,7 +129,8 @@ def _worker(conn: Connection, spec: CameraSpec) -> None:
 
     try:
         rend = Renderer(spec)
-        server = MjpegServer(spec.cam.mjpeg_host, spec.cam.mjpeg_port).start()
+        server = MjpegServer(spec.cam.mjpeg_host, spec.cam.mjpeg_port,
+                             timestamp_header=spec.cam.timestamp_header).start()
     except Exception as exc:  # reported to the parent, which exits with the message
         conn.send(("error", f"camera: {exc}"))
         return

@@ -90,37 +90,66 @@ def _sample(name: str, t_boot_s: float, lat: float, lon: float, alt: float,
                        np.array(v, dtype=np.float64), qa / n, np.array(w, dtype=np.float64))
 
 
-def sample_from_sim_state(msg: Any, t_boot_s: float) -> TruthSample:
+def _untrunc(q: float) -> float:
+    """The unbiased value of a C float -> int conversion (truncation towards zero): the
+    true value lies in [q, q + 1) for q > 0, (q - 1, q] for q < 0, (-1, 1) for 0."""
+    return q + 0.5 * float(np.sign(q))
+
+
+#: ArduPilot's ``lat_int = (int32)(lat_e7 * 1e-7 * 1e7)`` lands one short of the
+#: Location's integer (towards zero) for about 31 % of values (the double product falls
+#: just below it; measured over 2000 values each around CMAC's latitude and longitude)
+ARDUPILOT_E7_SHORT = 0.31
+
+
+def _ardupilot_e7(v_int: int) -> float:
+    """The mean Location integer behind a SIM_STATE ``lat_int`` / ``lon_int``."""
+    return v_int + ARDUPILOT_E7_SHORT * float(np.sign(v_int))
+
+
+def sample_from_sim_state(msg: Any, t_boot_s: float,
+                          origin_deg: tuple[float, float, float] | None = None) -> TruthSample:
     """ArduPilot ``SIM_STATE``: ``lat_int`` / ``lon_int`` (degE7) when set, else the float
     ``lat`` / ``lon`` fields (which ArduPilot fills with degE7 as well; degrees when
-    they are in range)."""
+    they are in range). With the SITL's origin, the Location's truncations are undone
+    on average: its offsets from the origin (1e-7 deg) and its altitude (cm) are
+    truncated towards zero, so half a quantum is added away from zero."""
     lat_i, lon_i = int(getattr(msg, "lat_int", 0)), int(getattr(msg, "lon_int", 0))
     if lat_i or lon_i:
-        lat, lon = lat_i * 1e-7, lon_i * 1e-7
+        lat_e7, lon_e7 = _ardupilot_e7(lat_i), _ardupilot_e7(lon_i)
     else:
-        lat, lon = float(msg.lat), float(msg.lon)
-        if abs(lat) > 90.0 or abs(lon) > 180.0:
-            lat, lon = lat * 1e-7, lon * 1e-7
-    return _sample("SIM_STATE", t_boot_s, lat, lon, float(msg.alt),
+        lat_e7, lon_e7 = float(msg.lat), float(msg.lon)
+        if abs(lat_e7) <= 90.0 and abs(lon_e7) <= 180.0:
+            lat_e7, lon_e7 = lat_e7 * 1e7, lon_e7 * 1e7
+    alt = float(msg.alt)
+    if origin_deg is not None:  # E[offset | truncated offset d] = d + sign(d) / 2
+        lat_e7 += 0.5 * float(np.sign(round(lat_e7) - round(origin_deg[0] * 1e7)))
+        lon_e7 += 0.5 * float(np.sign(round(lon_e7) - round(origin_deg[1] * 1e7)))
+        alt = _untrunc(round(alt * 100.0)) / 100.0
+    return _sample("SIM_STATE", t_boot_s, lat_e7 * 1e-7, lon_e7 * 1e-7, alt,
                    (float(msg.vn), float(msg.ve), float(msg.vd)),
                    (float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4)),
                    (float(msg.xgyro), float(msg.ygyro), float(msg.zgyro)))
 
 
 def sample_from_hil_state_quaternion(msg: Any, t_boot_s: float) -> TruthSample:
-    """PX4 ``HIL_STATE_QUATERNION``: lat/lon degE7, alt mm, velocity cm/s."""
+    """PX4 ``HIL_STATE_QUATERNION``: lat/lon degE7, alt mm, velocity cm/s, each a C
+    truncation of the double (half a quantum added back away from zero)."""
     q = tuple(float(x) for x in msg.attitude_quaternion)
-    return _sample("HIL_STATE_QUATERNION", t_boot_s, msg.lat * 1e-7, msg.lon * 1e-7,
-                   msg.alt * 1e-3, (msg.vx * 1e-2, msg.vy * 1e-2, msg.vz * 1e-2),
+    u = _untrunc
+    return _sample("HIL_STATE_QUATERNION", t_boot_s, u(msg.lat) * 1e-7, u(msg.lon) * 1e-7,
+                   u(msg.alt) * 1e-3, (u(msg.vx) * 1e-2, u(msg.vy) * 1e-2, u(msg.vz) * 1e-2),
                    (q[0], q[1], q[2], q[3]),
                    (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)))
 
 
-def sample_from_message(msg: Any, t_boot_s: float) -> TruthSample | None:
+def sample_from_message(msg: Any, t_boot_s: float,
+                        origin_deg: tuple[float, float, float] | None = None
+                        ) -> TruthSample | None:
     """The sample of a SIM_STATE / HIL_STATE_QUATERNION message, None for other types."""
     kind = msg.get_type()
     if kind == "SIM_STATE":
-        return sample_from_sim_state(msg, t_boot_s)
+        return sample_from_sim_state(msg, t_boot_s, origin_deg)
     if kind == "HIL_STATE_QUATERNION":
         return sample_from_hil_state_quaternion(msg, t_boot_s)
     return None

@@ -56,8 +56,9 @@ def test_sim_state_and_hil_state_quaternion_decoded() -> None:
                                       LAT0 * 1e7, LON0 * 1e7, 590.25, 0, 0, 0.5, -0.25, 0.1,
                                       round(LAT0 * 1e7), round(LON0 * 1e7))
     s = sample_from_sim_state(m, 12.5)
-    assert (s.lat_deg, s.lon_deg, s.alt_m) == (round(LAT0 * 1e7) * 1e-7,
-                                               round(LON0 * 1e7) * 1e-7, 590.25)
+    # the mean of lat_int's one-short quirk (0.31 of 1e-7 deg away from zero) added back
+    assert (s.lat_deg * 1e7, s.lon_deg * 1e7, s.alt_m) == pytest.approx(
+        (round(LAT0 * 1e7) - 0.31, round(LON0 * 1e7) + 0.31, 590.25), abs=1e-6)
     assert s.t_boot_s == 12.5 and np.allclose(s.v_ned_m_s, [0.5, -0.25, 0.1])
     assert np.allclose(s.omega_B_rad_s, [0.01, 0.02, 0.03]) and np.allclose(s.q_wxyz, q)
     old = mav.MAVLink_sim_state_message(*q, 0, 0, 0, 0, 0, 0, 0, 0, 0, LAT0 * 1e7,
@@ -67,8 +68,29 @@ def test_sim_state_and_hil_state_quaternion_decoded() -> None:
                                                  85455940, 488123, 51, -26, 10, 0, 0,
                                                  0, 0, 0)
     s = sample_from_hil_state_quaternion(h, 3.0)
-    assert (s.lat_deg, s.lon_deg, s.alt_m) == pytest.approx((47.397742, 8.545594, 488.123))
-    assert np.allclose(s.v_ned_m_s, [0.51, -0.26, 0.10])
+    # PX4 truncates each double towards zero: half a quantum is added back, away from 0
+    assert (s.lat_deg, s.lon_deg, s.alt_m) == pytest.approx(
+        (47.39774205, 8.54559405, 488.1235), abs=1e-10)
+    assert np.allclose(s.v_ned_m_s, [0.515, -0.265, 0.105])
+    # ArduPilot, with the origin known: offsets (1e-7 deg) and the altitude (cm) were
+    # truncated towards zero, and lat_int / lon_int land one short (towards zero) for
+    # 31 % of values: over many Location values the decoded offset is unbiased
+    o = (LAT0, LON0, ALT0)
+    errs = []
+    for k in range(-400, 400):
+        true_n = k * 0.37 + 0.123  # offsets in 1e-7 deg, spread over many quanta
+        lat_L = round(LAT0 * 1e7) + int(true_n)  # Location.offset: truncation
+        lon_L = round(LON0 * 1e7) + int(-true_n)
+        m2 = mav.MAVLink_sim_state_message(*q, 0, 0, 0, 0, 0, 0, 0, 0, 0, lat_L, lon_L,
+                                           590.25, 0, 0, 0, 0, 0, int(lat_L * 1e-7 * 1e7),
+                                           int(lon_L * 1e-7 * 1e7))  # as SITL.cpp fills
+        s2 = sample_from_sim_state(m2, 0.0, o)
+        errs.append((s2.lat_deg * 1e7 - round(LAT0 * 1e7) - true_n,
+                     s2.lon_deg * 1e7 - round(LON0 * 1e7) + true_n))
+    e = np.array(errs)
+    assert np.abs(e.mean(axis=0)).max() < 0.1  # in 1e-7 deg: < 1.1 mm of bias
+    assert np.abs(e).max() < 1.5  # within 1.5 quanta, every one
+    assert s2.alt_m == pytest.approx(590.255)
     bad = mav.MAVLink_sim_state_message(2.0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,
                                         0, 0, 0, 0, 0, 1, 1)
     with pytest.raises(TruthError, match="quaternion norm"):
