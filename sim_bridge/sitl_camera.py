@@ -43,12 +43,17 @@ from sim_bridge.sitl_truth import (
     TruthError,
     default_origin_W_m,
     filter_step,
+    interpolate,
     sample_from_message,
 )
 from sim_bridge.world_config import WorldConfig
 
 READY = "sim-bridge sitl-camera READY "
 TRUTH_STALE_S = 0.5  # autopilot seconds without a truth sample: no frames
+#: local seconds: an ATTITUDE this close to a truth sample is its twin. Both autopilots
+#: send the two in the same loop iteration when both are due (requested at one rate), so
+#: the ATTITUDE's time_boot_ms stamps the truth exactly, whatever the transport delay
+PAIR_WINDOW_S = 0.003
 MAV_COMP_ID_CAMERA = 100
 
 
@@ -57,7 +62,7 @@ class BridgeOptions:
     autopilot: str  # ardupilot | px4
     origin: tuple[float, float, float] | None = None  # lat, lon, alt of the SITL origin
     origin_W_m: tuple[float, float, float] | None = None  # None: below the config's start
-    truth_rate_hz: float = 50.0
+    truth_rate_hz: float = 100.0
     tau_s: float | None = None  # None: the autopilot's default (sitl_truth.DEFAULT_TAU_S)
 
     def __post_init__(self) -> None:
@@ -84,11 +89,16 @@ class SitlCamera:
         tau = opts.tau_s if opts.tau_s is not None else DEFAULT_TAU_S[opts.autopilot]
         self.fparams = FilterParams(tau_s=tau)
         self.pose: Pose | None = None
+        self.prev_pose: Pose | None = None
         self.armed: bool | None = None
         self.period_s = 1.0 / world.sensing.camera_rate_hz
+        self.max_wait_s = 2.5 / opts.truth_rate_hz
         self.next_k: int | None = None
         self.seq = 0
         self.samples = 0
+        self.paired = 0  # samples stamped by their ATTITUDE twin
+        self._att: tuple[float, float] | None = None  # newest ATTITUDE (local, boot)
+        self._pending: tuple[Any, float] | None = None  # a truth sample awaiting its twin
         self.bad_samples = 0
         self.skipped = 0
         self.camera: Any = None
@@ -114,41 +124,79 @@ class SitlCamera:
         """One message from the autopilot, received at local monotonic ``local_s``."""
         kind = msg.get_type()
         if kind == "ATTITUDE":
-            self.clock, _ = self.clock.add_checked(local_s, msg.time_boot_ms * 1e-3)
+            self.clock, ok = self.clock.add_checked(local_s, msg.time_boot_ms * 1e-3)
+            if not ok:
+                return
+            pend = self._pending
+            if pend is not None and 0.0 <= local_s - pend[1] <= PAIR_WINDOW_S:
+                self._pending = None  # the truth sample came first: this is its twin
+                self.paired += 1
+                self._truth(pend[0], msg.time_boot_ms * 1e-3)
+                return
+            self.flush(local_s)
+            self._att = (local_s, msg.time_boot_ms * 1e-3)
         elif kind == "HEARTBEAT":
             if msg.autopilot != 8:  # MAV_AUTOPILOT_INVALID: not the autopilot
                 self.armed = bool(msg.base_mode & 128)
         elif kind in ("SIM_STATE", "HIL_STATE_QUATERNION") and self.clock.synced:
-            try:
-                sc = self.scene
-                s = sample_from_message(msg, self.clock.boot_at(local_s), None if sc is None
-                                        else (sc.lat0_deg, sc.lon0_deg, sc.alt0_m))
-            except TruthError:
-                self.bad_samples += 1
+            self.flush(local_s)
+            a = self._att
+            if a is not None and 0.0 <= local_s - a[0] <= PAIR_WINDOW_S:
+                self._att = None  # its twin came first
+                self.paired += 1
+                self._truth(msg, a[1])
+            else:  # wait a moment for the twin (flush: the clock at arrival)
+                self._pending = (msg, local_s)
+
+    def flush(self, local_s: float) -> None:
+        """A truth sample whose ATTITUDE twin did not come within ``PAIR_WINDOW_S``:
+        stamped with the clock map at its arrival (late by the transport delay)."""
+        pend = self._pending
+        if pend is not None and (local_s - pend[1] > PAIR_WINDOW_S or local_s < pend[1]):
+            self._pending = None
+            self._truth(pend[0], self.clock.boot_at(pend[1]))
+
+    def _truth(self, msg: Any, t_boot_s: float) -> None:
+        sc = self.scene
+        try:
+            s = sample_from_message(msg, t_boot_s, None if sc is None
+                                    else (sc.lat0_deg, sc.lon0_deg, sc.alt0_m))
+        except TruthError:
+            self.bad_samples += 1
+            return
+        if s is None:
+            return
+        if self.scene is None:
+            if self.armed is not False:  # unknown yet, or armed: no ground fix
                 return
-            if s is None:
-                return
-            if self.scene is None:
-                if self.armed is not False:  # unknown yet, or armed: no ground fix
-                    return
-                self.scene = self._scene(s.lat_deg, s.lon_deg, s.alt_m)
-            self.pose = filter_step(self.pose, s, self.scene, self.fparams)
-            self.samples += 1
+            self.scene = self._scene(s.lat_deg, s.lon_deg, s.alt_m)
+        new = filter_step(self.pose, s, self.scene, self.fparams)
+        self.prev_pose = None if new.restarts != getattr(self.pose, "restarts", 0) \
+            else self.pose
+        self.pose = new
+        self.samples += 1
 
     @property
     def origin_known(self) -> bool:
         return self.scene is not None
 
     def truth_at(self, t_boot_s: float) -> Pose | None:
-        """The filtered true pose at an autopilot time (None when stale)."""
+        """The filtered true pose at an autopilot time: interpolated between the two
+        newest samples, extrapolated beyond them (None when stale)."""
         p = self.pose
         if p is None or abs(t_boot_s - p.t_boot_s) > TRUTH_STALE_S:
             return None
+        if self.prev_pose is not None:
+            return interpolate(self.prev_pose, p, t_boot_s)
         return p.at(t_boot_s)
 
     # --- frames --------------------------------------------------------------------
     def tick(self, local_s: float) -> int:
-        """Submit the frames due by ``local_s``; returns how many were captured."""
+        """Submit the frames due by ``local_s``; returns how many were captured. A frame
+        waits for the first truth sample after its capture time (interpolated, not
+        extrapolated: the attitude changes too fast between 50 Hz samples), unless that
+        is more than ``max_wait_s`` late (then it is extrapolated)."""
+        self.flush(local_s)
         if not self.clock.synced or self.pose is None:
             return 0
         now = self.clock.boot_at(local_s)
@@ -156,7 +204,8 @@ class SitlCamera:
         if self.next_k is None or k_now - self.next_k > 3:  # first frame, or far behind
             self.next_k = k_now
         n = 0
-        while self.next_k <= k_now:
+        while self.next_k <= k_now and (self.next_k * self.period_s <= self.pose.t_boot_s
+                                        or now - self.next_k * self.period_s > self.max_wait_s):
             t_cap = self.next_k * self.period_s
             self.next_k += 1
             pose = self.truth_at(t_cap)
@@ -187,6 +236,7 @@ class SitlCamera:
                 "origin": None if sc is None else [sc.lat0_deg, sc.lon0_deg, sc.alt0_m],
                 "origin_W_m": None if sc is None else list(sc.origin_W_m),
                 "frames": self.seq, "skipped": self.skipped, "truth_samples": self.samples,
+                "truth_paired": self.paired,
                 "bad_truth_samples": self.bad_samples, "filter_restarts":
                     0 if self.pose is None else self.pose.restarts}
 
@@ -199,10 +249,10 @@ class SitlCamera:
             self._log_fh = None
 
 
-def request_truth(link: Any, autopilot: str, target_system: int, rate_hz: float,
-                  attitude_hz: float = 50.0) -> None:
-    """SET_MESSAGE_INTERVAL for ATTITUDE (the clock) and the ground-truth message."""
-    for mid, hz in ((30, attitude_hz), (TRUTH_MSG_ID[autopilot], rate_hz)):
+def request_truth(link: Any, autopilot: str, target_system: int, rate_hz: float) -> None:
+    """SET_MESSAGE_INTERVAL for ATTITUDE (the clock) and the ground-truth message at the
+    same rate, so that each truth sample comes with an ATTITUDE twin (``SitlCamera.feed``)."""
+    for mid, hz in ((30, rate_hz), (TRUTH_MSG_ID[autopilot], rate_hz)):
         link.mav.command_long_send(target_system, 1, 511, 0, mid, 1e6 / hz, 0, 0, 0, 0, 0)
 
 
@@ -302,7 +352,7 @@ def add_parser(sub: Any) -> None:
     s.add_argument("--scene-origin", default=None, metavar="N,E,D",
                    help="where the SITL origin sits in the config's world frame "
                         "(default: below the config's start position, on the ground)")
-    s.add_argument("--truth-rate", type=float, default=50.0, help="Hz (default 50)")
+    s.add_argument("--truth-rate", type=float, default=100.0, help="Hz (default 100)")
     s.add_argument("--filter-tau", type=float, default=None,
                    help="pose filter time constant [s] (default ardupilot 2, px4 0.5)")
     s.add_argument("--mjpeg-port", type=int, default=None, help="default: the config's")

@@ -40,6 +40,7 @@ from companion.frames import (
     geodetic_from_ned,
     ned_from_geodetic,
     quat_wxyz_to_R,
+    slerp_R,
 )
 
 F64 = NDArray[np.float64]
@@ -218,6 +219,17 @@ class Pose:
         dt = float(np.clip(t_boot_s - self.t_boot_s, -max_dt_s, max_dt_s))
         return replace(self, t_boot_s=self.t_boot_s + dt, p_W_m=self.p_W_m + self.v_W_m_s * dt,
                        R_WB=self.R_WB @ exp_so3(self.omega_B_rad_s * dt))
+
+
+def interpolate(a: Pose, b: Pose, t_boot_s: float) -> Pose:
+    """The pose at ``t_boot_s`` between two consecutive poses (linear position and
+    velocity, slerped attitude, ``b``'s body rates); beyond them, extrapolated."""
+    if not a.t_boot_s < b.t_boot_s or not a.t_boot_s <= t_boot_s <= b.t_boot_s:
+        return (b if t_boot_s >= b.t_boot_s else a).at(t_boot_s)
+    s = (t_boot_s - a.t_boot_s) / (b.t_boot_s - a.t_boot_s)
+    return Pose(t_boot_s, a.p_W_m + s * (b.p_W_m - a.p_W_m),
+                a.v_W_m_s + s * (b.v_W_m_s - a.v_W_m_s), slerp_R(a.R_WB, b.R_WB, s),
+                b.omega_B_rad_s, b.restarts)
 
 
 def filter_step(prev: Pose | None, s: TruthSample, scene: Scene,
