@@ -60,6 +60,9 @@ def _build_parser() -> argparse.ArgumentParser:
     from sim_bridge import sitl_camera
 
     sitl_camera.add_parser(sub)
+    from sim_bridge import sitl_fly
+
+    sitl_fly.add_parser(sub)
     return p
 
 
@@ -93,6 +96,10 @@ def main(argv: list[str] | None = None) -> int:
             from sim_bridge import sitl_camera
 
             return sitl_camera.run(args)
+        elif args.cmd == "sitl-fly":
+            from sim_bridge import sitl_fly
+
+            return sitl_fly.run(args)
     except (ValueError, FileNotFoundError) as exc:
         print(f"sim-bridge: error: {exc}", file=sys.stderr)
         return 2

@@ -1,0 +1,438 @@
+"""``sim-bridge sitl-fly``: the daemon on a real SITL, end to end (edge: processes, MAVLink).
+
+1. Connects on a link of its own, requests the ground truth and runs the SITL camera
+   bridge in-process (:class:`sim_bridge.sitl_camera.SitlCamera`), its origin the
+   vehicle's fix on the ground.
+2. Arms, takes off and flies to the scenario's start pose with position setpoints
+   (PX4: OFFBOARD ``SET_POSITION_TARGET_LOCAL_NED``; ArduPilot: GUIDED), corrected by
+   the truth (setpoint = estimate + truth error, so the autopilot's estimator offsets do
+   not move the start), and holds it for ``--settle`` s.
+3. Hands over as ``docs/daemon.md`` documents: the vehicle in the safe mode that holds it
+   (PX4 Hold, ArduPilot BRAKE) and ``companion run CONFIG --engage --duration S`` as a
+   separate process on its own link.
+4. Records the truth (``truth.csv``, the emulator's columns) while the daemon flies.
+5. After the daemon's duration (it hands back to its safe mode and exits), or on any
+   failure, takes the vehicle back into the mode that holds altitude and lands it, then
+   disarms. Every failure path goes through ``_safe``: Hold / BRAKE first, then land.
+
+Writes ``metrics.json`` as ``sim-bridge loopback`` (errors by SITL truth) plus the
+setpoint rate, latency and engage time from the daemon's tlog.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from companion.frames import R_to_quat_wxyz, R_WB_to_euler
+from sim_bridge.emulator import Emulator
+from sim_bridge.serve_process import child_env, stop_process
+from sim_bridge.sitl_camera import MAV_COMP_ID_CAMERA, BridgeOptions, SitlCamera, request_truth
+
+ROOT = Path(__file__).resolve().parents[1]
+#: per autopilot: (name, base/custom mode) of what sitl-fly commands
+PX4_MODES = {"HOLD": (4, 3), "OFFBOARD": (6, 0), "LAND": (4, 6)}
+AP_MODES = {"GUIDED": 4, "BRAKE": 17, "LAND": 9, "ALT_HOLD": 2, "LOITER": 5, "GUIDED_NOGPS": 20}
+AP_NAMES = {v: k for k, v in AP_MODES.items()}
+PX4_NAMES = {(2, 0): "ALTCTL", (3, 0): "POSCTL", (4, 3): "HOLD", (4, 6): "LAND",
+             (4, 2): "TAKEOFF", (4, 5): "RTL", (6, 0): "OFFBOARD", (7, 0): "STABILIZED",
+             (1, 0): "MANUAL"}
+DEFAULT_LINKS = {"px4": ("udpin:127.0.0.1:14550", "udpin:127.0.0.1:14540"),
+                 "ardupilot": ("tcp:127.0.0.1:5762", "tcp:127.0.0.1:5760")}
+SAFE = {"px4": "HOLD", "ardupilot": "BRAKE"}
+CONTROL = {"px4": "OFFBOARD", "ardupilot": "GUIDED_NOGPS"}
+
+
+class FlightError(RuntimeError):
+    pass
+
+
+@dataclass(frozen=True)
+class FlyOptions:
+    autopilot: str
+    out: str
+    duration_s: float = 120.0
+    mavlink: str = ""  # ours; "" = DEFAULT_LINKS
+    daemon_mavlink: str = ""
+    daemon_config: str = ""  # "" = configs/daemon/emulator_<autopilot>.yaml
+    daemon_set: tuple[str, ...] = ()
+    settle_s: float = 10.0
+    boot_timeout_s: float = 120.0
+
+
+class Flight:
+    """The flight's link and state; ``pump`` is the one loop (messages, bridge, truth
+    log, setpoint stream)."""
+
+    def __init__(self, o: FlyOptions, world: Any, cam_cfg: Any) -> None:
+        os.environ.setdefault("MAVLINK20", "1")
+        from pymavlink import mavutil
+
+        self.o, self.world = o, world
+        self.ap = o.autopilot
+        self.link = mavutil.mavlink_connection(o.mavlink or DEFAULT_LINKS[self.ap][0],
+                                               source_system=254,
+                                               source_component=MAV_COMP_ID_CAMERA,
+                                               dialect="ardupilotmega")
+        self.cam = SitlCamera(world, cam_cfg, BridgeOptions(self.ap))
+        self.sysid = 1
+        self.mode = ""
+        self.armed = False
+        self.est_p: np.ndarray | None = None  # the autopilot's local NED estimate
+        self.est_yaw = 0.0
+        self.target_W: np.ndarray | None = None  # position hold by truth (world frame)
+        self.acks: list[tuple[int, int]] = []
+        self.rows: list[list[object]] = []
+        self._next = {"hb": 0.0, "sp": 0.0, "row": 0.0, "req": 0.0}
+        self.texts: list[str] = []
+
+    # --- the loop ------------------------------------------------------------------
+    def pump(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while True:
+            now = time.monotonic()
+            m = self.link.recv_match(blocking=True, timeout=max(0.0, min(0.005, end - now)))
+            while m is not None:
+                self._on(m, time.monotonic())
+                m = self.link.recv_match(blocking=False)
+            now = time.monotonic()
+            self.cam.tick(now)
+            self._periodic(now)
+            if now >= end:
+                return
+
+    def _on(self, m: Any, t: float) -> None:
+        if m.get_srcSystem() != self.sysid or m.get_srcComponent() != 1:
+            return
+        self.cam.feed(m, t)
+        k = m.get_type()
+        if k == "HEARTBEAT" and m.autopilot != 8:
+            self.armed = bool(m.base_mode & 128)
+            if self.ap == "px4":
+                main, sub = (m.custom_mode >> 16) & 0xFF, (m.custom_mode >> 24) & 0xFF
+                self.mode = PX4_NAMES.get((main, sub if main == 4 else 0), f"{main}.{sub}")
+            else:
+                self.mode = AP_NAMES.get(m.custom_mode, str(m.custom_mode))
+        elif k == "LOCAL_POSITION_NED":
+            self.est_p = np.array([m.x, m.y, m.z])
+        elif k == "ATTITUDE":
+            self.est_yaw = float(m.yaw)
+        elif k == "COMMAND_ACK":
+            self.acks.append((int(m.command), int(m.result)))
+        elif k == "STATUSTEXT":
+            self.texts.append(str(m.text))
+
+    def _periodic(self, now: float) -> None:
+        n = self._next
+        if now >= n["hb"]:
+            self.link.mav.heartbeat_send(6, 8, 0, 0, 4)  # GCS, INVALID, active
+            n["hb"] = now + 1.0
+        if now >= n["req"]:
+            request_truth(self.link, self.ap, self.sysid, 100.0)
+            for mid, hz in ((32, 50.0),):  # LOCAL_POSITION_NED: the estimate to correct
+                self.link.mav.command_long_send(self.sysid, 1, 511, 0, mid, 1e6 / hz,
+                                                0, 0, 0, 0, 0)
+            n["req"] = now + 5.0
+        if self.target_W is not None and now >= n["sp"]:
+            self._setpoint()
+            n["sp"] = now + 0.05
+        if now >= n["row"] and self.cam.pose is not None:
+            self._row()
+            n["row"] = now + 0.02
+
+    def _row(self) -> None:
+        p = self.cam.pose
+        assert p is not None
+        q = R_to_quat_wxyz(p.R_WB)
+        e = R_WB_to_euler(p.R_WB)
+        nan = float("nan")
+        self.rows.append([f"{p.t_boot_s:.4f}", *(f"{x:.6f}" for x in (
+            *p.p_W_m, *p.v_W_m_s, *q, *e, *p.omega_B_rad_s)), nan, nan, nan, nan, nan,
+            self.mode, int(self.armed), ""])
+
+    def _setpoint(self) -> None:
+        """Position (and yaw 0 by truth) in the estimator's frame: estimate + truth
+        error, the correction clipped to 1 m (a slow, bounded approach)."""
+        pose = self.cam.pose
+        if pose is None or self.est_p is None or self.target_W is None:
+            return
+        err = self.target_W - pose.p_W_m
+        nrm = float(np.linalg.norm(err))
+        if nrm > 1.0:
+            err *= 1.0 / nrm
+        sp = self.est_p + err
+        yaw_truth = R_WB_to_euler(pose.R_WB)[2]
+        yaw = self.est_yaw - yaw_truth  # truth yaw 0: the target straight ahead
+        self.link.mav.set_position_target_local_ned_send(
+            0, self.sysid, 1, 1, 0b100111111000, float(sp[0]), float(sp[1]), float(sp[2]),
+            0, 0, 0, 0, 0, 0, float(yaw), 0)
+
+    # --- commands ----------------------------------------------------------------------
+    def command(self, cmd: int, *p: float, timeout_s: float = 3.0) -> int | None:
+        self.acks.clear()
+        pp = (list(p) + [0.0] * 7)[:7]
+        self.link.mav.command_long_send(self.sysid, 1, cmd, 0, *pp)
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            self.pump(0.05)
+            for c, r in self.acks:
+                if c == cmd:
+                    return r
+        return None
+
+    def set_mode(self, name: str, timeout_s: float = 5.0) -> bool:
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if self.ap == "px4":
+                main, sub = PX4_MODES[name]
+                self.command(176, 1, main, sub, timeout_s=1.0)
+            else:
+                self.command(176, 1, AP_MODES[name], timeout_s=1.0)
+            self.pump(0.3)
+            if self.mode == name:
+                return True
+        return self.mode == name
+
+    def wait(self, what: str, cond: Any, timeout_s: float) -> None:
+        end = time.monotonic() + timeout_s
+        while not cond():
+            if time.monotonic() > end:
+                raise FlightError(f"timed out after {timeout_s:g} s waiting for {what}")
+            self.pump(0.1)
+
+    def say(self, text: str) -> None:
+        print(f"sitl-fly: {text}", flush=True)
+        self.link.mav.statustext_send(6, f"sitl-fly: {text}"[:50].encode())
+
+
+def _truth_err(f: Flight, target: np.ndarray) -> float:
+    return float(np.linalg.norm(f.cam.pose.p_W_m - target)) if f.cam.pose else math.inf
+
+
+def fly(o: FlyOptions, scenario: str | None = None) -> dict[str, Any]:
+    """The whole flight; returns the metrics (also written to OUT/metrics.json)."""
+    from sim_bridge.emulator_config import load_emulator
+    from sim_bridge.world_config import load_world
+
+    out = Path(o.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "companion.session").unlink(missing_ok=True)
+    cfg, doc = load_emulator(scenario, o.autopilot)
+    world = load_world(doc, source=cfg.source)
+    cam = __import__("dataclasses").replace(cfg.camera, mjpeg_port=0)
+    f = Flight(o, world, cam)
+    start_W = np.asarray(world.initial.p_W_m, dtype=float)
+    daemon: subprocess.Popen[str] | None = None
+    rc = -1
+    try:
+        f.say(f"waiting for {o.autopilot} (heartbeat, truth, estimator)")
+        hb = f.link.wait_heartbeat(timeout=30)
+        if hb is None:
+            raise FlightError("no heartbeat")
+        f.sysid = hb.get_srcSystem()
+        f.wait("the truth origin (fix while disarmed)", lambda: f.cam.origin_known
+               and f.cam.pose is not None, o.boot_timeout_s)
+        f.wait("the autopilot's position estimate", lambda: f.est_p is not None,
+               o.boot_timeout_s)
+        if o.autopilot == "px4":  # offboard loss -> Hold, not Position (descends w/o RC)
+            import struct
+
+            v = struct.unpack("<f", struct.pack("<i", 5))[0]  # PX4: int params byte-wise
+            f.link.mav.param_set_send(f.sysid, 1, b"COM_OBL_RC_ACT", v, 6)
+        f.target_W = None
+        _takeoff(f, start_W, o)
+        f.say(f"at the start, error {_truth_err(f, start_W):.3f} m; settling {o.settle_s:g} s")
+        f.pump(o.settle_s)
+        if not f.set_mode(SAFE[o.autopilot]):
+            raise FlightError(f"{SAFE[o.autopilot]} refused")
+        f.target_W = None  # the safe mode holds it now
+        f.pump(2.0)
+        daemon, rc = _run_daemon(f, o, out)
+    except (FlightError, OSError, KeyboardInterrupt) as exc:
+        f.say(f"aborted: {exc}")
+    finally:
+        if daemon is not None and daemon.poll() is None:
+            rc = stop_process(daemon, 10.0)
+        _land(f, o)
+        _write_truth(f, out)
+        f.cam.close()
+    return _metrics(out, o, rc, world, f)
+
+
+def _takeoff(f: Flight, start_W: np.ndarray, o: FlyOptions) -> None:
+    if o.autopilot == "px4":
+        f.target_W = f.cam.pose.p_W_m.copy()  # stream first: OFFBOARD wants a setpoint
+        f.pump(0.5)
+        f.wait("arming", lambda: f.command(400, 1, timeout_s=1.0) == 0 or f.armed, 60.0)
+        if not f.set_mode("OFFBOARD"):
+            raise FlightError("OFFBOARD refused for the position hold")
+    else:
+        if not f.set_mode("GUIDED"):
+            raise FlightError("GUIDED refused")
+        f.wait("arming", lambda: f.command(400, 1, timeout_s=1.0) == 0 or f.armed, 90.0)
+        f.command(22, 0, 0, 0, 0, 0, 0, float(-start_W[2]))  # NAV_TAKEOFF to the height
+        f.wait("the climb", lambda: f.cam.pose is not None
+               and f.cam.pose.p_W_m[2] < start_W[2] + 0.5, 60.0)
+    f.target_W = start_W
+    f.wait("the start pose", lambda: _truth_err(f, start_W) < 0.05, 90.0)
+
+
+def _run_daemon(f: Flight, o: FlyOptions, out: Path) -> tuple[Any, int]:
+    dcfg = o.daemon_config or str(ROOT / "configs" / "daemon" / f"emulator_{o.autopilot}.yaml")
+    cmd = [str(Path(sys.executable).parent / "companion"), "run", dcfg, "--mavlink",
+           o.daemon_mavlink or DEFAULT_LINKS[o.autopilot][1], "--camera", f.cam.url,
+           "--engage", "--duration", f"{o.duration_s:g}", "--tlog",
+           str(out / "companion.tlog")]
+    if o.autopilot == "ardupilot":
+        cmd += ["--set", "link.safe_mode=BRAKE"]
+    for kv in o.daemon_set:
+        cmd += ["--set", kv]
+    f.say("handing over: " + " ".join(cmd[1:3]) + " ... --engage")
+    with open(out / "companion.txt", "w", encoding="utf-8") as log:
+        d = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True,
+                             env=child_env(), cwd=out)
+    t_req = time.monotonic()
+    limit = t_req + o.duration_s + 90.0
+    control = CONTROL[o.autopilot]
+    was_control = False
+    while d.poll() is None and time.monotonic() < limit:
+        f.pump(0.2)
+        was_control |= f.mode == control
+        if f.mode not in (control, SAFE[o.autopilot], "") and f.armed:
+            f.say(f"mode {f.mode} during the daemon's flight: taking it back")
+            break
+        if not was_control and time.monotonic() - t_req > 60.0:
+            f.say("the daemon did not engage within 60 s: taking it back")
+            break
+    rc = stop_process(d, 10.0) if d.poll() is None else int(d.returncode)
+    return d, rc
+
+
+def _land(f: Flight, o: FlyOptions) -> None:
+    """Hold, then land and disarm; every step retried, whatever failed before."""
+    try:
+        f.target_W = None
+        if f.armed:
+            f.set_mode(SAFE[o.autopilot])
+            f.pump(1.0)
+            f.say("landing")
+            f.set_mode("LAND")
+            end = time.monotonic() + 90.0
+            while f.armed and time.monotonic() < end:
+                f.pump(0.5)
+            if f.armed:
+                f.command(400, 0)
+        f.say(f"done: armed={f.armed} mode={f.mode}")
+    except Exception as exc:  # the link itself failed: nothing more we can command
+        print(f"sitl-fly: error while landing: {exc}", flush=True)
+
+
+def _write_truth(f: Flight, out: Path) -> None:
+    with open(out / "truth.csv", "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(Emulator.TRUTH_HEADER)
+        w.writerows(f.rows)
+
+
+def _metrics(out: Path, o: FlyOptions, rc: int, world: Any, f: Flight) -> dict[str, Any]:
+    from sim_bridge.loopback import _result
+
+    dcfg = o.daemon_config or str(ROOT / "configs" / "daemon" / f"emulator_{o.autopilot}.yaml")
+    controller = yaml.safe_load(Path(dcfg).read_text())["controller"]
+    try:
+        res = asdict(_result(out, o.autopilot, o.duration_s, rc, controller["desired"],
+                             float(controller["vehicle_mass_kg"])))
+    except (RuntimeError, KeyError, ValueError, IndexError) as exc:
+        res = {"error": str(exc), "daemon_exit_code": rc}
+    res.update(_daemon_figures(out))
+    res["error_at_sitl_s"] = _errors_at(out, np.asarray(controller["desired"]["xi_star_W_m"],
+                                                         dtype=float))
+    res["bridge"] = f.cam.status()
+    (out / "metrics.json").write_text(json.dumps(res, indent=1, default=str))
+    return res
+
+
+def _errors_at(out: Path, xi_star: np.ndarray) -> dict[str, float]:
+    """|xi - xi*| by SITL truth at 10 / 30 / 60 / 120 s after the daemon took control."""
+    with open(out / "truth.csv", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    ctl = [r for r in rows if r["mode"] in CONTROL.values()]
+    if not ctl:
+        return {}
+    t = np.array([float(r["t_s"]) for r in rows])
+    p = np.array([[float(r[k]) for k in ("x_m", "y_m", "z_m")] for r in rows])
+    t0, t1 = float(ctl[0]["t_s"]), float(ctl[-1]["t_s"])
+    return {f"{s:g}": float(np.linalg.norm(p[int(np.searchsorted(t, t0 + s))] - xi_star))
+            for s in (10.0, 30.0, 60.0, 120.0) if t0 + s <= t1}
+
+
+def _daemon_figures(out: Path) -> dict[str, Any]:
+    """Setpoint rate, latency and engage time from the daemon's tlog / stdout."""
+    fig: dict[str, Any] = {"setpoint_rate_hz": None, "latency_ms_p50": None,
+                           "latency_ms_p95": None, "engage_time_s": None}
+    tlog = out / "companion.tlog"
+    if tlog.exists():
+        from companion.logs.analyze_load import analyze_log
+
+        try:
+            s = analyze_log(tlog).summary
+        except ValueError:
+            s = None
+        if s is not None and s.setpoints is not None:
+            fig["setpoint_rate_hz"] = s.setpoints.rate_hz
+        if s is not None and s.ibvs is not None and s.ibvs.latency_ms is not None:
+            fig["latency_ms_p50"] = s.ibvs.latency_ms.p50
+            fig["latency_ms_p95"] = s.ibvs.latency_ms.p95
+        if s is not None and s.ibvs is not None:
+            tr = s.ibvs.transitions
+            ts = tr[0].t_autopilot_s if tr else None
+            t0 = next((t.t_autopilot_s for t in tr if t.dst == "PRESTREAM"), None)
+            t1 = next((t.t_autopilot_s for t in tr if t.dst == "SERVO"), None)
+            if t0 is not None and t1 is not None:
+                fig["engage_time_s"] = t1 - t0  # engage request -> servoing
+            if ts is not None and t1 is not None:
+                fig["start_to_servo_s"] = t1 - ts  # daemon up -> servoing
+            fig["transitions"] = [f"{t.t_autopilot_s:.2f} {t.src} -> {t.dst}: {t.reason}"
+                                  for t in tr]
+    return fig
+
+
+def add_parser(sub: Any) -> None:
+    s = sub.add_parser("sitl-fly", help="take off on a real SITL, hand over to `companion "
+                       "run --engage`, measure by SITL truth, land (docs/sitl.md)")
+    s.add_argument("config", nargs="?", default=None,
+                   help="emulator scenario YAML (world + camera; default: built-in)")
+    s.add_argument("--autopilot", choices=["ardupilot", "px4"], required=True)
+    s.add_argument("--mavlink", default="", help="our link (default px4 udpin:127.0.0.1:"
+                   "14550, ardupilot tcp:127.0.0.1:5762)")
+    s.add_argument("--daemon-mavlink", default="", help="the daemon's link (default px4 "
+                   "udpin:127.0.0.1:14540, ardupilot tcp:127.0.0.1:5760)")
+    s.add_argument("--daemon-config", default="",
+                   help="daemon YAML (default configs/daemon/emulator_<autopilot>.yaml)")
+    s.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="passed to `companion run --set` (repeatable)")
+    s.add_argument("--duration", type=float, default=120.0, help="servoing time [s]")
+    s.add_argument("--settle", type=float, default=10.0, help="hold at the start [s]")
+    s.add_argument("--out", required=True, help="output directory")
+
+
+def run(args: Any) -> int:
+    o = FlyOptions(args.autopilot, args.out, float(args.duration), args.mavlink,
+                   args.daemon_mavlink, args.daemon_config, tuple(args.set),
+                   float(args.settle))
+    res = fly(o, args.config)
+    print("sitl-fly: " + json.dumps({k: res.get(k) for k in (
+        "error_at_sitl_s", "setpoint_rate_hz", "latency_ms_p50", "engage_time_s",
+        "daemon_exit_code", "converged")}), flush=True)
+    return 0 if res.get("converged") else 1
