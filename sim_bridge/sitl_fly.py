@@ -51,6 +51,8 @@ PX4_NAMES = {(2, 0): "ALTCTL", (3, 0): "POSCTL", (4, 3): "HOLD", (4, 6): "LAND",
 DEFAULT_LINKS = {"px4": ("udpin:127.0.0.1:14550", "udpin:127.0.0.1:14540"),
                  "ardupilot": ("tcp:127.0.0.1:5762", "tcp:127.0.0.1:5760")}
 SAFE = {"px4": "HOLD", "ardupilot": "BRAKE"}
+START_TOL_M = 0.15  # the start pose by truth
+START_MAX_M = 1.0  # beyond this after the wait: abort
 CONTROL = {"px4": "OFFBOARD", "ardupilot": "GUIDED_NOGPS"}
 
 
@@ -285,7 +287,13 @@ def _takeoff(f: Flight, start_W: np.ndarray, o: FlyOptions) -> None:
         f.wait("the climb", lambda: f.cam.pose is not None
                and f.cam.pose.p_W_m[2] < start_W[2] + 0.5, 60.0)
     f.target_W = start_W
-    f.wait("the start pose", lambda: _truth_err(f, start_W) < 0.05, 90.0)
+    try:  # the autopilots' own position holds wander by 0.1-0.5 m (estimator noise)
+        f.wait("the start pose", lambda: _truth_err(f, start_W) < START_TOL_M, 60.0)
+    except FlightError:
+        if _truth_err(f, start_W) > START_MAX_M:
+            raise
+        f.say(f"start pose not within {START_TOL_M} m in 60 s (error "
+              f"{_truth_err(f, start_W):.2f} m): going on")
 
 
 def _run_daemon(f: Flight, o: FlyOptions, out: Path) -> tuple[Any, int]:
@@ -353,7 +361,7 @@ def _metrics(out: Path, o: FlyOptions, rc: int, world: Any, f: Flight) -> dict[s
     try:
         res = asdict(_result(out, o.autopilot, o.duration_s, rc, controller["desired"],
                              float(controller["vehicle_mass_kg"])))
-    except (RuntimeError, KeyError, ValueError, IndexError) as exc:
+    except (RuntimeError, KeyError, ValueError, IndexError, OSError) as exc:
         res = {"error": str(exc), "daemon_exit_code": rc}
     res.update(_daemon_figures(out))
     res["error_at_sitl_s"] = _errors_at(out, np.asarray(controller["desired"]["xi_star_W_m"],
