@@ -21,24 +21,23 @@ setpoint rate, latency and engage time from the daemon's tlog.
 
 from __future__ import annotations
 
-import csv
+import dataclasses
 import json
 import math
 import os
 import subprocess
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from companion.frames import R_to_quat_wxyz, R_WB_to_euler
-from sim_bridge.emulator import Emulator
 from sim_bridge.serve_process import child_env, stop_process
 from sim_bridge.sitl_camera import MAV_COMP_ID_CAMERA, BridgeOptions, SitlCamera, request_truth
+from sim_bridge.sitl_metrics import sitl_metrics, write_truth
 
 ROOT = Path(__file__).resolve().parents[1]
 #: per autopilot: (name, base/custom mode) of what sitl-fly commands
@@ -98,6 +97,7 @@ class Flight:
         self.rows: list[list[object]] = []
         self._next = {"hb": 0.0, "sp": 0.0, "row": 0.0, "req": 0.0}
         self.texts: list[str] = []
+        self.phase = "boot"  # boot | takeoff | settle | daemon | land (truth.csv "demand")
 
     # --- the loop ------------------------------------------------------------------
     def pump(self, seconds: float) -> None:
@@ -159,9 +159,13 @@ class Flight:
         q = R_to_quat_wxyz(p.R_WB)
         e = R_WB_to_euler(p.R_WB)
         nan = float("nan")
+        # the control mode is the daemon's only while it flies (loopback's metrics look
+        # for it): sitl-fly's own OFFBOARD position hold is marked as ours
+        mode = self.mode if self.phase == "daemon" or self.mode != CONTROL[self.ap] \
+            else f"{self.mode}(sitl-fly)"
         self.rows.append([f"{p.t_boot_s:.4f}", *(f"{x:.6f}" for x in (
             *p.p_W_m, *p.v_W_m_s, *q, *e, *p.omega_B_rad_s)), nan, nan, nan, nan, nan,
-            self.mode, int(self.armed), ""])
+            mode, int(self.armed), self.phase])
 
     def _setpoint(self) -> None:
         """Position (and yaw 0 by truth) in the estimator's frame: estimate + truth
@@ -232,7 +236,7 @@ def fly(o: FlyOptions, scenario: str | None = None) -> dict[str, Any]:
     (out / "companion.session").unlink(missing_ok=True)
     cfg, doc = load_emulator(scenario, o.autopilot)
     world = load_world(doc, source=cfg.source)
-    cam = __import__("dataclasses").replace(cfg.camera, mjpeg_port=0)
+    cam = dataclasses.replace(cfg.camera, mjpeg_port=0)
     f = Flight(o, world, cam)
     start_W = np.asarray(world.initial.p_W_m, dtype=float)
     daemon: subprocess.Popen[str] | None = None
@@ -252,8 +256,9 @@ def fly(o: FlyOptions, scenario: str | None = None) -> dict[str, Any]:
 
             v = struct.unpack("<f", struct.pack("<i", 5))[0]  # PX4: int params byte-wise
             f.link.mav.param_set_send(f.sysid, 1, b"COM_OBL_RC_ACT", v, 6)
-        f.target_W = None
+        f.phase = "takeoff"
         _takeoff(f, start_W, o)
+        f.phase = "settle"
         f.say(f"at the start, error {_truth_err(f, start_W):.3f} m; settling {o.settle_s:g} s")
         f.pump(o.settle_s)
         if not f.set_mode(SAFE[o.autopilot]):
@@ -267,9 +272,11 @@ def fly(o: FlyOptions, scenario: str | None = None) -> dict[str, Any]:
         if daemon is not None and daemon.poll() is None:
             rc = stop_process(daemon, 10.0)
         _land(f, o)
-        _write_truth(f, out)
+        write_truth(out, f.rows)
         f.cam.close()
-    return _metrics(out, o, rc, world, f)
+    dcfg = o.daemon_config or str(ROOT / "configs" / "daemon" / f"emulator_{o.autopilot}.yaml")
+    return sitl_metrics(out, o.autopilot, o.duration_s, rc, dcfg, f.cam.status(),
+                        CONTROL[o.autopilot])
 
 
 def _takeoff(f: Flight, start_W: np.ndarray, o: FlyOptions) -> None:
@@ -307,6 +314,7 @@ def _run_daemon(f: Flight, o: FlyOptions, out: Path) -> tuple[Any, int]:
     for kv in o.daemon_set:
         cmd += ["--set", kv]
     f.say("handing over: " + " ".join(cmd[1:3]) + " ... --engage")
+    f.phase = "daemon"
     with open(out / "companion.txt", "w", encoding="utf-8") as log:
         d = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True,
                              env=child_env(), cwd=out)
@@ -324,6 +332,7 @@ def _run_daemon(f: Flight, o: FlyOptions, out: Path) -> tuple[Any, int]:
             f.say("the daemon did not engage within 60 s: taking it back")
             break
     rc = stop_process(d, 10.0) if d.poll() is None else int(d.returncode)
+    f.phase = "land"
     return d, rc
 
 
@@ -344,76 +353,6 @@ def _land(f: Flight, o: FlyOptions) -> None:
         f.say(f"done: armed={f.armed} mode={f.mode}")
     except Exception as exc:  # the link itself failed: nothing more we can command
         print(f"sitl-fly: error while landing: {exc}", flush=True)
-
-
-def _write_truth(f: Flight, out: Path) -> None:
-    with open(out / "truth.csv", "w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh)
-        w.writerow(Emulator.TRUTH_HEADER)
-        w.writerows(f.rows)
-
-
-def _metrics(out: Path, o: FlyOptions, rc: int, world: Any, f: Flight) -> dict[str, Any]:
-    from sim_bridge.loopback import _result
-
-    dcfg = o.daemon_config or str(ROOT / "configs" / "daemon" / f"emulator_{o.autopilot}.yaml")
-    controller = yaml.safe_load(Path(dcfg).read_text())["controller"]
-    try:
-        res = asdict(_result(out, o.autopilot, o.duration_s, rc, controller["desired"],
-                             float(controller["vehicle_mass_kg"])))
-    except (RuntimeError, KeyError, ValueError, IndexError, OSError) as exc:
-        res = {"error": str(exc), "daemon_exit_code": rc}
-    res.update(_daemon_figures(out))
-    res["error_at_sitl_s"] = _errors_at(out, np.asarray(controller["desired"]["xi_star_W_m"],
-                                                         dtype=float))
-    res["bridge"] = f.cam.status()
-    (out / "metrics.json").write_text(json.dumps(res, indent=1, default=str))
-    return res
-
-
-def _errors_at(out: Path, xi_star: np.ndarray) -> dict[str, float]:
-    """|xi - xi*| by SITL truth at 10 / 30 / 60 / 120 s after the daemon took control."""
-    with open(out / "truth.csv", encoding="utf-8") as fh:
-        rows = list(csv.DictReader(fh))
-    ctl = [r for r in rows if r["mode"] in CONTROL.values()]
-    if not ctl:
-        return {}
-    t = np.array([float(r["t_s"]) for r in rows])
-    p = np.array([[float(r[k]) for k in ("x_m", "y_m", "z_m")] for r in rows])
-    t0, t1 = float(ctl[0]["t_s"]), float(ctl[-1]["t_s"])
-    return {f"{s:g}": float(np.linalg.norm(p[int(np.searchsorted(t, t0 + s))] - xi_star))
-            for s in (10.0, 30.0, 60.0, 120.0) if t0 + s <= t1}
-
-
-def _daemon_figures(out: Path) -> dict[str, Any]:
-    """Setpoint rate, latency and engage time from the daemon's tlog / stdout."""
-    fig: dict[str, Any] = {"setpoint_rate_hz": None, "latency_ms_p50": None,
-                           "latency_ms_p95": None, "engage_time_s": None}
-    tlog = out / "companion.tlog"
-    if tlog.exists():
-        from companion.logs.analyze_load import analyze_log
-
-        try:
-            s = analyze_log(tlog).summary
-        except ValueError:
-            s = None
-        if s is not None and s.setpoints is not None:
-            fig["setpoint_rate_hz"] = s.setpoints.rate_hz
-        if s is not None and s.ibvs is not None and s.ibvs.latency_ms is not None:
-            fig["latency_ms_p50"] = s.ibvs.latency_ms.p50
-            fig["latency_ms_p95"] = s.ibvs.latency_ms.p95
-        if s is not None and s.ibvs is not None:
-            tr = s.ibvs.transitions
-            ts = tr[0].t_autopilot_s if tr else None
-            t0 = next((t.t_autopilot_s for t in tr if t.dst == "PRESTREAM"), None)
-            t1 = next((t.t_autopilot_s for t in tr if t.dst == "SERVO"), None)
-            if t0 is not None and t1 is not None:
-                fig["engage_time_s"] = t1 - t0  # engage request -> servoing
-            if ts is not None and t1 is not None:
-                fig["start_to_servo_s"] = t1 - ts  # daemon up -> servoing
-            fig["transitions"] = [f"{t.t_autopilot_s:.2f} {t.src} -> {t.dst}: {t.reason}"
-                                  for t in tr]
-    return fig
 
 
 def add_parser(sub: Any) -> None:

@@ -1,0 +1,89 @@
+"""Metrics of a ``sim-bridge sitl-fly`` flight (edge: reads the flight's files): the keys of
+``sim-bridge loopback``'s ``metrics.json`` by SITL truth, the errors at 10 / 30 / 60 /
+120 s after the daemon took control, and the daemon's setpoint rate, latency and engage
+time from its tlog (``companion analyze``'s reader)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from sim_bridge.emulator import Emulator
+
+
+def write_truth(out: Path, rows: list[list[object]]) -> None:
+    """``truth.csv`` in the emulator's columns (what loopback's metrics read)."""
+    with open(out / "truth.csv", "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(Emulator.TRUTH_HEADER)
+        w.writerows(rows)
+
+
+def sitl_metrics(out: Path, autopilot: str, duration_s: float, rc: int, daemon_config: str,
+                 bridge: dict[str, Any], control_mode: str) -> dict[str, Any]:
+    """``metrics.json``: loopback's keys by SITL truth, and the daemon's figures."""
+    from sim_bridge.loopback import _result
+
+    controller = yaml.safe_load(Path(daemon_config).read_text())["controller"]
+    try:
+        res = asdict(_result(out, autopilot, duration_s, rc, controller["desired"],
+                             float(controller["vehicle_mass_kg"])))
+    except (RuntimeError, KeyError, ValueError, IndexError, OSError) as exc:
+        res = {"error": str(exc), "daemon_exit_code": rc}
+    res.update(_daemon_figures(out))
+    res["error_at_sitl_s"] = errors_at(out, np.asarray(controller["desired"]["xi_star_W_m"],
+                                                        dtype=float), control_mode)
+    res["bridge"] = bridge
+    (out / "metrics.json").write_text(json.dumps(res, indent=1, default=str))
+    return res
+
+
+def errors_at(out: Path, xi_star: np.ndarray, control_mode: str) -> dict[str, float]:
+    """|xi - xi*| by SITL truth at 10 / 30 / 60 / 120 s after the daemon took control."""
+    with open(out / "truth.csv", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    ctl = [r for r in rows if r["mode"] == control_mode]
+    if not ctl:
+        return {}
+    t = np.array([float(r["t_s"]) for r in rows])
+    p = np.array([[float(r[k]) for k in ("x_m", "y_m", "z_m")] for r in rows])
+    t0, t1 = float(ctl[0]["t_s"]), float(ctl[-1]["t_s"])
+    return {f"{s:g}": float(np.linalg.norm(p[int(np.searchsorted(t, t0 + s))] - xi_star))
+            for s in (10.0, 30.0, 60.0, 120.0) if t0 + s <= t1}
+
+
+def _daemon_figures(out: Path) -> dict[str, Any]:
+    """Setpoint rate, latency and engage time from the daemon's tlog / stdout."""
+    fig: dict[str, Any] = {"setpoint_rate_hz": None, "latency_ms_p50": None,
+                           "latency_ms_p95": None, "engage_time_s": None}
+    tlog = out / "companion.tlog"
+    if tlog.exists():
+        from companion.logs.analyze_load import analyze_log
+
+        try:
+            s = analyze_log(tlog).summary
+        except ValueError:
+            s = None
+        if s is not None and s.setpoints is not None:
+            fig["setpoint_rate_hz"] = s.setpoints.rate_hz
+        if s is not None and s.ibvs is not None and s.ibvs.latency_ms is not None:
+            fig["latency_ms_p50"] = s.ibvs.latency_ms.p50
+            fig["latency_ms_p95"] = s.ibvs.latency_ms.p95
+        if s is not None and s.ibvs is not None:
+            tr = s.ibvs.transitions
+            ts = tr[0].t_autopilot_s if tr else None
+            t0 = next((t.t_autopilot_s for t in tr if t.dst == "PRESTREAM"), None)
+            t1 = next((t.t_autopilot_s for t in tr if t.dst == "SERVO"), None)
+            if t0 is not None and t1 is not None:
+                fig["engage_time_s"] = t1 - t0  # engage request -> servoing
+            if ts is not None and t1 is not None:
+                fig["start_to_servo_s"] = t1 - ts  # daemon up -> servoing
+            fig["transitions"] = [f"{t.t_autopilot_s:.2f} {t.src} -> {t.dst}: {t.reason}"
+                                  for t in tr]
+    return fig
