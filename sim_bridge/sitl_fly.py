@@ -55,6 +55,14 @@ START_MAX_M = 1.0  # beyond this after the wait: abort
 CONTROL = {"px4": "OFFBOARD", "ardupilot": "GUIDED_NOGPS"}
 
 
+#: how the vehicle is held when the daemon is started with --engage:
+#: safe: the safe mode (PX4 Hold, ArduPilot BRAKE), as docs/daemon.md documents today;
+#: takeover: sitl-fly's own truth-corrected position hold goes on (PX4 OFFBOARD,
+#: ArduPilot GUIDED) until the daemon says it engages; PX4 needs the daemon's
+#: `--takeover` (branch handover) for that, and it is added
+HANDOVERS = ("safe", "takeover")
+
+
 class FlightError(RuntimeError):
     pass
 
@@ -70,6 +78,11 @@ class FlyOptions:
     daemon_set: tuple[str, ...] = ()
     settle_s: float = 10.0
     boot_timeout_s: float = 120.0
+    handover: str = "safe"  # safe | takeover (see HANDOVERS)
+
+    def __post_init__(self) -> None:
+        if self.handover not in HANDOVERS:
+            raise ValueError(f"--handover {self.handover!r}: one of {', '.join(HANDOVERS)}")
 
 
 class Flight:
@@ -261,10 +274,11 @@ def fly(o: FlyOptions, scenario: str | None = None) -> dict[str, Any]:
         f.phase = "settle"
         f.say(f"at the start, error {_truth_err(f, start_W):.3f} m; settling {o.settle_s:g} s")
         f.pump(o.settle_s)
-        if not f.set_mode(SAFE[o.autopilot]):
-            raise FlightError(f"{SAFE[o.autopilot]} refused")
-        f.target_W = None  # the safe mode holds it now
-        f.pump(2.0)
+        if o.handover == "safe":
+            if not f.set_mode(SAFE[o.autopilot]):
+                raise FlightError(f"{SAFE[o.autopilot]} refused")
+            f.target_W = None  # the safe mode holds it now
+            f.pump(2.0)
         daemon, rc = _run_daemon(f, o, out)
     except (FlightError, OSError, KeyboardInterrupt) as exc:
         f.say(f"aborted: {exc}")
@@ -311,6 +325,8 @@ def _run_daemon(f: Flight, o: FlyOptions, out: Path) -> tuple[Any, int]:
            str(out / "companion.tlog")]
     if o.autopilot == "ardupilot":
         cmd += ["--set", "link.safe_mode=BRAKE"]
+    if o.handover == "takeover" and o.autopilot == "px4":
+        cmd += ["--takeover"]
     for kv in o.daemon_set:
         cmd += ["--set", kv]
     f.say("handing over: " + " ".join(cmd[1:3]) + " ... --engage")
@@ -322,8 +338,12 @@ def _run_daemon(f: Flight, o: FlyOptions, out: Path) -> tuple[Any, int]:
     limit = t_req + o.duration_s + 90.0
     control = CONTROL[o.autopilot]
     was_control = False
+    log_path = out / "companion.txt"
     while d.poll() is None and time.monotonic() < limit:
         f.pump(0.2)
+        if f.target_W is not None and _daemon_engaging(log_path):
+            f.target_W = None  # the daemon streams now: ours stop
+            f.say("the daemon engages: our position hold stops")
         was_control |= f.mode == control
         if f.mode not in (control, SAFE[o.autopilot], "") and f.armed:
             f.say(f"mode {f.mode} during the daemon's flight: taking it back")
@@ -334,6 +354,15 @@ def _run_daemon(f: Flight, o: FlyOptions, out: Path) -> tuple[Any, int]:
     rc = stop_process(d, 10.0) if d.poll() is None else int(d.returncode)
     f.phase = "land"
     return d, rc
+
+
+def _daemon_engaging(log_path: Path) -> bool:
+    """The daemon's stdout shows it started streaming its own setpoints."""
+    try:
+        text = log_path.read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return False
+    return any(f"-> {p}" in text for p in ("PRESTREAM", "ENGAGING", "SERVO", "FAILSAFE"))
 
 
 def _land(f: Flight, o: FlyOptions) -> None:
@@ -371,13 +400,17 @@ def add_parser(sub: Any) -> None:
                    help="passed to `companion run --set` (repeatable)")
     s.add_argument("--duration", type=float, default=120.0, help="servoing time [s]")
     s.add_argument("--settle", type=float, default=10.0, help="hold at the start [s]")
+    s.add_argument("--handover", choices=HANDOVERS, default="safe",
+                   help="safe: the safe mode holds the vehicle at the engage (documented); "
+                        "takeover: our position hold until the daemon engages (PX4: "
+                        "`companion run --takeover`)")
     s.add_argument("--out", required=True, help="output directory")
 
 
 def run(args: Any) -> int:
     o = FlyOptions(args.autopilot, args.out, float(args.duration), args.mavlink,
                    args.daemon_mavlink, args.daemon_config, tuple(args.set),
-                   float(args.settle))
+                   float(args.settle), handover=args.handover)
     res = fly(o, args.config)
     print("sitl-fly: " + json.dumps({k: res.get(k) for k in (
         "error_at_sitl_s", "setpoint_rate_hz", "latency_ms_p50", "engage_time_s",
