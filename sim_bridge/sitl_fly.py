@@ -79,6 +79,7 @@ class FlyOptions:
     settle_s: float = 10.0
     boot_timeout_s: float = 120.0
     handover: str = "safe"  # safe | takeover (see HANDOVERS)
+    companion: str = ""  # the `companion` executable; "" = this installation's
 
     def __post_init__(self) -> None:
         if self.handover not in HANDOVERS:
@@ -319,7 +320,8 @@ def _takeoff(f: Flight, start_W: np.ndarray, o: FlyOptions) -> None:
 
 def _run_daemon(f: Flight, o: FlyOptions, out: Path) -> tuple[Any, int]:
     dcfg = o.daemon_config or str(ROOT / "configs" / "daemon" / f"emulator_{o.autopilot}.yaml")
-    cmd = [str(Path(sys.executable).parent / "companion"), "run", dcfg, "--mavlink",
+    cmd = [o.companion or str(Path(sys.executable).parent / "companion"), "run", dcfg,
+           "--mavlink",
            o.daemon_mavlink or DEFAULT_LINKS[o.autopilot][1], "--camera", f.cam.url,
            "--engage", "--duration", f"{o.duration_s:g}", "--tlog",
            str(out / "companion.tlog")]
@@ -404,13 +406,15 @@ def add_parser(sub: Any) -> None:
                    help="safe: the safe mode holds the vehicle at the engage (documented); "
                         "takeover: our position hold until the daemon engages (PX4: "
                         "`companion run --takeover`)")
+    s.add_argument("--companion", default="", metavar="EXE",
+                   help="the `companion` executable to fly (default: this installation's)")
     s.add_argument("--out", required=True, help="output directory")
 
 
 def run(args: Any) -> int:
     o = FlyOptions(args.autopilot, args.out, float(args.duration), args.mavlink,
                    args.daemon_mavlink, args.daemon_config, tuple(args.set),
-                   float(args.settle), handover=args.handover)
+                   float(args.settle), handover=args.handover, companion=args.companion)
     res = fly(o, args.config)
     print("sitl-fly: " + json.dumps({k: res.get(k) for k in (
         "error_at_sitl_s", "setpoint_rate_hz", "latency_ms_p50", "engage_time_s",
