@@ -28,8 +28,12 @@ def test_sitl_fly_engages_converges_and_lands(tmp_path: Path, autopilot: str) ->
         sh.ardupilot_bin()
     out = tmp_path / "out"
     with start(tmp_path):
+        # PX4: Hold does not hold SIH's truth (its estimator wanders 1-2 m and 10 deg, the
+        # target leaves the view): our OFFBOARD hold until the daemon takes over
+        # (`companion run --takeover`); ArduPilot: BRAKE
+        how = ["--handover", "takeover"] if autopilot == "px4" else []
         r = subprocess.run([sys.executable, "-m", "sim_bridge.cli", "sitl-fly", "--autopilot",
-                            autopilot, "--duration", "60", "--out", str(out)],
+                            autopilot, "--duration", "60", "--out", str(out), *how],
                            capture_output=True, text=True, env=child_env(), timeout=600)
     m = json.loads((out / "metrics.json").read_text())
     with open(out / "truth.csv", encoding="utf-8") as fh:
