@@ -50,6 +50,7 @@ PX4_NAMES = {(2, 0): "ALTCTL", (3, 0): "POSCTL", (4, 3): "HOLD", (4, 6): "LAND",
 DEFAULT_LINKS = {"px4": ("udpin:127.0.0.1:14550", "udpin:127.0.0.1:14540"),
                  "ardupilot": ("tcp:127.0.0.1:5762", "tcp:127.0.0.1:5760")}
 SAFE = {"px4": "HOLD", "ardupilot": "BRAKE"}
+OURS = ("OFFBOARD", "GUIDED", "GUIDED_NOGPS")  # modes loopback's metrics count as commanded
 START_TOL_M = 0.15  # the start pose by truth
 START_MAX_M = 1.0  # beyond this after the wait: abort
 CONTROL = {"px4": "OFFBOARD", "ardupilot": "GUIDED_NOGPS"}
@@ -175,7 +176,7 @@ class Flight:
         nan = float("nan")
         # the control mode is the daemon's only while it flies (loopback's metrics look
         # for it): sitl-fly's own OFFBOARD position hold is marked as ours
-        mode = self.mode if self.phase == "daemon" or self.mode != CONTROL[self.ap] \
+        mode = self.mode if self.phase == "daemon" or self.mode not in OURS \
             else f"{self.mode}(sitl-fly)"
         self.rows.append([f"{p.t_boot_s:.4f}", *(f"{x:.6f}" for x in (
             *p.p_W_m, *p.v_W_m_s, *q, *e, *p.omega_B_rad_s)), nan, nan, nan, nan, nan,
@@ -290,7 +291,8 @@ def fly(o: FlyOptions, scenario: str | None = None) -> dict[str, Any]:
         write_truth(out, f.rows)
         f.cam.close()
     dcfg = o.daemon_config or str(ROOT / "configs" / "daemon" / f"emulator_{o.autopilot}.yaml")
-    return sitl_metrics(out, o.autopilot, o.duration_s, rc, dcfg, f.cam.status(),
+    return sitl_metrics(out, o.autopilot, o.duration_s, rc, dcfg,
+                        {**f.cam.status(), "end_armed": f.armed, "end_mode": f.mode},
                         CONTROL[o.autopilot])
 
 

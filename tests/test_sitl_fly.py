@@ -39,6 +39,6 @@ def test_sitl_fly_engages_converges_and_lands(tmp_path: Path, autopilot: str) ->
     with open(out / "truth.csv", encoding="utf-8") as fh:
         rows = list(csv.DictReader(fh))
     # safety first: on the ground (world z = 0 within 0.2 m) and disarmed at the end
-    assert rows and rows[-1]["armed"] == "0" and abs(float(rows[-1]["z_m"])) < 0.2, r.stdout
+    assert m["bridge"]["end_armed"] is False and abs(float(rows[-1]["z_m"])) < 0.2, r.stdout
     assert m["setpoint_rate_hz"] is not None and m["setpoint_rate_hz"] > 45.0, m
     assert m["error_at_sitl_s"].get("60", 1e9) < 0.05, (m["error_at_sitl_s"], r.stdout[-3000:])
