@@ -71,7 +71,8 @@ def _daemon_figures(out: Path) -> dict[str, Any]:
         except ValueError:
             s = None
         if s is not None and s.setpoints is not None:
-            fig["setpoint_rate_hz"] = s.setpoints.rate_hz
+            fig["setpoint_rate_hz"] = s.setpoints.rate_hz  # 1 / median interval
+            fig["setpoint_mean_rate_hz"] = s.setpoints.mean_rate_hz
         if s is not None and s.ibvs is not None and s.ibvs.latency_ms is not None:
             fig["latency_ms_p50"] = s.ibvs.latency_ms.p50
             fig["latency_ms_p95"] = s.ibvs.latency_ms.p95
