@@ -348,6 +348,10 @@ def _run_daemon(f: Flight, o: FlyOptions, out: Path) -> tuple[Any, int]:
         if f.target_W is not None and _daemon_engaging(log_path):
             f.target_W = None  # the daemon streams now: ours stop
             f.say("the daemon engages: our position hold stops")
+        if _daemon_said(log_path, "-> FAILSAFE"):
+            f.pump(3.0)  # its safe mode holds the vehicle; then ours takes it
+            f.say("the daemon failed safe: taking the vehicle back")
+            break
         was_control |= f.mode == control
         if f.mode not in (control, SAFE[o.autopilot], "") and f.armed:
             f.say(f"mode {f.mode} during the daemon's flight: taking it back")
@@ -360,13 +364,18 @@ def _run_daemon(f: Flight, o: FlyOptions, out: Path) -> tuple[Any, int]:
     return d, rc
 
 
-def _daemon_engaging(log_path: Path) -> bool:
-    """The daemon's stdout shows it started streaming its own setpoints."""
+def _daemon_said(log_path: Path, *what: str) -> bool:
     try:
         text = log_path.read_text(encoding="utf-8", errors="replace")
     except OSError:
         return False
-    return any(f"-> {p}" in text for p in ("PRESTREAM", "ENGAGING", "SERVO", "FAILSAFE"))
+    return any(w in text for w in what)
+
+
+def _daemon_engaging(log_path: Path) -> bool:
+    """The daemon's stdout shows it started streaming its own setpoints."""
+    return _daemon_said(log_path, *(f"-> {p}" for p in ("PRESTREAM", "ENGAGING", "SERVO",
+                                                         "FAILSAFE")))
 
 
 def _land(f: Flight, o: FlyOptions) -> None:
