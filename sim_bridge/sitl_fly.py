@@ -36,7 +36,13 @@ import numpy as np
 
 from companion.frames import R_to_quat_wxyz, R_WB_to_euler
 from sim_bridge.serve_process import child_env, stop_process
-from sim_bridge.sitl_camera import MAV_COMP_ID_CAMERA, BridgeOptions, SitlCamera, request_truth
+from sim_bridge.sitl_camera import (
+    MAV_COMP_ID_CAMERA,
+    BridgeOptions,
+    SitlCamera,
+    _triple,
+    request_truth,
+)
 from sim_bridge.sitl_metrics import sitl_metrics, write_truth
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -81,6 +87,7 @@ class FlyOptions:
     boot_timeout_s: float = 120.0
     handover: str = "safe"  # safe | takeover (see HANDOVERS)
     companion: str = ""  # the `companion` executable; "" = this installation's
+    start_W_m: tuple[float, float, float] | None = None  # None: the scenario's start
 
     def __post_init__(self) -> None:
         if self.handover not in HANDOVERS:
@@ -253,7 +260,7 @@ def fly(o: FlyOptions, scenario: str | None = None) -> dict[str, Any]:
     world = load_world(doc, source=cfg.source)
     cam = dataclasses.replace(cfg.camera, mjpeg_port=0)
     f = Flight(o, world, cam)
-    start_W = np.asarray(world.initial.p_W_m, dtype=float)
+    start_W = np.asarray(o.start_W_m or world.initial.p_W_m, dtype=float)
     daemon: subprocess.Popen[str] | None = None
     rc = -1
     try:
@@ -419,13 +426,16 @@ def add_parser(sub: Any) -> None:
                         "`companion run --takeover`)")
     s.add_argument("--companion", default="", metavar="EXE",
                    help="the `companion` executable to fly (default: this installation's)")
+    s.add_argument("--start", default=None, metavar="N,E,D",
+                   help="fly to this start position (world frame) instead of the scenario's")
     s.add_argument("--out", required=True, help="output directory")
 
 
 def run(args: Any) -> int:
     o = FlyOptions(args.autopilot, args.out, float(args.duration), args.mavlink,
                    args.daemon_mavlink, args.daemon_config, tuple(args.set),
-                   float(args.settle), handover=args.handover, companion=args.companion)
+                   float(args.settle), handover=args.handover, companion=args.companion,
+                   start_W_m=_triple(args.start, "--start") if args.start else None)
     res = fly(o, args.config)
     print("sitl-fly: " + json.dumps({k: res.get(k) for k in (
         "error_at_sitl_s", "setpoint_rate_hz", "latency_ms_p50", "engage_time_s",
