@@ -328,7 +328,7 @@ def run_sitl_camera(world: WorldConfig, cam: CameraConfig, opts: BridgeOptions, 
         link.close()
 
 
-def _triple(text: str, name: str) -> tuple[float, float, float]:
+def parse_triple(text: str, name: str) -> tuple[float, float, float]:
     try:
         v = tuple(float(x) for x in text.split(","))
     except ValueError:
@@ -375,8 +375,8 @@ def run(args: Any) -> int:
     if args.timestamp_header:
         cam = replace(cam, timestamp_header=args.timestamp_header)
     opts = BridgeOptions(
-        args.autopilot, _triple(args.origin, "--origin") if args.origin else None,
-        _triple(args.scene_origin, "--scene-origin") if args.scene_origin else None,
+        args.autopilot, parse_triple(args.origin, "--origin") if args.origin else None,
+        parse_triple(args.scene_origin, "--scene-origin") if args.scene_origin else None,
         float(args.truth_rate), args.filter_tau)
     try:
         return run_sitl_camera(world, cam, opts, args.mavlink, args.duration,

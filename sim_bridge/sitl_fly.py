@@ -40,7 +40,7 @@ from sim_bridge.sitl_camera import (
     MAV_COMP_ID_CAMERA,
     BridgeOptions,
     SitlCamera,
-    _triple,
+    parse_triple,
     request_truth,
 )
 from sim_bridge.sitl_metrics import sitl_metrics, write_truth
@@ -435,7 +435,7 @@ def run(args: Any) -> int:
     o = FlyOptions(args.autopilot, args.out, float(args.duration), args.mavlink,
                    args.daemon_mavlink, args.daemon_config, tuple(args.set),
                    float(args.settle), handover=args.handover, companion=args.companion,
-                   start_W_m=_triple(args.start, "--start") if args.start else None)
+                   start_W_m=parse_triple(args.start, "--start") if args.start else None)
     res = fly(o, args.config)
     print("sitl-fly: " + json.dumps({k: res.get(k) for k in (
         "error_at_sitl_s", "setpoint_rate_hz", "latency_ms_p50", "engage_time_s",
