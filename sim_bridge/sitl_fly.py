@@ -333,7 +333,8 @@ def _run_daemon(f: Flight, o: FlyOptions, out: Path) -> tuple[Any, int]:
            "--mavlink",
            o.daemon_mavlink or DEFAULT_LINKS[o.autopilot][1], "--camera", f.cam.url,
            "--engage", "--duration", f"{o.duration_s:g}", "--tlog",
-           str(out / "companion.tlog")]
+           str(out / "companion.tlog"),  # the session marker in OUT, not beside CONFIG
+           "--set", f"daemon.session_file={out / 'companion.session'}"]
     if o.autopilot == "ardupilot":
         cmd += ["--set", "link.safe_mode=BRAKE"]
     if o.handover == "takeover" and o.autopilot == "px4":
