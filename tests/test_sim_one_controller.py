@@ -77,8 +77,11 @@ def test_lawrun_batch_equals_one_vehicle_ticks():
     """The batch form of the daemon's tick (basin) gives, entry by entry, the commands and
     monitor states of the one-vehicle form (daemon, simulate). Tolerance 1e-6 relative:
     a batch's filter sub-steps follow its stiffest entry (observer.propagate_filter),
-    which moves the result by the filter's step accuracy (~1e-7; measured 1.6e-8)."""
-    sc = load_scenario(realistic())
+    which moves the result by the filter's step accuracy (~1e-7; measured 1.6e-8). Both
+    forms take the autopilot's yaw (a batch has no per-vehicle heading fix)."""
+    d = realistic()
+    d["controller"]["heading"] = {"source": "autopilot"}
+    sc = load_scenario(d)
     sp = sc.session_params()
     marks = sc.world.target.marks_W_m
     xi = np.array([[-4.5, -2.0, -4.0], [-6.0, 1.0, -3.0], [-2.0, 2.9, -3.0]])
