@@ -102,7 +102,8 @@ class TruthStream:
         anything else (the personality's)."""
         if msg.get_type() not in ("COMMAND_LONG", "COMMAND_INT"):
             return None
-        if msg.command != M.MAV_CMD_SET_MESSAGE_INTERVAL or round(msg.param1) != self.msg_id:
+        if msg.command != M.MAV_CMD_SET_MESSAGE_INTERVAL or not math.isfinite(msg.param1) \
+                or round(msg.param1) != self.msg_id:
             return None
         if msg.target_system not in (0, self.sysid) or \
                 msg.target_component not in (0, self.compid):

@@ -112,7 +112,11 @@ def emulator(tmp: Path, speed: float = 1.0) -> Iterator[Session]:
     tmp.mkdir(parents=True, exist_ok=True)
     s_url, d_url = link_urls("px4")
     stlog = tmp / "serve.tlog"
-    serve = start_serve([str(serve_config(tmp, "px4")), "--autopilot", "px4", "--url", s_url,
+    # COM_OBL_RC_ACT 5 (Hold), as docs/daemon.md asks: with PX4's default 0 a SIGKILLed
+    # daemon leaves the vehicle in Position, which without RC lands it before the next run
+    cfg = serve_config(tmp, "px4", extra={"autopilot": {"params": {
+        "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5}}})
+    serve = start_serve([str(cfg), "--autopilot", "px4", "--url", s_url,
                          "--speed", str(speed), "--mjpeg-port", "0", "--tlog", str(stlog),
                          "--truth-log", str(tmp / "truth.csv"), "--status",
                          str(tmp / "status.json")], cwd=tmp, ready_timeout_s=60.0)

@@ -40,9 +40,10 @@ def test_ibvs_section_matches_the_daemon(flight: Flight, tmp_path: Path) -> None
         [(p[0], p[3]) for p in fs]
     phases = [p.phase for p in b.phases]
     assert phases.index("SERVO") < phases.index("FAILSAFE")
-    # law ticks at the control rate (50 Hz autopilot time = 100 Hz of tlog wall time); how
-    # many depends on when the loaded machine let the daemon engage (38 .. 420 seen)
-    assert b.n_ticks >= 10 and abs(b.law_rate_hz - 50.0 * SPEED) < 0.15 * 50.0 * SPEED
+    # law ticks at the control rate, 50 Hz of autopilot time (analyze re-stamps a log
+    # flown at a speed-up in the autopilot's clock); how many depends on when the loaded
+    # machine let the daemon engage (38 .. 420 seen)
+    assert b.n_ticks >= 10 and abs(b.law_rate_hz - 50.0) < 0.15 * 50.0
     assert b.latency_ms is not None and 0.0 < b.latency_ms.p50 < 200.0
     assert b.hover_throttle is not None and 0.3 < b.hover_throttle < 0.45
     # the vector and the NAMED_VALUE_FLOATs carry the same state, tick by tick

@@ -401,3 +401,24 @@ def test_frames_pair_with_the_attitude_whatever_its_lag(lag_s: float) -> None:
     for f in paired:  # yaw = 0.5 rad/s x capture time: slerp at the right instant
         assert np.arctan2(f.R_WB_cap[1, 0], f.R_WB_cap[0, 0]) == \
             pytest.approx(0.5 * f.t_cap_s, abs=1e-9)
+
+
+def test_failsafe_hands_over_again_from_a_mode_that_descends_unattended():
+    """After a link outage PX4 may have switched to its own offboard-loss action (Position,
+    COM_OBL_RC_ACT 0), which without RC descends and lands: once the link is back the
+    FAILSAFE phase requests the safe mode again (every safe_retry_s). The same mode with
+    nothing descending (a pilot with RC) is left alone."""
+    p = MachineParams()
+    s = MachineState(phase=Phase.FAILSAFE, from_mode="OFFBOARD")
+    base = dict(link_ok=True, attitude_ok=True, armed=True, mode=ModeKind.OTHER,
+                target_age_s=None, prereq_ok=False, mode_name="POSCTL")
+    why = "POSCTL follows the throttle stick and there is no RC: it descends"
+    d = advance(s, Inputs(10.0, **base, unattended=why), p)
+    assert d.request == "safe"
+    d2 = advance(d.state, Inputs(10.0 + p.safe_retry_s / 2, **base, unattended=why), p)
+    assert d2.request is None  # not faster than safe_retry_s
+    d3 = advance(d2.state, Inputs(10.0 + p.safe_retry_s, **base, unattended=why), p)
+    assert d3.request == "safe"
+    assert advance(s, Inputs(10.0, **base), p).request is None  # a pilot's POSCTL (RC present)
+    assert advance(s, Inputs(10.0, **{**base, "link_ok": False}, unattended=why), p).request \
+        is None  # nothing is sent into a dead link

@@ -38,6 +38,7 @@ from companion.daemon.states import Decision, Inputs, MachineState, Phase, RcSwi
 from companion.frames import camera_mount_R_BC
 from companion.ibvs.features import FeatureError, Features, derotate_bearings
 from companion.ibvs.law import LawOutput
+from companion.link import safemode
 from companion.link.autopilot import (
     AutopilotProfile,
     ModeKind,
@@ -363,7 +364,9 @@ class Daemon(HandoverMixin, InboundMixin):
                      fault, trip, self.stop_reason, takeover=self.engage_takeover,
                      mode_name=self.mode_name, mode_by_ack=self.mode_by_ack,
                      hold_modes=self.prof.hold_modes_text,
-                     safe_mode=self.prof.safe_mode_name)
+                     safe_mode=self.prof.safe_mode_name,
+                     unattended=safemode.unattended_descent(self.prof.flavour,
+                                                            self.mode_name, self._sensors(t)))
         d = advance(self.ms, inp, self.rc.daemon.machine)
         self._orphan(t, d.state.phase)
         self.engage_event = self.engage_flag = False  # the machine keeps it pending

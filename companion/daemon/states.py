@@ -95,6 +95,7 @@ class Inputs:
     mode_by_ack: bool = False  # the mode was confirmed by COMMAND_ACK (not a heartbeat)
     hold_modes: str = ""  # the modes an engage starts from, for messages
     safe_mode: str = "the safe mode"  # its name, for messages
+    unattended: str = ""  # why the mode descends with nobody on the sticks (safemode)
 
 
 @dataclass(frozen=True)
@@ -242,8 +243,11 @@ def advance(s: MachineState, i: Inputs, p: MachineParams) -> Decision:
     # --- the passive phases -----------------------------------------------------
     if ph is Phase.FAILSAFE:
         req = None
-        held = i.mode is ModeKind.CONTROL or (i.mode is ModeKind.HOLD and bool(s.from_mode) and
-                                              i.mode_name == s.from_mode)
+        # the vehicle is still ours to hand over: in the control mode, in the mode we took
+        # it from, or in a mode that descends with nobody on the sticks (PX4's own
+        # offboard-loss action Position without RC, entered while our link was down)
+        held = i.mode is ModeKind.CONTROL or bool(i.unattended) or (
+            i.mode is ModeKind.HOLD and bool(s.from_mode) and i.mode_name == s.from_mode)
         if i.link_ok and held and (
                 s.last_request_s is None or t - s.last_request_s >= p.safe_retry_s):
             req, s = "safe", replace(s, last_request_s=t)

@@ -27,7 +27,16 @@ from companion.link.autopilot import SAFE_MODES, Flavour
 #: PX4 COM_OBL_RC_ACT values (commander's offboard-loss actions)
 PX4_OBL_ACTIONS = {0: "Position", 1: "Altitude", 2: "Manual", 3: "Return", 4: "Land",
                    5: "Hold", 6: "Terminate", 7: "Disarm"}
-STICK_FOLLOWERS = {Flavour.ARDUPILOT: ("ALT_HOLD", "LOITER"), Flavour.PX4: ("POSCTL",)}
+STICK_FOLLOWERS = {Flavour.ARDUPILOT: ("ALT_HOLD", "LOITER"), Flavour.PX4: ("POSCTL", "ALTCTL")}
+
+
+def unattended_descent(fl: Flavour, mode: str, s: Sensors) -> str:
+    """Why ``mode`` descends with nobody on the sticks ("" if it does not): a
+    stick-following mode with no RC at all, e.g. PX4's offboard-loss action Position
+    (COM_OBL_RC_ACT 0), which without RC descends and lands."""
+    if mode in STICK_FOLLOWERS[fl] and s.rc_throttle_us is None:
+        return f"{mode} follows the throttle stick and there is no RC: it descends"
+    return ""
 
 
 @dataclass(frozen=True)

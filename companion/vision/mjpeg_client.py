@@ -175,7 +175,7 @@ class MjpegClient:
         if not timestamp_headers:
             raise ValueError("timestamp_headers must name at least one header")
         self.url = url
-        self.timestamp_headers = tuple(h.lower() for h in timestamp_headers)
+        self.timestamp_headers = tuple(timestamp_headers)  # as configured, for messages
         self._flags = cv2.IMREAD_GRAYSCALE if grayscale else cv2.IMREAD_COLOR
         self._sock = socket.create_connection((u.hostname, u.port or 80), timeout=timeout_s)
         try:
@@ -236,7 +236,7 @@ class MjpegClient:
         ctype = part.headers.get("content-type", "image/jpeg").lower()
         if not ctype.startswith("image/jpeg"):
             raise MjpegPartError(f"part Content-Type {ctype!r}")
-        name = next((h for h in self.timestamp_headers if h in part.headers), None)
+        name = next((h for h in self.timestamp_headers if h.lower() in part.headers), None)
         seq = part.int_header("X-Frame-Seq")
         t_us = None if name is None else part.int_header(name)
         img = None
