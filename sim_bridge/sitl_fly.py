@@ -9,7 +9,10 @@
    not move the start), and holds it for ``--settle`` s.
 3. Hands over as ``docs/daemon.md`` documents: the vehicle in the safe mode that holds it
    (PX4 Hold, ArduPilot BRAKE) and ``companion run CONFIG --engage --duration S`` as a
-   separate process on its own link.
+   separate process on its own link; or (``--handover takeover``) sitl-fly holds it in
+   the control mode itself, as another controller (PX4 OFFBOARD position setpoints,
+   ArduPilot GUIDED_NOGPS attitude + thrust, :mod:`sim_bridge.sitl_hold`), and the
+   daemon runs with ``--engage --takeover`` (:mod:`sim_bridge.sitl_daemon`).
 4. Records the truth (``truth.csv``, the emulator's columns) while the daemon flies.
 5. After the daemon's duration (it hands back to its safe mode and exits), or on any
    failure, takes the vehicle back into the mode that holds altitude and lands it, then
@@ -25,8 +28,6 @@ import dataclasses
 import json
 import math
 import os
-import subprocess
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,8 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.frames import R_to_quat_wxyz, R_WB_to_euler
-from sim_bridge.serve_process import child_env, stop_process
+from companion.frames import R_to_quat_wxyz, R_WB_to_euler, euler_to_R_WB
 from sim_bridge.sitl_camera import (
     MAV_COMP_ID_CAMERA,
     BridgeOptions,
@@ -43,9 +43,17 @@ from sim_bridge.sitl_camera import (
     parse_triple,
     request_truth,
 )
+from sim_bridge.sitl_daemon import (
+    CONTROL,
+    DEFAULT_LINKS,
+    SAFE,
+    check_refusal,
+    daemon_config,
+    run_daemon,
+)
+from sim_bridge.sitl_hold import attitude_hold
 from sim_bridge.sitl_metrics import sitl_metrics, write_truth
 
-ROOT = Path(__file__).resolve().parents[1]
 #: per autopilot: (name, base/custom mode) of what sitl-fly commands
 PX4_MODES = {"HOLD": (4, 3), "OFFBOARD": (6, 0), "LAND": (4, 6)}
 AP_MODES = {"GUIDED": 4, "BRAKE": 17, "LAND": 9, "ALT_HOLD": 2, "LOITER": 5, "GUIDED_NOGPS": 20}
@@ -53,20 +61,17 @@ AP_NAMES = {v: k for k, v in AP_MODES.items()}
 PX4_NAMES = {(2, 0): "ALTCTL", (3, 0): "POSCTL", (4, 3): "HOLD", (4, 6): "LAND",
              (4, 2): "TAKEOFF", (4, 5): "RTL", (6, 0): "OFFBOARD", (7, 0): "STABILIZED",
              (1, 0): "MANUAL"}
-DEFAULT_LINKS = {"px4": ("udpin:127.0.0.1:14550", "udpin:127.0.0.1:14540"),
-                 "ardupilot": ("tcp:127.0.0.1:5762", "tcp:127.0.0.1:5760")}
-SAFE = {"px4": "HOLD", "ardupilot": "BRAKE"}
 OURS = ("OFFBOARD", "GUIDED", "GUIDED_NOGPS")  # modes loopback's metrics count as commanded
 START_TOL_M = 0.15  # the start pose by truth
 START_MAX_M = 1.0  # beyond this after the wait: abort
-CONTROL = {"px4": "OFFBOARD", "ardupilot": "GUIDED_NOGPS"}
+GUID_OPTIONS_THRUST = 8.0  # ArduPilot: SET_ATTITUDE_TARGET thrust is a throttle
 
 
 #: how the vehicle is held when the daemon is started with --engage:
 #: safe: the safe mode (PX4 Hold, ArduPilot BRAKE), as docs/daemon.md documents today;
-#: takeover: sitl-fly's own truth-corrected position hold goes on (PX4 OFFBOARD,
-#: ArduPilot GUIDED) until the daemon says it engages; PX4 needs the daemon's
-#: `--takeover` (branch handover) for that, and it is added
+#: takeover: sitl-fly holds the vehicle in the control mode as another controller would
+#: (PX4 OFFBOARD position setpoints; ArduPilot GUIDED_NOGPS attitude + thrust by truth)
+#: until the daemon, run with `--engage --takeover`, says it servos
 HANDOVERS = ("safe", "takeover")
 
 
@@ -88,6 +93,8 @@ class FlyOptions:
     handover: str = "safe"  # safe | takeover (see HANDOVERS)
     companion: str = ""  # the `companion` executable; "" = this installation's
     start_W_m: tuple[float, float, float] | None = None  # None: the scenario's start
+    check_refusal: bool = False  # after the flight: an engage without --takeover, refused
+    kill_after_s: float = 0.0  # > 0: SIGKILL the daemon this long after it servos
 
     def __post_init__(self) -> None:
         if self.handover not in HANDOVERS:
@@ -115,6 +122,11 @@ class Flight:
         self.est_p: np.ndarray | None = None  # the autopilot's local NED estimate
         self.est_yaw = 0.0
         self.target_W: np.ndarray | None = None  # position hold by truth (world frame)
+        self.hold = "position"  # how target_W is held: position | attitude (GUIDED_NOGPS)
+        self.hover_throttle = 0.0  # for the attitude hold (ATTITUDE_TARGET in GUIDED)
+        self.integral_m_s = 0.0
+        self.thrusts: list[tuple[float, float]] = []  # (local t, ATTITUDE_TARGET.thrust)
+        self.params: dict[str, float] = {}
         self.acks: list[tuple[int, int]] = []
         self.rows: list[list[object]] = []
         self._next = {"hb": 0.0, "sp": 0.0, "row": 0.0, "req": 0.0}
@@ -152,6 +164,10 @@ class Flight:
             self.est_p = np.array([m.x, m.y, m.z])
         elif k == "ATTITUDE":
             self.est_yaw = float(m.yaw)
+        elif k == "ATTITUDE_TARGET":
+            self.thrusts = [*self.thrusts[-199:], (t, float(m.thrust))]
+        elif k == "PARAM_VALUE":
+            self.params[str(m.param_id)] = float(m.param_value)
         elif k == "COMMAND_ACK":
             self.acks.append((int(m.command), int(m.result)))
         elif k == "STATUSTEXT":
@@ -164,13 +180,16 @@ class Flight:
             n["hb"] = now + 1.0
         if now >= n["req"]:
             request_truth(self.link, self.ap, self.sysid, 100.0)
-            for mid, hz in ((32, 50.0),):  # LOCAL_POSITION_NED: the estimate to correct
+            # LOCAL_POSITION_NED: the estimate to correct; ATTITUDE_TARGET: the hover;
+            # HEARTBEAT at 10 Hz: the mode in truth.csv to 0.1 s (our link only)
+            for mid, hz in ((32, 50.0), (83, 20.0), (0, 10.0)):
                 self.link.mav.command_long_send(self.sysid, 1, 511, 0, mid, 1e6 / hz,
                                                 0, 0, 0, 0, 0)
             n["req"] = now + 5.0
         if self.target_W is not None and now >= n["sp"]:
-            self._setpoint()
-            n["sp"] = now + 0.05
+            dt = min(0.1, now - n["sp"] + (0.02 if self.hold == "attitude" else 0.05))
+            self._setpoint() if self.hold == "position" else self._attitude(dt)
+            n["sp"] = now + (0.02 if self.hold == "attitude" else 0.05)
         if now >= n["row"] and self.cam.pose is not None:
             self._row()
             n["row"] = now + 0.02
@@ -182,9 +201,10 @@ class Flight:
         e = R_WB_to_euler(p.R_WB)
         nan = float("nan")
         # the control mode is the daemon's only while it flies (loopback's metrics look
-        # for it): sitl-fly's own OFFBOARD position hold is marked as ours
-        mode = self.mode if self.phase == "daemon" or self.mode not in OURS \
-            else f"{self.mode}(sitl-fly)"
+        # for it): sitl-fly's own hold (also during the daemon phase) is marked as ours
+        ours = self.phase != "daemon" or self.target_W is not None
+        tag = "orphan" if self.phase == "orphan" else "sitl-fly"  # after --kill-after
+        mode = f"{self.mode}({tag})" if ours and self.mode in OURS else self.mode
         self.rows.append([f"{p.t_boot_s:.4f}", *(f"{x:.6f}" for x in (
             *p.p_W_m, *p.v_W_m_s, *q, *e, *p.omega_B_rad_s)), nan, nan, nan, nan, nan,
             mode, int(self.armed), self.phase])
@@ -205,6 +225,22 @@ class Flight:
         self.link.mav.set_position_target_local_ned_send(
             0, self.sysid, 1, 1, 0b100111111000, float(sp[0]), float(sp[1]), float(sp[2]),
             0, 0, 0, 0, 0, 0, float(yaw), 0)
+
+    def _attitude(self, dt: float) -> None:
+        """GUIDED_NOGPS: attitude (heading 0 by truth) + throttle from the truth
+        (:func:`sim_bridge.sitl_hold.attitude_hold`), SET_ATTITUDE_TARGET, rates ignored."""
+        pose = self.cam.pose
+        if pose is None or self.target_W is None:
+            return
+        yaw_truth = R_WB_to_euler(pose.R_WB)[2]
+        c = attitude_hold(pose.p_W_m, pose.v_W_m_s, self.target_W, 0.0,
+                          self.hover_throttle, self.integral_m_s, dt)
+        self.integral_m_s = c.integral_m_s
+        # the estimator's heading for truth heading 0; roll/pitch are about the vertical
+        q = R_to_quat_wxyz(euler_to_R_WB(c.roll_rad, c.pitch_rad,
+                                         self.est_yaw - yaw_truth))
+        self.link.mav.set_attitude_target_send(0, self.sysid, 1, 7,
+                                               [float(x) for x in q], 0, 0, 0, c.throttle)
 
     # --- commands ----------------------------------------------------------------------
     def command(self, cmd: int, *p: float, timeout_s: float = 3.0) -> int | None:
@@ -255,14 +291,15 @@ def fly(o: FlyOptions, scenario: str | None = None) -> dict[str, Any]:
 
     out = Path(o.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    (out / "companion.session").unlink(missing_ok=True)
+    for stem in ("companion", "companion_refuse"):
+        (out / f"{stem}.session").unlink(missing_ok=True)
     cfg, doc = load_emulator(scenario, o.autopilot)
     world = load_world(doc, source=cfg.source)
     cam = dataclasses.replace(cfg.camera, mjpeg_port=0)
     f = Flight(o, world, cam)
     start_W = np.asarray(o.start_W_m or world.initial.p_W_m, dtype=float)
-    daemon: subprocess.Popen[str] | None = None
     rc = -1
+    extra: dict[str, Any] = {}
     try:
         f.say(f"waiting for {o.autopilot} (heartbeat, truth, estimator)")
         hb = f.link.wait_heartbeat(timeout=30)
@@ -288,19 +325,21 @@ def fly(o: FlyOptions, scenario: str | None = None) -> dict[str, Any]:
                 raise FlightError(f"{SAFE[o.autopilot]} refused")
             f.target_W = None  # the safe mode holds it now
             f.pump(2.0)
-        daemon, rc = _run_daemon(f, o, out)
+        elif o.autopilot == "ardupilot":
+            nogps_hold(f, start_W)
+        rc, extra["kill"] = run_daemon(f, o, out, takeover=o.handover == "takeover",
+                                       kill_after_s=o.kill_after_s)  # stops it itself
+        if o.check_refusal and f.armed:
+            extra["refusal"] = check_refusal(f, o, out, start_W)
     except (FlightError, OSError, KeyboardInterrupt) as exc:
         f.say(f"aborted: {exc}")
     finally:
-        if daemon is not None and daemon.poll() is None:
-            rc = stop_process(daemon, 10.0)
         _land(f, o)
         write_truth(out, f.rows)
         f.cam.close()
-    dcfg = o.daemon_config or str(ROOT / "configs" / "daemon" / f"emulator_{o.autopilot}.yaml")
-    return sitl_metrics(out, o.autopilot, o.duration_s, rc, dcfg,
+    return sitl_metrics(out, o.autopilot, o.duration_s, rc, daemon_config(o),
                         {**f.cam.status(), "end_armed": f.armed, "end_mode": f.mode},
-                        CONTROL[o.autopilot])
+                        CONTROL[o.autopilot], extra)
 
 
 def _takeoff(f: Flight, start_W: np.ndarray, o: FlyOptions) -> None:
@@ -327,63 +366,35 @@ def _takeoff(f: Flight, start_W: np.ndarray, o: FlyOptions) -> None:
               f"{_truth_err(f, start_W):.2f} m): going on")
 
 
-def _run_daemon(f: Flight, o: FlyOptions, out: Path) -> tuple[Any, int]:
-    dcfg = o.daemon_config or str(ROOT / "configs" / "daemon" / f"emulator_{o.autopilot}.yaml")
-    cmd = [o.companion or str(Path(sys.executable).parent / "companion"), "run", dcfg,
-           "--mavlink",
-           o.daemon_mavlink or DEFAULT_LINKS[o.autopilot][1], "--camera", f.cam.url,
-           "--engage", "--duration", f"{o.duration_s:g}", "--tlog",
-           str(out / "companion.tlog"),  # the session marker in OUT, not beside CONFIG
-           "--set", f"daemon.session_file={out / 'companion.session'}"]
-    if o.autopilot == "ardupilot":
-        cmd += ["--set", "link.safe_mode=BRAKE"]
-    if o.handover == "takeover" and o.autopilot == "px4":
-        cmd += ["--takeover"]
-    for kv in o.daemon_set:
-        cmd += ["--set", kv]
-    f.say("handing over: " + " ".join(cmd[1:3]) + " ... --engage")
-    f.phase = "daemon"
-    with open(out / "companion.txt", "w", encoding="utf-8") as log:
-        d = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True,
-                             env=child_env(), cwd=out)
-    t_req = time.monotonic()
-    limit = t_req + o.duration_s + 90.0
-    control = CONTROL[o.autopilot]
-    was_control = False
-    log_path = out / "companion.txt"
-    while d.poll() is None and time.monotonic() < limit:
-        f.pump(0.2)
-        if f.target_W is not None and _daemon_engaging(log_path):
-            f.target_W = None  # the daemon streams now: ours stop
-            f.say("the daemon engages: our position hold stops")
-        if _daemon_said(log_path, "-> FAILSAFE"):
-            f.pump(3.0)  # its safe mode holds the vehicle; then ours takes it
-            f.say("the daemon failed safe: taking the vehicle back")
-            break
-        was_control |= f.mode == control
-        if f.mode not in (control, SAFE[o.autopilot], "") and f.armed:
-            f.say(f"mode {f.mode} during the daemon's flight: taking it back")
-            break
-        if not was_control and time.monotonic() - t_req > 60.0:
-            f.say("the daemon did not engage within 60 s: taking it back")
-            break
-    rc = stop_process(d, 10.0) if d.poll() is None else int(d.returncode)
-    f.phase = "land"
-    return d, rc
+def nogps_hold(f: Flight, start_W: np.ndarray) -> None:
+    """ArduPilot: from sitl-fly's GUIDED position hold to its GUIDED_NOGPS attitude hold
+    (another controller holding the vehicle in the control mode). The hover throttle is
+    GUIDED's (ATTITUDE_TARGET.thrust, the median of the last 2 s); GUID_OPTIONS bit 3 is
+    set first (thrust = throttle), so the daemon setting it at the engage does not change
+    what this hold's thrust means."""
+    recent = [x for t, x in f.thrusts if t > time.monotonic() - 2.0]
+    if len(recent) < 10:
+        raise FlightError(f"no hover throttle in GUIDED ({len(recent)} ATTITUDE_TARGET)")
+    f.hover_throttle = float(np.median(recent))
+    f.wait("GUID_OPTIONS bit 3 (PARAM_VALUE)", lambda: _guid_options(f), 10.0)
+    f.integral_m_s = 0.0
+    f.hold = "attitude"  # streams at once (ArduCopter needs no pre-stream, nor minds one)
+    f.pump(0.5)
+    if not f.set_mode("GUIDED_NOGPS"):
+        raise FlightError("GUIDED_NOGPS refused for the attitude hold")
+    f.pump(5.0)
+    f.say(f"GUIDED_NOGPS attitude hold (hover {f.hover_throttle:.3f}): error "
+          f"{_truth_err(f, start_W):.3f} m")
 
 
-def _daemon_said(log_path: Path, *what: str) -> bool:
-    try:
-        text = log_path.read_text(encoding="utf-8", errors="replace")
-    except OSError:
-        return False
-    return any(w in text for w in what)
-
-
-def _daemon_engaging(log_path: Path) -> bool:
-    """The daemon's stdout shows it started streaming its own setpoints."""
-    return _daemon_said(log_path, *(f"-> {p}" for p in ("PRESTREAM", "ENGAGING", "SERVO",
-                                                         "FAILSAFE")))
+def _guid_options(f: Flight) -> bool:
+    v = f.params.get("GUID_OPTIONS")
+    if v is not None and round(v) & int(GUID_OPTIONS_THRUST):
+        return True
+    f.link.mav.param_set_send(f.sysid, 1, b"GUID_OPTIONS",
+                              float(round(v or 0.0) | int(GUID_OPTIONS_THRUST)), 6)
+    f.pump(0.5)
+    return False
 
 
 def _land(f: Flight, o: FlyOptions) -> None:
@@ -423,12 +434,20 @@ def add_parser(sub: Any) -> None:
     s.add_argument("--settle", type=float, default=10.0, help="hold at the start [s]")
     s.add_argument("--handover", choices=HANDOVERS, default="safe",
                    help="safe: the safe mode holds the vehicle at the engage (documented); "
-                        "takeover: our position hold until the daemon engages (PX4: "
-                        "`companion run --takeover`)")
+                        "takeover: sitl-fly holds it in the control mode (PX4 OFFBOARD, "
+                        "ArduPilot GUIDED_NOGPS) and the daemon takes over "
+                        "(`companion run --engage --takeover`)")
     s.add_argument("--companion", default="", metavar="EXE",
                    help="the `companion` executable to fly (default: this installation's)")
     s.add_argument("--start", default=None, metavar="N,E,D",
                    help="fly to this start position (world frame) instead of the scenario's")
+    s.add_argument("--check-refusal", action="store_true",
+                   help="after the flight: hold in the control mode again, run the daemon "
+                        "without --takeover; its refusal must hand the vehicle to the safe "
+                        "mode (metrics: refusal)")
+    s.add_argument("--kill-after", type=float, default=0.0, metavar="S",
+                   help="SIGKILL the daemon S s after it servos (what the autopilot does "
+                        "with an orphan; metrics: kill)")
     s.add_argument("--out", required=True, help="output directory")
 
 
@@ -436,7 +455,8 @@ def run(args: Any) -> int:
     o = FlyOptions(args.autopilot, args.out, float(args.duration), args.mavlink,
                    args.daemon_mavlink, args.daemon_config, tuple(args.set),
                    float(args.settle), handover=args.handover, companion=args.companion,
-                   start_W_m=parse_triple(args.start, "--start") if args.start else None)
+                   start_W_m=parse_triple(args.start, "--start") if args.start else None,
+                   check_refusal=bool(args.check_refusal), kill_after_s=float(args.kill_after))
     res = fly(o, args.config)
     print("sitl-fly: " + json.dumps({k: res.get(k) for k in (
         "error_at_sitl_s", "setpoint_rate_hz", "latency_ms_p50", "engage_time_s",

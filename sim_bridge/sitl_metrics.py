@@ -26,8 +26,11 @@ def write_truth(out: Path, rows: list[list[object]]) -> None:
 
 
 def sitl_metrics(out: Path, autopilot: str, duration_s: float, rc: int, daemon_config: str,
-                 bridge: dict[str, Any], control_mode: str) -> dict[str, Any]:
-    """``metrics.json``: loopback's keys by SITL truth, and the daemon's figures."""
+                 bridge: dict[str, Any], control_mode: str,
+                 checks: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``metrics.json``: loopback's keys by SITL truth, and the daemon's figures; with
+    ``checks`` (sitl_daemon's "refusal" / "kill" records) what the vehicle did after each
+    (:func:`after_event`)."""
     from sim_bridge.loopback import _result
 
     controller = yaml.safe_load(Path(daemon_config).read_text())["controller"]
@@ -40,6 +43,11 @@ def sitl_metrics(out: Path, autopilot: str, duration_s: float, rc: int, daemon_c
     res["error_at_sitl_s"] = errors_at(out, np.asarray(controller["desired"]["xi_star_W_m"],
                                                         dtype=float), control_mode)
     res["bridge"] = bridge
+    for name, rec in (checks or {}).items():
+        if rec:
+            t_ev = rec.get("t_requested_s") if name == "refusal" else rec.get("t_kill_s")
+            res[name] = {**rec, **(after_event(out, float(t_ev)) if t_ev is not None
+                                   else {})}
     (out / "metrics.json").write_text(json.dumps(res, indent=1, default=str))
     return res
 
@@ -88,3 +96,27 @@ def _daemon_figures(out: Path) -> dict[str, Any]:
             fig["transitions"] = [f"{t.t_autopilot_s:.2f} {t.src} -> {t.dst}: {t.reason}"
                                   for t in tr]
     return fig
+
+
+def after_event(out: Path, t_event_s: float, watch_s: float = 10.0) -> dict[str, Any]:
+    """What the vehicle did after a hand-over failure at ``t_event_s`` (autopilot time),
+    by truth.csv: the modes seen (sitl-fly's heartbeats, 10 Hz) with their delay, and the
+    height change (truth, up positive) within 1 / 5 / 10 s."""
+    with open(out / "truth.csv", encoding="utf-8") as fh:
+        rows = [r for r in csv.DictReader(fh)
+                if t_event_s - 1.0 <= float(r["t_s"]) <= t_event_s + watch_s]
+    if not rows:
+        return {}
+    t = np.array([float(r["t_s"]) for r in rows])
+    z = np.array([float(r["z_m"]) for r in rows])
+    i0 = min(int(np.searchsorted(t, t_event_s)), len(t) - 1)
+    modes: list[str] = []
+    for r in rows[i0:]:
+        if not modes or not modes[-1].endswith(" " + r["mode"]):
+            modes.append(f"{float(r['t_s']) - t_event_s:+.2f} s {r['mode']}")
+    lost, gained = {}, {}
+    for s in (1.0, 5.0, 10.0):
+        dz = z[i0:][t[i0:] <= t_event_s + s] - z[i0]  # NED: + is down
+        lost[f"{s:g}"], gained[f"{s:g}"] = float(dz.max()), float(-dz.min())
+    return {"mode_at_event": rows[i0]["mode"], "modes_after": modes,
+            "height_lost_max_m": lost, "height_gained_max_m": gained}

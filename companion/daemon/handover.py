@@ -99,7 +99,7 @@ class HandoverMixin:
         self.modereq, ok, why = self.modereq.on_ack(result, t)
         if ok is not None:
             if ok != self.mode_name:
-                say(f"autopilot mode {self.mode_name} -> {ok} (COMMAND_ACK)")
+                say(f"autopilot mode {self.mode_name} -> {ok} (COMMAND_ACK, t={t:.2f})")
             self.mode_name, self.mode = ok, self.prof.mode_kind(ok)
             self.mode_by_ack = True
         elif why is not None:
