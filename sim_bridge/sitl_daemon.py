@@ -119,6 +119,7 @@ def check_refusal(f: Any, o: Any, out: Path, start_W: np.ndarray) -> dict[str, A
     the mode and height after them are computed from truth.csv (sitl_metrics)."""
     from sim_bridge.sitl_fly import FlightError, nogps_hold
 
+    f.pump(5.0)  # the end-of-servo hand-over: the safe mode watched first
     f.phase = "check"
     try:
         if o.autopilot == "ardupilot":

@@ -28,10 +28,10 @@ def test_sitl_fly_engages_converges_and_lands(tmp_path: Path, autopilot: str) ->
         sh.ardupilot_bin()
     out = tmp_path / "out"
     with start(tmp_path):
-        # PX4: Hold does not hold SIH's truth (its estimator wanders 1-2 m and 10 deg, the
-        # target leaves the view): our OFFBOARD hold until the daemon takes over
-        # (`companion run --takeover`); ArduPilot: BRAKE
-        how = ["--handover", "takeover"] if autopilot == "px4" else []
+        # the plain hand-over: sitl-fly holds the vehicle in the control mode as another
+        # controller (PX4 OFFBOARD, ArduPilot GUIDED_NOGPS) and the daemon takes over
+        # (`companion run --engage --takeover`); PX4's Hold does not hold SIH's truth
+        how = ["--handover", "takeover"]
         r = subprocess.run([sys.executable, "-m", "sim_bridge.cli", "sitl-fly", "--autopilot",
                             autopilot, "--duration", "60", "--out", str(out), *how],
                            capture_output=True, text=True, env=child_env(), timeout=600)

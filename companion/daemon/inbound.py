@@ -109,8 +109,8 @@ class InboundMixin:
             if not self._heartbeat_mode(hv.mode_name, self.hb_t or 0.0):
                 return  # sent before the switch its COMMAND_ACK confirmed
             if hv.mode_name != self.mode_name:
-                say(f"autopilot mode {self.mode_name} -> {hv.mode_name} (heartbeat, "
-                    f"t={self.hb_t or 0.0:.2f})")
+                at = f", t={self.hb_t:.2f}" if self.hb_t is not None else ""
+                say(f"autopilot mode {self.mode_name} -> {hv.mode_name} (heartbeat{at})")
             self.mode, self.mode_name = hv.kind, hv.mode_name
         elif typ == "COMMAND_ACK":
             ours = (msg.target_system in (0, self.link.conn.mav.srcSystem) and
