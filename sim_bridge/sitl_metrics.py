@@ -62,8 +62,11 @@ def errors_at(out: Path, xi_star: np.ndarray, control_mode: str) -> dict[str, fl
     t = np.array([float(r["t_s"]) for r in rows])
     p = np.array([[float(r[k]) for k in ("x_m", "y_m", "z_m")] for r in rows])
     t0, t1 = float(ctl[0]["t_s"]), float(ctl[-1]["t_s"])
-    return {f"{s:g}": float(np.linalg.norm(p[int(np.searchsorted(t, t0 + s))] - xi_star))
-            for s in (10.0, 30.0, 60.0, 120.0) if t0 + s <= t1}
+    # a take-over servos from its first control row: `--duration S` ends S s later, just
+    # after the last such row (rows every 20 ms, the mode from heartbeats): 0.5 s of slack
+    return {f"{s:g}": float(np.linalg.norm(p[min(int(np.searchsorted(t, t0 + s)),
+                                                 len(t) - 1)] - xi_star))
+            for s in (10.0, 30.0, 60.0, 120.0) if t0 + s <= t1 + 0.5}
 
 
 def _daemon_figures(out: Path) -> dict[str, Any]:
