@@ -1,4 +1,5 @@
-"""``sitl-fly``'s daemon runs (edge: a process, its stdout): ``companion run --engage``
+"""``sitl-fly``'s hand-overs (edge: a process, its stdout, the link): its GUIDED_NOGPS
+hold (:func:`nogps_hold`), ``companion run --engage``
 on the SITL, sitl-fly's own hold stopped the moment the daemon commands, the flight
 watched; and the hand-over failure checks (docs/sitl.md): an engage refused (no
 ``--takeover`` while sitl-fly holds the control mode) and a daemon killed mid-servo.
@@ -6,6 +7,7 @@ watched; and the hand-over failure checks (docs/sitl.md): an engage refused (no
 
 from __future__ import annotations
 
+import math
 import signal
 import subprocess
 import sys
@@ -25,6 +27,15 @@ SAFE = {"px4": "HOLD", "ardupilot": "BRAKE"}
 CONTROL = {"px4": "OFFBOARD", "ardupilot": "GUIDED_NOGPS"}
 COMMANDING = ("-> PRESTREAM", "-> ENGAGING", "-> SERVO", "-> FAILSAFE")
 WATCH_S = 10.0  # watched after a failure (the refusal, the kill) before taking it back
+GUID_OPTIONS_THRUST = 8.0  # ArduPilot: SET_ATTITUDE_TARGET thrust is a throttle
+
+
+class FlightError(RuntimeError):
+    pass
+
+
+def truth_err(f: Any, target: np.ndarray) -> float:
+    return float(np.linalg.norm(f.cam.pose.p_W_m - target)) if f.cam.pose else math.inf
 
 
 def daemon_config(o: Any) -> str:
@@ -117,8 +128,6 @@ def check_refusal(f: Any, o: Any, out: Path, start_W: np.ndarray) -> dict[str, A
     again, then ``companion run --engage`` WITHOUT ``--takeover``: the daemon must refuse
     and hand the vehicle to the safe mode. Returns the daemon's lines (autopilot time);
     the mode and height after them are computed from truth.csv (sitl_metrics)."""
-    from sim_bridge.sitl_fly import FlightError, nogps_hold
-
     f.pump(5.0)  # the end-of-servo hand-over: the safe mode watched first
     f.phase = "check"
     try:
@@ -148,3 +157,34 @@ def check_refusal(f: Any, o: Any, out: Path, start_W: np.ndarray) -> dict[str, A
             "t_requested_s": line_time_s(req),
             "t_ack_s": float(ack.rsplit("t=", 1)[1].rstrip(")")) if ack else None,
             "ack_line": ack}
+
+
+def nogps_hold(f: Any, start_W: np.ndarray) -> None:
+    """ArduPilot: from sitl-fly's GUIDED position hold to its GUIDED_NOGPS attitude hold
+    (another controller holding the vehicle in the control mode). The hover throttle is
+    GUIDED's (ATTITUDE_TARGET.thrust, the median of the last 2 s); GUID_OPTIONS bit 3 is
+    set first (thrust = throttle), so the daemon setting it at the engage does not change
+    what this hold's thrust means."""
+    recent = [x for t, x in f.thrusts if t > time.monotonic() - 2.0]
+    if len(recent) < 10:
+        raise FlightError(f"no hover throttle in GUIDED ({len(recent)} ATTITUDE_TARGET)")
+    f.hover_throttle = float(np.median(recent))
+    f.wait("GUID_OPTIONS bit 3 (PARAM_VALUE)", lambda: _guid_options(f), 10.0)
+    f.integral_m_s = 0.0
+    f.hold = "attitude"  # streams at once (ArduCopter needs no pre-stream, nor minds one)
+    f.pump(0.5)
+    if not f.set_mode("GUIDED_NOGPS"):
+        raise FlightError("GUIDED_NOGPS refused for the attitude hold")
+    f.pump(5.0)
+    f.say(f"GUIDED_NOGPS attitude hold (hover {f.hover_throttle:.3f}): error "
+          f"{truth_err(f, start_W):.3f} m")
+
+
+def _guid_options(f: Any) -> bool:
+    v = f.params.get("GUID_OPTIONS")
+    if v is not None and round(v) & int(GUID_OPTIONS_THRUST):
+        return True
+    f.link.mav.param_set_send(f.sysid, 1, b"GUID_OPTIONS",
+                              float(round(v or 0.0) | int(GUID_OPTIONS_THRUST)), 6)
+    f.pump(0.5)
+    return False

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import time
 from dataclasses import dataclass
@@ -47,9 +46,12 @@ from sim_bridge.sitl_daemon import (
     CONTROL,
     DEFAULT_LINKS,
     SAFE,
+    FlightError,
     check_refusal,
     daemon_config,
+    nogps_hold,
     run_daemon,
+    truth_err,
 )
 from sim_bridge.sitl_hold import attitude_hold
 from sim_bridge.sitl_metrics import sitl_metrics, write_truth
@@ -64,7 +66,6 @@ PX4_NAMES = {(2, 0): "ALTCTL", (3, 0): "POSCTL", (4, 3): "HOLD", (4, 6): "LAND",
 OURS = ("OFFBOARD", "GUIDED", "GUIDED_NOGPS")  # modes loopback's metrics count as commanded
 START_TOL_M = 0.15  # the start pose by truth
 START_MAX_M = 1.0  # beyond this after the wait: abort
-GUID_OPTIONS_THRUST = 8.0  # ArduPilot: SET_ATTITUDE_TARGET thrust is a throttle
 
 
 #: how the vehicle is held when the daemon is started with --engage:
@@ -73,10 +74,6 @@ GUID_OPTIONS_THRUST = 8.0  # ArduPilot: SET_ATTITUDE_TARGET thrust is a throttle
 #: (PX4 OFFBOARD position setpoints; ArduPilot GUIDED_NOGPS attitude + thrust by truth)
 #: until the daemon, run with `--engage --takeover`, says it servos
 HANDOVERS = ("safe", "takeover")
-
-
-class FlightError(RuntimeError):
-    pass
 
 
 @dataclass(frozen=True)
@@ -280,10 +277,6 @@ class Flight:
         self.link.mav.statustext_send(6, f"sitl-fly: {text}"[:50].encode())
 
 
-def _truth_err(f: Flight, target: np.ndarray) -> float:
-    return float(np.linalg.norm(f.cam.pose.p_W_m - target)) if f.cam.pose else math.inf
-
-
 def fly(o: FlyOptions, scenario: str | None = None) -> dict[str, Any]:
     """The whole flight; returns the metrics (also written to OUT/metrics.json)."""
     from sim_bridge.emulator_config import load_emulator
@@ -318,7 +311,7 @@ def fly(o: FlyOptions, scenario: str | None = None) -> dict[str, Any]:
         f.phase = "takeoff"
         _takeoff(f, start_W, o)
         f.phase = "settle"
-        f.say(f"at the start, error {_truth_err(f, start_W):.3f} m; settling {o.settle_s:g} s")
+        f.say(f"at the start, error {truth_err(f, start_W):.3f} m; settling {o.settle_s:g} s")
         f.pump(o.settle_s)
         if o.handover == "safe":
             if not f.set_mode(SAFE[o.autopilot]):
@@ -358,43 +351,12 @@ def _takeoff(f: Flight, start_W: np.ndarray, o: FlyOptions) -> None:
                and f.cam.pose.p_W_m[2] < start_W[2] + 0.5, 60.0)
     f.target_W = start_W
     try:  # the autopilots' own position holds wander by 0.1-0.5 m (estimator noise)
-        f.wait("the start pose", lambda: _truth_err(f, start_W) < START_TOL_M, 60.0)
+        f.wait("the start pose", lambda: truth_err(f, start_W) < START_TOL_M, 60.0)
     except FlightError:
-        if _truth_err(f, start_W) > START_MAX_M:
+        if truth_err(f, start_W) > START_MAX_M:
             raise
         f.say(f"start pose not within {START_TOL_M} m in 60 s (error "
-              f"{_truth_err(f, start_W):.2f} m): going on")
-
-
-def nogps_hold(f: Flight, start_W: np.ndarray) -> None:
-    """ArduPilot: from sitl-fly's GUIDED position hold to its GUIDED_NOGPS attitude hold
-    (another controller holding the vehicle in the control mode). The hover throttle is
-    GUIDED's (ATTITUDE_TARGET.thrust, the median of the last 2 s); GUID_OPTIONS bit 3 is
-    set first (thrust = throttle), so the daemon setting it at the engage does not change
-    what this hold's thrust means."""
-    recent = [x for t, x in f.thrusts if t > time.monotonic() - 2.0]
-    if len(recent) < 10:
-        raise FlightError(f"no hover throttle in GUIDED ({len(recent)} ATTITUDE_TARGET)")
-    f.hover_throttle = float(np.median(recent))
-    f.wait("GUID_OPTIONS bit 3 (PARAM_VALUE)", lambda: _guid_options(f), 10.0)
-    f.integral_m_s = 0.0
-    f.hold = "attitude"  # streams at once (ArduCopter needs no pre-stream, nor minds one)
-    f.pump(0.5)
-    if not f.set_mode("GUIDED_NOGPS"):
-        raise FlightError("GUIDED_NOGPS refused for the attitude hold")
-    f.pump(5.0)
-    f.say(f"GUIDED_NOGPS attitude hold (hover {f.hover_throttle:.3f}): error "
-          f"{_truth_err(f, start_W):.3f} m")
-
-
-def _guid_options(f: Flight) -> bool:
-    v = f.params.get("GUID_OPTIONS")
-    if v is not None and round(v) & int(GUID_OPTIONS_THRUST):
-        return True
-    f.link.mav.param_set_send(f.sysid, 1, b"GUID_OPTIONS",
-                              float(round(v or 0.0) | int(GUID_OPTIONS_THRUST)), 6)
-    f.pump(0.5)
-    return False
+              f"{truth_err(f, start_W):.2f} m): going on")
 
 
 def _land(f: Flight, o: FlyOptions) -> None:
