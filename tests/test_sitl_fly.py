@@ -19,7 +19,12 @@ from sim_bridge.serve_process import child_env
 from tests import sitl_harness as sh
 
 
-@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+@pytest.mark.parametrize("autopilot", [
+    # a known shortfall (docs/sitl.md): on PX4 SIH the law stays 0.16-0.32 m off at 60 s
+    # (SIH's 2 deg tilt-estimate error and an unexplained 13 s sideways oscillation)
+    pytest.param("px4", marks=pytest.mark.xfail(strict=True, reason="PX4 SIH: 0.16-0.32 m "
+                                                 "at 60 s, docs/sitl.md (issue 10 open)")),
+    "ardupilot"])
 def test_sitl_fly_engages_converges_and_lands(tmp_path: Path, autopilot: str) -> None:
     start = sh.px4_sih if autopilot == "px4" else sh.arducopter
     if autopilot == "px4":
