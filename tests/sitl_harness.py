@@ -38,27 +38,28 @@ def px4_sih(tmp: Path) -> Iterator[subprocess.Popen[bytes]]:
     env = dict(os.environ, PX4_SYS_AUTOSTART="10040", PX4_SIMULATOR="sihsim",
                PX4_SIM_MODEL="sihsim_quadx")
     env.pop("PX4_SIM_SPEED_FACTOR", None)
-    with open(tmp / "px4.log", "wb") as log:
-        p = subprocess.Popen([str(d / "bin" / "px4"), "-d", "-w", str(tmp), str(d / "etc"),
-                              "-s", "etc/init.d-posix/rcS"], cwd=tmp, env=env,
-                             stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                             start_new_session=True)
-    try:
+    with _launch([str(d / "bin" / "px4"), "-d", "-w", str(tmp), str(d / "etc"), "-s",
+                  "etc/init.d-posix/rcS"], tmp, "px4.log", env) as p:
         yield p
-    finally:
-        _stop(p)
 
 
 @contextlib.contextmanager
 def arducopter(tmp: Path) -> Iterator[subprocess.Popen[bytes]]:
     """ArduCopter SITL quad +, real time; TCP SERIAL0 5760, SERIAL1 5762, SERIAL2 5763."""
     b, defaults = ardupilot_bin()
-    with open(tmp / "arducopter.log", "wb") as log:
-        p = subprocess.Popen([str(b), "--model", "+", "--speedup", "1", "-I", "0", "--wipe",
-                              "--home", AP_HOME, "--defaults", str(defaults), "--serial0",
-                              "tcp:0", "--serial1", "tcp:2", "--serial2", "tcp:3"], cwd=tmp,
-                             stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                             start_new_session=True)
+    with _launch([str(b), "--model", "+", "--speedup", "1", "-I", "0", "--wipe", "--home",
+                  AP_HOME, "--defaults", str(defaults), "--serial0", "tcp:0", "--serial1",
+                  "tcp:2", "--serial2", "tcp:3"], tmp, "arducopter.log") as p:
+        yield p
+
+
+@contextlib.contextmanager
+def _launch(cmd: list[str], tmp: Path, log_name: str, env: dict[str, str] | None = None
+            ) -> Iterator[subprocess.Popen[bytes]]:
+    """One SITL process in ``tmp``, its output in ``tmp/log_name``, stopped at the end."""
+    with open(tmp / log_name, "wb") as log:
+        p = subprocess.Popen(cmd, cwd=tmp, env=env, stdin=subprocess.DEVNULL, stdout=log,
+                             stderr=subprocess.STDOUT, start_new_session=True)
     try:
         yield p
     finally:
