@@ -54,6 +54,9 @@ def _parser() -> argparse.ArgumentParser:
                    "autopilot clock")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key, e.g. gains.k1=0.3, link.connect_timeout_s=3")
+    r.add_argument("--lockstep", action="store_true", help="simulation only: share "
+                   "simulated time with `sim-bridge serve --lockstep` (the simulator waits "
+                   "for each answer); refused without a lockstep simulator")
     t = sub.add_parser("teach", help="record the desired image b* at the current pose")
     t.add_argument("config")
     t.add_argument("--out", required=True, metavar="FILE")
@@ -128,7 +131,8 @@ def main(argv: list[str] | None = None) -> int:
 
         if args.tlog is not None:
             rc = replace(rc, daemon=replace(rc.daemon, tlog=args.tlog))
-        return run_daemon(rc, engage=args.engage, duration_s=args.duration)
+        return run_daemon(rc, engage=args.engage, duration_s=args.duration,
+                          lockstep=args.lockstep)
     from companion.daemon.teach import teach
 
     return teach(rc, args.out, args.frames)

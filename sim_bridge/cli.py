@@ -48,7 +48,12 @@ def _build_parser() -> argparse.ArgumentParser:
     lb.add_argument("config", nargs="?", default=None,
                     help="emulator scenario YAML for `sim-bridge serve` (default: built-in)")
     lb.add_argument("--autopilot", choices=["px4", "ardupilot"], default="px4")
-    lb.add_argument("--speed", type=float, default=1.0, help="simulated/real time (default 1)")
+    lb.add_argument("--speed", type=float, default=None,
+                    help="simulated/real time (default 1; with --lockstep 0 = as fast as "
+                         "the CPU allows, N caps it)")
+    lb.add_argument("--lockstep", action="store_true",
+                    help="the emulator waits for the daemon's answer at each sync point: "
+                         "the same flight on an idle or a loaded machine")
     lb.add_argument("--duration", type=float, default=60.0, help="servoing time [s]")
     lb.add_argument("--daemon-config", default=None,
                     help="daemon YAML (default configs/daemon/emulator_<autopilot>.yaml)")
@@ -86,8 +91,9 @@ def main(argv: list[str] | None = None) -> int:
         elif args.cmd == "loopback":
             from sim_bridge.loopback import loopback_main
 
-            return loopback_main(args.out, args.autopilot, args.speed, args.duration,
-                                 args.daemon_config, args.config)
+            speed = args.speed if args.speed is not None else (0.0 if args.lockstep else 1.0)
+            return loopback_main(args.out, args.autopilot, speed, args.duration,
+                                 args.daemon_config, args.config, lockstep=args.lockstep)
         elif args.cmd == "serve":
             from sim_bridge import serve_cli
 

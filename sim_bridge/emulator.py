@@ -216,12 +216,25 @@ class Emulator:
 
     def step(self) -> list[Msg]:
         """Telemetry due now, then one physics step (``dt_s``)."""
+        out = self.telemetry()
+        self.advance()
+        return out
+
+    def telemetry(self) -> list[Msg]:
+        """The messages due at this step's time (before :meth:`advance`; lockstep sends
+        them and waits for the answer in between)."""
         p = self.personality
         out: list[Msg] = []
-        t = self.state.t_s  # the state only changes below
+        t = self.state.t_s
         if t + 1e-9 >= p.next_event_s():
             out = p.tick(self.view())
         out += self.truth.due(self.state)
+        return out
+
+    def advance(self) -> None:
+        """The outer loops when due (or when the demand changed), then one physics step."""
+        p = self.personality
+        t = self.state.t_s  # the state only changes below
         if p.demand_changed or t + 1e-9 >= self.next_control_s:
             self._control()
             self.next_control_s = t + 1.0 / CONTROL_RATE_HZ
@@ -235,7 +248,6 @@ class Emulator:
             self._update_faults()  # faults of the new instant (frames, next step)
         while self._pilot_switches and self._pilot_switches[0][0] <= s.t_s + 1e-12:
             self.personality.pilot_switch(self._pilot_switches.pop(0)[1], self.view())
-        return out
 
     def frame_due(self) -> FrameJob | None:
         """A capture at this step's time, if one is due (call once per step)."""

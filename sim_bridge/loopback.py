@@ -4,7 +4,7 @@ HTTP. Edge module: it only starts, watches and stops processes and reads the emu
 ground truth; nothing of the companion is imported.
 
 ``sim-bridge loopback [CONFIG] [--autopilot px4|ardupilot] [--speed N] [--duration S]
---out DIR`` flies the built-in scenario (or the emulator scenario CONFIG) with the
+[--lockstep] --out DIR`` flies the built-in scenario (or the emulator scenario CONFIG) with the
 product's daemon config and writes ``metrics.json``
 (final and per-time position errors from the emulator's ground truth), the daemon's
 ``companion.tlog`` and stdout, the truth CSV, and ``position.png``.
@@ -57,8 +57,10 @@ def _bin(name: str) -> str:
 
 def run_loopback(out_dir: str, autopilot: str = "px4", speed: float = 1.0,
                  duration_s: float = 60.0, daemon_config: str | None = None,
-                 progress: bool = True, serve_config: str | None = None) -> LoopbackResult:
-    """Fly the loopback (see the module docstring); returns the measured result."""
+                 progress: bool = True, serve_config: str | None = None,
+                 lockstep: bool = False) -> LoopbackResult:
+    """Fly the loopback (see the module docstring); returns the measured result.
+    ``lockstep``: both processes share simulated time (:mod:`sim_bridge.serve_lockstep`)."""
     out = Path(out_dir).resolve()  # the processes run in it: no relative paths
     out.mkdir(parents=True, exist_ok=True)
     # a fresh emulator: a marker from an earlier, killed loopback daemon means nothing
@@ -71,21 +73,24 @@ def run_loopback(out_dir: str, autopilot: str = "px4", speed: float = 1.0,
     scenario = [] if serve_config is None else [str(Path(serve_config).resolve())]
     serve = start_serve([*scenario, "--autopilot", autopilot, "--url", s_url, "--speed",
                          str(speed), "--mjpeg-port", "0", "--truth-log",
-                         str(out / "truth.csv")], cwd=out)
+                         str(out / "truth.csv"), *(["--lockstep"] if lockstep else [])],
+                        cwd=out)
     rc = -1
     try:
         camera = serve.camera_url
         cmd = [_bin("companion"), "run", str(dcfg), "--mavlink", d_url, "--camera", camera,
                "--engage", "--tlog", str(out / "companion.tlog"), "--out", str(out),
-               "--duration", str(duration_s)]
+               "--duration", str(duration_s), *(["--lockstep"] if lockstep else [])]
         if progress:
-            print(f"loopback: sim-bridge serve ({autopilot}, {speed:g}x) + "
+            print(f"loopback: sim-bridge serve ({autopilot}, "
+                  f"{'lockstep, ' if lockstep else ''}{speed:g}x) + "
                   f"{' '.join(cmd[1:3])} ... --engage --duration {duration_s:g}",
                   file=sys.stderr)
         with open(out / "companion.txt", "w", encoding="utf-8") as log:
             d = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True,
                                  env=child_env(), cwd=out)
-            limit = time.monotonic() + 60.0 + 2.0 * duration_s / max(speed, 0.1)
+            limit = time.monotonic() + 60.0 + 2.0 * duration_s / (
+                max(speed, 0.1) if speed > 0.0 or not lockstep else 0.5)
             while d.poll() is None and time.monotonic() < limit:
                 time.sleep(0.5)
             rc = stop_process(d, 10.0)
@@ -130,7 +135,9 @@ def _result(out: Path, autopilot: str, duration_s: float, rc: int,
         min_thrust_N=float(cols["thrust_N"][w].min()),
         max_thrust_N=float(cols["thrust_N"][w].max()), error_at_s=at, autopilot=autopilot,
         servo_s=duration_s, daemon_exit_code=rc, transitions=trans, out_dir=str(out))
-    (out / "metrics.json").write_text(json.dumps(asdict(res), indent=1))
+    # without out_dir: two flights of one config give byte-identical files (lockstep)
+    (out / "metrics.json").write_text(json.dumps(
+        {k: v for k, v in asdict(res).items() if k != "out_dir"}, indent=1))
     _plot(t, p, xi_star, t0, out / "position.png")
     return res
 
@@ -192,10 +199,11 @@ def _plot(t: np.ndarray, p: np.ndarray, xi_star: np.ndarray, t0: float, path: Pa
 
 
 def loopback_main(out_dir: str, autopilot: str, speed: float, duration_s: float,
-                  daemon_config: str | None, serve_config: str | None = None) -> int:
+                  daemon_config: str | None, serve_config: str | None = None,
+                  lockstep: bool = False) -> int:
     """`sim-bridge loopback`: fly, print the summary; exit 0 when it converged."""
     r = run_loopback(out_dir, autopilot, speed, duration_s, daemon_config,
-                     serve_config=serve_config)
+                     serve_config=serve_config, lockstep=lockstep)
     for line in r.transitions:
         print(line)
     print(f"loopback ({r.autopilot}): final |xi - xi*| = {r.final_position_error_m:.3f} m; "

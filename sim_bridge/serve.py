@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import json
 import os
 import select
@@ -50,6 +51,8 @@ class ServeOptions:
     speed: float = 1.0
     duration_s: float | None = None  # simulated seconds, then exit (None: until stopped)
     quiet: bool = False
+    lockstep: bool = False  # time advances only when the client answered (serve_lockstep)
+    lockstep_timeout_s: float = 10.0  # wall s without an answer: lockstep ends, run free
 
 
 @dataclass
@@ -137,6 +140,7 @@ class Serve:
         self.camera: Any = None
         self.stop_requested = False
         self.pending_frames: list[FrameJob] = []
+        self.lock: Any = None  # serve_lockstep.LockstepStats while in lockstep
         self.truth = self._csv(cfg.status.truth_log, Emulator.TRUTH_HEADER)
         self.frames = self._csv(cfg.status.frames_log, (
             "seq", "t_capture_us", "published", "dropped", "frozen", "skipped", "x_m", "y_m",
@@ -183,6 +187,7 @@ class Serve:
             "mode_log": [[round(t, 4), m] for t, m in p.mode_log],
             "camera_render_ms_mean": round(cam.render_ms_total / cam.done, 3)
             if cam and cam.done else None,
+            "lockstep": dataclasses.asdict(self.lock) if self.lock is not None else None,
         }
 
     def write_status(self) -> None:
@@ -227,10 +232,14 @@ class Serve:
                 self.link.write(buf)
 
     def _receive(self) -> None:
+        self._take(self.link.read())
+
+    def _take(self, msgs: list[Msg]) -> None:
+        """Messages from the client through the up-link faults; due delayed traffic."""
         e = self.emu
         f: LinkFaults = e.faults.up
         t = e.t_s
-        for m in self.link.read():
+        for m in msgs:
             if m.get_type() != "BAD_DATA" and (
                     f.outage or (f.loss_probability > 0.0
                                  and self.rng.random() < f.loss_probability)):
@@ -247,10 +256,14 @@ class Serve:
             for buf in self.link.down.pop_due(t):
                 self.link.write(buf)
 
-    def _camera(self) -> None:
+    def _camera(self, wait_s: float | None = None) -> int:
+        """Captures due now (with their CAMERA_TRIGGER) and publications due now; the
+        number of frames published. ``wait_s``: wait (up to that, wall) until each is
+        published (lockstep) instead of handing it over."""
         if self.camera is None:
-            return
+            return 0
         e = self.emu
+        published = 0
         job = e.frame_due()
         if job is not None:
             if e.sends_camera_trigger():
@@ -260,6 +273,11 @@ class Serve:
             j = self.pending_frames.pop(0)
             c = self.counters
             ok = j.drop or self.camera.submit(j)
+            if not j.drop and ok:
+                published += 1
+                if wait_s is not None and not self.camera.wait_done(wait_s):
+                    raise RuntimeError(f"camera: frame {j.seq} not rendered within "
+                                       f"{wait_s:.0f} s")
             c.camera_frames += 1
             if j.drop:
                 c.camera_frames_dropped += 1
@@ -270,6 +288,7 @@ class Serve:
                 self.frames[1].writerow([j.seq, j.time_usec, int(ok and not j.drop),
                                          int(j.drop), int(j.freeze), int(not ok),
                                          *(f"{x:.6f}" for x in (*j.p_W_m, *q))])
+        return published
 
     def run(self) -> int:
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -282,7 +301,12 @@ class Serve:
                     "speed": self.opts.speed,
                     "signing_link_id": self.signing.link_id if self.signing else None}),
                     flush=True)
-            self._loop()
+            if self.opts.lockstep:
+                from sim_bridge.serve_lockstep import run_lockstep
+
+                self.lock = run_lockstep(self)
+            else:
+                self._loop()
         finally:
             for s, h in old.items():
                 signal.signal(s, h)
@@ -294,8 +318,9 @@ class Serve:
 
     def _loop(self) -> None:
         e = self.emu
-        pacer = Pacer(self.opts.speed, time.monotonic())
-        self.wall_start = pacer.wall_start_s
+        pacer = Pacer(self.opts.speed, time.monotonic(), sim_start_s=e.t_s)
+        if e.t_s == 0.0:
+            self.wall_start = pacer.wall_start_s
         dur = self.opts.duration_s
         truth_dt = 1.0 / self.cfg.status.truth_rate_hz
         status_dt = self.cfg.status.period_s

@@ -196,6 +196,17 @@ class CameraProcess:
                 self.done += 1
                 self.render_ms_total += msg[2]
 
+    def wait_done(self, timeout_s: float) -> bool:
+        """Until every submitted job is answered (published or dropped); False on a
+        time-out (lockstep: the frame is on the stream before its marker goes out)."""
+        deadline = time.monotonic() + timeout_s
+        while self.in_flight > 0:
+            left = deadline - time.monotonic()
+            if left <= 0.0 or not self._conn.poll(left):
+                return False
+            self._drain()
+        return True
+
     def submit(self, job: FrameJob) -> bool:
         """Send a job; ``False`` (skipped) when the worker is behind."""
         self._drain()

@@ -2,7 +2,8 @@
 
 ``sim-bridge serve [CONFIG] [--autopilot px4|ardupilot] [--url URL] [--speed N]
 [--duration S] [--mjpeg-port P] [--no-camera] [--status FILE] [--truth-log FILE]
-[--frames-log FILE] [--tlog FILE] [--signing-key FILE] [--quiet]``
+[--frames-log FILE] [--tlog FILE] [--signing-key FILE] [--quiet]
+[--lockstep [--lockstep-timeout S]]``
 
 With no CONFIG it runs the built-in paper scenario (PX4 flavour on udpout:127.0.0.1:14540,
 camera on http://127.0.0.1:8554/stream.mjpg). Options override the config file.
@@ -45,6 +46,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
                    help="MAVLink 2 signing key file (`companion keygen`): sign everything "
                         "sent, reject and count unsigned / badly signed / replayed input")
     s.add_argument("--quiet", action="store_true", help="no READY / STATUS lines on stdout")
+    s.add_argument("--lockstep", action="store_true",
+                   help="simulated time advances only when the client (`companion run "
+                        "--lockstep`) has answered each sync point; --speed then caps it")
+    s.add_argument("--lockstep-timeout", type=float, default=10.0, metavar="S",
+                   help="wall seconds without an answer before lockstep ends and the "
+                        "emulator runs free (default 10)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -55,6 +62,8 @@ def run(args: argparse.Namespace) -> int:
     speed = check_speed(args.speed)
     if args.duration is not None and not args.duration > 0.0:
         raise ValueError(f"--duration {args.duration} must be > 0")
+    if not args.lockstep_timeout > 0.0:
+        raise ValueError(f"--lockstep-timeout {args.lockstep_timeout} must be > 0")
     cfg, doc = load_emulator(args.config, args.autopilot)
     world = load_world(doc, source=cfg.source)
     if world.sensing.physics_rate_hz < 1000.0:
@@ -93,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         return serve(world, cfg, ServeOptions(speed=speed, duration_s=args.duration,
-                                              quiet=args.quiet))
+                                              quiet=args.quiet, lockstep=args.lockstep,
+                                              lockstep_timeout_s=args.lockstep_timeout))
     except OSError as exc:  # port in use, no such device, unwritable log ...
         raise ValueError(f"{cfg.url}: {exc}") from exc

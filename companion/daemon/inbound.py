@@ -1,7 +1,7 @@
 """The daemon's inbound MAVLink: each message from the autopilot updates the daemon's
 state (attitude history, clock map, mode, hover throttle, parameters, engage events).
 
-A mixin of :class:`companion.daemon.runner.Daemon` (edge code: it reads the monotonic
+A mixin of :class:`companion.daemon.runner.Daemon` (edge code: it reads the daemon's
 clock for TIMESYNC). Every valid packet with unusable content (non-finite or absurd
 values, a time jump, a hover throttle outside the usable range) is dropped and counted in
 ``bad_values``, with a warning at the 1st, 10th, 100th, 1000th and every 10000th.
@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import math
 import struct
-import time
 from typing import Any
 
 import numpy as np
@@ -159,7 +158,7 @@ class InboundMixin:
                                  f"(median of {self.hover.n} samples in {self.mode_name})")
                     self.link.log_only(logmsgs.nvf(t, "hover_thr", self.hover_throttle))
         elif typ == "TIMESYNC" and msg.tc1 != 0:
-            t_back = time.monotonic_ns()
+            t_back = self._now_ns()
             mid = 0.5 * (msg.ts1 + t_back) * 1e-9
             if 0 < t_back - msg.ts1 < 200_000_000:
                 self._clock_sample(mid, msg.tc1 * 1e-9, "TIMESYNC")

@@ -12,12 +12,9 @@ stepped, the state machine advanced, and a setpoint sent if it says so.
 
 from __future__ import annotations
 
-import contextlib
 import math
-import select
 import signal
 import sys
-import time
 from dataclasses import replace
 from typing import Any
 
@@ -33,6 +30,8 @@ from companion.daemon.hover import HoverEstimate
 from companion.daemon.inbound import InboundMixin
 from companion.daemon.inbound import say as _log
 from companion.daemon.latency import LatencyStats
+from companion.daemon.lockstep import Lockstep, LockstepError
+from companion.daemon.loop import LoopMixin
 from companion.daemon.measure import FrameProcessor, Measurement
 from companion.daemon.states import Decision, Inputs, MachineState, Phase, RcSwitch, advance
 from companion.frames import camera_mount_R_BC
@@ -49,9 +48,12 @@ from companion.vision.calibration import load_calibration
 from companion.vision.camera import CameraError, CameraReader, open_camera
 
 
-class Daemon(HandoverMixin, InboundMixin):
-    def __init__(self, rc: RunConfig, engage: bool = False, duration_s: float = 0.0) -> None:
+class Daemon(HandoverMixin, InboundMixin, LoopMixin):
+    def __init__(self, rc: RunConfig, engage: bool = False, duration_s: float = 0.0,
+                 lockstep: bool = False) -> None:
         self.rc = rc
+        self.lockstep = lockstep  # --lockstep: the simulator drives the clock
+        self.ls: Lockstep | None = None
         self.c = rc.controller
         self.engage_flag = engage  # --engage: one explicit engage event at start
         self.max_servo_s = duration_s or rc.daemon.max_servo_s
@@ -136,6 +138,8 @@ class Daemon(HandoverMixin, InboundMixin):
                            autopilot_system_id=lk.autopilot_system_id,
                            autopilot_component_id=lk.autopilot_component_id)
         self.link = link
+        if self.lockstep:
+            self.ls = Lockstep(link)
         for m in logmsgs.config_messages(lawrun.params_json(self.sp, lk.attitude_stale_s)):
             link.log_only(m)
         try:
@@ -182,6 +186,9 @@ class Daemon(HandoverMixin, InboundMixin):
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
         try:
             return self._loop()
+        except LockstepError as exc:
+            _log(f"error: {exc}")
+            return 3
         finally:
             for s, h in old.items():
                 signal.signal(s, h)
@@ -199,120 +206,6 @@ class Daemon(HandoverMixin, InboundMixin):
                 self.link.conn.mav.send(m)
         except (OSError, LinkError):
             pass
-
-    # ----------------------------------------------------------------- loop
-    def _loop(self) -> int:
-        lk = self.rc.link
-        last_hb = last_ts = last_req = 0.0
-        done_at: float | None = None
-        while True:
-            t_it = time.monotonic()
-            if t_it - self._t_prev_it > self.loop_max_gap_s and self._t_prev_it > 0.0:
-                self.loop_max_gap_s = t_it - self._t_prev_it
-            self._t_prev_it = t_it
-            self._wait(0.002)
-            msg = self.link.recv()
-            n = 0
-            while msg is not None:  # drain the backlog, then tick once on the newest data
-                self._handle(msg, time.monotonic())
-                n += 1
-                msg = self.link.recv() if n < 500 else None
-            self.max_drain = max(self.max_drain, n)
-            now = time.monotonic()
-            cnt, m = self.cam.latest()
-            if cnt != self.meas_count and m is not None:
-                self.meas_count = cnt
-                self.lat.proc_s.append(m.process_s)
-                self.lat.pick_s.append(now - m.rx_monotonic_s)
-                line = self.sync.add(m, self.clock)
-                if line:
-                    _log(line)
-            line = self.sync.resolve()
-            if line:
-                _log(line)
-            if self.sync.fresh and self.tick_due is None and not self.pull:
-                self._pull_tick()
-            if self.tick_due is not None:
-                t_due, self.tick_due = self.tick_due, None
-                self._tick(t_due, now)
-            if now - last_hb >= 1.0:
-                last_hb = now
-                self.link.heartbeat()
-            if now - last_ts >= lk.timesync_period_s:
-                last_ts = now
-                self.link.timesync(time.monotonic_ns())
-            if now - last_req >= 2.0 and self.clock.synced:
-                last_req = now
-                self._recheck(now)
-            if self.clock.synced and self.next_tick is not None:
-                t_now = self.clock.boot_at(now)
-                if t_now >= self.next_tick + lk.attitude_stale_s:  # no attitude: tick anyway
-                    self._tick(t_now, now)
-            if self.ms.phase is Phase.DONE:
-                done_at = done_at or now
-                if self.mode is not ModeKind.CONTROL or now - done_at > 3.0:
-                    _log(f"exit: {self.ms.cause}; {self.setpoints} setpoints sent; longest "
-                         f"loop gap {1e3 * self.loop_max_gap_s:.0f} ms, largest backlog "
-                         f"{self.max_drain} messages")
-                    if (ln := self.lat.line()) is not None:
-                        _log(ln)
-                    return 0
-            if self.cam.error and self.ms.phase not in (Phase.SERVO, Phase.PRESTREAM,
-                                                        Phase.ENGAGING):
-                _log(f"error: {self.cam.error}")
-                return 4
-
-    def _wait(self, timeout_s: float) -> None:
-        """Until a MAVLink packet or a camera result is ready, or ``timeout_s``."""
-        fd = getattr(self.link.conn, "fd", None)
-        if fd is None:  # no selectable link (e.g. some serial ports): poll the link
-            msg = self.link.recv(timeout_s=timeout_s)
-            if msg is not None:
-                self._handle(msg, time.monotonic())
-            return
-        ready: list[int] = []
-        with contextlib.suppress(OSError, ValueError):
-            ready = select.select([fd, self.cam.wake_fd], [], [], timeout_s)[0]
-        if self.cam.wake_fd in ready:  # no recv syscall on the loop's other wake-ups
-            self.cam.clear_wake()
-
-    def _pull_tick(self) -> None:
-        """A new frame ticks at once on the newest attitude instead of waiting for the
-        next slot of the setpoint grid: that slot is taken early (so the rate stays
-        ``rate_hz``), and only the imminent one (at most one tick per slot). When the
-        newest attitude already ticked, the tick is at the autopilot clock's "now" (with
-        that attitude, at most one ATTITUDE period old)."""
-        t_att, nt = self.hist.newest_t_s, self.next_tick
-        if t_att is None or nt is None or nt - t_att > 1.0 / self.c.rate_hz:
-            return
-        if self.last_tick is None or lawrun.tick_time_s(t_att) > self.last_tick:
-            self.tick_due = t_att
-            return
-        t_now = self.clock.boot_at(time.monotonic()) if self.clock.synced else t_att
-        if t_now > self.last_tick + 1e-3:
-            self.tick_due = min(t_now, t_att + self.rc.link.attitude_stale_s)
-        else:
-            self.pull = True
-
-    def _recheck(self, now: float) -> None:
-        """Slow checks: stream rate, parameters, the safe mode's telemetry."""
-        t = self.clock.boot_at(now)
-        for st in self.prof.optional_streams():
-            if t - self.seen_t.get(st.message, -1e9) > 3.0:
-                self.link.request_interval(st)
-        rate = self._att_rate()
-        if rate is not None and rate < self.rc.link.attitude_rate_min_ratio * \
-                self.rc.link.attitude_rate_hz:
-            self.link.request_streams(self.prof, self.streams)
-        if self.rc.link.hover_throttle == "param" and self.hover_throttle is None:
-            self.link.param_request(self.prof.hover_param)
-        self._ensure_params(t)
-
-    def _att_rate(self) -> float | None:
-        ts = self.att_times
-        if len(ts) < 20 or ts[-1] - ts[0] < 0.5:
-            return None
-        return (len(ts) - 1) / (ts[-1] - ts[0])
 
     # ----------------------------------------------------------------- messages
     # ----------------------------------------------------------------- tick
@@ -410,7 +303,7 @@ class Daemon(HandoverMixin, InboundMixin):
             self.link.set_attitude_target(int(t * 1000), cmd.omega_sent_B_rad_s,
                                           cmd.throttle)
             if self.sync.fresh and self.sync.latest is not None:  # first setpoint from it
-                self.lat.e2e_s.append(time.monotonic() - self.sync.latest.rx_monotonic_s)
+                self.lat.e2e_s.append(self._now() - self.sync.latest.rx_monotonic_s)
                 self.sync.fresh = False
             rec = logmsgs.TickRecord(t, self.ms.phase.value, out, feats,
                                      cmd.omega_sent_B_rad_s, cmd.throttle,
@@ -423,10 +316,12 @@ class Daemon(HandoverMixin, InboundMixin):
         self.setpoints += 1
 
 
-def run_daemon(rc: RunConfig, engage: bool = False, duration_s: float = 0.0) -> int:
-    """Run until stopped; returns the exit code (0 ok, 3 link error, 4 camera error)."""
+def run_daemon(rc: RunConfig, engage: bool = False, duration_s: float = 0.0,
+               lockstep: bool = False) -> int:
+    """Run until stopped; returns the exit code (0 ok, 3 link error, 4 camera error).
+    ``lockstep``: against ``sim-bridge serve --lockstep`` (:mod:`companion.daemon.lockstep`)."""
     try:
-        return Daemon(rc, engage, duration_s).run()
+        return Daemon(rc, engage, duration_s, lockstep).run()
     except KeyboardInterrupt:
         return 0
     except (LinkError, CameraError) as exc:
