@@ -141,6 +141,7 @@ class Serve:
         self.stop_requested = False
         self.pending_frames: list[FrameJob] = []
         self.lock: Any = None  # serve_lockstep.LockstepStats while in lockstep
+        self.pacer: Pacer | None = None
         self.truth = self._csv(cfg.status.truth_log, Emulator.TRUTH_HEADER)
         self.frames = self._csv(cfg.status.frames_log, (
             "seq", "t_capture_us", "published", "dropped", "frozen", "skipped", "x_m", "y_m",
@@ -180,6 +181,8 @@ class Serve:
             "camera_url": cam.url if cam else None, "t_s": round(e.t_s, 4),
             "wall_s": round(wall, 3), "speed": self.opts.speed,
             "real_time_factor": round(e.t_s / wall, 3) if wall > 0 else None,
+            # simulated s the pacer gave up (stalls: the CPU could not keep --speed)
+            "late_s": round(self.pacer.late_total_s, 3) if self.pacer else 0.0,
             "physics_steps": e.steps, "mode": p.mode_name, "armed": p.armed,
             "counters": self.counters.as_dict(),
             "signing": dict(self.signing.counts().as_dict(), link_id=self.signing.link_id,
@@ -318,7 +321,7 @@ class Serve:
 
     def _loop(self) -> None:
         e = self.emu
-        pacer = Pacer(self.opts.speed, time.monotonic(), sim_start_s=e.t_s)
+        pacer = self.pacer = Pacer(self.opts.speed, time.monotonic(), sim_start_s=e.t_s)
         if e.t_s == 0.0:
             self.wall_start = pacer.wall_start_s
         dur = self.opts.duration_s

@@ -15,9 +15,10 @@ marker and the answer are the protocol, not flight data: the link faults do not 
 delay them.
 
 With ``--speed N > 0`` time also never runs faster than N x wall time; ``--speed 0``
-(the loopback's default in lockstep) as fast as both processes allow. No answer within
-``lockstep_timeout_s`` (wall): the client is gone or stuck; the emulator says so and
-runs free (:meth:`sim_bridge.serve.Serve._loop`) from that time on.
+(the loopback's default in lockstep) as fast as both processes allow. When the client
+says it leaves (it exits), or gives no answer within ``lockstep_timeout_s`` (wall: gone
+or stuck), the emulator says so and runs free (:meth:`sim_bridge.serve.Serve._loop`)
+from that time on, at ``--speed`` (real time when that was 0).
 """
 
 from __future__ import annotations
@@ -48,7 +49,8 @@ class LockstepStats:
     syncs: int = 0
     frames_published: int = 0
     wait_wall_s: float = 0.0  # wall time spent waiting for answers
-    free_from_s: float | None = None  # simulated time lockstep ended (no answer)
+    free_from_s: float | None = None  # simulated time lockstep ended
+    free_reason: str = ""  # why: the client left, or did not answer
 
 
 def run_lockstep(s: Serve) -> LockstepStats:
@@ -57,7 +59,7 @@ def run_lockstep(s: Serve) -> LockstepStats:
     e = s.emu
     if not _prelock(s, st):
         return st
-    pacer = Pacer(s.opts.speed, time.monotonic())
+    pacer = s.pacer = Pacer(s.opts.speed, time.monotonic())
     s.wall_start = pacer.wall_start_s
     dur = s.opts.duration_s
     truth_dt = 1.0 / s.cfg.status.truth_rate_hz
@@ -74,12 +76,15 @@ def run_lockstep(s: Serve) -> LockstepStats:
         st.frames_published += n
         if out or n or t + 1e-9 >= next_idle:
             next_idle = t + IDLE_SYNC_S
-            if not _sync(s, st, t):
+            why = _sync(s, st, t)
+            if why:
                 st.free_from_s = t
-                print(f"sim-bridge serve: lockstep: no answer to the sync point at t={t:.3f} s "
-                      f"within {s.opts.lockstep_timeout_s:g} s: running free from here",
-                      flush=True)
+                st.free_reason = why
+                print(f"sim-bridge serve: lockstep ends at t={t:.3f} s: {why}; running free "
+                      f"from here at {s.opts.speed or 1.0:g}x", flush=True)
                 e.advance()
+                if s.opts.speed <= 0.0:  # nobody waits on us now: real time, not a spin
+                    s.opts.speed = 1.0
                 s._loop()
                 return st
         e.advance()
@@ -123,8 +128,9 @@ def _prelock(s: Serve, st: LockstepStats) -> bool:
     return False
 
 
-def _sync(s: Serve, st: LockstepStats, t_s: float) -> bool:
-    """Marker at ``t_s``, then the client's traffic until its answer (False: none came)."""
+def _sync(s: Serve, st: LockstepStats, t_s: float) -> str:
+    """Marker at ``t_s``, then the client's traffic until its answer; why lockstep ends
+    ("" when it goes on: answered, or stopping)."""
     t_ms = round(t_s * 1e3)
     s._take([])  # delayed traffic due by now goes out before the marker
     s.link.write(s.link.pack(proto.message(t_ms, st.frames_published)))
@@ -135,13 +141,16 @@ def _sync(s: Serve, st: LockstepStats, t_s: float) -> bool:
             msgs = s.link.read()
             answered = [m for m in msgs if proto.is_lockstep(m) and m.time_boot_ms >= t_ms]
             s._take([m for m in msgs if not proto.is_lockstep(m)])
+            if any(m.value == proto.LEAVING for m in answered):
+                return "the client left lockstep (it stopped)"
             if answered:
-                return True
+                return ""
             if time.monotonic() - w0 > s.opts.lockstep_timeout_s:
-                return False
+                return (f"no answer within {s.opts.lockstep_timeout_s:g} s (wall): the "
+                        "client is gone or stuck")
             if not msgs:
                 _wait_readable(s, 0.05)
-        return True
+        return ""
     finally:
         st.wait_wall_s += time.monotonic() - w0
 

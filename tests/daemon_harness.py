@@ -1,5 +1,11 @@
 """Loopback flights for the daemon tests: `sim-bridge serve` and `companion run` as two
-OS processes talking real MAVLink over UDP/TCP and real MJPEG over HTTP."""
+OS processes talking real MAVLink over UDP/TCP and real MJPEG over HTTP.
+
+Flights are in lockstep by default (``--lockstep`` on both: the emulator waits for the
+daemon's answer at each sync point, :mod:`sim_bridge.serve_lockstep`), so they are the same
+on an idle and on a loaded machine and run at the product's defaults
+(``link.attitude_stale_s`` 0.2 s). ``lockstep=False`` flies real time (``speed`` x), with
+the loaded-machine tolerance STALE_SET."""
 
 from __future__ import annotations
 
@@ -68,27 +74,33 @@ def serve_config(tmp: Path, flavour: str, faults: list[dict[str, Any]] | None = 
     return p
 
 
-def fly(tmp: Path, flavour: str = "px4", speed: float = 4.0, servo_s: float = 30.0,
+def fly(tmp: Path, flavour: str = "px4", speed: float | None = None, servo_s: float = 30.0,
         faults: list[dict[str, Any]] | None = None, target: str = "dots",
-        daemon_set: tuple[str, ...] = (), daemon_timeout_s: float = 90.0,
+        daemon_set: tuple[str, ...] = (), daemon_timeout_s: float = 240.0,
         linger_s: float = 3.0, p0_W_m: tuple[float, float, float] | None = None,
-        serve_extra: dict[str, Any] | None = None) -> Flight:
+        serve_extra: dict[str, Any] | None = None, lockstep: bool = True) -> Flight:
+    """One flight; ``linger_s``: simulated seconds flown after the daemon's first FAILSAFE
+    / PASSIVE (then it is stopped). ``speed``: real-time flights 4x by default; lockstep
+    flights unpaced (None) or capped at ``speed``."""
     tmp.mkdir(parents=True, exist_ok=True)
     (tmp / "companion.session").unlink(missing_ok=True)  # a fresh emulator: a fresh start
     extra: dict[str, Any] = {"initial": {"p_W_m": list(p0_W_m)}} if p0_W_m is not None \
         else {}
+    extra["status"] = {"period_s": 0.2}  # the linger below follows simulated time
     for k, v in (serve_extra or {}).items():
         extra.setdefault(k, {}).update(v)
     cfg = serve_config(tmp, flavour, faults, target, extra)
     s_url, d_url = link_urls(flavour)
     env = child_env()
+    speed = speed if speed is not None else (0.0 if lockstep else 4.0)
+    ls = ["--lockstep"] if lockstep else []
     serve = start_serve([str(cfg), "--autopilot", flavour, "--url", s_url, "--speed",
                          str(speed), "--mjpeg-port", "0", "--truth-log",
-                         str(tmp / "truth.csv"), "--status", str(tmp / "status.json")],
+                         str(tmp / "truth.csv"), "--status", str(tmp / "status.json"), *ls],
                         cwd=tmp, ready_timeout_s=30.0)
     try:
         cmd = daemon_command(flavour, d_url, serve.camera_url, tmp / "companion.tlog",
-                             servo_s, target, daemon_set)
+                             servo_s, target, daemon_set, lockstep=lockstep)
         with open(tmp / "daemon.txt", "w") as log:
             d = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True, env=env,
                                  cwd=tmp)
@@ -96,10 +108,9 @@ def fly(tmp: Path, flavour: str = "px4", speed: float = 4.0, servo_s: float = 30
             handover: float | None = None
             while d.poll() is None and time.monotonic() < t_end:
                 time.sleep(0.2)
-                if handover is None and any(f"-> {x}:" in (tmp / "daemon.txt").read_text()
-                                            for x in ("FAILSAFE", "PASSIVE")):
-                    handover = time.monotonic()
-                if handover is not None and time.monotonic() - handover > linger_s:
+                if handover is None:
+                    handover = _handover_t(tmp / "daemon.txt")
+                if handover is not None and _sim_t(tmp / "status.json") > handover + linger_s:
                     break
             stop_process(d, 5.0)
         time.sleep(0.3)
@@ -111,23 +122,43 @@ def fly(tmp: Path, flavour: str = "px4", speed: float = 4.0, servo_s: float = 30
     return f
 
 
+def _handover_t(log: Path) -> float | None:
+    """The autopilot time of the daemon's first FAILSAFE / PASSIVE transition, if any."""
+    for line in log.read_text().splitlines():
+        if line.startswith("companion: t=") and any(f"-> {x}:" in line
+                                                      for x in ("FAILSAFE", "PASSIVE")):
+            return float(line.split()[1][2:])
+    return None
+
+
+def _sim_t(status: Path) -> float:
+    """The emulator's simulated time from its status file (-inf before the first)."""
+    try:
+        return float(json.loads(status.read_text())["t_s"])
+    except (OSError, ValueError, KeyError):
+        return float("-inf")
+
+
 def daemon_command(flavour: str, d_url: str, camera_url: str, tlog: Path, servo_s: float,
                    target: str = "dots", daemon_set: tuple[str, ...] = (),
-                   out: Path | None = None) -> list[str]:
+                   out: Path | None = None, lockstep: bool = False) -> list[str]:
     """`companion run ... --engage` as the loopback flights start it (``out``: the
-    session marker's directory, default the tlog's)."""
+    session marker's directory, default the tlog's). ``lockstep``: against ``sim-bridge
+    serve --lockstep``, at the product's defaults."""
     dcfg = ROOT / "configs" / "daemon" / f"emulator_{flavour}.yaml"
     cmd = [str(BIN / "companion"), "run", str(dcfg), "--mavlink", d_url, "--camera",
            camera_url, "--engage", "--tlog", str(tlog), "--duration", str(servo_s),
            "--out", str(out or Path(tlog).parent)]
     if target == "aruco":
         cmd += ["--set", "vision.detector=aruco"]
-    # The shared 2-core test machine, loaded by parallel suites, stalls the emulator
-    # (stalls of ~0.3 s seen at load 5; its pacer then slips, catching up at most 0.05 s
-    # of simulated time) and the daemon: tolerate 0.8 s without ATTITUDE instead of the
-    # product default 0.2 s, so that only the injected faults trip. The main PX4
-    # loopback flight (tests/test_daemon_loopback.py) runs at the product default.
-    for s in (STALE_SET, *daemon_set):
+    if lockstep:
+        cmd.append("--lockstep")
+    # Real time on the shared 2-core test machine, loaded by parallel suites, stalls the
+    # emulator (stalls of ~0.3 s seen at load 5; its pacer then slips, catching up at most
+    # 0.05 s of simulated time) and the daemon: tolerate 0.8 s without ATTITUDE instead of
+    # the product default 0.2 s, so that only the injected faults trip. Lockstep flights
+    # keep the product's default.
+    for s in ((*daemon_set,) if lockstep else (STALE_SET, *daemon_set)):
         cmd += ["--set", s]
     return cmd
 

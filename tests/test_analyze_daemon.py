@@ -1,5 +1,5 @@
-"""`analyze` on a real daemon tlog: `sim-bridge serve` (PX4, --speed 2) and `companion run`
-as two processes (tests/daemon_harness.fly), an occlusion injected by the emulator so the
+"""`analyze` on a real daemon tlog: `sim-bridge serve` (PX4) and `companion run` as two
+processes in lockstep (tests/daemon_harness.fly), an occlusion injected by the emulator so the
 daemon fails safe. The IBVS section must show the daemon's own account: every transition
 and failsafe it printed on stdout (with its cause), the law ticks, the fallback to Hold."""
 
@@ -16,13 +16,12 @@ from companion.logs.analyze_load import analyze_log
 from companion.logs.report import write_report
 from tests.daemon_harness import Flight, fly, tlog_messages
 
-SPEED = 2.0
 _LINE = re.compile(r"^companion: t=([\d.]+) (\w+) -> (\w+): (.*)$")
 
 
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory: pytest.TempPathFactory) -> Flight:
-    return fly(tmp_path_factory.mktemp("daemon"), "px4", speed=SPEED, servo_s=60.0,
+    return fly(tmp_path_factory.mktemp("daemon"), "px4", servo_s=60.0,
                linger_s=1.5, faults=[{"kind": "occlusion", "marks": [0], "start_s": 9.0}])
 
 

@@ -1,8 +1,8 @@
 """Loopback flights: `sim-bridge serve` (PX4 / ArduPilot flavour, SITL-like plant, MJPEG
 camera) and `companion run --engage` as two OS processes over real UDP / TCP MAVLink and
-HTTP MJPEG, in real time (the shared 2-core machine, loaded by other test suites, stalls
-the emulator at a speed-up). Numbers come from the emulator's ground truth and the
-daemon's tlog."""
+HTTP MJPEG, in lockstep (the emulator waits for the daemon's answer at each sync point:
+the same flight on an idle or a loaded machine) at the product's defaults. Numbers come
+from the emulator's ground truth and the daemon's tlog."""
 
 from __future__ import annotations
 
@@ -13,7 +13,6 @@ import pytest
 
 from tests.daemon_harness import Flight, fly, tlog_messages
 
-SPEED = 1.0
 RATE_HZ = 50.0
 
 
@@ -30,18 +29,14 @@ def in_control(f: Flight) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def px4(tmp_path_factory: pytest.TempPathFactory) -> Flight:
-    # the product's attitude_stale_s (0.2 s), not the harness's loaded-machine 0.8 s: the
-    # emulator's pacer slips instead of bursting (max_lag_s 0.05), which held under two
-    # CPU hogs on the 2 cores
-    return fly(tmp_path_factory.mktemp("px4"), "px4", speed=SPEED, servo_s=24.0,
-               daemon_set=("link.attitude_stale_s=0.2",))
+    return fly(tmp_path_factory.mktemp("px4"), "px4", servo_s=24.0)
 
 
 @pytest.fixture(scope="module")
 def ardupilot(tmp_path_factory: pytest.TempPathFactory) -> Flight:
     # trusts MOT_THST_HOVER = 0.39 while the true hover is 0.369 (a 5.7 % thrust-scale
     # error the observer must absorb); PX4 measures its hover throttle instead
-    return fly(tmp_path_factory.mktemp("apm"), "ardupilot", speed=SPEED, servo_s=24.0,
+    return fly(tmp_path_factory.mktemp("apm"), "ardupilot", servo_s=24.0,
                daemon_set=("link.hover_throttle=param",))
 
 
@@ -100,17 +95,15 @@ def test_setpoint_stream_rate_and_gaps(px4: Flight) -> None:
     sp = tlog_messages(px4.out / "companion.tlog", {"SET_ATTITUDE_TARGET"})
     assert all(m.type_mask == 128 for m in sp)
     ts = np.array([m.time_boot_ms * 1e-3 for m in sp])
-    wall = np.array([m._timestamp for m in sp])
     keep = (ts >= t0) & (ts <= t1)
-    ts, wall = ts[keep], wall[keep]
+    ts = ts[keep]
     rate = (len(ts) - 1) / (ts[-1] - ts[0])  # in the autopilot's clock
     assert rate == pytest.approx(RATE_HZ, rel=0.05)
-    # No gap over 100 ms in the daemon's output: wall-clock send gaps scaled by the
-    # emulator's achieved speed. (Gaps in autopilot time can exceed it when the loaded
-    # emulator catches up up to 0.25 s of simulated time in one burst, during which no
-    # client can answer: see the report.)
-    rtf = px4.status["real_time_factor"]
-    assert np.diff(wall).max() * rtf <= 0.100
+    # No gap over two ticks (40 ms; the requirement is 100 ms) in the daemon's output,
+    # autopilot clock (lockstep: the emulator's time waits for each answer, so a gap is
+    # the daemon's own): a frame's tick takes the next slot early (by up to one ATTITUDE
+    # period, 31 ms gaps after it are normal), the engage tick may take one more
+    assert np.diff(ts).max() <= 2.0 / RATE_HZ + 1e-3, np.diff(ts).max()
     # what the emulator received and applied while in OFFBOARD
     c = px4.status["counters"]
     assert c["setpoints_accepted"] >= 0.95 * RATE_HZ * (t1 - t0)
@@ -152,7 +145,7 @@ def _no_setpoint_after(f: Flight, t_fs: float) -> None:
 
 def test_occlusion_fails_safe_within_the_configured_time(tmp_path: Path) -> None:
     t_fault = 14.0
-    f = fly(tmp_path, "px4", speed=SPEED, servo_s=60.0,
+    f = fly(tmp_path, "px4", servo_s=60.0,
             faults=[{"kind": "occlusion", "marks": [0], "start_s": t_fault}])
     t_fs = _after(f, "FAILSAFE")
     assert "target lost" in f.stdout
@@ -167,12 +160,12 @@ def test_occlusion_fails_safe_within_the_configured_time(tmp_path: Path) -> None
 
 def test_link_outage_fails_safe_and_never_reengages(tmp_path: Path) -> None:
     t_fault = 14.0
-    f = fly(tmp_path, "px4", speed=SPEED, servo_s=60.0, linger_s=4.0,
+    f = fly(tmp_path, "px4", servo_s=60.0, linger_s=4.0,
             faults=[{"kind": "link_outage", "direction": "both", "start_s": t_fault,
                      "end_s": t_fault + 2.0}])
     t_fs = _after(f, "FAILSAFE")
-    # attitude_stale_s (0.8 s in the harness, see STALE_SET), + one tick
-    assert t_fault < t_fs <= t_fault + 0.8 + 0.1
+    # attitude_stale_s (the product's 0.2 s), + one tick and one sync point
+    assert t_fault < t_fs <= t_fault + 0.2 + 0.03
     _no_setpoint_after(f, t_fs)
     t, ml = f.truth["t_s"], f.modes
     # PX4's own offboard-loss failsafe (COM_OF_LOSS_T 1 s) takes over meanwhile: with its
@@ -192,7 +185,7 @@ def test_aruco_detector_loopback_converges_from_the_papers_start(tmp_path: Path)
     from tests.daemon_harness import ROOT
 
     cal = str(ROOT / "configs" / "cameras" / "sim_640x480_wide.yaml")
-    f = fly(tmp_path, "px4", speed=SPEED, servo_s=24.0, target="aruco",
+    f = fly(tmp_path, "px4", servo_s=24.0, target="aruco",
             serve_extra={"camera": {"calibration": cal}},
             daemon_set=(f"camera.calibration={cal}",))
     _converged(f, "OFFBOARD", "AUTO_LOITER")
@@ -227,7 +220,7 @@ def test_pilot_mode_change_makes_the_daemon_passive(tmp_path: Path, flavour: str
     heartbeat (1 s; the emulator also sends one at once on a mode change), sends no
     setpoint after, and never re-engages: the pilot's mode stays."""
     t_fault = 12.0
-    f = fly(tmp_path, flavour, speed=SPEED, servo_s=60.0,
+    f = fly(tmp_path, flavour, servo_s=60.0,
             faults=[{"kind": "pilot_mode", "mode": pilot_mode, "start_s": t_fault}])
     t_p = _after(f, "PASSIVE")
     assert t_fault - 0.005 <= t_p <= t_fault + 1.1  # printed to 10 ms

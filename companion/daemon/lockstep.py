@@ -115,6 +115,13 @@ class Lockstep:
             cam.clear_wake()
         return None
 
+    def goodbye(self) -> None:
+        """The daemon stops: the simulator goes on without waiting (``value`` -1)."""
+        if self.active:
+            self._answer(round(self.t_s * 1e3), proto.LEAVING)
+            self.active = False
+            self.left_reason = "the daemon exits"
+
     def answer(self, frames_seen: int) -> None:
         if self.active:
             self._answer(round(self.t_s * 1e3), frames_seen)

@@ -70,6 +70,8 @@ class LoopMixin:
                 self.max_drain = max(self.max_drain, n)
             code = self._pass(self._now())
             if self.ls is not None:
+                if code is not None:
+                    self.ls.goodbye()
                 self.ls.answer(self.meas_count)
             if code is not None:
                 return int(code)

@@ -12,7 +12,9 @@ after the daemon has answered the current *sync point*.
   its camera reader has delivered that many frames, runs its loop once (frames, tick,
   timers, setpoints) and answers with ``NAMED_VALUE_INT`` ``lockstep``,
   ``time_boot_ms = T`` (``value`` = the frames it has seen). Its first answer
-  (``time_boot_ms = 0``) says it is set up; the simulator's time starts with it.
+  (``time_boot_ms = 0``) says it is set up; the simulator's time starts with it. An
+  answer with ``value = -1`` (:data:`LEAVING`) says the daemon stops: the simulator goes
+  on without waiting.
 
 A flight is then the same on an idle and on a loaded machine, as fast as the CPU allows.
 Real autopilots never send the marker: ``companion run --lockstep`` refuses to fly
@@ -26,6 +28,7 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 NAME = "lockstep"
+LEAVING = -1  # an answer's value when the daemon leaves lockstep (it exits)
 
 
 def message(time_boot_ms: int, value: int) -> Any:
