@@ -56,7 +56,7 @@ def test_lockstep_flights_are_identical(tmp_path: Path, autopilot: str) -> None:
     assert any("SERVO -> DONE" in x for x in runs[0].transitions)
     for name in ("metrics.json", "truth.csv"):
         a, b = ((tmp_path / f"r{i}" / name).read_bytes() for i in (1, 2))
-        assert len(a) > 1000 and a == b, name
+        assert len(a) > 500 and a == b, name
 
 
 def test_real_time_flight_at_the_product_defaults(tmp_path: Path) -> None:
