@@ -48,6 +48,23 @@ def test_bad_config_names_the_key(tmp_path: Path) -> None:
     assert rc == 2 and "attitude_rate_hz must be >= 100" in out
 
 
+def test_lockstep_without_a_lockstep_emulator_is_refused(tmp_path: Path) -> None:
+    """`--lockstep` against an emulator on the wall clock (as against a real autopilot):
+    exit 3 within the connect time-out, naming what is missing; no setpoint sent."""
+    s_url, d_url = link_urls("px4")
+    serve = start_serve(["--autopilot", "px4", "--url", s_url, "--mjpeg-port", "0"],
+                        cwd=tmp_path, ready_timeout_s=30.0)
+    try:
+        rc, out, dt = companion("run", CFG, "--mavlink", d_url, "--camera", serve.camera_url,
+                                "--engage", "--lockstep", "--set", "link.connect_timeout_s=2",
+                                "--tlog", "", timeout_s=30.0)
+    finally:
+        st = serve.stop(10.0)
+    assert rc == 3 and "no lockstep marker" in out and "never a real autopilot" in out, out
+    assert st is not None and st["counters"]["setpoints_accepted"] == 0
+    assert dt < 2.0 + 10.0  # the time-out plus start-up (link, camera)
+
+
 @pytest.fixture(scope="module")
 def emulator_without_camera(tmp_path_factory: pytest.TempPathFactory):
     s_url, d_url = link_urls("px4")

@@ -139,7 +139,7 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
                            autopilot_component_id=lk.autopilot_component_id)
         self.link = link
         if self.lockstep:
-            self.ls = Lockstep(link)
+            self.ls = Lockstep(link, first_timeout_s=lk.connect_timeout_s)
         for m in logmsgs.config_messages(lawrun.params_json(self.sp, lk.attitude_stale_s)):
             link.log_only(m)
         try:
