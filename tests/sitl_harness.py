@@ -6,9 +6,11 @@ temporary working dir; never builds anything. Tests skip when the variables are 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
 import signal
 import subprocess
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -56,14 +58,18 @@ def arducopter(tmp: Path) -> Iterator[subprocess.Popen[bytes]]:
 @contextlib.contextmanager
 def _launch(cmd: list[str], tmp: Path, log_name: str, env: dict[str, str] | None = None
             ) -> Iterator[subprocess.Popen[bytes]]:
-    """One SITL process in ``tmp``, its output in ``tmp/log_name``, stopped at the end."""
-    with open(tmp / log_name, "wb") as log:
-        p = subprocess.Popen(cmd, cwd=tmp, env=env, stdin=subprocess.DEVNULL, stdout=log,
-                             stderr=subprocess.STDOUT, start_new_session=True)
-    try:
-        yield p
-    finally:
-        _stop(p)
+    """One SITL process in ``tmp``, its output in ``tmp/log_name``, stopped at the end.
+    One SITL at a time on this machine (their ports are fixed): the suite's parallel
+    workers queue on a lock file."""
+    with open(Path(tempfile.gettempdir()) / "ibvs-sitl.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        with open(tmp / log_name, "wb") as log:
+            p = subprocess.Popen(cmd, cwd=tmp, env=env, stdin=subprocess.DEVNULL, stdout=log,
+                                 stderr=subprocess.STDOUT, start_new_session=True)
+        try:
+            yield p
+        finally:
+            _stop(p)
 
 
 def _stop(p: subprocess.Popen[bytes]) -> None:
