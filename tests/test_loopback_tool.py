@@ -54,9 +54,15 @@ def test_lockstep_flights_are_identical(tmp_path: Path, autopilot: str) -> None:
                          progress=False, lockstep=True) for i in (1, 2)]
     assert all(r.daemon_exit_code == 0 for r in runs)
     assert any("SERVO -> DONE" in x for x in runs[0].transitions)
-    for name in ("metrics.json", "truth.csv"):
-        a, b = ((tmp_path / f"r{i}" / name).read_bytes() for i in (1, 2))
-        assert len(a) > 500 and a == b, name
+    a, b = ((tmp_path / f"r{i}" / "metrics.json").read_bytes() for i in (1, 2))
+    assert len(a) > 500 and a == b
+    # the ground truth up to the daemon's hand-back (after it exits the emulator runs on
+    # the wall clock until stopped: that tail's length is the machine's)
+    t_done = float(next(x for x in runs[0].transitions if "SERVO -> DONE" in x)
+                   .split()[1][2:])
+    rows = [[r for r in (tmp_path / f"r{i}" / "truth.csv").read_text().splitlines()[1:]
+             if float(r.split(",", 1)[0]) <= t_done] for i in (1, 2)]
+    assert len(rows[0]) > 0.9 * 100 * t_done and rows[0] == rows[1]  # 100 Hz truth
 
 
 def test_real_time_flight_at_the_product_defaults(tmp_path: Path) -> None:

@@ -162,6 +162,15 @@ def ibvs_series(nvf: MessageColumns | None, dfa: MessageColumns | None, t0: floa
         omega_sent=e3, throttle=same("thr"))
 
 
+def _tick_intervals_s(dfa: MessageColumns | None) -> Array:
+    """Law tick intervals in the autopilot's clock, as the daemon stamped each tick
+    (``time_usec``): exact whatever the log's record times did (a SITL speed-up, a
+    lockstep flight whose wall time follows the CPU)."""
+    assert dfa is not None
+    m = (dfa.fields["name"] == "ibvs") & (dfa.fields["array_id"] == IBVS_ARRAY_ID)
+    return np.diff(dfa.fields["time_usec"][m].astype(np.float64) * 1e-6)
+
+
 def convergence_time(t_s: Array, err: Array, threshold: float) -> float | None:
     """Time after ``t_s[0]`` from which ``err`` stays <= ``threshold``."""
     if len(err) == 0 or not err[-1] <= threshold:
@@ -199,7 +208,7 @@ def summarize_ibvs(nvf: MessageColumns | None, dfa: MessageColumns | None,
 
     e0 = first(s.img_err)
     thr = max(converge_abs, converge_frac * e0) if n else nan
-    dt = np.diff(s.t_s)
+    dt = _tick_intervals_s(dfa) if source == "DEBUG_FLOAT_ARRAY" else np.diff(s.t_s)
     return IbvsSummary(
         source=source, n_ticks=n,
         law_rate_hz=1.0 / float(np.median(dt)) if len(dt) and np.median(dt) > 0 else 0.0,

@@ -1,0 +1,73 @@
+"""Lockstep loopback (`sim-bridge loopback --lockstep`): how fast, how repeatable, and
+how it fares on a loaded machine. For each flavour it flies the loopback twice with
+``--busy N`` busy-looping processes beside it, and prints the final error, the error at
+20 s, the achieved simulated/wall ratio and whether the two metrics.json are identical.
+
+    .venv/bin/python benchmarks/bench_lockstep.py [--busy 2] [--duration 30] [--out DIR]
+
+Requirement (issue 12), written before the measurement: both flavours converge below
+0.06 m with two busy processes beside them, and two flights give identical metrics.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from sim_bridge.loopback import run_loopback  # noqa: E402
+
+BOUND_M = 0.06
+
+
+def _spin() -> None:  # a busy process: what a loaded board or CI runner has beside us
+    while True:
+        pass
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--busy", type=int, default=2, help="busy-looping processes beside")
+    ap.add_argument("--duration", type=float, default=30.0, help="servoing time [s]")
+    ap.add_argument("--out", default=None)
+    a = ap.parse_args()
+    out = Path(a.out or tempfile.mkdtemp(prefix="bench_lockstep_"))
+    hogs = [mp.Process(target=_spin, daemon=True) for _ in range(a.busy)]
+    for h in hogs:
+        h.start()
+    ok = True
+    try:
+        for ap_name in ("px4", "ardupilot"):
+            rows = []
+            for i in (1, 2):
+                d = out / f"{ap_name}{i}"
+                t0 = time.monotonic()
+                r = run_loopback(str(d), ap_name, speed=0.0, duration_s=a.duration,
+                                 progress=False, lockstep=True)
+                wall = time.monotonic() - t0
+                st = json.loads((d / "metrics.json").read_text())
+                rows.append((r, wall, (d / "metrics.json").read_bytes()))
+                print(f"{ap_name} run {i}: final {r.final_position_error_m:.4f} m, at 20 s "
+                      f"{r.error_at_s.get('20', float('nan')):.4f} m, converged "
+                      f"{st['converged']}, {wall:.1f} s wall for {a.duration:g} s of "
+                      f"servoing, {a.busy} busy processes beside", flush=True)
+            same = rows[0][2] == rows[1][2]
+            good = all(r.final_position_error_m < BOUND_M and r.converged for r, _, _ in rows)
+            ok = ok and same and good
+            print(f"{ap_name}: metrics.json identical: {same}; below {BOUND_M} m: {good}")
+    finally:
+        for h in hogs:
+            h.terminate()
+    print(f"bench_lockstep: {'PASS' if ok else 'FAIL'} ({out})")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
