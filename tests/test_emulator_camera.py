@@ -181,7 +181,10 @@ def test_speed_10_runs_60_s_paced_with_the_camera(tmp_path: Path) -> None:
     # figure is a speed measure (benchmarks/bench_emulator.py); here a gross bound.
     assert cnt["camera_frames_skipped_overload"] <= 0.4 * 1800, cnt
     print(f"--speed 10: 60 s in {wall:.2f} s wall; {cnt}")
-    # Paced at 10x: never faster than 6 s. The "at most about 8 s" target is a speed
-    # figure and lives in benchmarks/bench_emulator.py (measured there); here only a gross
-    # bound, since a timed unit test on a shared 2-core machine is flaky.
-    assert 5.8 <= wall <= 16.0, f"--speed 10: 60 s took {wall:.1f} s of wall time ({st})"
+    # Paced at 10x: never faster than 6 s. How much slower is the machine's (the "at most
+    # about 8 s" target is a speed figure: benchmarks/bench_emulator.py); what must hold
+    # on any machine is the account: simulated time = 10 x the emulator's wall time minus
+    # the time its pacer reported lost to stalls (late_s), to within its 0.05 s catch-up
+    # window and one status period of the wall reading (0.2 s of simulated time).
+    assert wall >= 5.8, f"--speed 10: 60 s took {wall:.1f} s of wall time ({st})"
+    assert abs(10.0 * st["wall_s"] - st["late_s"] - st["t_s"]) < 0.5, st
