@@ -137,10 +137,10 @@ def test_guid_options_not_changed_under_another_controller_until_an_engage(apm: 
     assert "GUID_OPTIONS = None is not set while another controller flies GUIDED_NOGPS" \
         in capsys.readouterr().out
     d.engage_event = True
-    d._ensure_params(10.1)
-    assert apm.sent.count("PARAM_SET") == 1
+    d._ensure_params(10.1)  # GUID_OPTIONS and GUID_TIMEOUT
+    assert apm.sent.count("PARAM_SET") == 2
     d._ensure_params(10.2)  # at most every 0.5 s
-    assert apm.sent.count("PARAM_SET") == 1
+    assert apm.sent.count("PARAM_SET") == 2
     d.mode, d.mode_name, d.engage_event = ModeKind.HOLD, "LOITER", False
     d._ensure_params(10.7)  # in LOITER nobody's thrust changes meaning
-    assert apm.sent.count("PARAM_SET") == 2
+    assert apm.sent.count("PARAM_SET") == 4

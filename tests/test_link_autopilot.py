@@ -53,7 +53,9 @@ def test_ardupilot_modes_params_and_streams() -> None:
     assert APM.heartbeat(81, 4).kind is ModeKind.HOLD
     assert APM.heartbeat(81, 5).kind is ModeKind.HOLD  # LOITER, not the safe mode
     assert APM.heartbeat(81, 0).kind is ModeKind.OTHER  # STABILIZE: a pilot flies it
-    assert APM.required_params() == (("GUID_OPTIONS", 8.0),)
+    # GUID_TIMEOUT 0.5 s: a dead daemon's vehicle levels and holds altitude within 1 s
+    assert APM.required_params() == (("GUID_OPTIONS", 8.0), ("GUID_TIMEOUT", 0.5))
+    assert APM.param_ok("GUID_TIMEOUT", 0.5, 0.5) and not APM.param_ok("GUID_TIMEOUT", 0.5, 3.0)
     assert APM.param_ok("GUID_OPTIONS", 8.0, 8.0)
     assert APM.param_ok("GUID_OPTIONS", 8.0, 9.0)  # other bits may stay set
     assert not APM.param_ok("GUID_OPTIONS", 8.0, 0.0)

@@ -35,6 +35,11 @@ MAV_AUTOPILOT_PX4 = 12
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 GUID_OPTIONS_THRUST_IS_THRUST = 8
+#: ArduCopter's GUID_TIMEOUT the daemon sets (s): this long after the last setpoint
+#: GUIDED_NOGPS levels the vehicle and holds its altitude. The default 3 s flies a dead
+#: daemon's last rates and throttle for 3 s (0.8 m of drift measured on SITL); 0.5 s is
+#: 25 missed setpoints at 50 Hz, so a vehicle whose daemon died holds altitude within 1 s
+GUID_TIMEOUT_S = 0.5
 HOVER_THROTTLE_MIN, HOVER_THROTTLE_MAX = 0.05, 0.9  # a hover throttle ThrustMap accepts
 
 
@@ -184,7 +189,8 @@ class AutopilotProfile:
     def required_params(self) -> tuple[tuple[str, float], ...]:
         """Parameters the daemon sets (and verifies) before engaging."""
         if self.flavour is Flavour.ARDUPILOT:
-            return (("GUID_OPTIONS", float(GUID_OPTIONS_THRUST_IS_THRUST)),)
+            return (("GUID_OPTIONS", float(GUID_OPTIONS_THRUST_IS_THRUST)),
+                    ("GUID_TIMEOUT", GUID_TIMEOUT_S))
         return ()
 
     @staticmethod
