@@ -52,7 +52,7 @@ class ServeOptions:
     duration_s: float | None = None  # simulated seconds, then exit (None: until stopped)
     quiet: bool = False
     lockstep: bool = False  # time advances only when the client answered (serve_lockstep)
-    lockstep_timeout_s: float = 10.0  # wall s without an answer: lockstep ends, run free
+    lockstep_timeout_s: float = 30.0  # wall s without an answer: lockstep ends, run free
 
 
 @dataclass

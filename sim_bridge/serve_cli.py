@@ -49,9 +49,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     s.add_argument("--lockstep", action="store_true",
                    help="simulated time advances only when the client (`companion run "
                         "--lockstep`) has answered each sync point; --speed then caps it")
-    s.add_argument("--lockstep-timeout", type=float, default=10.0, metavar="S",
+    s.add_argument("--lockstep-timeout", type=float, default=30.0, metavar="S",
                    help="wall seconds without an answer before lockstep ends and the "
-                        "emulator runs free (default 10)")
+                        "emulator runs free (default 30)")
 
 
 def run(args: argparse.Namespace) -> int:

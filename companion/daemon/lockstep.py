@@ -9,7 +9,7 @@ announces, and sends the answer. Wall time appears only in its time-outs:
   not a lockstep simulator (a real autopilot, or ``sim-bridge serve`` without
   ``--lockstep``): :class:`LockstepError`, and the daemon exits without having sent a
   setpoint;
-- no marker for ``timeout_s`` later on (the simulator stopped or died), or a stop
+- no marker for ``timeout_s`` (30 s) later on (the simulator stopped or died), or a stop
   signal while waiting: the daemon leaves lockstep and runs on the wall clock from the
   last marker's time, so its own monitors (stale attitude, lost heartbeat) act as they
   would in flight;
@@ -27,6 +27,10 @@ from typing import Any
 
 from companion.link import lockstep as proto
 
+#: wall s the camera reader waits for a part in lockstep (camera.read_timeout_s on the
+#: wall clock): a loaded machine may take seconds for one frame period of simulated time
+LOCKSTEP_CAMERA_READ_TIMEOUT_S = 120.0
+
 
 class LockstepError(RuntimeError):
     """The other end does not speak lockstep."""
@@ -36,7 +40,7 @@ class LockstepError(RuntimeError):
 class Lockstep:
     link: Any  # companion.link.mavlink_io.MavlinkLink
     first_timeout_s: float = 10.0
-    timeout_s: float = 10.0
+    timeout_s: float = 30.0  # wall: a loaded machine may stall the simulator for seconds
     t_s: float = 0.0  # the daemon's clock: the newest marker's time
     frames_announced: int = 0
     syncs: int = 0

@@ -30,7 +30,7 @@ from companion.daemon.hover import HoverEstimate
 from companion.daemon.inbound import InboundMixin
 from companion.daemon.inbound import say as _log
 from companion.daemon.latency import LatencyStats
-from companion.daemon.lockstep import Lockstep, LockstepError
+from companion.daemon.lockstep import LOCKSTEP_CAMERA_READ_TIMEOUT_S, Lockstep, LockstepError
 from companion.daemon.loop import LoopMixin
 from companion.daemon.measure import FrameProcessor, Measurement
 from companion.daemon.states import Decision, Inputs, MachineState, Phase, RcSwitch, advance
@@ -168,8 +168,12 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
                               rc.vision.detector, rc.n_marks(), rc.vision.aruco_dictionary,
                               rc.vision.aruco_id)
         try:
+            # lockstep: the simulator may take longer than camera.read_timeout_s of wall
+            # time for 33 ms of its own on a loaded machine; a stalled stream is the
+            # target-lost monitor's (simulated time), a dead simulator Lockstep's
             self.cam: CameraReader[Measurement] = open_camera(
-                cam.source, proc, cam.open_timeout_s, cam.read_timeout_s,
+                cam.source, proc, cam.open_timeout_s,
+                LOCKSTEP_CAMERA_READ_TIMEOUT_S if self.lockstep else cam.read_timeout_s,
                 cam.timestamp_headers)
             self.cam.wait_first(cam.open_timeout_s)
         except CameraError as exc:
