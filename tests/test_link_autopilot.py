@@ -4,6 +4,7 @@ streams, parameters; and the local -> autopilot clock map."""
 from __future__ import annotations
 
 import math
+import struct
 
 import pytest
 
@@ -59,7 +60,13 @@ def test_ardupilot_modes_params_and_streams() -> None:
     assert APM.param_ok("GUID_OPTIONS", 8.0, 8.0)
     assert APM.param_ok("GUID_OPTIONS", 8.0, 9.0)  # other bits may stay set
     assert not APM.param_ok("GUID_OPTIONS", 8.0, 0.0)
-    assert PX4.required_params() == ()
+    # COM_OBL_RC_ACT 5: a dead daemon's vehicle goes to Hold, not Position (which without
+    # RC descends); PX4 takes its integers bytewise in the float's bytes
+    assert PX4.required_params() == (("COM_OBL_RC_ACT", 5.0),)
+    v, typ = PX4.param_wire("COM_OBL_RC_ACT", 5.0)
+    assert typ == 6 and struct.pack("<f", v) == struct.pack("<i", 5)
+    assert APM.param_wire("GUID_OPTIONS", 8.0) == (8.0, 6)
+    assert APM.param_wire("GUID_TIMEOUT", 0.5) == (0.5, 9)
     assert APM.hover_param == "MOT_THST_HOVER" and PX4.hover_param == "MPC_THR_HOVER"
     assert APM.needs_data_stream_request and not PX4.needs_data_stream_request
     st = {s.message: s for s in APM.streams(100.0)}

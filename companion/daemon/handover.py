@@ -114,7 +114,8 @@ class HandoverMixin:
 
     # ------------------------------------------------------------- parameters
     def _ensure_params(self: Any, t: float) -> None:
-        """Set the parameters the law needs (GUID_OPTIONS bit 3 on ArduPilot), at most
+        """Set the parameters the daemon needs (ArduPilot: GUID_OPTIONS bit 3, GUID_TIMEOUT
+        0.5 s; PX4: COM_OBL_RC_ACT 5 = Hold on offboard loss), at most
         every 0.5 s until the echo verifies them. Not while another controller flies
         GUIDED / GUIDED_NOGPS and no engage is pending: the bit changes what that
         controller's thrust means (a climb rate becomes a throttle)."""
@@ -134,7 +135,7 @@ class HandoverMixin:
                 continue
             if t - self.param_set_t.get(name, -1e9) >= 0.5:
                 self.param_set_t[name] = t
-                self.link.param_set(name, v, 6)
+                self.link.param_set(name, *self.prof.param_wire(name, v))
 
     # ------------------------------------------------------------- engage checks
     def _prereq(self: Any, feats: Features | None, engaging: bool) -> tuple[bool, str]:

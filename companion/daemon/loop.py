@@ -173,7 +173,11 @@ class LoopMixin:
             self.link.request_streams(self.prof, self.streams)
         if self.rc.link.hover_throttle == "param" and self.hover_throttle is None:
             self.link.param_request(self.prof.hover_param)
-        self._ensure_params(t)
+        # the vehicle's parameters change only for an engage the user asked for, and are
+        # kept while the law flies
+        if self.ms.engage_pending or self.engage_event or self.engage_flag or \
+                self.ms.phase in (Phase.PRESTREAM, Phase.ENGAGING, Phase.SERVO):
+            self._ensure_params(t)
 
     def _att_rate(self: Any) -> float | None:
         ts = self.att_times

@@ -24,6 +24,7 @@ and the collective throttle in 0..1.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 from enum import Enum
 
@@ -40,6 +41,10 @@ GUID_OPTIONS_THRUST_IS_THRUST = 8
 #: daemon's last rates and throttle for 3 s (0.8 m of drift measured on SITL); 0.5 s is
 #: 25 missed setpoints at 50 Hz, so a vehicle whose daemon died holds altitude within 1 s
 GUID_TIMEOUT_S = 0.5
+#: PX4's COM_OBL_RC_ACT the daemon sets: 5 = Hold on offboard loss. PX4's default 0
+#: (Position) descends and lands without RC when the daemon dies (measured on SIH)
+COM_OBL_RC_ACT_HOLD = 5
+MAV_PARAM_TYPE_INT32, MAV_PARAM_TYPE_REAL32 = 6, 9
 HOVER_THROTTLE_MIN, HOVER_THROTTLE_MAX = 0.05, 0.9  # a hover throttle ThrustMap accepts
 
 
@@ -191,7 +196,18 @@ class AutopilotProfile:
         if self.flavour is Flavour.ARDUPILOT:
             return (("GUID_OPTIONS", float(GUID_OPTIONS_THRUST_IS_THRUST)),
                     ("GUID_TIMEOUT", GUID_TIMEOUT_S))
-        return ()
+        return (("COM_OBL_RC_ACT", float(COM_OBL_RC_ACT_HOLD)),)
+
+    def param_wire(self, name: str, value: float) -> tuple[float, int]:
+        """(PARAM_SET.param_value, param_type) of a required parameter: PX4 sends its
+        integers bytewise in the float's bytes (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_
+        BYTEWISE), ArduPilot casts."""
+        if name == "GUID_TIMEOUT":
+            return float(value), MAV_PARAM_TYPE_REAL32
+        if self.flavour is Flavour.PX4:
+            raw = struct.pack("<i", round(value))
+            return float(struct.unpack("<f", raw)[0]), MAV_PARAM_TYPE_INT32
+        return float(value), MAV_PARAM_TYPE_INT32
 
     @staticmethod
     def param_ok(name: str, wanted: float, echoed: float) -> bool:

@@ -95,7 +95,8 @@ def choose(fl: Flavour, configured: str, s: Sensors) -> SafeChoice:
             act = PX4_OBL_ACTIONS.get(round(obl), f"action {obl:g}")
             warn.append(f"COM_OBL_RC_ACT = {obl:g} ({act}): if our setpoints stop before "
                         f"Hold is confirmed PX4 switches to {act}, which without RC "
-                        "descends and lands; set COM_OBL_RC_ACT = 5 (Hold)")
+                        "descends and lands; the daemon sets COM_OBL_RC_ACT = 5 (Hold) "
+                        "before it engages")
     no_pos = s.has_position is False
     if configured:
         if configured not in SAFE_MODES[fl]:
