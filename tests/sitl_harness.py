@@ -17,18 +17,24 @@ import pytest
 AP_HOME = "-35.363261,149.165230,584,353"  # CMAC, ArduPilot's autotest home
 
 
+def _env_path(var: str, what: str, sub: str = "") -> Path:
+    """The path in environment variable ``var`` (``sub`` inside it must exist); skips
+    naming the variable and what is missing (a SITL build is not a product requirement)."""
+    v = os.environ.get(var, "")
+    if not v:
+        pytest.skip(f"{var} not set ({what}; docs/sitl.md)")
+    if not (Path(v) / sub).exists():
+        pytest.skip(f"{var}={v}: {Path(v) / sub} does not exist ({what})")
+    return Path(v)
+
+
 def px4_dir() -> Path:
-    d = os.environ.get("PX4_SITL_DIR", "")
-    if not d or not (Path(d) / "bin" / "px4").exists():
-        pytest.skip("PX4_SITL_DIR (a PX4 SITL build dir with bin/px4) not set")
-    return Path(d)
+    return _env_path("PX4_SITL_DIR", "a PX4 SITL build dir with bin/px4", "bin/px4")
 
 
 def ardupilot_bin() -> tuple[Path, Path]:
-    b, p = os.environ.get("ARDUPILOT_SITL_BIN", ""), os.environ.get("ARDUPILOT_SITL_DEFAULTS", "")
-    if not b or not p or not Path(b).exists() or not Path(p).exists():
-        pytest.skip("ARDUPILOT_SITL_BIN / ARDUPILOT_SITL_DEFAULTS not set")
-    return Path(b), Path(p)
+    return (_env_path("ARDUPILOT_SITL_BIN", "the built arducopter binary"),
+            _env_path("ARDUPILOT_SITL_DEFAULTS", "its copter defaults .parm file"))
 
 
 @contextlib.contextmanager

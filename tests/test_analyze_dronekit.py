@@ -22,7 +22,7 @@ if not LOG.is_file():
 @pytest.fixture(scope="module")
 def reference() -> dict[str, object]:
     if not LOG.is_file():
-        pytest.skip(f"{LOG} not present")
+        pytest.skip(f"shared flight log {LOG} not present")
     m = mavutil.mavlink_connection(str(LOG), dialect="ardupilotmega")
     counts: Counter[str] = Counter()
     modes: list[str] = []

@@ -24,7 +24,8 @@ from tests.data_safety_harness import (
 
 KILLS = int(os.environ.get("DATA_SAFETY_KILLS", "2"))
 needs_mounts = pytest.mark.skipif(not mounts_available(),
-                                  reason="no private mount namespace (unshare -m)")
+                                  reason="`unshare -m` cannot mount a tmpfs here (needs root or "
+                                  "user namespaces): the disk cases need it")
 
 
 @pytest.fixture(scope="module")

@@ -10,16 +10,15 @@ import csv
 import time
 from pathlib import Path
 
-import pytest
+# mavsdk is a required dependency (pyproject.toml): imported plainly, so a broken install
+# is a collection error naming it, never a skipped claim (tests/test_dependencies.py)
+from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk, Vehicle
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.info import InfoAsync
+from mavsdk.asyncio.plugins.offboard import AttitudeRate, OffboardAsync
+from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
 from tests.emulator_helpers import served
-
-mavsdk = pytest.importorskip("mavsdk.asyncio")
-from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk, Vehicle  # noqa: E402
-from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
-from mavsdk.asyncio.plugins.info import InfoAsync  # noqa: E402
-from mavsdk.asyncio.plugins.offboard import AttitudeRate, OffboardAsync  # noqa: E402
-from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync  # noqa: E402
 
 HOVER = 0.365  # true hover throttle of the built-in PX4-flavour vehicle
 

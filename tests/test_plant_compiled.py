@@ -8,12 +8,12 @@ field, the derivative at the end and a set of mixer calls must agree to 1e-12.""
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import os
 import subprocess
 import sys
 from pathlib import Path
 
+import numba  # noqa: F401  # required (pyproject.toml): a broken install is an error here
 import numpy as np
 import pytest
 
@@ -91,11 +91,12 @@ def compiled() -> dict[str, np.ndarray]:
     return _trajectories()
 
 
-def test_kernels_are_compiled_when_numba_is_installed() -> None:
-    has_numba = importlib.util.find_spec("numba") is not None
+def test_kernels_are_compiled_unless_disabled() -> None:
+    # numba is a required dependency (imported above): a broken install is an error, not a
+    # silent fallback to the plain-Python kernels
     disabled = os.environ.get("SIM_BRIDGE_JIT", "1").strip() == "0"
-    assert plant.compile_kernels() is (has_numba and not disabled)
-    if has_numba and not disabled:
+    assert plant.compile_kernels() is (not disabled)
+    if not disabled:
         from numba.core.registry import CPUDispatcher
 
         assert isinstance(kern.step_kernel, CPUDispatcher)

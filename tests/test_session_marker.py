@@ -32,7 +32,8 @@ def test_disabled_and_unreadable(tmp_path: Path) -> None:
     assert sm.stale_session(str(p)) == "unreadable marker"  # still counts as stale
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root ignores directory permissions")
+@pytest.mark.skipif(os.geteuid() == 0, reason="running as root: root ignores the "
+                    "read-only directory mode this test relies on")
 def test_read_only_directory_is_reported_not_raised(tmp_path: Path) -> None:
     d = tmp_path / "ro"
     d.mkdir()

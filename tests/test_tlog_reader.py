@@ -203,7 +203,7 @@ ACM_MODES = {0: "STABILIZE", 3: "AUTO", 5: "LOITER", 6: "RTL"}
 @pytest.fixture(scope="module")
 def dronekit() -> Path:
     if not DRONEKIT.is_file():
-        pytest.skip(f"{DRONEKIT} not available")
+        pytest.skip(f"shared flight log {DRONEKIT} not present (set DRONEKIT_TLOG)")
     return DRONEKIT
 
 
