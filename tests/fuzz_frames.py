@@ -73,10 +73,12 @@ BAD_BODIES = ("empty", "truncated", "flipped", "garbage", "small", "color", "hug
               "short_length", "no_headers")
 
 
-def bad_part(kind: str, rng: random.Random, seq: int) -> tuple[bytes, bool]:
-    """(bytes of one bad part, whether the stream stays parseable after it)."""
-    ok_h = {"X-Frame-Seq": str(seq), "X-Timestamp-Us": str(1_000_000 + seq)}
-    j = GOOD_JPEG
+def bad_part(kind: str, rng: random.Random, seq: int, jpeg: bytes = GOOD_JPEG,
+             headers: dict[str, str] | None = None) -> tuple[bytes, bool]:
+    """(bytes of one bad part, whether the stream stays parseable after it); ``jpeg`` and
+    ``headers`` are the intact part's (default: :data:`GOOD_JPEG` at ``seq``)."""
+    ok_h = headers or {"X-Frame-Seq": str(seq), "X-Timestamp-Us": str(1_000_000 + seq)}
+    j = jpeg
     if kind == "empty":
         return part(b"", ok_h), True
     if kind == "truncated":
