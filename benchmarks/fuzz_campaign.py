@@ -7,6 +7,14 @@ per configuration and a JSON summary; exits 1 at the first failed check (the mes
 names the configuration, seed and case).
 
     nice -n 19 .venv/bin/python benchmarks/fuzz_campaign.py --cases 100000
+
+``--engaged N`` adds the engaged target (:mod:`tests.fuzz_engaged`): N seeds x one 3 s
+burst each of fuzzed ATTITUDE angles/times, gyro rates, frames, and all three, into the
+servoing daemon (real processes, real time: under the loopback lock). It exits 1 if a
+check failed, or if no recovery check ran; skipped checks are counted and printed.
+
+    flock /tmp/loopback.lock .venv/bin/python benchmarks/fuzz_campaign.py --only engaged \
+        --engaged 5 --json out/fuzz_engaged.json
 """
 
 from __future__ import annotations
@@ -24,7 +32,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from tests import fuzz_daemon, fuzz_emulator, fuzz_frames  # noqa: E402
+from tests import fuzz_daemon, fuzz_emulator, fuzz_engaged, fuzz_frames  # noqa: E402
 
 # (name, share of --cases, target kwargs)
 DAEMON = [("daemon px4 unsigned", 0.25, dict(flavour="px4", engage="command",
@@ -73,6 +81,38 @@ def _emulator(name: str, n: int, seed: int, kw: dict[str, Any], tmp: Path) -> di
         t.close()
 
 
+ENGAGED_KINDS = ("attitude", "gyro", "frames", "all")
+
+
+def _engaged(n_seeds: int, seed: int, tmp: Path) -> tuple[dict[str, Any], bool]:
+    """The engaged flights; (summary, passed)."""
+    tot: dict[str, Any] = {"flights": 0, "run": {}, "skipped": {}, "failures": [],
+                           "attitude_fuzzed": {}, "frames": {}, "delivered": {},
+                           "law_inputs_in_bursts": 0, "setpoints": 0, "by_kind": {}}
+    for s in range(seed, seed + n_seeds):
+        for kind in ENGAGED_KINDS:
+            t0 = time.perf_counter()
+            r = fuzz_engaged.fly(tmp / f"engaged-{kind}-{s}", s, bursts=((kind, 0.5),))
+            sm = r.summary()
+            tot["flights"] += 1
+            for k in ("run", "skipped", "attitude_fuzzed", "frames", "delivered"):
+                for name, v in sm[k].items():
+                    tot[k][name] = tot[k].get(name, 0) + v
+            tot["law_inputs_in_bursts"] += r.law_inputs_in_bursts
+            tot["setpoints"] += r.setpoints
+            tot["failures"] += [f"{kind} seed {s}: {x}" for x in r.failures]
+            bk = tot["by_kind"].setdefault(kind, {"outcomes": [], "max_err_m": []})
+            bk["outcomes"] += r.outcomes
+            bk["max_err_m"] += sm["burst_max_err_m"]
+            print(f"engaged {kind:8s} seed {s}: {sm['checks_run']:5d} checks, "
+                  f"{sm['checks_skipped']} skipped, {sm['failures']} failed; "
+                  f"{'; '.join(r.outcomes)}  {time.perf_counter() - t0:5.1f} s", flush=True)
+    tot["checks_run"] = sum(tot["run"].values())
+    tot["checks_skipped"] = sum(tot["skipped"].values())
+    ok = not tot["failures"] and tot["run"].get("recovery", 0) > 0
+    return tot, ok
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cases", type=int, default=100_000, help="per receive path")
@@ -81,6 +121,8 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--only", default="", help="run only configurations containing this")
     ap.add_argument("--json", default="", help="also write the summary here")
+    ap.add_argument("--engaged", type=int, default=0,
+                    help="seeds of the engaged target (4 real-time flights each)")
     a = ap.parse_args()
     out: dict[str, Any] = {"cases_per_path": a.cases, "seed": a.seed, "runs": {}}
     t_all = time.perf_counter()
@@ -117,12 +159,29 @@ def main() -> int:
                              "wall_s": round(time.perf_counter() - t0, 1)}
             print(f"{'frames':30s} {out['frames']['parts']:7d} parts over HTTP, "
                   f"{a.arrays} arrays  {out['frames']['wall_s']:6.1f} s", flush=True)
+        if a.engaged and a.only in "engaged":
+            eng, ok = _engaged(a.engaged, a.seed, Path(td))
+            out["engaged"] = eng
+            print(f"{'engaged':30s} {eng['flights']} flights: {eng['checks_run']} checks run, "
+                  f"{eng['checks_skipped']} skipped, {len(eng['failures'])} failed; fuzzed "
+                  f"{sum(eng['attitude_fuzzed'].values())} ATTITUDE, "
+                  f"{sum(v for k, v in eng['frames'].items() if k != 'genuine')} frames",
+                  flush=True)
+            if not ok:
+                print("FAILED engaged: " + ("; ".join(eng["failures"][:5]) or
+                                            "no recovery check ran"), flush=True)
+                if a.json:
+                    Path(a.json).write_text(json.dumps(out, indent=1), encoding="utf-8")
+                return 1
     for path in ("daemon", "emulator"):
         runs = [r for k, r in out["runs"].items() if k.startswith(path)]
         out[f"{path}_cases"] = sum(r["cases"] for r in runs)
     out["wall_s"] = round(time.perf_counter() - t_all, 1)
     print("fuzz campaign OK " + json.dumps({k: out[k] for k in (
         "daemon_cases", "emulator_cases", "wall_s")}), flush=True)
+    if "engaged" in out:
+        print("engaged " + json.dumps({k: out["engaged"][k] for k in (
+            "checks_run", "checks_skipped", "run", "skipped")}), flush=True)
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1), encoding="utf-8")
     return 0

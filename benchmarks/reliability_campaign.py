@@ -26,7 +26,8 @@ def main() -> int:
     py = sys.executable
     steps = [
         ("fault matrix", [py, "-m", "tests.fault_matrix", "--out", a.table]),
-        ("fuzzing", [py, "-m", "benchmarks.fuzz_campaign", "--cases", str(a.cases)]),
+        ("fuzzing", [py, "-m", "benchmarks.fuzz_campaign", "--cases", str(a.cases),
+                     "--engaged", "5"]),
         ("SIGKILL and disks", [py, "-m", "benchmarks.kill_campaign", "--kills",
                                str(a.kills)]),
     ]

@@ -19,9 +19,10 @@ printed ``-> SERVO``. The checks, all with numbers:
 - ``frame_age``: every law tick's frame latency (tlog ``ibvs``) is within [-5 ms,
   ``target_lost_max_s`` + 50 ms]: no frame with an absurd timestamp was used.
 - ``recovery``: after each burst either the daemon still servoes and the ground-truth
-  error to xi* is below :data:`RECOVER_M` over the last second of the :data:`RECOVER_S`
-  window, or it left SERVO for FAILSAFE / PASSIVE with a named reason, sent no setpoint
-  after it and the vehicle is out of OFFBOARD :data:`HELD_S` later.
+  error to xi* is back below :data:`RECOVER_M` for :data:`BACK_S` within
+  :data:`RECOVER_S` (the next burst starts once it is), or it left SERVO for FAILSAFE /
+  PASSIVE with a named reason, sent no setpoint after it and the vehicle is out of
+  OFFBOARD :data:`HELD_S` later.
 
 A check that cannot be evaluated (the daemon not servoing when a burst starts, the
 ground truth ending early, no tlog) is counted in ``skipped``, never passed.
@@ -46,6 +47,7 @@ from companion.link.autopilot import ThrustMap
 from sim_bridge.serve_process import child_env, start_serve, stop_process
 from tests.daemon_harness import (
     ROOT,
+    XI_STAR,
     Flight,
     daemon_command,
     read_truth,
@@ -56,7 +58,11 @@ from tests.fuzz_live import Burst as Burst
 from tests.fuzz_live import MavlinkProxy, MjpegProxy, f32
 
 RECOVER_M = 0.15  # the fault matrix's settling band (fault-free flight: < 0.10 m)
-RECOVER_S = 4.0  # autopilot seconds after a burst to be back within RECOVER_M
+#: autopilot seconds after a burst to be back within RECOVER_M (for BACK_S): the
+#: fault-free flight's settling time from 2.7 m (about 17 s, tests/fault_matrix_rows.py),
+#: rounded up; the next burst starts as soon as the vehicle is back
+RECOVER_S = 20.0
+BACK_S = 1.0
 P0_W_M = (-3.1, 0.05, -3.05)  # 0.12 m from xi* (-3, 0, -3): the daemon holds the pose
 HELD_S = 2.0  # after a failsafe the vehicle is out of OFFBOARD this long after it
 PRODUCT = ("link.attitude_stale_s=0.2",)  # the product default (the harness sets 0.8)
@@ -122,27 +128,41 @@ def fly(tmp: Path, seed: int, bursts: tuple[tuple[str, float], ...] = (("all", 0
                                  str(tmp / "status.json")], cwd=tmp, ready_timeout_s=30.0)
             cam.upstream = serve.camera_url
             t_wall = time.monotonic()
+            wall_max_s = engage_timeout_s + 2.0 * len(bursts) * (burst_s + RECOVER_S) / speed
+            back: float | None = None  # since when the live error is within RECOVER_M
             while d.poll() is None:
                 time.sleep(0.05)
                 t, tr = mav.log.genuine_t_s, transitions(out.read_text())
-                if not sched:
-                    t_servo = next((a for a, _, dst, _ in tr if dst == "SERVO"), None)
-                    if t_servo is not None:
-                        t0 = t_servo + settle_s
-                        for k, (what, p) in enumerate(bursts):
-                            a = t0 + k * (burst_s + RECOVER_S)
-                            sched.append(Burst(what, a, a + burst_s, p))
-                        mav.bursts = list(sched)
-                    elif time.monotonic() - t_wall > engage_timeout_s:
+                t_servo = next((a for a, _, dst, _ in tr if dst == "SERVO"), None)
+                left = next((a for a, src, _, _ in tr if src == "SERVO"), None)
+                if t_servo is None:
+                    if time.monotonic() - t_wall > engage_timeout_s:
                         break
                     continue
-                for k, b in enumerate(sched):
-                    if k not in alive and t >= b.t1_s:
-                        alive[k] = d.poll() is None
-                left = next((a for a, src, _, _ in tr if src == "SERVO"), None)
-                if t >= sched[-1].t1_s + RECOVER_S + 0.5 or (
-                        left is not None and t >= max(left, sched[0].t1_s) + HELD_S + 0.5):
-                    break  # the windows are over, or it failed safe: the rest is skipped
+                if sched and t >= sched[-1].t1_s and len(alive) < len(sched):
+                    alive[len(sched) - 1] = d.poll() is None
+                if time.monotonic() - t_wall > wall_max_s:
+                    break  # the emulator's time stopped: the windows are judged as they are
+                if left is not None:  # failed safe: the rest of the bursts is skipped
+                    if t >= left + HELD_S + 0.5 and (not sched or t >= sched[-1].t1_s):
+                        break
+                    continue
+                if not sched:
+                    due = t >= t_servo + settle_s
+                elif t < sched[-1].t1_s:
+                    due = False  # in a burst
+                else:  # the next burst once the vehicle is back (or the window is over)
+                    back = (back if back is not None else t) if _live_err(mav) < RECOVER_M \
+                        else None
+                    due = (back is not None and t - back >= BACK_S + 0.2) or \
+                        t >= sched[-1].t1_s + RECOVER_S + 0.5
+                if due:
+                    if len(sched) == len(bursts):
+                        break
+                    what, p = bursts[len(sched)]
+                    sched.append(Burst(what, t, t + burst_s, p))
+                    mav.bursts = list(sched)
+                    back = None
         finally:
             rc = stop_process(d, 10.0)
             time.sleep(0.3)
@@ -155,6 +175,11 @@ def fly(tmp: Path, seed: int, bursts: tuple[tuple[str, float], ...] = (("all", 0
     rep.stdout = f.stdout
     _check(rep, f, mav, sched, alive)
     return rep
+
+
+def _live_err(mav: MavlinkProxy) -> float:
+    p = mav.log.p_W_m
+    return math.inf if p is None else float(np.linalg.norm(np.subtract(p, XI_STAR)))
 
 
 def _check(rep: Report, f: Flight, mav: MavlinkProxy, sched: list[Burst],
@@ -239,32 +264,48 @@ def _check_bursts(rep: Report, f: Flight, mav: MavlinkProxy, sched: list[Burst],
             rep.check("alive", alive[k], f"daemon not running at the end of burst {k}")
         else:
             rep.skipped["alive"] += 1
-        win = (t >= b.t0_s) & (t <= b.t1_s + RECOVER_S)
+        win = (t >= b.t0_s) & (t <= (sched[k + 1].t0_s if k + 1 < len(sched)
+                                     else b.t1_s + RECOVER_S))
         rep.max_err_m.append(float(e[win].max()) if win.any() else math.nan)
+        end = sched[k + 1].t0_s if k + 1 < len(sched) else b.t1_s + RECOVER_S
         out = next(((ts, dst, why) for ts, src, dst, why in tr
                     if src == "SERVO" and ts >= b.t0_s - 1e-3), None)
-        if out is not None and out[0] <= b.t1_s + RECOVER_S:
+        t_back = _back_at(t, e, b.t1_s, min(end, out[0] if out else math.inf))
+        if t_back is not None:  # back while still servoing
+            rep.check("recovery", True, "")
+            rep.outcomes.append(f"burst {k} {b.what}: recovered {t_back - b.t1_s:.1f} s "
+                                f"after it (max error {rep.max_err_m[-1]:.3f} m)")
+            continue
+        if out is not None and out[0] <= end:
             ts, dst, why = out
             late = [s for s in mav.log.setpoints if s.time_boot_ms * 1e-3 > ts + 0.03]
-            after = np.array([mo for tt, mo in zip(t, f.modes, strict=True) if tt >= ts + HELD_S])
-            held = after.size > 0 and after[0] != "OFFBOARD"
+            after = [mo for tt, mo in zip(t, f.modes, strict=True) if tt >= ts + HELD_S]
+            held = bool(after) and after[0] != "OFFBOARD"
             rep.check("recovery", dst in ("FAILSAFE", "PASSIVE") and bool(why.strip())
                       and not late and held,
                       f"burst {k}: SERVO -> {dst} ({why!r}) at {ts:.2f}; {len(late)} "
-                      f"setpoints after; mode 2 s later {after[:1]}")
+                      f"setpoints after; mode {HELD_S} s later {after[:1]}")
             rep.outcomes.append(f"burst {k} {b.what}: failed safe at t={ts:.2f} ({why})")
             continue
-        last = (t >= b.t1_s + RECOVER_S - 1.0) & (t <= b.t1_s + RECOVER_S)
-        if t.size == 0 or t[-1] < b.t1_s + RECOVER_S:
+        if t.size == 0 or t[-1] < end:
             rep.skipped["recovery"] += 1
             rep.outcomes.append(f"burst {k} {b.what}: ground truth ends before the window")
             continue
-        err = float(e[last].max())
-        rep.check("recovery", err < RECOVER_M,
-                  f"burst {k}: still servoing but error {err:.3f} m >= {RECOVER_M} m "
-                  f"{RECOVER_S} s after the burst")
-        rep.outcomes.append(f"burst {k} {b.what}: recovered, error {err:.3f} m "
-                            f"(max {rep.max_err_m[-1]:.3f} m)")
+        rep.check("recovery", False,
+                  f"burst {k}: still servoing but not within {RECOVER_M} m for {BACK_S} s "
+                  f"in the {end - b.t1_s:.1f} s after the burst (error at the end "
+                  f"{e[t <= end][-1]:.3f} m)")
+        rep.outcomes.append(f"burst {k} {b.what}: NOT recovered")
+
+
+def _back_at(t: np.ndarray, e: np.ndarray, t1: float, end: float) -> float | None:
+    """The first time in [t1, end - BACK_S] from which the error stays below RECOVER_M
+    for BACK_S (ground truth), or None."""
+    for i in np.flatnonzero((t >= t1) & (t <= end - BACK_S) & (e < RECOVER_M)):
+        seg = (t >= t[i]) & (t <= t[i] + BACK_S)
+        if e[seg].max() < RECOVER_M:
+            return float(t[i])
+    return None
 
 
 def transitions(stdout: str) -> list[tuple[float, str, str, str]]:

@@ -91,6 +91,7 @@ class ProxyLog:
     mutations: Counter[str] = field(default_factory=Counter)
     frames: Counter[str] = field(default_factory=Counter)
     genuine_t_s: float = -1.0
+    p_W_m: tuple[float, float, float] | None = None  # the newest LOCAL_POSITION_NED
 
 
 class MavlinkProxy:
@@ -164,6 +165,9 @@ class MavlinkProxy:
 
     def _from_emulator(self, data: bytes) -> None:
         msgs = self._parse(self._rx_e, data)
+        for m in msgs:
+            if m.get_type() == "LOCAL_POSITION_NED":  # the emulator's: its true position
+                self.log.p_W_m = (m.x, m.y, m.z)
         att = [m for m in msgs if m.get_type() == "ATTITUDE"]
         if not att:
             self._to_daemon(data)
