@@ -144,7 +144,9 @@ def main() -> int:
             out["runs"][name] = r
             print(f"{name:30s} {r['cases']:7d} cases {r['datagrams']:8d} datagrams "
                   f"{r['accepted']:8d} accepted {r['bad_data']:7d} bad counted "
-                  f"{r['signature_rejects']:7d} signature rejects  {r['wall_s']:6.1f} s",
+                  f"{r['signature_rejects']:7d} signature rejects  {r['wall_s']:6.1f} s"
+                  + (f"; recovery checked after {r['recovery_checks']} cases, skipped after "
+                     f"{r['recovery_skipped']}" if name.startswith("daemon") else ""),
                   flush=True)
         if a.only in "frames":
             t0 = time.perf_counter()

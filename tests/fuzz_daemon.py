@@ -49,6 +49,8 @@ class Stats:
     accepted: int = 0  # messages the product let through
     bad_data: int = 0  # BAD_DATA / unknown ids the parser produced (and we counted)
     signature_rejects: int = 0
+    recovery_checks: int = 0  # cases after which the daemon was checked to follow again
+    recovery_skipped: int = 0  # ... not checked: the parser was still resynchronising
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -280,7 +282,9 @@ class DaemonTarget:
         """Once the genuine stream resumes, the daemon follows it again."""
         bufs = {bytes(m.get_msgbuf()) for m in got}
         if trailer[-1] not in bufs or not bufs & set(trailer[:2]):
-            return  # the parser was still resynchronising: checked after the next case
+            self.stats.recovery_skipped += 1  # the parser was still resynchronising:
+            return  # counted, and checked after the next case
+        self.stats.recovery_checks += 1
         d, now = self.d, time.monotonic()
         t_last = got[-1].time_boot_ms * 1e-3
         hv = d.prof.heartbeat(self.hb.base_mode, self.hb.custom_mode)
@@ -315,4 +319,7 @@ def run(target: DaemonTarget, n: int, seed: int) -> Stats:
             raise FuzzError(f"case {i}: {exc}") from None
         except Exception as exc:  # any exception escaping the receive path is a finding
             raise FuzzError(f"case {i}: {type(exc).__name__}: {exc}; {case}") from exc
-    return target.stats
+    s = target.stats
+    if n and s.recovery_checks == 0:  # a campaign must not pass with every check skipped
+        raise FuzzError(f"no recovery check ran in {n} cases ({s.recovery_skipped} skipped)")
+    return s

@@ -173,7 +173,7 @@ def fly(tmp: Path, seed: int, bursts: tuple[tuple[str, float], ...] = (("all", 0
     f = Flight(tmp, rc, out.read_text(), serve.output() if serve else "", {})
     f.truth, f.modes = read_truth(tmp / "truth.csv")
     rep.stdout = f.stdout
-    _check(rep, f, mav, sched, alive)
+    _check(rep, f, mav, sched, alive, len(bursts))
     return rep
 
 
@@ -183,7 +183,7 @@ def _live_err(mav: MavlinkProxy) -> float:
 
 
 def _check(rep: Report, f: Flight, mav: MavlinkProxy, sched: list[Burst],
-           alive: dict[int, bool]) -> None:
+           alive: dict[int, bool], n_planned: int) -> None:
     lg = mav.log
     rep.fuzzed, rep.frames = Counter(lg.mutations), Counter(lg.frames)
     rep.delivered = Counter(d.label for d in lg.delivered)
@@ -219,6 +219,10 @@ def _check(rep: Report, f: Flight, mav: MavlinkProxy, sched: list[Burst],
                   f"{s.genuine_t_s:.3f} s")
     _check_tlog(rep, f, mav, rc.daemon.machine.target_lost_max_s)
     _check_bursts(rep, f, mav, sched, alive)
+    for k in range(len(sched), n_planned):  # after a failsafe (or never engaged)
+        rep.skipped["alive"] += 1
+        rep.skipped["recovery"] += 1
+        rep.outcomes.append(f"burst {k}: not flown (the daemon was not servoing)")
 
 
 def _check_tlog(rep: Report, f: Flight, mav: MavlinkProxy, lost_s: float) -> None:
@@ -246,10 +250,8 @@ def _check_tlog(rep: Report, f: Flight, mav: MavlinkProxy, lost_s: float) -> Non
 
 def _check_bursts(rep: Report, f: Flight, mav: MavlinkProxy, sched: list[Burst],
                   alive: dict[int, bool]) -> None:
-    if not sched:  # never engaged: every per-burst check is skipped
-        rep.skipped["alive"] += 1
-        rep.skipped["recovery"] += 1
-        rep.outcomes.append("never reached SERVO")
+    if not sched:  # never engaged: every per-burst check is skipped (by the caller)
+        rep.outcomes.append("never servoed long enough for a burst")
         return
     tr = transitions(f.stdout)
     t, e = (f.truth.get("t_s", np.zeros(0)), f.err_m() if f.truth else np.zeros(0))

@@ -35,6 +35,8 @@ def test_daemon_receive_path(tmp_path: Path, flavour: str, signed: bool, engage:
     assert s.cases == 800 and s.accepted > 3000 and s.bad_data > 500
     assert s.signature_rejects > 50 if signed else s.signature_rejects == 0
     assert t.d.bad_values > 0  # nasty values were met and dropped
+    # the recovery check ran after most cases (skipped while the parser resynchronises)
+    assert s.recovery_checks + s.recovery_skipped == 800 and s.recovery_checks >= 600, s
 
 
 def test_daemon_receive_path_over_udp(tmp_path: Path) -> None:
@@ -45,6 +47,7 @@ def test_daemon_receive_path_over_udp(tmp_path: Path) -> None:
     finally:
         t.close()
     assert s.cases == 250 and s.accepted > 1000 and s.bad_data > 100
+    assert s.recovery_checks + s.recovery_skipped == 250 and s.recovery_checks >= 180, s
 
 
 @pytest.mark.parametrize(("flavour", "signed"), EMULATOR)
