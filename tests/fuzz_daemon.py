@@ -188,11 +188,13 @@ class DaemonTarget:
         self._attribute(before, self._snapshot(), types, case)
         self._tick()
         self._check_values(case)
+        t_stamp = time.monotonic()
         trailer = self._trailer()
         got_t = self._feed(trailer)
+        lag_s = time.monotonic() - t_stamp  # a stall of this process (a loaded machine)
         self._tick()
         self._check_values(case)
-        self._check_recovery(trailer, got_t, case)
+        self._check_recovery(trailer, got_t, case, lag_s)
         bad, sig = self.bad_seen - n_bad, self.sig_seen - n_sig
         ctr = self._counted()
         if (ctr[0] - n_ctr[0], ctr[1] - n_ctr[1]) != (bad, sig):
@@ -278,8 +280,12 @@ class DaemonTarget:
                for i in range(JUMP_CONFIRM + 2)]  # enough to confirm a jump back to it
         return hb + att
 
-    def _check_recovery(self, trailer: list[bytes], got: list[Any], case: fc.Case) -> None:
-        """Once the genuine stream resumes, the daemon follows it again."""
+    def _check_recovery(self, trailer: list[bytes], got: list[Any], case: fc.Case,
+                        lag_s: float = 0.0) -> None:
+        """Once the genuine stream resumes, the daemon follows it again. ``lag_s``: the
+        time from stamping the trailer to having handled it; a stall of the test process
+        in between delays the samples as link latency would, and the clock map follows
+        the delayed samples (so the clock tolerances grow by it)."""
         bufs = {bytes(m.get_msgbuf()) for m in got}
         if trailer[-1] not in bufs or not bufs & set(trailer[:2]):
             self.stats.recovery_skipped += 1  # the parser was still resynchronising:
@@ -294,9 +300,9 @@ class DaemonTarget:
         newest = d.hist.newest_t_s
         if newest is None or not t_last - 1e-9 <= newest <= t_last + JUMP_TOL_S + 1e-3:
             problems.append(f"newest attitude {newest} vs {t_last}")
-        if abs(d.clock.boot_at(now) - self.t_ap()) > JUMP_TOL_S + 0.05:
+        if abs(d.clock.boot_at(now) - self.t_ap()) > JUMP_TOL_S + 0.05 + lag_s:
             problems.append(f"clock {d.clock.boot_at(now)} vs {self.t_ap()}")
-        if d.hb_t is not None and d.hb_t > self.t_ap() + JUMP_TOL_S + 0.05:
+        if d.hb_t is not None and d.hb_t > self.t_ap() + JUMP_TOL_S + 0.05 + lag_s:
             problems.append(f"heartbeat time {d.hb_t} in the future of {self.t_ap()}")
         if d.next_tick is not None and newest is not None and \
                 d.next_tick > newest + 2.0 / d.c.rate_hz + 1e-6:
