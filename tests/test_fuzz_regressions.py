@@ -177,6 +177,24 @@ def test_an_engage_command_for_another_system_does_not_engage(tmp_path: Path) ->
         t.close()
 
 
+@pytest.mark.parametrize("param1", [math.nan, math.inf, -math.inf, 3.4e38])
+def test_an_engage_command_with_a_non_finite_takeover_flag_is_no_takeover(
+        tmp_path: Path, param1: float) -> None:
+    """Found by the campaign (case 4176 of seed 1): an engage COMMAND_LONG with param1
+    NaN raised ValueError out of ``_handle`` (``round(nan)``), so one packet ended the
+    receive path. A non-finite param1 is an engage without takeover."""
+    t = DaemonTarget(tmp_path, "px4", engage="command")
+    try:
+        d = t.d
+        cmd = M.MAVLink_command_long_message(1, 191, fc.ENGAGE_COMMAND, 0, param1,
+                                             *[0.0] * 6)
+        d._handle(wire(cmd, compid=190), 1.0)
+        assert d.engage_event and t.sent.count("COMMAND_ACK") == 1
+        assert d.engage_takeover is False  # only param1 = 1 takes over
+    finally:
+        t.close()
+
+
 @pytest.mark.parametrize(("value", "chancount"), [(0xFFFF, 8), (4000, 8), (1900, 4)])
 def test_an_unused_or_invalid_rc_channel_is_no_engage_edge(tmp_path: Path, value: int,
                                                            chancount: int) -> None:

@@ -186,8 +186,11 @@ class InboundMixin:
                                       msg.get_srcComponent())
                 if self.rc.daemon.engage == "command":
                     self.engage_event = True
-                    # param1 = 1: this engage may take over the control mode
-                    self.engage_takeover = self.engage_takeover or round(msg.param1) == 1
+                    # param1 = 1: this engage may take over the control mode (a non-finite
+                    # param1 is no takeover: round() of it would raise)
+                    p1 = float(msg.param1)
+                    self.engage_takeover = self.engage_takeover or (
+                        math.isfinite(p1) and round(p1) == 1)
         elif typ == "RC_CHANNELS":
             self.seen_t[typ] = self.clock.boot_at(now) if self.clock.synced else 0.0
             thr_ch = int(self.params.get("RC_MAP_THROTTLE" if self.prof.flavour is
