@@ -114,6 +114,7 @@ class DaemonTarget:
 
         mav.parse_char = observe
         self.sent: list[str] = []
+        self.param_sets: list[tuple[str, bool]] = []  # (name, an engage was pending)
         mav.set_send_callback(self._on_send)
         self.templates = fc.autopilot_templates(flavour)
         self.ap = fc.Packer(1, 1, self.key)
@@ -128,6 +129,10 @@ class DaemonTarget:
     def _on_send(self, msg: Any, *_: Any) -> None:
         self.link._on_send(msg)
         self.sent.append(msg.get_type())
+        if msg.get_type() == "PARAM_SET":  # allowed only for a pending engage (below)
+            d = self.d
+            self.param_sets.append((msg.param_id.rstrip("\x00"), bool(
+                d.ms.engage_pending or d.engage_event or d.engage_flag)))
 
     def t_ap(self) -> float:
         return T0_S + (time.monotonic() - self.start)
@@ -269,8 +274,15 @@ class DaemonTarget:
         if c.ref is not None and not (math.isfinite(c.ref.boot_s) and 0.01 < c.rate < 1000):
             raise FuzzError(f"clock map {c}; {case}")
         for s in self.sent:
-            if s in ("SET_ATTITUDE_TARGET", "PARAM_SET", "COMMAND_LONG"):
+            if s in ("SET_ATTITUDE_TARGET", "COMMAND_LONG"):
                 raise FuzzError(f"the daemon sent {s} while not engaged; {case}")
+        # PARAM_SET: only the parameters the law needs (ArduPilot's GUID_OPTIONS), and
+        # only once a valid engage request is pending (handover._ensure_params)
+        need = {n for n, _ in d.prof.required_params()}
+        for name, pending in self.param_sets:
+            if name not in need or not pending:
+                raise FuzzError(f"the daemon sent PARAM_SET {name} without a pending "
+                                f"engage; {case}")
 
     def _trailer(self) -> list[bytes]:
         """Clean traffic that continues the autopilot's real timeline."""
