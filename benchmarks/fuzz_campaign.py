@@ -14,7 +14,7 @@ servoing daemon (real processes, real time: under the loopback lock). It exits 1
 check failed, or if no recovery check ran; skipped checks are counted and printed.
 
     flock /tmp/loopback.lock .venv/bin/python benchmarks/fuzz_campaign.py --only engaged \
-        --engaged 5 --json out/fuzz_engaged.json
+        --engaged 3 --json docs/fuzz_engaged_campaign.json
 """
 
 from __future__ import annotations

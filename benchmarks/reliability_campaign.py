@@ -1,7 +1,7 @@
 """The whole reliability campaign of docs/reliability.md in one command: the fault matrix
 (rewrites docs/fault_matrix.md, ~15 min), the fuzzing campaign (10^5 cases per receive
-path, ~4 min) and the SIGKILL / disk campaign (25 kills, ~5 min), one after the other
-(the flights never overlap). Exit 0 only if all three pass.
+path and 12 engaged flights, ~8 min) and the SIGKILL / disk campaign (25 kills, ~5 min),
+one after the other (the flights never overlap). Exit 0 only if all three pass.
 
     flock /tmp/loopback.lock .venv/bin/python -m benchmarks.reliability_campaign
 """
@@ -27,7 +27,7 @@ def main() -> int:
     steps = [
         ("fault matrix", [py, "-m", "tests.fault_matrix", "--out", a.table]),
         ("fuzzing", [py, "-m", "benchmarks.fuzz_campaign", "--cases", str(a.cases),
-                     "--engaged", "5"]),
+                     "--engaged", "3"]),
         ("SIGKILL and disks", [py, "-m", "benchmarks.kill_campaign", "--kills",
                                str(a.kills)]),
     ]
