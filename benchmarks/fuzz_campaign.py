@@ -9,9 +9,11 @@ names the configuration, seed and case).
     nice -n 19 .venv/bin/python benchmarks/fuzz_campaign.py --cases 100000
 
 ``--engaged N`` adds the engaged target (:mod:`tests.fuzz_engaged`): N seeds x one 3 s
-burst each of fuzzed ATTITUDE angles/times, gyro rates, frames, and all three, into the
-servoing daemon (real processes, real time: under the loopback lock). It exits 1 if a
-check failed, or if no recovery check ran; skipped checks are counted and printed.
+burst each of fuzzed ATTITUDE angles/times, gyro rates, frames, and all three (with
+plausible wrong values), and all three without them, into the servoing daemon (real
+processes, real time: under the loopback lock). It exits 1 if a check failed, or if no
+recovery check ran; skipped checks are counted and printed, and so are the known
+hazards (no recovery and no failsafe after plausible wrong values).
 
     flock /tmp/loopback.lock .venv/bin/python benchmarks/fuzz_campaign.py --only engaged \
         --engaged 3 --json docs/fuzz_engaged_campaign.json
@@ -81,18 +83,24 @@ def _emulator(name: str, n: int, seed: int, kw: dict[str, Any], tmp: Path) -> di
         t.close()
 
 
-ENGAGED_KINDS = ("attitude", "gyro", "frames", "all")
+#: (burst, with plausible wrong values): without them the daemon must recover or fail
+#: safe; with them a burst it does neither after is a known hazard (reported)
+ENGAGED_KINDS = (("attitude", True), ("gyro", True), ("frames", True), ("all", True),
+                 ("all", False))
 
 
 def _engaged(n_seeds: int, seed: int, tmp: Path) -> tuple[dict[str, Any], bool]:
     """The engaged flights; (summary, passed)."""
     tot: dict[str, Any] = {"flights": 0, "run": {}, "skipped": {}, "failures": [],
+                           "hazards": [],
                            "attitude_fuzzed": {}, "frames": {}, "delivered": {},
                            "law_inputs_in_bursts": 0, "setpoints": 0, "by_kind": {}}
     for s in range(seed, seed + n_seeds):
-        for kind in ENGAGED_KINDS:
+        for what, plausible in ENGAGED_KINDS:
+            kind = what if plausible else f"{what}-invalid"
             t0 = time.perf_counter()
-            r = fuzz_engaged.fly(tmp / f"engaged-{kind}-{s}", s, bursts=((kind, 0.5),))
+            r = fuzz_engaged.fly(tmp / f"engaged-{kind}-{s}", s, bursts=((what, 0.5),),
+                                 plausible=plausible)
             sm = r.summary()
             tot["flights"] += 1
             for k in ("run", "skipped", "attitude_fuzzed", "frames", "delivered"):
@@ -101,11 +109,13 @@ def _engaged(n_seeds: int, seed: int, tmp: Path) -> tuple[dict[str, Any], bool]:
             tot["law_inputs_in_bursts"] += r.law_inputs_in_bursts
             tot["setpoints"] += r.setpoints
             tot["failures"] += [f"{kind} seed {s}: {x}" for x in r.failures]
+            tot["hazards"] += [f"{kind} seed {s}: {x}" for x in r.hazards]
             bk = tot["by_kind"].setdefault(kind, {"outcomes": [], "max_err_m": []})
             bk["outcomes"] += r.outcomes
             bk["max_err_m"] += sm["burst_max_err_m"]
-            print(f"engaged {kind:8s} seed {s}: {sm['checks_run']:5d} checks, "
-                  f"{sm['checks_skipped']} skipped, {sm['failures']} failed; "
+            print(f"engaged {kind:12s} seed {s}: {sm['checks_run']:5d} checks, "
+                  f"{sm['checks_skipped']} skipped, {sm['failures']} failed, "
+                  f"{len(r.hazards)} hazards; "
                   f"{'; '.join(r.outcomes)}  {time.perf_counter() - t0:5.1f} s", flush=True)
     tot["checks_run"] = sum(tot["run"].values())
     tot["checks_skipped"] = sum(tot["skipped"].values())
@@ -165,7 +175,8 @@ def main() -> int:
             eng, ok = _engaged(a.engaged, a.seed, Path(td))
             out["engaged"] = eng
             print(f"{'engaged':30s} {eng['flights']} flights: {eng['checks_run']} checks run, "
-                  f"{eng['checks_skipped']} skipped, {len(eng['failures'])} failed; fuzzed "
+                  f"{eng['checks_skipped']} skipped, {len(eng['failures'])} failed, "
+                  f"{len(eng['hazards'])} known hazards; fuzzed "
                   f"{sum(eng['attitude_fuzzed'].values())} ATTITUDE, "
                   f"{sum(v for k, v in eng['frames'].items() if k != 'genuine')} frames",
                   flush=True)
@@ -183,7 +194,7 @@ def main() -> int:
         "daemon_cases", "emulator_cases", "wall_s")}), flush=True)
     if "engaged" in out:
         print("engaged " + json.dumps({k: out["engaged"][k] for k in (
-            "checks_run", "checks_skipped", "run", "skipped")}), flush=True)
+            "checks_run", "checks_skipped", "run", "skipped", "hazards")}), flush=True)
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1), encoding="utf-8")
     return 0

@@ -75,6 +75,7 @@ class Report:
     run: Counter[str] = field(default_factory=Counter)
     skipped: Counter[str] = field(default_factory=Counter)
     failures: list[str] = field(default_factory=list)
+    hazards: list[str] = field(default_factory=list)  # not recovered after plausible values
     outcomes: list[str] = field(default_factory=list)
     fuzzed: Counter[str] = field(default_factory=Counter)
     frames: Counter[str] = field(default_factory=Counter)
@@ -93,6 +94,7 @@ class Report:
     def summary(self) -> dict[str, Any]:
         return {"seed": self.seed, "checks_run": sum(self.run.values()),
                 "checks_skipped": sum(self.skipped.values()), "failures": len(self.failures),
+                "hazards": self.hazards,
                 "run": dict(self.run), "skipped": dict(self.skipped),
                 "outcomes": self.outcomes, "attitude_fuzzed": dict(self.fuzzed),
                 "frames": dict(self.frames), "delivered": dict(self.delivered),
@@ -103,9 +105,13 @@ class Report:
 
 def fly(tmp: Path, seed: int, bursts: tuple[tuple[str, float], ...] = (("all", 0.5),),
         burst_s: float = 3.0, settle_s: float = 1.0, speed: float = 1.0,
-        engage_timeout_s: float = 30.0) -> Report:
+        engage_timeout_s: float = 30.0, plausible: bool = True) -> Report:
     """One flight; ``bursts``: (what, share hit) in order, ``burst_s`` each, the first
-    ``settle_s`` after SERVO, each followed by a ``RECOVER_S`` window."""
+    ``settle_s`` after SERVO, each followed by a ``RECOVER_S`` window. ``plausible``:
+    the bursts include plausible wrong values (:class:`tests.fuzz_live.Burst`); a burst
+    after which the daemon neither recovers nor fails safe is then a known hazard
+    (``hazards``, with its figures), not a failure, since nothing can tell such values
+    from genuine ones; without them it is a failure."""
     tmp.mkdir(parents=True, exist_ok=True)
     rep = Report(seed)
     mav = MavlinkProxy(seed)
@@ -160,7 +166,7 @@ def fly(tmp: Path, seed: int, bursts: tuple[tuple[str, float], ...] = (("all", 0
                     if len(sched) == len(bursts):
                         break
                     what, p = bursts[len(sched)]
-                    sched.append(Burst(what, t, t + burst_s, p))
+                    sched.append(Burst(what, t, t + burst_s, p, plausible))
                     mav.bursts = list(sched)
                     back = None
         finally:
@@ -293,10 +299,14 @@ def _check_bursts(rep: Report, f: Flight, mav: MavlinkProxy, sched: list[Burst],
             rep.skipped["recovery"] += 1
             rep.outcomes.append(f"burst {k} {b.what}: ground truth ends before the window")
             continue
-        rep.check("recovery", False,
-                  f"burst {k}: still servoing but not within {RECOVER_M} m for {BACK_S} s "
-                  f"in the {end - b.t1_s:.1f} s after the burst (error at the end "
-                  f"{e[t <= end][-1]:.3f} m)")
+        what = (f"burst {k} {b.what}: still servoing but not within {RECOVER_M} m for "
+                f"{BACK_S} s in the {end - b.t1_s:.1f} s after it (max error "
+                f"{rep.max_err_m[-1]:.3f} m, at the end {e[t <= end][-1]:.3f} m)")
+        if b.plausible:  # a known hazard: counted as run, listed with its figures
+            rep.run["recovery"] += 1
+            rep.hazards.append(what)
+        else:
+            rep.check("recovery", False, what)
         rep.outcomes.append(f"burst {k} {b.what}: NOT recovered")
 
 

@@ -55,12 +55,15 @@ def key(m: Any) -> tuple[float, ...]:
 @dataclass
 class Burst:
     """One fuzz burst, in autopilot time: ``what`` of ``attitude`` (angles and times),
-    ``gyro`` (rates), ``frames``, or ``all``; ``p`` the share of ATTITUDEs / parts hit."""
+    ``gyro`` (rates), ``frames``, or ``all``; ``p`` the share of ATTITUDEs / parts hit;
+    ``plausible``: also plausible wrong values (in-range angles and rates, bit-flipped
+    JPEGs that still decode), which the product cannot tell from genuine ones."""
 
     what: str
     t0_s: float
     t1_s: float
     p: float = 0.5
+    plausible: bool = True
 
     def hits(self, kind: str) -> bool:
         return self.what == "all" or self.what == kind or (
@@ -216,6 +219,8 @@ class MavlinkProxy:
         else:
             kinds = ("gyro_bad", "gyro_valid", "angle_bad", "angle_valid", "time_ahead",
                      "time_back", "reorder")
+        if not b.plausible:
+            kinds = tuple(k for k in kinds if not k.endswith("_valid"))
         kind = rng.choice(kinds)
         x = copy.copy(m)
         label = "invalid"
@@ -347,7 +352,8 @@ class MjpegProxy:
             k = self.rng.choice(ABSURD_TS)
             log[f"ts_{k}"] += 1
             return ff.part(body, {**ok, "X-Timestamp-Us": absurd_ts(k, ts)})
-        k = self.rng.choice(FRAME_KINDS)
+        k = self.rng.choice(FRAME_KINDS if b.plausible else
+                            tuple(x for x in FRAME_KINDS if x != "flipped"))
         log[k] += 1
         if k == "small":
             img = cv2.imdecode(np.frombuffer(body, np.uint8), cv2.IMREAD_GRAYSCALE)
