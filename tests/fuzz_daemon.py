@@ -49,6 +49,8 @@ class Stats:
     accepted: int = 0  # messages the product let through
     bad_data: int = 0  # BAD_DATA / unknown ids the parser produced (and we counted)
     signature_rejects: int = 0
+    recovery_checks: int = 0  # cases after which the daemon was checked to follow again
+    recovery_skipped: int = 0  # ... not checked: the parser was still resynchronising
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -112,6 +114,7 @@ class DaemonTarget:
 
         mav.parse_char = observe
         self.sent: list[str] = []
+        self.param_sets: list[tuple[str, bool]] = []  # (name, an engage was pending)
         mav.set_send_callback(self._on_send)
         self.templates = fc.autopilot_templates(flavour)
         self.ap = fc.Packer(1, 1, self.key)
@@ -126,6 +129,10 @@ class DaemonTarget:
     def _on_send(self, msg: Any, *_: Any) -> None:
         self.link._on_send(msg)
         self.sent.append(msg.get_type())
+        if msg.get_type() == "PARAM_SET":  # allowed only for a pending engage (below)
+            d = self.d
+            self.param_sets.append((msg.param_id.rstrip("\x00"), bool(
+                d.ms.engage_pending or d.engage_event or d.engage_flag)))
 
     def t_ap(self) -> float:
         return T0_S + (time.monotonic() - self.start)
@@ -186,11 +193,13 @@ class DaemonTarget:
         self._attribute(before, self._snapshot(), types, case)
         self._tick()
         self._check_values(case)
+        t_stamp = time.monotonic()
         trailer = self._trailer()
         got_t = self._feed(trailer)
+        lag_s = time.monotonic() - t_stamp  # a stall of this process (a loaded machine)
         self._tick()
         self._check_values(case)
-        self._check_recovery(trailer, got_t, case)
+        self._check_recovery(trailer, got_t, case, lag_s)
         bad, sig = self.bad_seen - n_bad, self.sig_seen - n_sig
         ctr = self._counted()
         if (ctr[0] - n_ctr[0], ctr[1] - n_ctr[1]) != (bad, sig):
@@ -265,8 +274,15 @@ class DaemonTarget:
         if c.ref is not None and not (math.isfinite(c.ref.boot_s) and 0.01 < c.rate < 1000):
             raise FuzzError(f"clock map {c}; {case}")
         for s in self.sent:
-            if s in ("SET_ATTITUDE_TARGET", "PARAM_SET", "COMMAND_LONG"):
+            if s in ("SET_ATTITUDE_TARGET", "COMMAND_LONG"):
                 raise FuzzError(f"the daemon sent {s} while not engaged; {case}")
+        # PARAM_SET: only the parameters the law needs (ArduPilot's GUID_OPTIONS), and
+        # only once a valid engage request is pending (handover._ensure_params)
+        need = {n for n, _ in d.prof.required_params()}
+        for name, pending in self.param_sets:
+            if name not in need or not pending:
+                raise FuzzError(f"the daemon sent PARAM_SET {name} without a pending "
+                                f"engage; {case}")
 
     def _trailer(self) -> list[bytes]:
         """Clean traffic that continues the autopilot's real timeline."""
@@ -276,11 +292,17 @@ class DaemonTarget:
                for i in range(JUMP_CONFIRM + 2)]  # enough to confirm a jump back to it
         return hb + att
 
-    def _check_recovery(self, trailer: list[bytes], got: list[Any], case: fc.Case) -> None:
-        """Once the genuine stream resumes, the daemon follows it again."""
+    def _check_recovery(self, trailer: list[bytes], got: list[Any], case: fc.Case,
+                        lag_s: float = 0.0) -> None:
+        """Once the genuine stream resumes, the daemon follows it again. ``lag_s``: the
+        time from stamping the trailer to having handled it; a stall of the test process
+        in between delays the samples as link latency would, and the clock map follows
+        the delayed samples (so the clock tolerances grow by it)."""
         bufs = {bytes(m.get_msgbuf()) for m in got}
         if trailer[-1] not in bufs or not bufs & set(trailer[:2]):
-            return  # the parser was still resynchronising: checked after the next case
+            self.stats.recovery_skipped += 1  # the parser was still resynchronising:
+            return  # counted, and checked after the next case
+        self.stats.recovery_checks += 1
         d, now = self.d, time.monotonic()
         t_last = got[-1].time_boot_ms * 1e-3
         hv = d.prof.heartbeat(self.hb.base_mode, self.hb.custom_mode)
@@ -290,9 +312,9 @@ class DaemonTarget:
         newest = d.hist.newest_t_s
         if newest is None or not t_last - 1e-9 <= newest <= t_last + JUMP_TOL_S + 1e-3:
             problems.append(f"newest attitude {newest} vs {t_last}")
-        if abs(d.clock.boot_at(now) - self.t_ap()) > JUMP_TOL_S + 0.05:
+        if abs(d.clock.boot_at(now) - self.t_ap()) > JUMP_TOL_S + 0.05 + lag_s:
             problems.append(f"clock {d.clock.boot_at(now)} vs {self.t_ap()}")
-        if d.hb_t is not None and d.hb_t > self.t_ap() + JUMP_TOL_S + 0.05:
+        if d.hb_t is not None and d.hb_t > self.t_ap() + JUMP_TOL_S + 0.05 + lag_s:
             problems.append(f"heartbeat time {d.hb_t} in the future of {self.t_ap()}")
         if d.next_tick is not None and newest is not None and \
                 d.next_tick > newest + 2.0 / d.c.rate_hz + 1e-6:
@@ -315,4 +337,7 @@ def run(target: DaemonTarget, n: int, seed: int) -> Stats:
             raise FuzzError(f"case {i}: {exc}") from None
         except Exception as exc:  # any exception escaping the receive path is a finding
             raise FuzzError(f"case {i}: {type(exc).__name__}: {exc}; {case}") from exc
-    return target.stats
+    s = target.stats
+    if n and s.recovery_checks == 0:  # a campaign must not pass with every check skipped
+        raise FuzzError(f"no recovery check ran in {n} cases ({s.recovery_skipped} skipped)")
+    return s
