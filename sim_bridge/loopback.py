@@ -89,8 +89,11 @@ def run_loopback(out_dir: str, autopilot: str = "px4", speed: float = 1.0,
         with open(out / "companion.txt", "w", encoding="utf-8") as log:
             d = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True,
                                  env=child_env(), cwd=out)
-            limit = time.monotonic() + 60.0 + 2.0 * duration_s / (
-                max(speed, 0.1) if speed > 0.0 or not lockstep else 0.5)
+            # a net against a hang, never a bound on the flight: lockstep's pace is the
+            # machine's (a 30 s flight took 230 s of wall time at load 13), and a silent
+            # peer ends lockstep after 30 s anyway
+            limit = time.monotonic() + (120.0 + 20.0 * duration_s if lockstep else
+                                        60.0 + 2.0 * duration_s / max(speed, 0.1))
             while d.poll() is None and time.monotonic() < limit:
                 time.sleep(0.5)
             rc = stop_process(d, 10.0)
