@@ -119,8 +119,10 @@ def fly(tmp: Path, seed: int, bursts: tuple[tuple[str, float], ...] = (("all", 0
     cfg = serve_config(tmp, "px4", extra={"initial": {"p_W_m": list(P0_W_M)}})
     sched: list[Burst] = []
     alive: dict[int, bool] = {}
+    # the daemon starts first and waits for the emulator's heartbeat: on a loaded machine
+    # the emulator's start (its camera process) took over the default 10 s
     cmd = daemon_command("px4", mav.daemon_url, cam.url, tmp / "companion.tlog", 600.0,
-                         daemon_set=PRODUCT)
+                         daemon_set=(*PRODUCT, "link.connect_timeout_s=60"))
     out = tmp / "daemon.txt"
     serve = None
     # the daemon first: it boots while the emulator does, and waits for its heartbeat
