@@ -23,6 +23,7 @@ Example (the paper's section 4)::
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 from typing import Any
@@ -193,12 +194,19 @@ class ControllerConfig:
     rate_hz: float = 50.0  # setpoint tick (the law integrates at every tick)
     yaw_gain_1_s: float = 1.0
     heading: HeadingConfig = field(default_factory=HeadingConfig)
+    # a frame up to this old (tick time - capture time) is predicted to the tick's time
+    # (docs/derivation.md section 9); 0: frames used as if current (the paper)
+    frame_prediction_max_s: float = 0.5
     unproven: tuple[str, ...] = field(default=(), init=False)
 
     def __post_init__(self) -> None:
         _positive(vehicle_mass_kg=self.vehicle_mass_kg, sigma=self.sigma,
                   gravity_m_s2=self.gravity_m_s2, rate_hz=self.rate_hz,
                   yaw_gain_1_s=self.yaw_gain_1_s)
+        if not (math.isfinite(self.frame_prediction_max_s)
+                and 0.0 <= self.frame_prediction_max_s <= 2.0):
+            raise ValueError(f"frame_prediction_max_s must be in [0, 2] s, got "
+                             f"{self.frame_prediction_max_s}")
         bad = check_conditions_12(self.observer.gains(), self.sigma)
         if bad and not self.allow_unproven_gains:
             raise ValueError(
@@ -274,6 +282,7 @@ class ControllerConfig:
             yaw_gain_1_s=self.yaw_gain_1_s,
             yaw_sp_rad=yaw_sp,
             nominal_dt_s=1.0 / self.rate_hz,
+            max_prediction_s=self.frame_prediction_max_s,
         )
 
 

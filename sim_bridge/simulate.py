@@ -5,11 +5,13 @@ features that the true geometry implies through the configured sensing model. Th
 reproduces the paper's section 4 with the product's controller.
 
 Timing: physics at ``sensing.physics_rate_hz``; the camera samples the true bearings at
-``sensing.camera_rate_hz`` and delivers them ``camera_latency_s`` later (with bearing
-noise); the law runs at ``controller.rate_hz`` from the newest delivered frame, with the
-frame's bearings re-expressed in the current body frame from the attitude estimate (as
-the daemon does), and the autopilot holds each setpoint until the next one, turning the
-throttle into thrust through the vehicle's thrust curve.
+``sensing.camera_rate_hz`` and delivers them ``camera_latency_s`` later, plus a uniform
+``0..camera_latency_jitter_s``, losing ``frame_drop_prob`` of them (with bearing noise;
+``sim_bridge.frame_timing``, shared with the emulator); the law runs at
+``controller.rate_hz`` from the newest delivered frame, with the frame's bearings
+re-expressed in the current body frame from the attitude estimate and the frame's age
+(as the daemon does), and the autopilot holds each setpoint until the next one, turning
+the throttle into thrust through the vehicle's thrust curve.
 
 A failsafe ends the run as it ends a flight (the daemon hands the vehicle to the
 autopilot's safe mode): the metrics say when, which monitor and its value. The
@@ -41,6 +43,7 @@ from companion.ibvs.features import (
 )
 from companion.ibvs.law import LawParams
 from sim_bridge import plant
+from sim_bridge.frame_timing import FrameTiming
 from sim_bridge.sim_metrics import SimMetrics, compute_metrics, lyapunov_41
 from sim_bridge.wind import wind_at
 from sim_bridge.world_config import WorldConfig, load_world
@@ -182,9 +185,10 @@ def run(sc: Scenario, duration_s: float | None = None,
     n_steps = round(T_end / dt_p)
     cam_every = max(1, round(1.0 / (sens.camera_rate_hz * dt_p)))
     ctl_every = max(1, round(1.0 / (c.rate_hz * dt_p)))
-    lat_steps = round(sens.camera_latency_s / dt_p)
-    frames: list[tuple[int, Array, Array]] = []  # (deliver step, bearings, R_est at capture)
-    latest: tuple[Array, Array] | None = None
+    timing = FrameTiming(sens, sim.seed)  # latency, its jitter, drops (in capture order)
+    # (deliver step, bearings, R_est at capture, capture time)
+    frames: list[tuple[int, Array, Array, float]] = []
+    latest: tuple[Array, Array, float] | None = None
 
     rec: dict[str, list[Any]] = {k: [] for k in SimResult.__dataclass_fields__}
     sess: lawrun.Session | None = None
@@ -196,18 +200,21 @@ def run(sc: Scenario, duration_s: float | None = None,
         if k % cam_every == 0:
             p_cap = _noisy(bearings_from_points(marks, ps.p_W_m, ps.R_WB), sens.feature_noise_rad,
                            rng)
-            frames.append((k + lat_steps, p_cap, R_est))
+            t_del = timing.deliver_at(t)
+            if t_del is not None:
+                frames.append((round(t_del / dt_p), p_cap, R_est, t))
         while frames and frames[0][0] <= k:
-            _, pc, Rc = frames.pop(0)
-            latest = (pc, Rc)
+            _, pc, Rc, tc = frames.pop(0)
+            latest = (pc, Rc, tc)
         if k % ctl_every == 0 and latest is not None:
             gyro = (ps.omega_B_rad_s + np.asarray(sens.gyro_bias_rad_s)
                     + sens.gyro_noise_rad_s * rng.standard_normal(3))
             rpy = tuple(lawrun.f32(R_WB_to_euler(R_est)).tolist())
             R_now = euler_to_R_WB(*rpy)
-            inp = lawrun.TickInput(lawrun.tick_time_s(t), rpy, tuple(lawrun.f32(gyro).tolist()),
+            t_tick = lawrun.tick_time_s(t)
+            inp = lawrun.TickInput(t_tick, rpy, tuple(lawrun.f32(gyro).tolist()),
                                    lawrun.f32(derotate_bearings(latest[0], latest[1], R_now)),
-                                   hover_thr, sess is None)
+                                   hover_thr, sess is None, float(lawrun.f32(t_tick - latest[2])))
             try:
                 f = lawrun.features(inp, sp, sess)
             except FeatureError as exc:

@@ -136,6 +136,10 @@ class SensingParams:
 
     camera_rate_hz: float = 30.0
     camera_latency_s: float = 0.0
+    # each frame's latency is camera_latency_s + U(0, camera_latency_jitter_s); frames stay
+    # in capture order (a late frame holds back the ones behind it, as a stream does)
+    camera_latency_jitter_s: float = 0.0
+    frame_drop_prob: float = 0.0  # each captured frame is lost with this probability
     feature_noise_rad: float = 0.0  # std of bearing-direction noise per mark
     gyro_noise_rad_s: float = 0.0  # white-noise std per sample
     gyro_bias_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -144,6 +148,8 @@ class SensingParams:
 
     def __post_init__(self) -> None:
         for name, lo, hi in (("camera_rate_hz", 0.0, 1000.0), ("camera_latency_s", 0.0, 1.0),
+                             ("camera_latency_jitter_s", 0.0, 1.0),
+                             ("frame_drop_prob", 0.0, 0.9),
                              ("feature_noise_rad", 0.0, 0.1), ("gyro_noise_rad_s", 0.0, 1.0),
                              ("physics_rate_hz", 200.0, 100000.0)):
             x = float(getattr(self, name))

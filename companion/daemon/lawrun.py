@@ -7,8 +7,9 @@ code on the same numbers:
 - :class:`TickInput` is exactly what a law tick consumes: the tick time (whole
   microseconds of the autopilot clock), ATTITUDE's roll/pitch/yaw and body rates as
   received (float32 values), the bearings already re-expressed in the current body frame
-  (rounded to float32), the hover throttle (float32) and whether the law engages at this
-  tick. The daemon rounds to those precisions *before* use, and logs the record (see
+  (rounded to float32), the hover throttle (float32), whether the law engages at this
+  tick and the frame's age (tick time - capture time, float32). The daemon rounds to
+  those precisions *before* use, and logs the record (see
   :func:`companion.daemon.logmsgs.input_message`), so a replay reproduces the commands bit
   for bit: the float32 rounding is far below the sensors' noise (1e-7 rad of bearing).
 - :func:`features` computes a tick's features in the features' inertial frame: roll and
@@ -80,6 +81,9 @@ class TickInput:
     p_B: Array  # (n, 3) unit bearings in the current body frame, float32-rounded
     hover_throttle: float  # float32-rounded
     init: bool  # the law engages at this tick
+    # the frame's age at t_s (t_s - its capture time), float32-rounded; the law predicts
+    # the measurement over it (companion.ibvs.law.predicted_q); 0: a current frame
+    age_s: float = 0.0
 
     @cached_property
     def R_WB(self) -> Array:  # once per tick: features, step and command all use it
@@ -225,8 +229,8 @@ def step(sp: SessionParams, s: Session, inp: TickInput, feats: Features
     batch = inp.batched
     try:
         f = _for_session(sp, s, inp, feats)
-        out = law_step(s.law, LawInput(inp.t_s, f, f.R_WB, np.asarray(inp.omega_B_rad_s)),
-                       sp.law, check=not batch)
+        out = law_step(s.law, LawInput(inp.t_s, f, f.R_WB, np.asarray(inp.omega_B_rad_s),
+                                       inp.age_s), sp.law, check=not batch)
     except (LawError, FeatureError) as exc:
         return None, str(exc), s
     d1 = np.linalg.norm(out.terms.delta1, axis=-1)

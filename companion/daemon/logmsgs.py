@@ -113,10 +113,11 @@ def tick_messages(r: TickRecord) -> list[object]:
 
 
 #: DEBUG_FLOAT_ARRAY "ibvs_in" (array_id 2): (name, first index, length); the bearings
-#: take 3 n floats from index 9 (n <= MAX_INPUT_MARKS), the rest is 0
+#: take 3 n floats from index 9 (n <= MAX_INPUT_MARKS), the rest is 0; ``age`` is the
+#: frame's age at the tick (0 in logs from before it was recorded: a current frame)
 INPUT_LAYOUT: tuple[tuple[str, int, int], ...] = (
     ("init", 0, 1), ("n", 1, 1), ("rpy", 2, 3), ("omega", 5, 3), ("hover_throttle", 8, 1),
-    ("p_B", 9, 48),
+    ("p_B", 9, 48), ("age", 57, 1),
 )
 INPUT_ARRAY_ID = 2
 MAX_INPUT_MARKS = 16
@@ -131,6 +132,7 @@ def input_message(inp: TickInput) -> mav.MAVLink_debug_float_array_message:
     v[0], v[1] = float(inp.init), n
     v[2:5], v[5:8], v[8] = inp.rpy_rad, inp.omega_B_rad_s, inp.hover_throttle
     v[9:9 + 3 * n] = inp.p_B.reshape(-1)
+    v[57] = inp.age_s
     return mav.MAVLink_debug_float_array_message(round(inp.t_s * 1e6), _name("ibvs_in"),
                                                  INPUT_ARRAY_ID, v.tolist())
 
@@ -143,7 +145,7 @@ def parse_input(time_usec: int, data: NDArray[np.floating]) -> TickInput:
         raise ValueError(f"input record at {time_usec} us has n = {d[1]}")
     return TickInput(int(time_usec) * 1e-6, (float(d[2]), float(d[3]), float(d[4])),
                      (float(d[5]), float(d[6]), float(d[7])), d[9:9 + 3 * n].reshape(n, 3),
-                     float(d[8]), bool(d[0] != 0.0))
+                     float(d[8]), bool(d[0] != 0.0), float(d[57]) if d.size > 57 else 0.0)
 
 
 def config_messages(text: str) -> list[mav.MAVLink_encapsulated_data_message]:

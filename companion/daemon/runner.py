@@ -338,7 +338,8 @@ class Daemon(HandoverMixin, InboundMixin):
             R_now = self.hist.newest()
             p_now = lawrun.f32(derotate_bearings(sf.bearings_B, sf.R_WB_cap, R_now))
             self.inp = lawrun.TickInput(t, self.att_rpy, tuple(self.omega.tolist()), p_now,
-                                        self.hover_throttle or 0.0, False)
+                                        self.hover_throttle or 0.0, False,
+                                        float(lawrun.f32(age)))
             try:
                 feats = lawrun.features(self.inp, self.sp,
                                         self.sess if self.ms.phase is Phase.SERVO else None)

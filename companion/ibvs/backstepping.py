@@ -89,11 +89,15 @@ def law_terms(
     c: GainCoefficients,
     g: ControlGains,
     Q_inv: Array | None = None,
+    q: Array | None = None,
 ) -> LawTerms:
     """All terms of the adaptive backstepping law (see the module docstring). Vectors
-    are (..., 3), matrices (..., 3, 3) and ``rho_hat``, ``a_hat`` scalars or (...)."""
+    are (..., 3), matrices (..., 3, 3) and ``rho_hat``, ``a_hat`` scalars or (...).
+    ``q``: the measurement to use instead of ``f.q`` (a delayed frame's, predicted to
+    now: companion.ibvs.law.predicted_q)."""
     A1, A2, A3 = A
-    Q, q = f.Q, f.q
+    Q = f.Q
+    q = f.q if q is None else q
     k1, k2, kr = g.k1, g.k2, g.kappa_rho
     q1, q2, W1, W2, F1, F2 = st.q1, st.q2, st.W1, st.W2, st.F1, st.F2
     rho = np.asarray(rho_hat, dtype=float)[..., None]  # broadcasts against vectors

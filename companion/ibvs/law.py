@@ -88,6 +88,9 @@ class LawParams:
     yaw_gain_1_s: float = 1.0
     yaw_sp_rad: float | None = None  # None: no yaw loop (Omega3 = 0)
     max_dt_s: float = 0.25  # a longer gap between steps is a fault, not a step
+    # a measurement up to this old is predicted to the step's time (docs/derivation.md
+    # section 9); 0: used as if current (the paper)
+    max_prediction_s: float = 0.0
     nominal_dt_s: float = 0.02  # expected setpoint period (the thrust is sent mid-ramp)
     coeffs: GainCoefficients = field(init=False, repr=False)
 
@@ -107,6 +110,7 @@ class LawInput:
     features: Features
     R_WB: Array  # attitude estimate
     omega_B_rad_s: Array  # gyro (used only for the yaw loop's damping and diagnostics)
+    age_s: float = 0.0  # the measurement was captured at t_s - age_s
 
 
 @dataclass(frozen=True)
@@ -248,6 +252,28 @@ def _propagate(s: LawState, dt: float, p: LawParams) -> tuple[FilterState, Array
     return filt, rho, a, T
 
 
+def prediction_horizon_s(age_s: float, p: LawParams) -> float:
+    """How far a measurement of age ``age_s`` is predicted: its age, clipped to
+    ``[0, max_prediction_s]`` (0 turns the prediction off)."""
+    return min(max(float(age_s), 0.0), p.max_prediction_s) if math.isfinite(age_s) else 0.0
+
+
+def predicted_q(f: Features, filt: FilterState, a_hat: Array | float, tau_s: float
+                ) -> Array:
+    """The measurement ``q`` of a frame captured ``tau_s`` ago, predicted to now
+    (docs/derivation.md section 9). The bearings are already in the current body frame
+    (derotated by the attitude at capture), so only the translation remains: with
+    ``dq/dt = -sk(Omega) q - Q W`` and ``dW/dt = -sk(Omega) W + F`` (section 2),
+    ``q(t) = q(t - tau) - Q (tau W(t) - tau^2/2 F(t)) + O(tau^3)``, with the observer's
+    estimates ``W^ = W1 + a^ W2``, ``F^ = F1 + a^ F2`` (eq. 8, at ``t``). ``tau_s = 0``
+    gives ``f.q`` itself (the paper's step, bit for bit)."""
+    if tau_s <= 0.0:
+        return f.q
+    a_v = np.asarray(a_hat, dtype=float)[..., None]
+    d = tau_s * (filt.W1 + a_v * filt.W2) - (0.5 * tau_s * tau_s) * (filt.F1 + a_v * filt.F2)
+    return f.q - mv(f.Q, d)
+
+
 def step(s: LawState, inp: LawInput, p: LawParams, check: bool = True) -> LawOutput:
     """Advance the state to ``inp.t_s`` and compute the setpoint there.
 
@@ -272,16 +298,19 @@ def step(s: LawState, inp: LawInput, p: LawParams, check: bool = True) -> LawOut
             raise LawError(f"Q is not positive definite (lambda_min = {f.lambda_min_Q:.3g})")
         if not np.all(np.isfinite(inp.omega_B_rad_s)):
             raise LawError("gyro rates contain NaN or inf")
+        if not math.isfinite(inp.age_s):
+            raise LawError(f"frame age is not finite ({inp.age_s})")
     if dt > 0.0:
         filt, rho, a, T = _propagate(s, dt, p)
         filt = filt.rotated(_T(R) @ s.R_WB)
     else:
         filt, rho, a, T = s.filt, s.rho_hat, s.a_hat, s.T_N
 
+    q = predicted_q(f, filt, a, prediction_horizon_s(inp.age_s, p))
     q_star = _T(R) @ p.b_star_W
     Q_inv = np.linalg.inv(f.Q) if p.coeffs.uses_Q_inverse else None
     A = gain_matrices(p.coeffs, f.Q, Q_inv)
-    terms = law_terms(f, filt, q_star, rho, a, A, p.coeffs, p.control, Q_inv)
+    terms = law_terms(f, filt, q_star, rho, a, A, p.coeffs, p.control, Q_inv, q=q)
 
     # input mapping (eq. 5) and saturation (the rate pair is scaled together)
     om1, om2, T_dot, sat = _saturate(*rates_thrust_from_u(terms.u, T), T, p.limits)
@@ -305,7 +334,7 @@ def step(s: LawState, inp: LawInput, p: LawParams, check: bool = True) -> LawOut
 
     new_state = LawState(
         t_s=inp.t_s, R_WB=R, filt=filt, rho_hat=_scalar(rho), a_hat=_scalar(a),
-        T_N=_scalar(T), q=f.q, Q=f.Q, A=A, q_star=q_star, omega_applied_B_rad_s=omega_sp,
+        T_N=_scalar(T), q=q, Q=f.Q, A=A, q_star=q_star, omega_applied_B_rad_s=omega_sp,
         T_dot_N_s=_scalar(T_dot), rho_dot=_frozen(sat, terms.rho_dot),
         a_dot=_frozen(sat, terms.a_dot),
     )

@@ -1,0 +1,54 @@
+# The realistic scenario (configs/realistic.yaml: plant, controller, start) on a busy
+# companion board: each frame's latency is 30 ms + U(0, 200 ms) (frames stay in capture
+# order, so a late frame holds back the next ones) and 10 % of the frames are lost.
+# Issue 11, part 5: it must end below 0.05 m at 120 s.
+
+target:
+  marks_W_m: [[0.0, 0.5, -3.5], [0.0, -0.5, -3.5], [0.0, -0.5, -2.5], [0.0, 0.5, -2.5]]
+  normal_W: [1.0, 0.0, 0.0]
+
+vehicle:
+  mass_kg: 5.0
+  inertia_kg_m2: [0.12, 0.12, 0.2]
+  drag_1_s: 0.25
+  rate_loop: first_order
+  rate_tau_s: 0.05
+
+initial:
+  p_W_m: [-4.5, -2.0, -4.0]
+  euler_deg: [0.0, 0.0, 0.0]
+
+sensing:
+  camera_rate_hz: 30.0
+  camera_latency_s: 0.03
+  camera_latency_jitter_s: 0.2
+  frame_drop_prob: 0.1
+  feature_noise_rad: 0.001
+  gyro_noise_rad_s: 0.002
+  attitude_bias_deg: [0.15, 0.15, 0.0]
+  physics_rate_hz: 1000.0
+
+controller:
+  vehicle_mass_kg: 5.0
+  sigma: 0.3
+  allow_unproven_gains: true       # pole-placement observer gains are outside the proof of (12)
+  rate_hz: 50.0
+  gains: {k1: 0.5, k2: 0.5, k3: 0.5, kappa_rho: 0.01, kappa_a: 0.01, kappa0: 0.1}
+  # all observer poles at -1 rad/s (docs/derivation.md); (11) leaves the depth direction
+  # with a force-estimate time constant of minutes, which a 1 % thrust error turns into
+  # a fly-away
+  observer: {design: pole_placement, bandwidth_rad_s: 1.0}
+  limits:
+    rate_max_rad_s: 1.0
+    yaw_rate_max_rad_s: 0.5
+    thrust_min_over_hover: 0.3
+    thrust_max_over_hover: 1.8
+    thrust_rate_max_over_hover_1_s: 2.0
+  desired:
+    normal_W: [1.0, 0.0, 0.0]
+    marks_W_m: [[0.0, 0.5, -3.5], [0.0, -0.5, -3.5], [0.0, -0.5, -2.5], [0.0, 0.5, -2.5]]
+    xi_star_W_m: [-3.0, 0.0, -3.0]
+
+simulation:
+  duration_s: 120.0
+  hover_thrust_error: 0.01         # the measured hover thrust is 1 % off
