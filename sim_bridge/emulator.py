@@ -20,6 +20,7 @@ from companion.frames import R_to_quat_wxyz, R_WB_to_euler, euler_to_R_WB, rot_x
 from sim_bridge import plant
 from sim_bridge.emulator_config import EmulatorConfig
 from sim_bridge.faults import NO_FAULTS, ActiveFaults
+from sim_bridge.frame_timing import FrameTiming
 from sim_bridge.personality.ardupilot import ArduCopterPersonality
 from sim_bridge.personality.base import M, Personality, is_landed
 from sim_bridge.personality.common import IDLE, ControlDemand, Msg, VehicleView
@@ -110,7 +111,9 @@ class Emulator:
             self.throttle, world.vehicle))
         self.next_control_s = 0.0
         self.camera_period_s = 1.0 / world.sensing.camera_rate_hz
-        self.camera_latency_s = world.sensing.camera_latency_s
+        # latency, its jitter and the sensing drops (sim_bridge.frame_timing, seeded by the
+        # fault seed on a stream of its own: the faults' draws are unchanged)
+        self.frame_timing = FrameTiming(world.sensing, cfg.faults.seed)
         self.frame_seq = 0
         self.next_frame_s = 0.0
         self.steps = 0
@@ -247,8 +250,11 @@ class Emulator:
         self.next_frame_s = (seq + 1) * self.camera_period_s
         s, f = self.state, self.faults
         drop = f.camera_drop_probability > 0.0 and self.rng.random() < f.camera_drop_probability
+        t_pub = self.frame_timing.deliver_at(t)
+        if t_pub is None:  # lost (sensing.frame_drop_prob): dropped at the nominal latency
+            drop, t_pub = True, t + self.frame_timing.latency_s
         return FrameJob(
-            seq, t, t + self.camera_latency_s, tuple(s.p_W_m.tolist()),  # type: ignore[arg-type]
+            seq, t, t_pub, tuple(s.p_W_m.tolist()),  # type: ignore[arg-type]
             tuple(s.R_WB.ravel().tolist()), tuple(s.v_W_m_s.tolist()),  # type: ignore[arg-type]
             tuple(s.omega_B_rad_s.tolist()), bool(drop), f.camera_freeze,  # type: ignore[arg-type]
             f.occluded_marks, f.out_of_view, f.camera_freeze_repeat)

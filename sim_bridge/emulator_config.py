@@ -6,8 +6,9 @@ Sections read here: ``autopilot``, ``link``, ``camera``, ``faults``, ``status``.
 other top-level key is refused. Inside a section unknown keys, wrong types and
 out-of-range values are refused with an :class:`EmulatorConfigError` naming the file,
 the key and the reason. Camera rate and latency are ``sensing.camera_rate_hz`` /
-``sensing.camera_latency_s`` and the reported attitude error is
-``sensing.attitude_bias_deg`` (one place for each).
+``sensing.camera_latency_s`` (with ``camera_latency_jitter_s`` and ``frame_drop_prob``:
+``sim_bridge.frame_timing``, as ``sim-bridge simulate``) and the reported attitude error
+is ``sensing.attitude_bias_deg`` (one place for each).
 
 With no file, :data:`DEFAULT_SCENARIO` is the paper's geometry (m = 5 kg, four marks at
 (0, +-0.5, -3 +- 0.5) NED, normal (1, 0, 0), start (-4.5, -2, -4) hovering, forward
