@@ -20,10 +20,11 @@ from companion.ibvs.features import (
     image_length_scale,
 )
 from companion.ibvs.law import LawInput, init_state, predicted_q, step
-from companion.ibvs.observer import FilterState
+from companion.ibvs.observer import FilterState, GainCoefficients, gain_matrices
 from sim_bridge.emulator import Emulator
 from sim_bridge.emulator_config import load_emulator
 from sim_bridge.frame_timing import FrameTiming
+from sim_bridge.simulate import SimResult, load_scenario, run
 from sim_bridge.world_config import SensingParams, WorldConfigError, load_world
 
 MARKS = np.array([[0.0, 0.5, -3.5], [0.0, -0.5, -3.5], [0.0, -0.5, -2.5], [0.0, 0.5, -2.5]])
@@ -176,3 +177,89 @@ def test_the_age_is_in_the_input_record() -> None:
     old = replace(inp, age_s=0.0)
     assert logmsgs.parse_input(m.time_usec, np.asarray(
         logmsgs.input_message(old).data, dtype=np.float32)).age_s == 0.0
+
+
+# ------------------------------------------------------------------ closed loop
+def _flight(latency_s: float, predict: bool, jitter_s: float = 0.0, drop: float = 0.0,
+            seed: int = 0) -> SimResult:
+    """6 s of the realistic scenario through the daemon's tick, noise-free (the timing
+    alone differs between runs), physics at 250 Hz (fast; the rate loop's 50 ms and the
+    camera's 30 fps are resolved)."""
+    sc = load_scenario("configs/realistic.yaml",
+                       {"frame_prediction_max_s": 0.5 if predict else 0.0})
+    sens = replace(sc.world.sensing, feature_noise_rad=0.0, gyro_noise_rad_s=0.0,
+                   physics_rate_hz=250.0, camera_latency_s=latency_s,
+                   camera_latency_jitter_s=jitter_s, frame_drop_prob=drop)
+    sc = replace(sc, world=replace(sc.world, sensing=sens),
+                 simulation=replace(sc.simulation, duration_s=6.0, seed=seed))
+    r = run(sc)
+    assert r.failsafe_cause is None and r.fault is None
+    return r
+
+
+def _deviation(r: SimResult, ref: SimResult) -> dict[str, float]:
+    """The largest difference of two flights tick by tick from their engage (a delayed
+    camera engages later by its delay: the vehicle hovers until then)."""
+    n = min(len(r.t_s), len(ref.t_s))
+    return {"p": float(np.max(np.linalg.norm(r.p_W_m[:n] - ref.p_W_m[:n], axis=1))),
+            "T": float(np.max(np.abs(r.thrust_sp_N[:n] - ref.thrust_sp_N[:n]))),
+            "w": float(np.max(np.linalg.norm(r.omega_sp_B_rad_s[:n]
+                                             - ref.omega_sp_B_rad_s[:n], axis=1))),
+            "a": float(np.max(np.abs(r.a_hat[:n] - ref.a_hat[:n])))}
+
+
+@pytest.fixture(scope="module")
+def no_delay() -> SimResult:
+    return _flight(0.0, True)
+
+
+def test_a_known_delay_predicted_commands_as_without_delay(no_delay: SimResult) -> None:
+    """A constant 100 ms camera delay with the prediction commands what the delay-free
+    flight commands: thrust within 0.05 N (0.1 % of hover), rates within 0.08 rad/s (8 %
+    of their limit), a^ within 1 % of a; without it the thrust is 0.14 N and the rates
+    0.21 rad/s off. The path itself lags by about the delay (the information is 100 ms
+    old; 0.43 m/s peak speed): within 0.1 m either way."""
+    on = _deviation(_flight(0.1, True), no_delay)
+    off = _deviation(_flight(0.1, False), no_delay)
+    assert on["T"] < 0.05 and on["w"] < 0.08 and on["a"] < 0.002
+    assert off["T"] > 2.0 * on["T"] and off["w"] > 2.0 * on["w"]
+    assert on["p"] < 0.1 and off["p"] < 0.1
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_jitter_and_drops_inject_no_jumps(no_delay: SimResult, seed: int) -> None:
+    """30 ms + U(0, 200 ms) latency and 10 % of the frames lost, against the delay-free
+    flight: with the prediction the rates stay within half their limit of it (without,
+    the timing swings them by the whole 1 rad/s limit), the thrust within 0.35 N and
+    a^ within 2.5 % of a = 0.2 (without: 0.44-0.49 N and 5-7 %)."""
+    on = _deviation(_flight(0.03, True, 0.2, 0.1, seed), no_delay)
+    off = _deviation(_flight(0.03, False, 0.2, 0.1, seed), no_delay)
+    assert on["w"] < 0.5 and on["T"] < 0.35 and on["a"] < 0.005
+    assert off["w"] > 1.5 * on["w"] and off["a"] > 1.5 * on["a"]
+
+
+def observer_error_matrix(coeffs: GainCoefficients, s: float, tau_s: float) -> np.ndarray:
+    """The observer's error dynamics along an eigen-direction ``s`` of Q with a frame
+    ``tau_s`` old predicted as the law does (docs/derivation.md section 9):
+    ``d/dt (q~, W~, F~) = E (q~, W~, F~)``, ``E = A - g C_tau``, ``A`` the chain
+    ``q' = -s W, W' = F``, ``g`` the gains of (10) on Q = s I, ``C_tau = (1, tau s,
+    -tau^2 s / 2)`` (the predicted innovation)."""
+    A1, A2, A3 = (float(M[0, 0]) for M in gain_matrices(coeffs, s * np.eye(3)))
+    chain = np.array([[0.0, -s, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0]])
+    return chain - np.outer([-A1, -A2, -A3], [1.0, tau_s * s, -0.5 * tau_s**2 * s])
+
+
+def test_predicted_innovation_keeps_the_observer_exponentially_stable() -> None:
+    """The shipped pole placement (all poles at -1 1/s without delay): for every Q
+    eigenvalue in [0.1, 10] and a frame up to frame_prediction_max_s = 0.5 s old the
+    observer error still decays, its slowest pole no slower than -0.5 1/s (computed:
+    -0.52); at tau = 0 the matrix is the paper's error dynamics (14) with its triple
+    pole at -1."""
+    cfg = load_controller("configs/realistic.yaml")
+    c = cfg.law_params().coeffs
+    assert cfg.frame_prediction_max_s == 0.5
+    for s in np.geomspace(0.1, 10.0, 40):
+        assert np.allclose(np.linalg.eigvals(observer_error_matrix(c, s, 0.0)).real, -1.0,
+                           atol=1e-4)
+        for tau in np.linspace(0.02, 0.5, 13):
+            assert np.linalg.eigvals(observer_error_matrix(c, s, tau)).real.max() < -0.5

@@ -306,6 +306,8 @@ def step(s: LawState, inp: LawInput, p: LawParams, check: bool = True) -> LawOut
     else:
         filt, rho, a, T = s.filt, s.rho_hat, s.a_hat, s.T_N
 
+    # a delayed frame's measurement, predicted to t (docs/derivation.md section 9): the
+    # observer's innovation and the law both use it, and the filter holds it next
     q = predicted_q(f, filt, a, prediction_horizon_s(inp.age_s, p))
     q_star = _T(R) @ p.b_star_W
     Q_inv = np.linalg.inv(f.Q) if p.coeffs.uses_Q_inverse else None
