@@ -52,6 +52,7 @@ def write_flight(path: Path, n_ticks: int = 300, seed: int = 0, engage_at: int =
         w.write(bytes(m.pack(packer)), ts_us)
     sess: lawrun.Session | None = None
     cmds: list[lawrun.Command] = []
+    ages = np.random.default_rng([seed, 5])  # the frames' ages: 30 ms + U(0, 200 ms)
     t = 5.0
     steps = 0
     for k in range(n_ticks):
@@ -62,7 +63,7 @@ def write_flight(path: Path, n_ticks: int = 300, seed: int = 0, engage_at: int =
         b = _bearings(p, euler_to_R_WB(*rpy), marks) + rng.normal(0.0, 1e-4, (4, 3))
         b /= np.linalg.norm(b, axis=1, keepdims=True)
         inp = lawrun.TickInput(t, rpy, om, lawrun.f32(b), float(np.float32(0.36)),
-                               k == engage_at)
+                               k == engage_at, float(np.float32(0.03 + 0.2 * ages.random())))
         if k < engage_at:
             continue
         feats = lawrun.features(inp, sp, None if inp.init else sess)
@@ -99,6 +100,9 @@ def test_replay_reproduces_every_step_to_float32_rounding(tmp_path: Path, seed: 
 
 def test_replay_with_changed_gains_and_config_file(tmp_path: Path) -> None:
     write_flight(tmp_path / "f.tlog")
+    # the frames' ages are logged and used: without the prediction the commands differ
+    r0 = replay(tmp_path / "f.tlog", {"frame_prediction_max_s": 0.0})
+    assert not r0.reproduced and r0.first_divergence_t_s is not None
     r = replay(tmp_path / "f.tlog", {"gains.k1": 0.9, "observer.bandwidth_rad_s": 1.5})
     assert not r.reproduced and r.first_divergence_field is not None
     assert r.first_divergence_t_s == pytest.approx(r.series.t_s[0], abs=1e-9)
