@@ -3,7 +3,8 @@
 observer) and on the paper's; and the daemon's whole tick (`companion.daemon.lawrun`:
 features in the law's frame, step, command) with the compass-free heading
 (`controller.heading.source: target`: the image fix and its fusion) and with the
-autopilot's yaw. Prints the median and 90th percentile in microseconds.
+autopilot's yaw; with a current frame and with a frame 100 ms old (the prediction over
+its age). Prints the median and 90th percentile in microseconds.
 
     .venv/bin/python benchmarks/bench_law_step.py
 """
@@ -24,7 +25,7 @@ MARKS = np.array([[0.0, 0.5, -3.5], [0.0, -0.5, -3.5], [0.0, -0.5, -2.5], [0.0, 
 ETA = np.array([1.0, 0.0, 0.0])
 
 
-def bench(config: str, n: int = 4000) -> tuple[float, float, float]:
+def bench(config: str, n: int = 4000, age_s: float = 0.0) -> tuple[float, float, float]:
     cfg = load_controller(os.path.join(REPO, "configs", config))
     lp = cfg.law_params()
     R = np.eye(3)
@@ -38,7 +39,7 @@ def bench(config: str, n: int = 4000) -> tuple[float, float, float]:
         t0 = time.perf_counter()
         f = compute_features(bearings_from_points(MARKS, xis[k], R), ETA)
         t1 = time.perf_counter()
-        s = step(s, LawInput(k * 0.02, feats[k % 50], R, np.zeros(3)), lp).state
+        s = step(s, LawInput(k * 0.02, feats[k % 50], R, np.zeros(3), age_s), lp).state
         t2 = time.perf_counter()
         t_feat.append(t1 - t0)
         t_law.append(t2 - t1)
@@ -47,7 +48,7 @@ def bench(config: str, n: int = 4000) -> tuple[float, float, float]:
     return float(np.median(law)), float(np.percentile(law, 90)), float(np.median(t_feat) * 1e6)
 
 
-def bench_tick(source: str, n: int = 3000) -> tuple[float, float]:
+def bench_tick(source: str, n: int = 3000, age_s: float = 0.0) -> tuple[float, float]:
     """The daemon's tick on the realistic controller, vehicle near (-4.5, -2, -4)."""
     from companion.daemon import lawrun
     from companion.daemon.failsafe import FailsafeParams
@@ -63,7 +64,8 @@ def bench_tick(source: str, n: int = 3000) -> tuple[float, float]:
         rpy = tuple(float(v) for v in 0.02 * rng.normal(size=3))
         xi = np.array([-4.5, -2.0, -4.0]) + 0.01 * rng.normal(size=3)
         p = lawrun.f32(bearings_from_points(MARKS, xi, euler_to_R_WB(*rpy)))
-        inp = lawrun.TickInput(0.02 * k, rpy, (0.0, 0.0, 0.0), p, 0.5, k == 0)  # type: ignore[arg-type]
+        inp = lawrun.TickInput(0.02 * k, rpy, (0.0, 0.0, 0.0), p, 0.5, k == 0,  # type: ignore[arg-type]
+                               age_s)
         t0 = time.perf_counter()
         f = lawrun.features(inp, sp, sess)
         if sess is None:
@@ -81,10 +83,17 @@ def main() -> None:
         med, p90, feat = bench(cfg)
         print(f"{cfg:16s} observer + law step: median {med:6.1f} us, p90 {p90:6.1f} us; "
               f"features from 4 bearings: median {feat:5.1f} us (target: step <= 100 us)")
+    # a frame 100 ms old: the step predicts it over its age (docs/derivation.md section 9)
+    med, p90, _ = bench("realistic.yaml", age_s=0.1)
+    print(f"{'realistic.yaml':16s} the same, frame 100 ms old: median {med:6.1f} us, "
+          f"p90 {p90:6.1f} us")
     for source in ("autopilot", "target"):
         med, p90 = bench_tick(source)
         print(f"daemon tick, heading from the {source:9s}: median {med:6.1f} us, "
               f"p90 {p90:6.1f} us")
+    med, p90 = bench_tick("target", age_s=0.1)
+    print(f"daemon tick, heading from the target, frame 100 ms old: median {med:6.1f} us, "
+          f"p90 {p90:6.1f} us")
 
 
 if __name__ == "__main__":
