@@ -263,3 +263,14 @@ def test_predicted_innovation_keeps_the_observer_exponentially_stable() -> None:
                            atol=1e-4)
         for tau in np.linspace(0.02, 0.5, 13):
             assert np.linalg.eigvals(observer_error_matrix(c, s, tau)).real.max() < -0.5
+
+
+def test_predicted_q_of_a_batch_is_each_vehicles() -> None:
+    """The basin's batch path and the one-vehicle fast path give the same prediction."""
+    f = _features(np.array([-4.0, -1.0, -3.0]))
+    x = np.random.default_rng(0).normal(size=(6, 3))
+    one = predicted_q(f, FilterState(x), 0.21, 0.13)
+    fb = compute_features(np.stack([f.p_B, f.p_B]), np.stack([f.n_B, f.n_B]))
+    two = predicted_q(fb, FilterState(np.stack([x, x])), np.array([0.21, 0.21]), 0.13)
+    want = f.q - f.Q @ (0.13 * (x[2] + 0.21 * x[3]) - 0.5 * 0.13**2 * (x[4] + 0.21 * x[5]))
+    assert np.allclose(one, want, rtol=0, atol=1e-14) and np.allclose(two, want, atol=1e-14)

@@ -269,8 +269,12 @@ def predicted_q(f: Features, filt: FilterState, a_hat: Array | float, tau_s: flo
     gives ``f.q`` itself (the paper's step, bit for bit)."""
     if tau_s <= 0.0:
         return f.q
+    c = 0.5 * tau_s * tau_s
+    if np.ndim(a_hat) == 0:  # one vehicle: the rows W1, W2, F1, F2 weighted at once
+        a = float(a_hat)
+        return f.q - f.Q @ (np.array([tau_s, tau_s * a, -c, -c * a]) @ filt.x[2:6])
     a_v = np.asarray(a_hat, dtype=float)[..., None]
-    d = tau_s * (filt.W1 + a_v * filt.W2) - (0.5 * tau_s * tau_s) * (filt.F1 + a_v * filt.F2)
+    d = tau_s * (filt.W1 + a_v * filt.W2) - c * (filt.F1 + a_v * filt.F2)
     return f.q - mv(f.Q, d)
 
 
