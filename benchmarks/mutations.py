@@ -42,6 +42,8 @@ T_OBS = ["tests/test_ibvs_observer.py::test_filter_derivative_matches_propagatio
          "tests/test_ibvs_observer.py"]
 T_LAW = ["tests/test_ibvs_law_step.py", STORAGE, "tests/test_sim_law_behaviour.py"]
 T_FS = ["tests/test_failsafe_monitors.py", "tests/test_sim_one_controller.py"]
+T_TIMING = ["tests/test_timing.py"]
+LOG = "companion/daemon/logmsgs.py"
 
 
 @dataclass(frozen=True)
@@ -58,6 +60,16 @@ def _m(name: str, path: str, old: str, new: str, tests: list[str]) -> Mutation:
 
 
 MUTATIONS: list[Mutation] = [
+    # --- the delayed frame's prediction (docs/derivation.md section 9)
+    _m("prediction deleted", LAW, "q = predicted_q(f, filt, a, prediction_horizon_s(inp.age_s, p))",
+       "q = f.q", T_TIMING),
+    _m("prediction: W term flipped", LAW, "np.array([tau_s, tau_s * a, -c, -c * a])",
+       "np.array([-tau_s, -tau_s * a, -c, -c * a])", T_TIMING),
+    _m("prediction: F term dropped", LAW, "np.array([tau_s, tau_s * a, -c, -c * a])",
+       "np.array([tau_s, tau_s * a, 0.0, 0.0])", T_TIMING),
+    _m("prediction: horizon not clipped", LAW,
+       "min(max(float(age_s), 0.0), p.max_prediction_s)", "max(float(age_s), 0.0)", T_TIMING),
+    _m("frame age not logged", LOG, "    v[57] = inp.age_s\n", "", T_TIMING),
     # --- the deletions named in issue 11
     _m("(38) delete -k3 delta3", BS, "        - g.k3 * delta3\n", "", T_BS),
     _m("projection removed", LAW, "    rho = _clip(rho, pr.rho_min, pr.rho_max)\n"
