@@ -214,7 +214,8 @@ def run(sc: Scenario, duration_s: float | None = None,
             t_tick = lawrun.tick_time_s(t)
             inp = lawrun.TickInput(t_tick, rpy, tuple(lawrun.f32(gyro).tolist()),
                                    lawrun.f32(derotate_bearings(latest[0], latest[1], R_now)),
-                                   hover_thr, sess is None, float(lawrun.f32(t_tick - latest[2])))
+                                   hover_thr, sess is None,
+                                   float(lawrun.f32(t_tick - lawrun.tick_time_s(latest[2]))))
             try:
                 f = lawrun.features(inp, sp, sess)
             except FeatureError as exc:
