@@ -113,6 +113,9 @@ class Emulator:
         self.camera_latency_s = world.sensing.camera_latency_s
         self.frame_seq = 0
         self.next_frame_s = 0.0
+        # the frame schedule's anchor (t_s, seq, period_s): frames at t + (n - seq) period;
+        # moved when a ``camera_rate`` fault changes the period (no burst, no gap)
+        self._frame_anchor = (0.0, 0, self.camera_period_s)
         self.steps = 0
 
     # --- views ---------------------------------------------------------------------
@@ -198,7 +201,9 @@ class Emulator:
         t = self.t_s
         changed = False
         while self._fault_changes and self._fault_changes[0] <= t + 1e-12:
-            self._fault_changes.pop(0)
+            # t sums dt_s steps and may sit a rounding error below the change time:
+            # evaluate at the change itself, or an event ending there would stay on
+            t = max(t, self._fault_changes.pop(0))
             changed = True
         if changed or self._fault_ramps:
             old = self.faults.thrust_scale
@@ -244,11 +249,18 @@ class Emulator:
             return None
         seq = self.frame_seq
         self.frame_seq += 1
-        self.next_frame_s = (seq + 1) * self.camera_period_s
         s, f = self.state, self.faults
+        period = self.camera_period_s / f.camera_rate_scale
+        if period != self._frame_anchor[2]:
+            self._frame_anchor = (t, seq, period)
+        t_a, seq_a, _ = self._frame_anchor
+        self.next_frame_s = t_a + (seq + 1 - seq_a) * period
         drop = f.camera_drop_probability > 0.0 and self.rng.random() < f.camera_drop_probability
+        latency = self.camera_latency_s
+        if f.camera_jitter_s > 0.0:
+            latency += float(self.rng.uniform(0.0, f.camera_jitter_s))
         return FrameJob(
-            seq, t, t + self.camera_latency_s, tuple(s.p_W_m.tolist()),  # type: ignore[arg-type]
+            seq, t, t + latency, tuple(s.p_W_m.tolist()),  # type: ignore[arg-type]
             tuple(s.R_WB.ravel().tolist()), tuple(s.v_W_m_s.tolist()),  # type: ignore[arg-type]
             tuple(s.omega_B_rad_s.tolist()), bool(drop), f.camera_freeze,  # type: ignore[arg-type]
             f.occluded_marks, f.out_of_view, f.camera_freeze_repeat)

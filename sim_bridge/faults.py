@@ -14,6 +14,12 @@ kind               parameters                                  effect
                                                                (under new seq / time, or
                                                                its own: a stuck stream)
 ``camera_drop``    ``probability`` (1 = every frame)           frames not delivered
+``camera_jitter``  ``jitter_s``                                each frame published with an
+                                                               extra latency uniform in
+                                                               [0, jitter_s] (FIFO: a frame
+                                                               never overtakes an earlier one)
+``camera_rate``    ``rate_scale`` (0..1]                       frame rate x rate_scale (0.5:
+                                                               30 -> 15 Hz), from start_s
 ``occlusion``      ``marks`` (indices)                         those marks not drawn
 ``out_of_view``    —                                           no mark drawn
 ``gyro_bias``      ``bias_B_rad_s`` (3)                        reported gyro and the rate
@@ -25,7 +31,7 @@ kind               parameters                                  effect
 
 ``direction`` is ``both`` (default), ``up`` (client to vehicle) or ``down`` (vehicle to
 client). Overlapping events combine: losses as independent drops, latencies and biases
-add, scales multiply, occluded marks union.
+add, scales multiply (``camera_rate`` too), jitters add, occluded marks union.
 
 :class:`DelayLine` is the pure queue behind ``link_latency``.
 """
@@ -52,6 +58,8 @@ FAULT_PARAMS: dict[str, tuple[str, ...]] = {
     # that re-stamps a stuck buffer) or "repeat" (the frozen frame's own seq and time)
     "camera_freeze": ("stamps",),
     "camera_drop": ("probability",),
+    "camera_jitter": ("jitter_s",),  # extra frame latency ~ U(0, jitter_s)
+    "camera_rate": ("rate_scale",),  # the camera's frame rate x rate_scale
     "occlusion": ("marks",),
     "out_of_view": (),
     "gyro_bias": ("bias_B_rad_s",),
@@ -83,6 +91,8 @@ class FaultEvent:
     ramp_s: float = 0.0
     mode: str = ""  # pilot_mode: the mode name the pilot selects
     stamps: str = "new"  # camera_freeze: "new" or "repeat" (see FAULT_PARAMS)
+    jitter_s: float = 0.0  # camera_jitter: the largest extra latency
+    rate_scale: float = 1.0  # camera_rate: frame-rate factor in (0, 1]
 
     def __post_init__(self) -> None:
         if self.kind not in FAULT_PARAMS:
@@ -105,6 +115,10 @@ class FaultEvent:
             raise ValueError(f"{self.kind}: scale {self.scale!r} must be > 0")
         if not (math.isfinite(self.ramp_s) and self.ramp_s >= 0.0):
             raise ValueError(f"{self.kind}: ramp_s {self.ramp_s!r} must be >= 0")
+        if not (math.isfinite(self.jitter_s) and 0.0 <= self.jitter_s <= 1.0):
+            raise ValueError(f"{self.kind}: jitter_s {self.jitter_s!r} must be in [0, 1] s")
+        if not (math.isfinite(self.rate_scale) and 0.0 < self.rate_scale <= 1.0):
+            raise ValueError(f"{self.kind}: rate_scale {self.rate_scale!r} not in (0, 1]")
         if self.stamps not in FREEZE_STAMPS:
             raise ValueError(f"{self.kind}: stamps {self.stamps!r} not in {FREEZE_STAMPS}")
         if self.kind == "pilot_mode" and not self.mode:
@@ -144,6 +158,8 @@ class ActiveFaults:
     camera_freeze: bool = False
     camera_freeze_repeat: bool = False  # the frozen frame's seq / time repeat too
     camera_drop_probability: float = 0.0
+    camera_jitter_s: float = 0.0  # extra frame latency ~ U(0, camera_jitter_s)
+    camera_rate_scale: float = 1.0  # frame-rate factor
     occluded_marks: frozenset[int] = frozenset()
     out_of_view: bool = False
     gyro_bias_B_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -192,9 +208,15 @@ class FaultSchedule:
         gust = np.zeros(3)
         noise_var = 0.0
         scale = 1.0
+        jitter = 0.0
+        rate = 1.0
         for e in act:
             if e.kind == "camera_drop":
                 drop_keep *= 1.0 - e.probability
+            elif e.kind == "camera_jitter":
+                jitter += e.jitter_s
+            elif e.kind == "camera_rate":
+                rate *= e.rate_scale
             elif e.kind == "occlusion":
                 occluded.update(e.marks)
             elif e.kind == "gyro_bias":
@@ -212,6 +234,8 @@ class FaultSchedule:
             camera_freeze_repeat=any(e.kind == "camera_freeze" and e.stamps == "repeat"
                                      for e in act),
             camera_drop_probability=1.0 - drop_keep,
+            camera_jitter_s=jitter,
+            camera_rate_scale=rate,
             occluded_marks=frozenset(occluded),
             out_of_view=any(e.kind == "out_of_view" for e in act),
             gyro_bias_B_rad_s=(float(bias[0]), float(bias[1]), float(bias[2])),

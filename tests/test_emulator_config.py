@@ -239,3 +239,40 @@ def test_thrust_scale_active_from_t0_is_applied() -> None:
         e.step()
     assert e.vparams.thrust_scale == pytest.approx(0.8 * e.base_params.thrust_scale)
     assert abs(e.state.v_W_m_s[2]) < 0.05
+
+
+def test_camera_rate_and_jitter_faults_shape_the_frame_schedule() -> None:
+    """camera_rate 0.5 from t = 1 s: 30 fps on [0, 1) s, 15 fps after (no burst, no gap);
+    camera_jitter 0.2 s on [1, 2) s: publish - capture uniform in [0, 0.2] s there, 0
+    elsewhere (camera_latency_s 0)."""
+    cfg, doc = load_emulator({"autopilot": {"flavour": "px4"}, "faults": [
+        {"kind": "camera_rate", "start_s": 1.0, "rate_scale": 0.5},
+        {"kind": "camera_jitter", "start_s": 1.0, "end_s": 2.0, "jitter_s": 0.2},
+    ], **{k: v for k, v in load_emulator(None)[1].items() if k != "autopilot"}})
+    e = Emulator(load_world(doc), cfg)
+    jobs = []
+    for _ in range(3000):
+        e.step()
+        j = e.frame_due()
+        if j is not None:
+            jobs.append(j)
+    t = np.array([j.t_capture_s for j in jobs])
+    dt = np.diff(t)
+    # 1 ms physics steps: a capture lands on the first step at or after its slot
+    assert np.all(np.abs(dt[t[1:] <= 1.0] - 1 / 30) < 1.5e-3)
+    assert np.all(np.abs(dt[t[:-1] >= 1.0] - 1 / 15) < 1.5e-3)
+    assert len(jobs) == 30 + 31  # [0, 1): 30 frames; [1, 3]: 15 fps, both ends included
+    lat = np.array([j.t_publish_s - j.t_capture_s for j in jobs])
+    inside = (t >= 1.0) & (t < 2.0)
+    assert np.all(lat[~inside] == 0.0)
+    assert lat[inside].min() >= 0.0 and lat[inside].max() <= 0.2
+    assert lat[inside].std() > 0.03  # uniform on [0, 0.2]: std 0.058; a constant fails
+
+
+def test_camera_rate_and_jitter_fault_validation() -> None:
+    with pytest.raises(ValueError, match="rate_scale"):
+        FaultEvent("camera_rate", 0.0, rate_scale=0.0)
+    with pytest.raises(ValueError, match="rate_scale"):
+        FaultEvent("camera_rate", 0.0, rate_scale=2.0)
+    with pytest.raises(ValueError, match="jitter_s"):
+        FaultEvent("camera_jitter", 0.0, jitter_s=-0.1)
