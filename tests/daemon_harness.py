@@ -9,6 +9,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -72,7 +73,14 @@ def fly(tmp: Path, flavour: str = "px4", speed: float = 4.0, servo_s: float = 30
         faults: list[dict[str, Any]] | None = None, target: str = "dots",
         daemon_set: tuple[str, ...] = (), daemon_timeout_s: float = 90.0,
         linger_s: float = 3.0, p0_W_m: tuple[float, float, float] | None = None,
-        serve_extra: dict[str, Any] | None = None) -> Flight:
+        serve_extra: dict[str, Any] | None = None, stale_set: bool = True,
+        serve_args: tuple[str, ...] = (), daemon_args: tuple[str, ...] = (),
+        on_daemon: Callable[[subprocess.Popen[str]], Callable[[], None]] | None = None
+        ) -> Flight:
+    """``stale_set=False``: the product's ``link.attitude_stale_s`` (no STALE_SET);
+    ``serve_args`` / ``daemon_args``: appended to the two command lines (``--lockstep``);
+    ``on_daemon(proc)``: called once the daemon started, returns what to call before it
+    is stopped (the fault matrix's CPU starvation)."""
     tmp.mkdir(parents=True, exist_ok=True)
     (tmp / "companion.session").unlink(missing_ok=True)  # a fresh emulator: a fresh start
     extra: dict[str, Any] = {"initial": {"p_W_m": list(p0_W_m)}} if p0_W_m is not None \
@@ -84,14 +92,16 @@ def fly(tmp: Path, flavour: str = "px4", speed: float = 4.0, servo_s: float = 30
     env = child_env()
     serve = start_serve([str(cfg), "--autopilot", flavour, "--url", s_url, "--speed",
                          str(speed), "--mjpeg-port", "0", "--truth-log",
-                         str(tmp / "truth.csv"), "--status", str(tmp / "status.json")],
-                        cwd=tmp, ready_timeout_s=30.0)
+                         str(tmp / "truth.csv"), "--status", str(tmp / "status.json"),
+                         *serve_args], cwd=tmp, ready_timeout_s=30.0)
     try:
         cmd = daemon_command(flavour, d_url, serve.camera_url, tmp / "companion.tlog",
-                             servo_s, target, daemon_set)
+                             servo_s, target, daemon_set, stale_set=stale_set,
+                             extra=daemon_args)
         with open(tmp / "daemon.txt", "w") as log:
             d = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True, env=env,
                                  cwd=tmp)
+            release = on_daemon(d) if on_daemon is not None else None
             t_end = time.monotonic() + daemon_timeout_s
             handover: float | None = None
             while d.poll() is None and time.monotonic() < t_end:
@@ -101,6 +111,8 @@ def fly(tmp: Path, flavour: str = "px4", speed: float = 4.0, servo_s: float = 30
                     handover = time.monotonic()
                 if handover is not None and time.monotonic() - handover > linger_s:
                     break
+            if release is not None:
+                release()
             stop_process(d, 5.0)
         time.sleep(0.3)
     finally:
@@ -113,9 +125,11 @@ def fly(tmp: Path, flavour: str = "px4", speed: float = 4.0, servo_s: float = 30
 
 def daemon_command(flavour: str, d_url: str, camera_url: str, tlog: Path, servo_s: float,
                    target: str = "dots", daemon_set: tuple[str, ...] = (),
-                   out: Path | None = None) -> list[str]:
+                   out: Path | None = None, stale_set: bool = True,
+                   extra: tuple[str, ...] = ()) -> list[str]:
     """`companion run ... --engage` as the loopback flights start it (``out``: the
-    session marker's directory, default the tlog's)."""
+    session marker's directory, default the tlog's; ``stale_set=False``: the product's
+    ``link.attitude_stale_s``; ``extra``: appended options, e.g. ``--lockstep``)."""
     dcfg = ROOT / "configs" / "daemon" / f"emulator_{flavour}.yaml"
     cmd = [str(BIN / "companion"), "run", str(dcfg), "--mavlink", d_url, "--camera",
            camera_url, "--engage", "--tlog", str(tlog), "--duration", str(servo_s),
@@ -127,9 +141,9 @@ def daemon_command(flavour: str, d_url: str, camera_url: str, tlog: Path, servo_
     # of simulated time) and the daemon: tolerate 0.8 s without ATTITUDE instead of the
     # product default 0.2 s, so that only the injected faults trip. The main PX4
     # loopback flight (tests/test_daemon_loopback.py) runs at the product default.
-    for s in (STALE_SET, *daemon_set):
+    for s in ((STALE_SET,) if stale_set else ()) + tuple(daemon_set):
         cmd += ["--set", s]
-    return cmd
+    return cmd + list(extra)
 
 
 def read_truth(path: Path) -> tuple[dict[str, np.ndarray], list[str]]:

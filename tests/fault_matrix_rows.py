@@ -189,8 +189,11 @@ class Row:
     @property
     def realtime(self) -> bool:
         """Flown in real time even when the matrix flies lockstep: the starvation is in
-        wall time (in lockstep the emulator would wait for the stopped daemon)."""
-        return self.starve is not None
+        wall time (in lockstep the emulator would wait for the stopped daemon), and a
+        restart row's SIGKILL / emulator stop is a wall-clock act on a process (in
+        lockstep simulated time would stop with the killed daemon)."""
+        return self.starve is not None or self.expect.kind in (DAEMON_RESTART,
+                                                               AUTOPILOT_RESTART)
 
     def fault_text(self) -> str:
         if self.expect.kind == DAEMON_RESTART:

@@ -108,10 +108,12 @@ def _segment(tmp: Path, n: int) -> Segment:
 def fly_with_restart(tmp: Path, flavour: str, what: str, t_event_s: float,
                      speed: float = 1.0, servo_s: float = 60.0, restart_after_s: float = 0.5,
                      observe_s: float = 12.0, daemon_set: tuple[str, ...] = (),
-                     faults: list[dict[str, Any]] | None = None) -> RestartFlight:
+                     faults: list[dict[str, Any]] | None = None,
+                     stale_set: bool = True) -> RestartFlight:
     """Fly; at ``t_event_s`` (autopilot clock) SIGKILL the daemon (``what="daemon"``) or
     stop the emulator (``"serve"``); restart it after ``restart_after_s`` wall seconds;
-    watch the restarted side for ``observe_s`` wall seconds."""
+    watch the restarted side for ``observe_s`` wall seconds. ``stale_set=False``: the
+    product's ``link.attitude_stale_s`` (no STALE_SET)."""
     if what not in ("daemon", "serve"):
         raise ValueError(f"what must be 'daemon' or 'serve', got {what!r}")
     tmp.mkdir(parents=True, exist_ok=True)
@@ -124,7 +126,8 @@ def fly_with_restart(tmp: Path, flavour: str, what: str, t_event_s: float,
     env = child_env()
 
     def daemon(n: int, tlog: Path) -> subprocess.Popen[str]:
-        cmd = daemon_command(flavour, d_url, camera, tlog, servo_s, daemon_set=daemon_set)
+        cmd = daemon_command(flavour, d_url, camera, tlog, servo_s, daemon_set=daemon_set,
+                             stale_set=stale_set)
         log = open(tmp / f"daemon{n}.txt", "w")  # noqa: SIM115 - closed with the process
         return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True,
                                 env=env, cwd=tmp)
