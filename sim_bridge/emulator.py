@@ -116,6 +116,7 @@ class Emulator:
         # the frame schedule's anchor (t_s, seq, period_s): frames at t + (n - seq) period;
         # moved when a ``camera_rate`` fault changes the period (no burst, no gap)
         self._frame_anchor = (0.0, 0, self.camera_period_s)
+        self._last_publish_s = -math.inf
         self.steps = 0
 
     # --- views ---------------------------------------------------------------------
@@ -256,11 +257,15 @@ class Emulator:
         t_a, seq_a, _ = self._frame_anchor
         self.next_frame_s = t_a + (seq + 1 - seq_a) * period
         drop = f.camera_drop_probability > 0.0 and self.rng.random() < f.camera_drop_probability
-        latency = self.camera_latency_s
+        t_pub = t + self.camera_latency_s
         if f.camera_jitter_s > 0.0:
-            latency += float(self.rng.uniform(0.0, f.camera_jitter_s))
+            t_pub += float(self.rng.uniform(0.0, f.camera_jitter_s))
+        # in order, one frame per physics step at most (a FIFO pipeline: a late frame
+        # holds back the next, which follows it, not in the same instant)
+        t_pub = max(t_pub, self._last_publish_s + self.dt_s)
+        self._last_publish_s = t_pub
         return FrameJob(
-            seq, t, t + latency, tuple(s.p_W_m.tolist()),  # type: ignore[arg-type]
+            seq, t, t_pub, tuple(s.p_W_m.tolist()),  # type: ignore[arg-type]
             tuple(s.R_WB.ravel().tolist()), tuple(s.v_W_m_s.tolist()),  # type: ignore[arg-type]
             tuple(s.omega_B_rad_s.tolist()), bool(drop), f.camera_freeze,  # type: ignore[arg-type]
             f.occluded_marks, f.out_of_view, f.camera_freeze_repeat)

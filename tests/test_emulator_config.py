@@ -265,7 +265,9 @@ def test_camera_rate_and_jitter_faults_shape_the_frame_schedule() -> None:
     lat = np.array([j.t_publish_s - j.t_capture_s for j in jobs])
     inside = (t >= 1.0) & (t < 2.0)
     assert np.all(lat[~inside] == 0.0)
-    assert lat[inside].min() >= 0.0 and lat[inside].max() <= 0.2
+    assert lat[inside].min() >= 0.0 and lat[inside].max() <= 0.2 + 1e-3  # + FIFO spacing
+    pub = np.array([j.t_publish_s for j in jobs])
+    assert np.all(np.diff(pub) >= 1e-3 - 1e-9)  # in order, one per physics step at most
     assert lat[inside].std() > 0.03  # uniform on [0, 0.2]: std 0.058; a constant fails
 
 
