@@ -264,7 +264,7 @@ def test_camera_rate_and_jitter_faults_shape_the_frame_schedule() -> None:
     assert len(jobs) == 30 + 31  # [0, 1): 30 frames; [1, 3]: 15 fps, both ends included
     lat = np.array([j.t_publish_s - j.t_capture_s for j in jobs])
     inside = (t >= 1.0) & (t < 2.0)
-    assert np.all(lat[~inside] == 0.0)
+    assert np.all(lat[(t < 1.0) | (t >= 2.2)] == 0.0)  # 2.2: the FIFO has drained
     assert lat[inside].min() >= 0.0 and lat[inside].max() <= 0.2 + 1e-3  # + FIFO spacing
     pub = np.array([j.t_publish_s for j in jobs])
     assert np.all(np.diff(pub) >= 1e-3 - 1e-9)  # in order, one per physics step at most
