@@ -16,7 +16,6 @@ is a known hazard (exit 1), never re-bounded.
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import shutil
 import subprocess
@@ -31,29 +30,29 @@ import numpy as np
 
 from sim_bridge.faults import FAULT_PARAMS, FaultEvent
 from tests import fault_matrix_rows as rows_mod
-from tests.daemon_harness import ROOT, XI_STAR, Flight, fly, tlog_messages
+from tests.daemon_harness import ROOT, XI_STAR, Flight, fly
+from tests.fault_matrix_measure import (
+    CONTROL_MODES,
+    MIN_REAL_TIME_FACTOR,
+    Check,
+    _demands,
+    _excursion,
+    _held_from,
+    _hold_mask,
+    _le,
+    _round,
+    _setpoint_times,
+    _sink,
+    evaluate_restart,
+    transitions,
+)
 from tests.fault_matrix_rows import Row
-from tests.restart_harness import RestartFlight, fly_with_restart
+from tests.restart_harness import fly_with_restart
 from tests.starve import Starver
 
 SPEED = 1.0  # real-time rows
-LOCKSTEP_SPEED = 4.0  # lockstep rows: the emulator's --speed cap
-CI_LOCKSTEP = False  # tests/test_fault_matrix.py flies its rows in lockstep
-MIN_REAL_TIME_FACTOR = 0.9  # a real-time row whose emulator ran slower is void (rerun)
-SAFE_MODE = {"px4": "AUTO_LOITER", "ardupilot": "BRAKE"}  # the safe modes chosen (emulator names)
-CONTROL_MODES = ("OFFBOARD", "GUIDED_NOGPS")
-LAW_DEMANDS = ("rates", "attitude")  # the autopilot applies a companion setpoint
+LOCKSTEP_SPEED = 0.0  # lockstep rows: unpaced (as fast as both processes go)
 PASS, HAZARD, VOID = "pass", "hazard", "void"
-
-
-@dataclass(frozen=True)
-class Check:
-    name: str
-    ok: bool
-    detail: str = ""
-    value: float | None = None  # the measured figure (None: a yes/no check)
-    bound: float | None = None
-    void: bool = False  # failing it voids the flight (a measurement problem), no hazard
 
 
 @dataclass(frozen=True)
@@ -87,10 +86,6 @@ class Result:
                             "bound": c.bound, "detail": c.detail} for c in self.checks]}
 
 
-def _round(x: float | None) -> float | None:
-    return None if x is None or not math.isfinite(x) else round(float(x), 4)
-
-
 def fault_mapping(e: FaultEvent) -> dict[str, Any]:
     """A :class:`FaultEvent` as the emulator's YAML ``faults:`` entry."""
     d: dict[str, Any] = {"kind": e.kind, "start_s": e.start_s}
@@ -100,71 +95,6 @@ def fault_mapping(e: FaultEvent) -> dict[str, Any]:
         v = getattr(e, k)
         d[k] = list(v) if isinstance(v, tuple) else v
     return d
-
-
-def transitions(stdout: str) -> list[tuple[float, str, str, str]]:
-    """(t_s, src, dst, reason) of the daemon's state-machine lines."""
-    out = []
-    for line in stdout.splitlines():
-        if not line.startswith("companion: t=") or " -> " not in line:
-            continue
-        head, _, reason = line[len("companion: "):].partition(": ")
-        f = head.split()
-        if len(f) == 4 and f[2] == "->":
-            out.append((float(f[0][2:]), f[1], f[3], reason))
-    return out
-
-
-def _demands(path: Path) -> list[str]:
-    with open(path, encoding="utf-8") as fh:
-        return [r["demand"] for r in csv.DictReader(fh)]
-
-
-def _setpoint_times(tlog: Path) -> np.ndarray:
-    if not tlog.exists():
-        return np.zeros(0)
-    sp = tlog_messages(tlog, {"SET_ATTITUDE_TARGET"})
-    return np.array([m.time_boot_ms * 1e-3 for m in sp])
-
-
-def _held_from(t: np.ndarray, held: np.ndarray) -> float | None:
-    """The time from which ``held`` is true to the end (None: not held at the end)."""
-    if held.size == 0 or not held[-1]:
-        return None
-    bad = np.flatnonzero(~held)
-    return float(t[0] if bad.size == 0 else t[min(bad[-1] + 1, t.size - 1)])
-
-
-def _excursion(t: np.ndarray, p: np.ndarray, t0: float) -> float:
-    p0 = np.array([np.interp(t0, t, p[:, i]) for i in range(3)])
-    k = t >= t0
-    return float(np.linalg.norm(p[k] - p0, axis=1).max()) if k.any() else math.nan
-
-
-def _sink(t: np.ndarray, p: np.ndarray, t0: float, goal_height: bool) -> float:
-    """Height lost after ``t0`` below the onset's height (``goal_height``: the goal's,
-    for a fault acting before the approach); NED: z grows downwards."""
-    z0 = float(XI_STAR[2]) if goal_height else float(np.interp(t0, t, p[:, 2]))
-    k = t >= t0
-    return max(0.0, float(p[k, 2].max()) - z0) if k.any() else math.nan
-
-
-def _hold_mask(row: Row, modes: list[str], demands: list[str]) -> np.ndarray:
-    kind = row.expect.hold
-    if kind == "safe":
-        return np.array([m == SAFE_MODE[row.flavour] for m in modes])
-    if kind == "pilot":
-        mode = next(e.mode for e in row.faults if e.kind == "pilot_mode")
-        return np.array([m == mode for m in modes])
-    return np.array([d not in LAW_DEMANDS for d in demands])
-
-
-def _le(name: str, value: float | None, bound: float | None, unit: str = "") -> Check:
-    if bound is None:
-        return Check(name, True, value=value)
-    ok = value is not None and math.isfinite(value) and value <= bound + 1e-9
-    return Check(name, ok, f"{value if value is None else round(value, 3)}{unit} > "
-                 f"{bound:g}{unit}" if not ok else "", value=value, bound=bound)
 
 
 def _real_time(f: Flight, row: Row) -> list[Check]:
@@ -263,84 +193,22 @@ def _rt_text(f: Flight, row: Row) -> str:
     return f"; emulator real-time factor {f.status.get('real_time_factor')}{extra}"
 
 
-def evaluate_restart(row: Row, f: RestartFlight) -> tuple[list[Check], str, dict[str, Any]]:
-    ex = row.expect
-    sp1, sp2 = _setpoint_times(f.tlog1), _setpoint_times(f.tlog2)
-    seg = f.segments[0]
-    t, pos = seg.truth["t_s"], seg.pos()
-    tr2 = transitions(f.stdout2)
-    engaged2 = [x for x in tr2 if x[2] in ("PRESTREAM", "SERVO")]
-    rtf = seg.status.get("real_time_factor")
-    rt = [Check(f"emulator real-time factor >= {MIN_REAL_TIME_FACTOR:g}",
-                rtf is not None and rtf >= MIN_REAL_TIME_FACTOR, f"{rtf}", value=rtf,
-                void=True)]
-    if ex.kind == rows_mod.DAEMON_RESTART:
-        t_kill = float(sp1.max()) if sp1.size else math.nan
-        held = _hold_mask(row, seg.modes, _demands(f.out / "truth1.csv"))
-        t_hold = _held_from(t, held)
-        hold_after = None if t_hold is None else max(0.0, t_hold - t_kill)
-        exc = _excursion(t, pos, t_kill)
-        sink = _sink(t, pos, t_kill, goal_height=False)
-        passive = "coming up passive" in f.stdout2
-        # in the safe mode the restarted daemon measures the hover and gets READY: only the
-        # marker keeps it from engaging; left in the control mode it hands the orphan to
-        # the safe mode and may still wait for a precondition (WAIT_TARGET) meanwhile
-        want = ("READY",) if ex.hold == "safe" else ("READY", "WAIT_TARGET")
-        checks = [Check("killed while servoing", f.t_servo_s is not None and sp1.size > 0),
-                  Check("restarted daemon warns, passive", passive, f.stdout2[-400:]),
-                  Check(f"restarted daemon {' or '.join(want)}",
-                        any(x[2] in want for x in tr2), f"never {want}: the check is void"),
-                  Check("restarted daemon never engages", not engaged2, str(engaged2)),
-                  Check("no setpoint from the restarted daemon", sp2.size == 0,
-                        f"{sp2.size} sent"),
-                  _le("held", hold_after, ex.hold_s, " s"),
-                  _le("excursion", exc, ex.excursion_m, " m"),
-                  _le("height lost", sink, ex.sink_m, " m"), *rt]
-        hold_txt = "not held at the end" if hold_after is None else \
-            f"held {hold_after:.2f} s after the last logged setpoint"
-        text = (f"killed at t~{t_kill:.2f} s; restarted: "
-                f"{'passive (marker)' if passive else 'NOT passive'}, {sp2.size} setpoints,"
-                f" {'engaged' if engaged2 else 'never engaged'}; {hold_txt} (to t="
-                f"{t[-1]:.1f}); excursion {exc:.3f} m, height lost {sink:.3f} m; emulator "
-                f"real-time factor {rtf}")
-        fig = {"t_kill_s": _round(t_kill), "hold_s": _round(hold_after),
-               "excursion_m": _round(exc), "height_lost_m": _round(sink),
-               "setpoints_restarted": int(sp2.size), "real_time_factor": rtf}
-        return checks, text, fig
-    t_stop = float(t[-1])
-    tr1 = transitions(f.stdout1)
-    fs = next((x for x in tr1 if x[1] == "SERVO"), None)
-    react = math.nan if fs is None else fs[0] - t_stop
-    n_after = 0 if fs is None else int((sp1 > fs[0] + 1e-6).sum())
-    seg2 = f.segments[1] if len(f.segments) > 1 else None
-    acc2 = None if seg2 is None else seg2.status.get("counters", {}).get("setpoints_accepted")
-    ctl2 = seg2 is not None and any(m in CONTROL_MODES for m in seg2.modes)
-    restarted = bool(f.stdout2)
-    checks = [Check("FAILSAFE", fs is not None and fs[2] == "FAILSAFE", str(fs)),
-              Check("react", fs is not None and -0.005 <= react <= (ex.react_s or 0) + 1e-9,
-                    f"{react:.3f} s", value=react, bound=ex.react_s),
-              Check("no setpoint after", n_after == 0, f"{n_after}"),
-              Check("rebooted autopilot: no setpoint accepted", acc2 == 0, f"{acc2}"),
-              Check("rebooted autopilot never in the control mode", not ctl2,
-                    "in " + ", ".join(sorted({m for m in seg2.modes if m in CONTROL_MODES}))
-                    if seg2 is not None else ""), *rt]
-    d1 = f"daemon exit {f.rc1}" + (", restarted by the supervisor with --engage: "
-                                   + ("ENGAGED" if engaged2 else "stayed passive")
-                                   if restarted else "")
-    text = (f"{fs[2] if fs else 'no transition'} {react:+.2f} s after the stop "
-            f"({fs[3] if fs else ''}); {n_after} setpoints after; {d1}; rebooted autopilot: "
-            f"{acc2} setpoints accepted, {'in control mode' if ctl2 else 'never engaged'}; "
-            f"emulator real-time factor {rtf}")
-    fig = {"react_s": _round(react), "setpoints_after": n_after,
-           "rebooted_setpoints_accepted": acc2, "real_time_factor": rtf}
-    return checks, text, fig
-
-
 # --------------------------------------------------------------------- running
 def slug(row: Row) -> str:
     name = row.name.replace("+", "plus").replace("-", "minus")
     s = "".join(c if c.isalnum() else "_" for c in f"{name}_{row.flavour}".lower())
     return "_".join(x for x in s.split("_") if x)
+
+
+def lockstep_available() -> bool:
+    """``sim-bridge serve --lockstep`` is there (tests/test_fault_matrix.py flies its
+    rows in lockstep when it is)."""
+    import importlib.util
+
+    return importlib.util.find_spec("sim_bridge.serve_lockstep") is not None
+
+
+CI_LOCKSTEP = lockstep_available()
 
 
 def run_row(row: Row, work: Path, lockstep: bool = False) -> Result:
@@ -404,6 +272,11 @@ def main(argv: list[str] | None = None) -> int:
     for i, row in enumerate(rows, 1):
         print(f"[{i}/{len(rows)}] {row.name} ({row.flavour}) ...", file=sys.stderr, flush=True)
         r = run_row(row, work, a.lockstep)
+        if r.status == VOID:  # a measurement problem (load, a broken flight): once more
+            print(f"[{i}/{len(rows)}] VOID ({r.failures()}): flying it again",
+                  file=sys.stderr, flush=True)
+            r = run_row(row, work, a.lockstep)
+            r.figures["rerun_after_void"] = True
         results.append(r)
         print(f"[{i}/{len(rows)}] {r.status.upper()} {r.wall_s:.0f} s: {r.measured}"
               + ("" if r.passed else f" -- {r.failures()}"), file=sys.stderr, flush=True)

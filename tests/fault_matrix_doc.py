@@ -6,6 +6,7 @@ rows over a bound, with their figures)."""
 from __future__ import annotations
 
 import json
+import os
 import platform
 import time
 from pathlib import Path
@@ -65,7 +66,9 @@ def table(results: list[Result], total_s: float, command: str) -> str:
         f"**{n['pass']} / {len(results)} rows pass, {n['hazard']} known hazards**"
         + (f", {n['void']} void" if n["void"] else "")
         + f"; total run time {total_s / 60:.1f} min ({platform.machine()}, "
-        f"{time.strftime('%Y-%m-%d', time.gmtime())}).", "",
+        f"{os.cpu_count()} cores, load average {os.getloadavg()[1]:.1f} over the last 5 min "
+        f"at the end, {time.strftime('%Y-%m-%d', time.gmtime())}). A void row is flown "
+        "once more (its second flight is the one reported).", "",
         "| # | row | autopilot | time | fault | bounds (the requirement) | measured | result |",
         "|---|---|---|---|---|---|---|---|",
     ]
