@@ -257,11 +257,12 @@ ROWS: tuple[Row, ...] = (
         _fs(STALE, R_STALE, H_PX4_LINK), linger_s=7.0,
         note="heartbeat also lost (3 s); the link returns at +5 s: no re-engage"),
     Row("link outage 1.5 s", "ardupilot", (F("link_outage", MID, MID + 1.5),),
-        _fs(STALE, R_STALE, 1.5 + HANDOVER_S), note="no offboard-loss mode change on "
+        _fs(STALE, R_STALE, 1.5 + HANDOVER_S), ci=True,
+        note="no offboard-loss mode change on "
         "ArduPilot: BRAKE requested when the link returns"),
     Row("packet loss 10 %", "px4", (F("link_loss", EARLY, probability=0.1),), _conv()),
     Row("packet loss 30 %", "px4", (F("link_loss", MID, probability=0.3),),
-        _fs(STALE, R_RATE, R_RATE + HANDOVER_S), ci=True,
+        _fs(STALE, R_RATE, R_RATE + HANDOVER_S),
         note="ATTITUDE at ~70 Hz < 80 % of 100 Hz: the rate monitor"),
     Row("packet loss 50 %", "px4", (F("link_loss", MID, probability=0.5),),
         _fs(STALE, R_RATE, R_RATE + HANDOVER_S)),

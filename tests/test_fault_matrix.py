@@ -3,12 +3,14 @@ and figures, docs/fault_matrix.md and .json: `python -m benchmarks.reliability_c
 --matrix-only`), and the matrix's own machinery (the report's hazards, the CPU starver).
 
 The rows marked ``ci`` in tests/fault_matrix_rows.py, each one loopback flight at the
-product's daemon settings with every bound of the row asserted. Chosen not to repeat
-tests/test_daemon_loopback.py (which covers the occlusion and link-outage failsafes and
-the pilot's mode switch) or tests/test_data_safety_flight.py (SIGKILL and a passive
-restart): 30 % packet loss (the attitude-rate monitor) and a 2 s camera freeze with
-stuck timestamps (the frame-age failsafe). A mis-set hover thrust is flown in CI by
-tests/test_daemon_loopback.py (ArduPilot with MOT_THST_HOVER off)."""
+product's daemon settings, in lockstep once ``sim-bridge serve --lockstep`` exists (the
+same flight on a loaded machine), with every bound of the row asserted. Two rows that
+pass in docs/fault_matrix.md (a known hazard cannot be a green test), chosen not to
+repeat tests/test_daemon_loopback.py (occlusion, PX4 link outage, the pilot's mode
+switch) or tests/test_data_safety_flight.py (SIGKILL and a passive restart): a 2 s camera
+freeze with stuck timestamps (the frame-age failsafe, PX4) and a 1.5 s link outage on
+ArduPilot (the 0.2 s stale limit, BRAKE when the link returns). A mis-set hover thrust
+is flown in CI by tests/test_daemon_loopback.py (ArduPilot with MOT_THST_HOVER off)."""
 
 from __future__ import annotations
 
