@@ -16,6 +16,7 @@ is a known hazard (exit 1), never re-bounded.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import shutil
 import subprocess
@@ -82,8 +83,20 @@ class Result:
         return {"row": self.row.name, "flavour": self.row.flavour, "status": self.status,
                 "lockstep": self.lockstep, "wall_s": round(self.wall_s, 1),
                 "measured": self.measured, "figures": self.figures,
+                "out_dir": self.out_dir,
                 "checks": [{"name": c.name, "ok": c.ok, "value": _round(c.value),
-                            "bound": c.bound, "detail": c.detail} for c in self.checks]}
+                            "bound": c.bound, "detail": c.detail, "void": c.void}
+                           for c in self.checks]}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> Result:
+        """A row's result as :meth:`as_json` wrote it (``--update``: kept, not flown)."""
+        row = next(r for r in rows_mod.ROWS if (r.name, r.flavour) == (d["row"],
+                                                                         d["flavour"]))
+        checks = tuple(Check(c["name"], c["ok"], c["detail"], c["value"], c["bound"],
+                             c.get("void", False)) for c in d["checks"])
+        return cls(row, checks, d["measured"], d["wall_s"], d.get("out_dir", ""),
+                   d["lockstep"], d["figures"])
 
 
 def fault_mapping(e: FaultEvent) -> dict[str, Any]:
@@ -263,8 +276,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lockstep", action="store_true",
                     help="fly every row but the real-time ones in lockstep")
     ap.add_argument("--only", action="append", default=[], help="rows whose name contains")
+    ap.add_argument("--update", action="store_true", help="with --only and --json: fly "
+                    "only those rows, keep the others' results from the JSON")
     a = ap.parse_args(argv)
     rows = [r for r in rows_mod.ROWS if not a.only or any(s in r.name for s in a.only)]
+    kept: dict[tuple[str, str], Result] = {}
+    if a.update and a.json and Path(a.json).exists():
+        old = json.loads(Path(a.json).read_text())
+        kept = {(d["row"], d["flavour"]): Result.from_json(d) for d in old["rows"]}
     work = Path(a.work).resolve()
     work.mkdir(parents=True, exist_ok=True)
     results: list[Result] = []
@@ -281,6 +300,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[{i}/{len(rows)}] {r.status.upper()} {r.wall_s:.0f} s: {r.measured}"
               + ("" if r.passed else f" -- {r.failures()}"), file=sys.stderr, flush=True)
     total = time.monotonic() - t0
+    if kept:
+        flown = {(r.row.name, r.row.flavour): r for r in results}
+        results = [flown.get((r.name, r.flavour)) or kept[(r.name, r.flavour)]
+                   for r in rows_mod.ROWS if (r.name, r.flavour) in flown or
+                   (r.name, r.flavour) in kept]
+        total += float(old["total_s"])
     cmd = "python -m tests.fault_matrix" + (" --lockstep" if a.lockstep else "") + \
         " --out docs/fault_matrix.md --json docs/fault_matrix.json"
     write_outputs(results, total, cmd, Path(a.out), None if a.json is None else Path(a.json))
