@@ -54,7 +54,8 @@ def test_a_row_over_its_bound_is_a_known_hazard_with_its_figure() -> None:
     assert "**1 / 3 rows pass, 1 known hazards**, 1 void" in md
     assert "FS_SINK_M" in md  # the requirement, from the rows module
     assert bad.as_json()["checks"][0] == {"name": "excursion", "ok": False, "value": 0.734,
-                                          "bound": 0.5, "detail": "0.734 m > 0.5 m"}
+                                          "bound": 0.5, "detail": "0.734 m > 0.5 m",
+                                          "void": False}
 
 
 def test_starver_stops_the_process_in_its_duty_cycle_and_lets_it_go() -> None:
