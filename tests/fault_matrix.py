@@ -52,7 +52,6 @@ from tests.restart_harness import fly_with_restart
 from tests.starve import Starver
 
 SPEED = 1.0  # real-time rows
-LOCKSTEP_SPEED = 0.0  # lockstep rows: unpaced (as fast as both processes go)
 PASS, HAZARD, VOID = "pass", "hazard", "void"
 
 
@@ -248,12 +247,11 @@ def run_row(row: Row, work: Path, lockstep: bool = False) -> Result:
                 starver.append(Starver(proc, row.starve))
                 return starver[0].release
 
-            flag = ("--lockstep",) if ls else ()
-            f = fly(tmp, row.flavour, speed=LOCKSTEP_SPEED if ls else SPEED,
-                    servo_s=row.servo_s, faults=[fault_mapping(e) for e in row.faults],
-                    daemon_set=row.daemon_set, linger_s=row.linger_s,
-                    daemon_timeout_s=row.servo_s + 60.0, stale_set=False, serve_args=flag,
-                    daemon_args=flag, on_daemon=on_daemon if row.starve else None)
+            f = fly(tmp, row.flavour, speed=None if ls else SPEED, servo_s=row.servo_s,
+                    faults=[fault_mapping(e) for e in row.faults], daemon_set=row.daemon_set,
+                    linger_s=row.linger_s, daemon_timeout_s=row.servo_s + 60.0,
+                    lockstep=ls, stale_set=False,
+                    on_daemon=on_daemon if row.starve else None)
             if starver:
                 f.status["starve"] = starver[0].figures()
             checks, text, fig = evaluate_fly(row, f)
