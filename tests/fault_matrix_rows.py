@@ -176,7 +176,7 @@ class Row:
     expect: Expect
     servo_s: float = 30.0  # --duration (the flight ends earlier after a failsafe)
     t_event_s: float = MID  # restart rows: the kill / stop time
-    linger_s: float = 3.0  # wall seconds after a FAILSAFE / PASSIVE before stopping
+    linger_s: float = 3.0  # simulated seconds after a FAILSAFE / PASSIVE before stopping
     daemon_set: tuple[str, ...] = ()  # the setting under test (never a test tolerance)
     starve: Starve | None = None  # CPU starvation of the daemon (real time only)
     ci: bool = False  # also in tests/test_fault_matrix.py
