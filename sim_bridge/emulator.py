@@ -116,6 +116,10 @@ class Emulator:
         self.frame_timing = FrameTiming(world.sensing, cfg.faults.seed)
         self.frame_seq = 0
         self.next_frame_s = 0.0
+        # the frame schedule's anchor (t_s, seq, period_s): frames at t + (n - seq) period;
+        # moved when a ``camera_rate`` fault changes the period (no burst, no gap)
+        self._frame_anchor = (0.0, 0, self.camera_period_s)
+        self._last_publish_s = -math.inf
         self.steps = 0
 
     # --- views ---------------------------------------------------------------------
@@ -201,7 +205,9 @@ class Emulator:
         t = self.t_s
         changed = False
         while self._fault_changes and self._fault_changes[0] <= t + 1e-12:
-            self._fault_changes.pop(0)
+            # t sums dt_s steps and may sit a rounding error below the change time:
+            # evaluate at the change itself, or an event ending there would stay on
+            t = max(t, self._fault_changes.pop(0))
             changed = True
         if changed or self._fault_ramps:
             old = self.faults.thrust_scale
@@ -259,12 +265,22 @@ class Emulator:
             return None
         seq = self.frame_seq
         self.frame_seq += 1
-        self.next_frame_s = (seq + 1) * self.camera_period_s
         s, f = self.state, self.faults
+        period = self.camera_period_s / f.camera_rate_scale
+        if period != self._frame_anchor[2]:
+            self._frame_anchor = (t, seq, period)
+        t_a, seq_a, _ = self._frame_anchor
+        self.next_frame_s = t_a + (seq + 1 - seq_a) * period
         drop = f.camera_drop_probability > 0.0 and self.rng.random() < f.camera_drop_probability
         t_pub = self.frame_timing.deliver_at(t)
         if t_pub is None:  # lost (sensing.frame_drop_prob): dropped at the nominal latency
             drop, t_pub = True, t + self.frame_timing.latency_s
+        if f.camera_jitter_s > 0.0:  # the camera_jitter fault, on top of sensing's
+            t_pub += float(self.rng.uniform(0.0, f.camera_jitter_s))
+        # in order, one frame per physics step at most (a FIFO pipeline: a late frame
+        # holds back the next, which follows it, not in the same instant)
+        t_pub = max(t_pub, self._last_publish_s + self.dt_s)
+        self._last_publish_s = t_pub
         return FrameJob(
             seq, t, t_pub, tuple(s.p_W_m.tolist()),  # type: ignore[arg-type]
             tuple(s.R_WB.ravel().tolist()), tuple(s.v_W_m_s.tolist()),  # type: ignore[arg-type]

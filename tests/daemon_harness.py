@@ -15,6 +15,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -78,10 +79,16 @@ def fly(tmp: Path, flavour: str = "px4", speed: float | None = None, servo_s: fl
         faults: list[dict[str, Any]] | None = None, target: str = "dots",
         daemon_set: tuple[str, ...] = (), daemon_timeout_s: float = 240.0,
         linger_s: float = 3.0, p0_W_m: tuple[float, float, float] | None = None,
-        serve_extra: dict[str, Any] | None = None, lockstep: bool = True) -> Flight:
+        serve_extra: dict[str, Any] | None = None, lockstep: bool = True,
+        stale_set: bool | None = None,
+        on_daemon: Callable[[subprocess.Popen[str]], Callable[[], None]] | None = None
+        ) -> Flight:
     """One flight; ``linger_s``: simulated seconds flown after the daemon's first FAILSAFE
     / PASSIVE (then it is stopped). ``speed``: real-time flights 4x by default; lockstep
-    flights unpaced (None) or capped at ``speed``."""
+    flights unpaced (None) or capped at ``speed``. ``stale_set``: STALE_SET on (True) or
+    off (False, the product's ``link.attitude_stale_s``); None: off in lockstep, on in
+    real time. ``on_daemon(proc)``: called once the daemon started, returns what to call
+    before it is stopped (the fault matrix's CPU starvation)."""
     tmp.mkdir(parents=True, exist_ok=True)
     (tmp / "companion.session").unlink(missing_ok=True)  # a fresh emulator: a fresh start
     extra: dict[str, Any] = {"initial": {"p_W_m": list(p0_W_m)}} if p0_W_m is not None \
@@ -100,10 +107,12 @@ def fly(tmp: Path, flavour: str = "px4", speed: float | None = None, servo_s: fl
                         cwd=tmp, ready_timeout_s=30.0)
     try:
         cmd = daemon_command(flavour, d_url, serve.camera_url, tmp / "companion.tlog",
-                             servo_s, target, daemon_set, lockstep=lockstep)
+                             servo_s, target, daemon_set, lockstep=lockstep,
+                             stale_set=stale_set)
         with open(tmp / "daemon.txt", "w") as log:
             d = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True, env=env,
                                  cwd=tmp)
+            release = on_daemon(d) if on_daemon is not None else None
             t_end = time.monotonic() + daemon_timeout_s
             handover: float | None = None
             while d.poll() is None and time.monotonic() < t_end:
@@ -112,6 +121,8 @@ def fly(tmp: Path, flavour: str = "px4", speed: float | None = None, servo_s: fl
                     handover = _handover_t(tmp / "daemon.txt")
                 if handover is not None and _sim_t(tmp / "status.json") > handover + linger_s:
                     break
+            if release is not None:
+                release()
             stop_process(d, 5.0)
         time.sleep(0.3)
     finally:
@@ -141,10 +152,12 @@ def _sim_t(status: Path) -> float:
 
 def daemon_command(flavour: str, d_url: str, camera_url: str, tlog: Path, servo_s: float,
                    target: str = "dots", daemon_set: tuple[str, ...] = (),
-                   out: Path | None = None, lockstep: bool = False) -> list[str]:
+                   out: Path | None = None, lockstep: bool = False,
+                   stale_set: bool | None = None) -> list[str]:
     """`companion run ... --engage` as the loopback flights start it (``out``: the
     session marker's directory, default the tlog's). ``lockstep``: against ``sim-bridge
-    serve --lockstep``, at the product's defaults."""
+    serve --lockstep``. ``stale_set``: STALE_SET on / off; None: off in lockstep (the
+    product's defaults), on in real time."""
     dcfg = ROOT / "configs" / "daemon" / f"emulator_{flavour}.yaml"
     cmd = [str(BIN / "companion"), "run", str(dcfg), "--mavlink", d_url, "--camera",
            camera_url, "--engage", "--tlog", str(tlog), "--duration", str(servo_s),
@@ -157,8 +170,9 @@ def daemon_command(flavour: str, d_url: str, camera_url: str, tlog: Path, servo_
     # emulator (stalls of ~0.3 s seen at load 5; its pacer then slips, catching up at most
     # 0.05 s of simulated time) and the daemon: tolerate 0.8 s without ATTITUDE instead of
     # the product default 0.2 s, so that only the injected faults trip. Lockstep flights
-    # keep the product's default.
-    for s in ((*daemon_set,) if lockstep else (STALE_SET, *daemon_set)):
+    # keep the product's default (and so do the fault matrix's real-time rows).
+    stale = (not lockstep) if stale_set is None else stale_set
+    for s in ((STALE_SET, *daemon_set) if stale else (*daemon_set,)):
         cmd += ["--set", s]
     return cmd
 
