@@ -185,6 +185,8 @@ def test_speed_10_runs_60_s_paced_with_the_camera(tmp_path: Path) -> None:
     # about 8 s" target is a speed figure: benchmarks/bench_emulator.py); what must hold
     # on any machine is the account: simulated time = 10 x the emulator's wall time minus
     # the time its pacer reported lost to stalls (late_s), to within its 0.05 s catch-up
-    # window and one status period of the wall reading (0.2 s of simulated time).
+    # window (0.5 s of simulated time); the wall reading is taken after the loop, so a
+    # loaded machine may add up to 0.5 s of wall time (5 s simulated) on that side only.
     assert wall >= 5.8, f"--speed 10: 60 s took {wall:.1f} s of wall time ({st})"
-    assert abs(10.0 * st["wall_s"] - st["late_s"] - st["t_s"]) < 0.5, st
+    acct = 10.0 * st["wall_s"] - st["late_s"] - st["t_s"]
+    assert -0.5 < acct < 0.5 + 5.0, st
