@@ -43,9 +43,14 @@ def test_yaw_loop_turns_to_face_the_target():
 def test_saturation_freezes_adaptation_and_does_not_wind_up():
     """Rates limited to 0.03 rad/s (the unconstrained law asks for up to 0.074): the
     commands saturate early; while they do, a^ and rho^ do not move, T stays inside its
-    limits, and the run still converges (no wind-up of the filter or of T)."""
+    limits, and the run still converges (no wind-up of the filter or of T).
+
+    100 s are flown (not the scenario's 150 s): the saturation is over after 0.5 s, and
+    the error is 0.030 m at 100 s (measured; 0.20 m at 60 s, 0.079 m at 80 s), so the
+    0.1 m bound at the end of the run is passed with a margin of 3, while a wound-up
+    state would leave the vehicle far off (or flying away) by then."""
     res = run(load_scenario(paper(**{"controller.limits.rate_max_rad_s": 0.03})),
-              duration_s=150.0)
+              duration_s=100.0)
     sat = res.saturated.astype(bool)
     assert sat[:200].sum() >= 10 and not sat[-500:].any()  # measured: 25 ticks (0.5 s)
     d_a = np.diff(res.a_hat)
@@ -59,16 +64,30 @@ def test_saturation_freezes_adaptation_and_does_not_wind_up():
     assert position_error(res)[-1] < 0.1
 
 
+# The rate comparison flies 30 s of the paper's run: the trajectories differ most at
+# 9.1 s, while the vehicle moves fastest (measured: 8.2 mm at 20 Hz, 4.1 mm at 200 Hz;
+# the largest difference over 60 s is the same), and the difference only shrinks after.
+RATE_RUN_S = 30.0
+
+
+def _rate_traj(hz: float) -> tuple[np.ndarray, np.ndarray]:
+    d = paper(**{"controller.rate_hz": hz, "sensing.camera_rate_hz": hz})
+    r = run(load_scenario(d), duration_s=RATE_RUN_S)
+    return r.t_s, r.p_W_m
+
+
+@pytest.fixture(scope="module")
+def traj_50_hz() -> tuple[np.ndarray, np.ndarray]:
+    """The 50 Hz reference, flown once for both comparisons."""
+    return _rate_traj(50.0)
+
+
 @pytest.mark.parametrize("rate_hz", [20.0, 200.0])
-def test_law_rate_20_to_200_hz_gives_the_same_flight(rate_hz):
+def test_law_rate_20_to_200_hz_gives_the_same_flight(rate_hz, traj_50_hz):
     """The paper's run with the law (and the exact features) at 20 Hz and 200 Hz against
     50 Hz: the trajectories agree to within 2 cm (the discretisation is first order)."""
-    def traj(hz: float) -> tuple[np.ndarray, np.ndarray]:
-        d = paper(**{"controller.rate_hz": hz, "sensing.camera_rate_hz": hz})
-        r = run(load_scenario(d), duration_s=60.0)
-        return r.t_s, r.p_W_m
-
-    t0, p0 = traj(50.0)
-    t1, p1 = traj(rate_hz)
+    t0, p0 = traj_50_hz
+    t1, p1 = _rate_traj(rate_hz)
+    assert t1[-1] == pytest.approx(t0[-1]) == pytest.approx(RATE_RUN_S)
     p1_on_t0 = np.stack([np.interp(t0, t1, p1[:, i]) for i in range(3)], axis=1)
     assert np.linalg.norm(p1_on_t0 - p0, axis=1).max() < 0.02

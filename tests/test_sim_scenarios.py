@@ -94,8 +94,16 @@ def test_realistic_loop_converges_below_10cm_by_120s(tmp_path):
 
 @pytest.mark.parametrize("offset", [-0.10, 0.10])
 def test_hover_thrust_offset_10_percent_converges(offset):
-    """Initial T 10 % off the true hover thrust (the controller believes it hovers)."""
-    sc = with_simulation(load_scenario(cfg("realistic.yaml")), hover_thrust_error=offset)
+    """Initial T 10 % off the true hover thrust (the controller believes it hovers).
+
+    60 s are flown, not the scenario's 120 s (the 120 s figure is the realistic loop's,
+    above): the offset is absorbed in the first ~20 s (measured error 0.014 / 0.016 m at
+    30 s, 0.012 m at 60 s and 0.010 m at 120 s for -10 / +10 %), so the run ends at 1/8
+    of the bound; a fly-away or a stall 1-3 m off (what an offset did to the paper's law)
+    is far above it by 60 s: with the paper's observer a +5 % offset has the error at
+    3.8 m after 7.4 s (the failsafe test below)."""
+    sc = with_simulation(load_scenario(cfg("realistic.yaml")), hover_thrust_error=offset,
+                         duration_s=60.0)
     m = compute_metrics(run(sc))
     assert m.converged and m.final_position_error_m < 0.10, m
 

@@ -209,13 +209,18 @@ def test_chunk_size_does_not_change_anything(tmp_path: Path) -> None:
     st = ref.stats
     assert st.n_garbage_bytes > 0 and st.n_crc_errors > 0 and st.n_bad_timestamps > 10
     assert st.n_truncated == 1 and st.n_unknown_msgid > 0
-    pk_ref = list(iter_tlog_packets(path))
-    for chunk in (7, 13, 1000, 4096):
+    # Every reading path is checked with a chunk smaller than the smallest record (19 B),
+    # so that every record and most headers straddle chunks, and with larger chunks. The
+    # two small sizes (7 and 13 B: boundaries at every offset of the records, in two
+    # patterns) are shared out between the paths rather than each path reading at both:
+    # a 7-byte read feeds the framer 12,600 times (~70 % of this test's time before).
+    req = ["ATTITUDE", "STATUSTEXT"]
+    ref_req = read_tlog(path, req, verify_crc="requested")
+    for chunk in (7, 1000, 4096):
         _assert_same(ref, read_tlog(path, chunk_bytes=chunk))
-        _assert_same(read_tlog(path, ["ATTITUDE", "STATUSTEXT"], verify_crc="requested"),
-                     read_tlog(path, ["ATTITUDE", "STATUSTEXT"], verify_crc="requested",
-                               chunk_bytes=chunk))
-    assert list(iter_tlog_packets(path, chunk_bytes=7)) == pk_ref
+    for chunk in (13, 1000, 4096):
+        _assert_same(ref_req, read_tlog(path, req, verify_crc="requested", chunk_bytes=chunk))
+    assert list(iter_tlog_packets(path, chunk_bytes=13)) == list(iter_tlog_packets(path))
 
 
 def test_analyze_survives_a_log_whose_every_timestamp_is_implausible(tmp_path: Path) -> None:
