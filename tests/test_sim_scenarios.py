@@ -13,6 +13,7 @@ import pytest
 
 from sim_bridge.sim_metrics import compute_metrics, position_error
 from sim_bridge.simulate import load_scenario, run, simulate_to_dir, with_simulation
+from tests.sim_batch import run_estimate_batch
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 CONFIGS = os.path.join(HERE, "..", "configs")
@@ -57,11 +58,32 @@ def test_paper_observer_errors_stay_small(paper_run):
     assert np.linalg.norm(paper_run.F - paper_run.F_hat, axis=1)[1:].max() < 1.5e-3
 
 
-@pytest.mark.parametrize("a_scale,rho_scale", [(1.5, 0.5), (0.5, 1.5), (1.5, 1.5)])
-def test_unknown_parameters_50_percent_off(a_scale, rho_scale):
-    sc = with_simulation(load_scenario(cfg("paper.yaml")), a_hat0_scale=a_scale,
-                         rho_hat0_scale=rho_scale)
-    res = run(sc)
+OFF_50 = [(1.5, 0.5), (0.5, 1.5), (1.5, 1.5)]
+
+
+@pytest.fixture(scope="module")
+def estimate_runs(paper_run):
+    """The paper's scenario with a^0 and rho^0 50 % off, flown as one batch of the
+    daemon's tick (tests/sim_batch.py; the three runs cost about one), with the nominal
+    estimates as a fourth row: that row must fly as ``run`` does (paper_run). They differ
+    only through the features' frame (the batch keeps the autopilot's yaw, the single
+    run estimates it from the target): 1.4e-5 m after 10 s, measured; 1 mm is asserted,
+    50 times below the bound of the tests."""
+    sc = load_scenario(cfg("paper.yaml"))
+    cases = [(1.0, 1.0), *OFF_50]
+    rows = run_estimate_batch(sc, [a for a, _ in cases], [r for _, r in cases],
+                              sc.simulation.duration_s)
+    nominal = rows[0]
+    assert nominal.t_s.shape == paper_run.t_s.shape
+    assert np.abs(nominal.p_W_m - paper_run.p_W_m).max() < 1e-3
+    return dict(zip(cases, rows, strict=True))
+
+
+@pytest.mark.parametrize("a_scale,rho_scale", OFF_50)
+def test_unknown_parameters_50_percent_off(a_scale, rho_scale, estimate_runs):
+    res = estimate_runs[(a_scale, rho_scale)]
+    assert res.a_hat[0] == pytest.approx(a_scale * estimate_runs[(1.0, 1.0)].a_hat[0], rel=0.01)
+    assert res.failsafe_cause is None
     assert position_error(res)[-1] < 0.05
     assert np.all(np.diff(res.lyapunov) <= 1e-9 * res.lyapunov[0])
 
