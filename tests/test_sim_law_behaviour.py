@@ -88,6 +88,6 @@ def test_law_rate_20_to_200_hz_gives_the_same_flight(rate_hz, traj_50_hz):
     50 Hz: the trajectories agree to within 2 cm (the discretisation is first order)."""
     t0, p0 = traj_50_hz
     t1, p1 = _rate_traj(rate_hz)
-    assert t1[-1] == pytest.approx(t0[-1]) == pytest.approx(RATE_RUN_S)
+    assert t0[-1] == pytest.approx(RATE_RUN_S) and t1[-1] == pytest.approx(RATE_RUN_S)
     p1_on_t0 = np.stack([np.interp(t0, t1, p1[:, i]) for i in range(3)], axis=1)
     assert np.linalg.norm(p1_on_t0 - p0, axis=1).max() < 0.02
