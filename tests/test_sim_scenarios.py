@@ -64,11 +64,12 @@ OFF_50 = [(1.5, 0.5), (0.5, 1.5), (1.5, 1.5)]
 @pytest.fixture(scope="module")
 def estimate_runs(paper_run):
     """The paper's scenario with a^0 and rho^0 50 % off, flown as one batch of the
-    daemon's tick (tests/sim_batch.py; the three runs cost about one), with the nominal
-    estimates as a fourth row: that row must fly as ``run`` does (paper_run). They differ
-    only through the features' frame (the batch keeps the autopilot's yaw, the single
-    run estimates it from the target): 1.4e-5 m after 10 s, measured; 1 mm is asserted,
-    50 times below the bound of the tests."""
+    daemon's tick on the vectorised ideal plant (tests/sim_batch.py: the four rows cost
+    about one run), with the nominal estimates as a fourth row: that row must fly as
+    ``run`` does (paper_run). They differ through the features' frame (the batch keeps
+    the autopilot's yaw, the single run estimates it from the target) and the plant's
+    integrator: 1.4e-5 m after 10 s, measured; 1 mm is asserted, 50 times below the
+    bound of the tests."""
     sc = load_scenario(cfg("paper.yaml"))
     cases = [(1.0, 1.0), *OFF_50]
     rows = run_estimate_batch(sc, [a for a, _ in cases], [r for _, r in cases],
