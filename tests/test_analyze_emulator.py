@@ -2,12 +2,15 @@
 real UDP): a pymavlink client streams SET_ATTITUDE_TARGET at 50 Hz, switches to OFFBOARD,
 stops streaming for 2 s (PX4's offboard loss, COM_OF_LOSS_T = 1 s: COM_OBL_RC_ACT 0,
 POSCTL, which without RC descends; PX4 sends no STATUSTEXT on this link), then streams
-again for 0.6 s."""
+again for 0.6 s. The emulator runs in lockstep and the script drives simulated time
+(``tests.lockstep_client``): the stream is exactly 50 Hz in the autopilot's clock on an
+idle or a loaded machine (``--speed 1``: simulated time never runs ahead of the wall
+clock, so the tlog's wall stamps follow it; analyze re-stamps them in the autopilot's
+clock where they do not)."""
 
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import numpy as np
@@ -15,44 +18,37 @@ import pytest
 
 from companion.logs.analyze_load import analyze_log
 from companion.logs.reader import read_tlog
-from tests.emulator_helpers import client, command, drain, served
+from tests.emulator_helpers import client, served
+from tests.lockstep_client import Lockstep
 from tests.test_analyze_cli import run_cli
 
 RATE_HZ = 50.0
 GAP_S = 2.0
 
 
-def _stream(c: object, wall_s: float) -> int:
-    """Send hover setpoints (rates 0, throttle 0.39) at 50 Hz for ``wall_s``."""
-    n, t0 = 0, time.monotonic()
-    while True:
-        k_due = int((time.monotonic() - t0) * RATE_HZ)
-        if k_due * (1.0 / RATE_HZ) >= wall_s:
-            return n
-        while n <= k_due:
-            c.mav.set_attitude_target_send(0, 1, 1, 128, [1.0, 0.0, 0.0, 0.0],  # type: ignore[attr-defined]
-                                           0.0, 0.0, 0.0, 0.39)
-            n += 1
-        drain(c)
-        time.sleep(0.002)
+def _stream(ls: Lockstep, sim_s: float) -> int:
+    """Hover setpoints (rates 0, throttle 0.39) every 1/50 simulated s for ``sim_s``."""
+    n = round(sim_s * RATE_HZ)
+    for _ in range(n):
+        ls.c.mav.set_attitude_target_send(0, 1, 1, 128, [1.0, 0.0, 0.0, 0.0],
+                                          0.0, 0.0, 0.0, 0.39)
+        ls.advance(1.0 / RATE_HZ)
+    return n
 
 
 @pytest.fixture(scope="module")
 def flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, float]]:
     tmp = tmp_path_factory.mktemp("emu")
     tlog = tmp / "serve.tlog"
-    with served(tmp, "--tlog", str(tlog)) as s:
-        c = client(s)
-        n1 = _stream(c, 1.5)
-        ack = command(c, 176, 1.0, 6.0, 0.0)  # MAV_CMD_DO_SET_MODE custom OFFBOARD
+    with served(tmp, "--tlog", str(tlog), "--lockstep", speed=1.0) as s:
+        ls = Lockstep(client(s))
+        ls.start()
+        n1 = _stream(ls, 1.5)
+        ack = ls.command(176, 1.0, 6.0, 0.0)  # MAV_CMD_DO_SET_MODE custom OFFBOARD
         assert ack is not None and ack.result == 0, ack
-        n2 = _stream(c, 1.0)
-        t_stop = time.monotonic()
-        while time.monotonic() - t_stop < GAP_S:
-            drain(c)
-            time.sleep(0.01)
-        n3 = _stream(c, 0.6)
-        drain(c)
+        n2 = _stream(ls, 1.0)
+        ls.advance(GAP_S)
+        n3 = _stream(ls, 0.6)
         status = s.stop()
     assert status["mode"] != "OFFBOARD"
     return tlog, {"sent": float(n1 + n2 + n3)}

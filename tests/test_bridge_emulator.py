@@ -43,17 +43,35 @@ CENTROID_RMS_PX = 0.5
 CENTROID_MAX_PX = 1.5
 
 
-def _collect(url: str, seconds: float, out: dict[int, np.ndarray], errs: list[str]) -> None:
+def _collect(url: str, stop: threading.Event, out: dict[int, np.ndarray],
+             errs: list[str]) -> None:
     try:
         with MjpegClient(url, timeout_s=10.0) as c:
-            end = time.monotonic() + seconds
-            while time.monotonic() < end:
+            while not stop.is_set():
                 f = c.read()
                 d = detect_dots(f.image, 4)
                 if d.ok and f.time_boot_us is not None:
                     out[f.time_boot_us] = d.points_px
     except Exception as exc:  # reported by the test
         errs.append(f"{url}: {exc}")
+
+
+def _pairs(emu: dict[int, np.ndarray], br: dict[int, np.ndarray]) -> list[tuple[int, int]]:
+    """(bridge stamp, emulator stamp) of the frames both readers got (same capture time)."""
+    emu, br = dict(emu), dict(br)  # the readers go on adding
+    if not emu:
+        return []
+    te = np.array(sorted(emu))
+    pairs = []
+    for t in sorted(br):
+        k = int(np.argmin(np.abs(te - t)))
+        if abs(int(te[k]) - t) <= STAMP_TOL_US:
+            pairs.append((t, int(te[k])))
+    return pairs
+
+
+def _enough(pairs: list[tuple[int, int]]) -> bool:
+    return len(pairs) >= 20 and pairs[-1][1] - pairs[0][1] >= 3_000_000
 
 
 def _mark_error_px(a: np.ndarray, b: np.ndarray) -> float:
@@ -95,10 +113,19 @@ def test_bridged_frames_match_the_emulators_camera(tmp_path: Path, flavour: str)
         emu: dict[int, np.ndarray] = {}
         br: dict[int, np.ndarray] = {}
         errs: list[str] = []
-        th = [threading.Thread(target=_collect, args=(u, 3.0, d, errs))
+        stop = threading.Event()
+        th = [threading.Thread(target=_collect, args=(u, stop, d, errs))
               for u, d in ((serve.camera_url, emu), (info["camera"], br))]
         for t in th:
             t.start()
+        # until the frames both readers got span 3 s of autopilot time (as 3 s of wall
+        # time did on an idle machine), at least 20 of them: counted in the autopilot's
+        # clock, so a loaded machine (whose readers skip more frames) reads for longer
+        # instead of failing (wall: only against a hang)
+        end = time.monotonic() + 30.0
+        while time.monotonic() < end and not errs and not _enough(_pairs(emu, br)):
+            time.sleep(0.1)
+        stop.set()
         for t in th:
             t.join(20.0)
         assert not errs, errs
@@ -107,12 +134,7 @@ def test_bridged_frames_match_the_emulators_camera(tmp_path: Path, flavour: str)
         serve.stop()
     out = bridge.stdout.read() if bridge.stdout else ""
     assert rc == 0, out
-    te = np.array(sorted(emu))
-    pairs = []
-    for t in sorted(br):
-        k = int(np.argmin(np.abs(te - t)))
-        if abs(int(te[k]) - t) <= STAMP_TOL_US:
-            pairs.append((t, int(te[k])))
+    pairs = _pairs(emu, br)
     # the bridge's frames are on the 30 Hz grid of autopilot time, as the emulator's
     # (pairs: frames both readers got; a reader that falls behind skips frames)
     k = np.array(sorted(br)) * 30e-6

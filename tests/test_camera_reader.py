@@ -30,15 +30,20 @@ def _free_tcp_port() -> int:
 
 
 def test_mjpeg_keeps_headers_and_only_the_newest_frame() -> None:
+    """A consumer slower than the stream processes the newest frame, skipping the rest:
+    asserted in frames counted (published vs processed), not in wall seconds, so that a
+    loaded machine (which slows both threads) changes the counts but not the verdict."""
     jpgs = [encode_jpeg(_img(k)) for k in range(5)]
     with MjpegServer() as srv:
         stop = threading.Event()
+        published = [0]
 
         def pub() -> None:
             k = 0
             while not stop.is_set():  # 500 fps: faster than the slow consumer below
                 srv.publish(jpgs[k % 5], k, 1_000_000 + 33_333 * k)
                 k += 1
+                published[0] = k
                 time.sleep(0.002)
 
         th = threading.Thread(target=pub, daemon=True)
@@ -51,19 +56,29 @@ def test_mjpeg_keeps_headers_and_only_the_newest_frame() -> None:
         cam = open_camera(srv.url, slow, open_timeout_s=2.0, read_timeout_s=1.0)
         try:
             cam.wait_first(2.0)
-            time.sleep(0.6)
+            time.sleep(0.3)
             n0, f0 = cam.latest()
-            time.sleep(0.5)
+            k0 = published[0]
+            t_end = time.monotonic() + 20.0  # wall: only against a hang
+            while cam.latest()[0] - n0 < 10 and time.monotonic() < t_end:
+                time.sleep(0.01)
             n1, f1 = cam.latest()
+            k1 = published[0]
         finally:
             stop.set()
             cam.close()
         assert f0 is not None and f1 is not None
         assert f1.capture_time_boot_us == 1_000_000 + 33_333 * f1.seq  # from the headers
-        # ~10 processed frames in 0.5 s while ~250 were published: frames are skipped, and
-        # the processed one is always near the newest (latency does not grow)
-        assert 5 <= n1 - n0 <= 12
-        assert f1.seq - f0.seq > 100
+        processed, pub_n = n1 - n0, k1 - k0
+        per = pub_n / processed  # frames published per processed one (~25 when idle)
+        print(f"{processed} processed while {pub_n} were published ({per:.1f} per frame); "
+              f"newest processed {k1 - f1.seq} behind the newest published")
+        assert processed >= 10
+        # frames are skipped: the processed seqs advance with the stream, not one by one
+        assert per > 3.0 and f1.seq - f0.seq >= pub_n - 3.0 * per - 5, (f0.seq, f1.seq, pub_n)
+        # and the processed one is always near the newest (latency does not grow): at most
+        # the frames of ~2 processing periods (the one in hand, the one being processed)
+        assert k1 - f1.seq <= 3.0 * per + 5, (k1, f1.seq, per)
         assert f1.image.shape == (120, 160)
 
 

@@ -14,6 +14,7 @@ import pytest
 
 from sim_bridge.serve_process import free_port, link_urls, start_serve
 from tests.daemon_harness import BIN, ROOT
+from tests.load_probe import run_timed
 
 CFG = str(ROOT / "configs" / "daemon" / "emulator_px4.yaml")
 ENV = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
@@ -27,10 +28,15 @@ def companion(*args: str, timeout_s: float = 20.0) -> tuple[int, str, float]:
 
 
 def test_no_heartbeat_is_an_error_within_the_connect_timeout() -> None:
-    rc, out, dt = companion("run", CFG, "--mavlink", f"udpin:127.0.0.1:{free_port()}",
-                            "--set", "link.connect_timeout_s=2", "--tlog", "")
-    assert rc == 3 and "no autopilot heartbeat" in out and "2.0 s" in out
-    assert dt < 2.0 + 4.0  # the time-out plus interpreter start-up
+    """Requirement: exit 3 within the connect time-out (2 s) plus interpreter start-up
+    (4 s). On a loaded machine the process also waits for a CPU; that wait (its run-queue
+    time, measured by the kernel for this very process) is the load's term."""
+    t = run_timed([str(BIN / "companion"), "run", CFG, "--mavlink",
+                   f"udpin:127.0.0.1:{free_port()}", "--set", "link.connect_timeout_s=2",
+                   "--tlog", ""], timeout_s=60.0, env=ENV)
+    assert t.rc == 3 and "no autopilot heartbeat" in t.stdout and "2.0 s" in t.stdout
+    print(f"no heartbeat: exit after {t.wall_s:.2f} s, {t.runq_s:.2f} s of it waiting for a CPU")
+    assert t.wall_s < 2.0 + 4.0 + t.runq_s  # the time-out plus start-up, plus the load's
 
 
 def test_unopenable_mavlink_url_is_an_error() -> None:

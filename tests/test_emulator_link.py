@@ -20,8 +20,8 @@ from tests.emulator_helpers import (
     served,
     sleep_draining,
     time_boot_s,
-    wait_msg,
 )
+from tests.lockstep_client import Lockstep
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
@@ -44,50 +44,55 @@ def _stream(c, duration_sim_s: float, speed: float, hz: float = 20.0, **kw) -> N
         sleep_draining(c, t0 + (i + 1) / hz / speed - time.monotonic())
 
 
+def _ls_stream(ls: Lockstep, duration_sim_s: float, hz: float = 20.0, **kw) -> None:
+    """Setpoints every 1/hz simulated seconds (the client drives time: exact rates)."""
+    for _ in range(max(1, round(duration_sim_s * hz))):
+        _sp(ls.c, **kw)
+        ls.advance(1.0 / hz)
+
+
+def _lockstep_client(s) -> Lockstep:
+    ls = Lockstep(client(s))
+    ls.start()
+    return ls
+
+
 def test_px4_offboard_needs_a_recent_setpoint_and_lands_on_loss(tmp_path: Path) -> None:
     """As PX4 1.15 (issue 10): OFFBOARD wants one setpoint at most COM_OF_LOSS_T old, is
     refused without text otherwise; on offboard loss COM_OBL_RC_ACT 0: POSCTL, status 5
-    (without RC it descends and lands: test_emulator_parity)."""
-    speed = 2.0
-    with served(tmp_path, flavour="px4", speed=speed) as s:
-        c = client(s)
-        hb = wait_msg(c, "HEARTBEAT", 3.0, lambda m: m.get_srcSystem() == 1)
+    (without RC it descends and lands: test_emulator_parity). In lockstep: the script
+    drives simulated time, so the ages and the loss time are exact on a loaded machine."""
+    with served(tmp_path, "--lockstep", flavour="px4", speed=0.0) as s:
+        ls = _lockstep_client(s)
+        c = ls.c
+        hb = ls.wait("HEARTBEAT", 3.0, lambda m: m.get_srcSystem() == 1)
         assert (hb.autopilot, hb.type) == (M.MAV_AUTOPILOT_PX4, M.MAV_TYPE_QUADROTOR)
         assert hb.custom_mode == HOLD and hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         assert hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
-        # refused without a setpoint, and with one 1.2 s old
-        a = command(c, M.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+        # refused without a setpoint, and with one 1.2 s old (sim)
+        a = ls.command(M.MAV_CMD_DO_SET_MODE, 1, 6, 0)
         assert a.result == M.MAV_RESULT_TEMPORARILY_REJECTED
         _sp(c)
-        sleep_draining(c, 1.25 / speed)
-        assert command(c, M.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == \
+        ls.advance(1.25)
+        assert ls.command(M.MAV_CMD_DO_SET_MODE, 1, 6, 0).result == \
             M.MAV_RESULT_TEMPORARILY_REJECTED
         # one fresh setpoint: granted at once
         _sp(c)
-        a = command(c, M.MAV_CMD_DO_SET_MODE, 1, 6, 0)
+        a = ls.command(M.MAV_CMD_DO_SET_MODE, 1, 6, 0)
         assert a.result == M.MAV_RESULT_ACCEPTED
-        assert wait_msg(c, "HEARTBEAT", 3.0, lambda m: m.custom_mode == OFFBOARD)
-        _stream(c, 1.0, speed)
-        t_last = time_boot_s(c)
-        _sp(c)  # the last setpoint
-        t_att = t_last
-        fs_seen = None
-        texts = []
-        t_end = time.monotonic() + 5.0
-        while time.monotonic() < t_end and fs_seen is None:
-            m = c.recv_match(type=["ATTITUDE", "HEARTBEAT", "STATUSTEXT"], blocking=True,
-                             timeout=0.1)
-            if m is None:
-                continue
-            if m.get_type() == "ATTITUDE":
-                t_att = m.time_boot_ms / 1000.0
-            elif m.get_type() == "STATUSTEXT":
-                texts.append(m.text)
-            elif m.get_srcSystem() == 1 and m.custom_mode == POSCTL:
-                fs_seen = (t_att, m.system_status)
+        assert ls.wait("HEARTBEAT", 3.0, lambda m: m.custom_mode == OFFBOARD)
+        _ls_stream(ls, 1.0)
+        _sp(c)  # the last setpoint, handled at the held marker's time
+        t_last = ls.t_s
+        log0 = len(ls.log)
+        fs = ls.wait("HEARTBEAT", 5.0, lambda m: m.get_srcSystem() == 1 and
+                     m.custom_mode == POSCTL)
+        assert fs is not None, "no failsafe POSCTL"
+        texts = [m.text for _, m in ls.log[log0:] if m.get_type() == "STATUSTEXT"]
+        fs_seen = (ls.t_s, fs.system_status)  # the sync point it was sent by
         st = s.stop()
-    assert fs_seen is not None, "no failsafe POSCTL"
     # client's view: POSCTL within 1.0 +- 0.15 s of the last setpoint (COM_OF_LOSS_T = 1 s)
+    print(f"offboard loss -> POSCTL after {fs_seen[0] - t_last:.3f} s (sim)")
     assert abs(fs_seen[0] - t_last - 1.0) <= 0.15, (t_last, fs_seen)
     assert fs_seen[1] == M.MAV_STATE_CRITICAL and texts == []
     modes = st["mode_log"]
@@ -96,57 +101,58 @@ def test_px4_offboard_needs_a_recent_setpoint_and_lands_on_loss(tmp_path: Path) 
 
 
 def test_ardupilot_rules(tmp_path: Path) -> None:
-    speed = 4.0
-    with served(tmp_path, flavour="ardupilot", speed=speed) as s:
-        c = client(s)
-        hb = wait_msg(c, "HEARTBEAT", 3.0, lambda m: m.get_srcSystem() == 1)
+    """ArduCopter's GUIDED rules; in lockstep, the script's streams and durations are
+    exact in simulated time whatever the machine's load."""
+    with served(tmp_path, "--lockstep", flavour="ardupilot", speed=0.0) as s:
+        ls = _lockstep_client(s)
+        c = ls.c
+        hb = ls.wait("HEARTBEAT", 3.0, lambda m: m.get_srcSystem() == 1)
         assert (hb.autopilot, hb.type) == (M.MAV_AUTOPILOT_ARDUPILOTMEGA, M.MAV_TYPE_QUADROTOR)
         assert hb.custom_mode == 5 and hb.base_mode == 81 + 8 + 128 and hb.system_status == 4
         # no telemetry until asked
-        seen = set()
-        t_end = time.monotonic() + 2.0 / speed * 2
-        while time.monotonic() < t_end:
-            m = c.recv_match(blocking=True, timeout=0.05)
-            if m is not None:
-                seen.add(m.get_type())
+        seen = {m.get_type() for m in ls.advance(2.0)}
         assert seen <= {"HEARTBEAT", "STATUSTEXT", "PARAM_VALUE"}, seen
         c.mav.request_data_stream_send(1, 1, M.MAV_DATA_STREAM_EXTRA1, 50, 1)
-        assert wait_msg(c, "ATTITUDE", 3.0) is not None
-        a = command(c, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 2e4)
+        assert ls.wait("ATTITUDE", 3.0) is not None
+        a = ls.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 2e4)
         assert a.result == M.MAV_RESULT_ACCEPTED
-        a = command(c, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE_TARGET, 5e4)
+        a = ls.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE_TARGET, 5e4)
         assert a.result == M.MAV_RESULT_ACCEPTED
         # unknown mode: FAILED + STATUSTEXT
-        assert command(c, M.MAV_CMD_DO_SET_MODE, 1, 99).result == M.MAV_RESULT_FAILED
-        assert wait_msg(c, "STATUSTEXT", 2.0, lambda m: "No such mode 99" in m.text)
+        log0 = len(ls.log)
+        a = ls.command(M.MAV_CMD_DO_SET_MODE, 1, 99)
+        assert a.result == M.MAV_RESULT_FAILED
+        ls.advance(0.5)
+        texts = [m.text for _, m in ls.log[log0:] if m.get_type() == "STATUSTEXT"]
+        assert any("No such mode 99" in t for t in texts), texts
         # outside guided, setpoints are silently ignored
-        _stream(c, 0.5, speed, rates=(0.5, 0.0, 0.0), thrust=0.5)
-        assert command(c, M.MAV_CMD_DO_SET_MODE, 1, 20).result == M.MAV_RESULT_ACCEPTED
+        _ls_stream(ls, 0.5, rates=(0.5, 0.0, 0.0), thrust=0.5)
+        assert ls.command(M.MAV_CMD_DO_SET_MODE, 1, 20).result == M.MAV_RESULT_ACCEPTED
         # disarm in flight without the force code: FAILED
-        assert command(c, M.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == M.MAV_RESULT_FAILED
+        assert ls.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == M.MAV_RESULT_FAILED
 
         def climb_rate(thrust: float, secs: float = 3.0) -> tuple[float, float]:
-            z0 = wait_msg(c, "LOCAL_POSITION_NED", 2.0)
-            _stream(c, secs, speed, thrust=thrust)
-            z1 = wait_msg(c, "LOCAL_POSITION_NED", 2.0)
+            z0 = ls.wait("LOCAL_POSITION_NED", 2.0)
+            _ls_stream(ls, secs, thrust=thrust)
+            z1 = ls.wait("LOCAL_POSITION_NED", 2.0)
             dt = (z1.time_boot_ms - z0.time_boot_ms) / 1000.0
             return -(z1.z - z0.z) / dt, -z1.vz
 
         # GUID_OPTIONS = 0: thrust is a climb-rate demand; 0.5 holds, 0.6 climbs
         hold_rate, _ = climb_rate(0.5)
         avg_06, vz_06 = climb_rate(0.6)
-        tgt = wait_msg(c, "ATTITUDE_TARGET", 2.0)
+        tgt = ls.wait("ATTITUDE_TARGET", 2.0)
         assert tgt.type_mask == 0
         # a mixed ignore mask (yaw rate ignored, roll rate given) is ignored
-        _stream(c, 1.0, speed, rates=(1.0, 0.0, 0.0), thrust=0.5, mask=128 | 4)
-        att = wait_msg(c, "ATTITUDE", 2.0)
-        _stream(c, 2.0, speed, thrust=0.5)  # stop climbing
+        _ls_stream(ls, 1.0, rates=(1.0, 0.0, 0.0), thrust=0.5, mask=128 | 4)
+        att = ls.wait("ATTITUDE", 2.0)
+        _ls_stream(ls, 2.0, thrust=0.5)  # stop climbing
         # GUID_OPTIONS = 8: thrust is a collective throttle; true hover 0.369
         c.mav.param_set_send(1, 1, b"GUID_OPTIONS", 8, M.MAV_PARAM_TYPE_INT32)
-        pv = wait_msg(c, "PARAM_VALUE", 2.0, lambda m: m.param_id == "GUID_OPTIONS")
+        pv = ls.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == "GUID_OPTIONS")
         assert pv.param_value == 8
         c.mav.param_request_read_send(1, 1, b"MOT_THST_HOVER", -1)
-        hov = wait_msg(c, "PARAM_VALUE", 2.0, lambda m: m.param_id == "MOT_THST_HOVER")
+        hov = ls.wait("PARAM_VALUE", 2.0, lambda m: m.param_id == "MOT_THST_HOVER")
         thr_hover_rate, _ = climb_rate(0.369)
         thr_reported_rate, _ = climb_rate(hov.param_value, 2.0)
         st = s.stop()

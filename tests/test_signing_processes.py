@@ -22,6 +22,7 @@ from companion.logs.reader import read_tlog
 from sim_bridge.serve_process import child_env, link_urls, start_serve
 from tests.daemon_harness import BIN, ROOT, STALE_SET, serve_config
 from tests.emulator_helpers import command, served
+from tests.load_probe import Timed, run_timed
 
 M = mavutil.mavlink
 DCFG = str(ROOT / "configs" / "daemon" / "emulator_px4.yaml")
@@ -88,7 +89,7 @@ def test_emulator_signs_everything_and_rejects_bad_input(tmp_path: Path) -> None
 
 def _fly(tmp: Path, serve_key: Path, daemon_key: Path, servo_s: float,
          connect_timeout_s: float = 10.0, camera: bool = True, tlog: str = ""
-         ) -> tuple[int, str, dict, float]:
+         ) -> tuple[int, str, dict, Timed]:
     s_url, d_url = link_urls("px4")
     args = ["--autopilot", "px4", "--url", s_url, "--signing-key", str(serve_key)]
     args += ["--mjpeg-port", "0"] if camera else ["--no-camera"]
@@ -100,14 +101,11 @@ def _fly(tmp: Path, serve_key: Path, daemon_key: Path, servo_s: float,
                "link.signing_link_id=4", "--set", f"link.connect_timeout_s={connect_timeout_s}"]
         if camera:
             cmd += ["--camera", serve.camera_url]
-        t0 = time.monotonic()
-        d = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                           env=child_env(), cwd=tmp, timeout=90)
-        dt = time.monotonic() - t0
+        d = run_timed(cmd, timeout_s=90.0, env=child_env(), cwd=tmp)
     finally:
         st = serve.stop()
     assert st is not None, serve.output()
-    return d.returncode, d.stdout, st, dt
+    return d.rc, d.stdout, st, d
 
 
 def test_daemon_and_emulator_with_the_same_key_fly(tmp_path: Path) -> None:
@@ -134,7 +132,10 @@ def test_daemon_with_another_key_never_hears_the_autopilot(tmp_path: Path) -> No
                            camera=False)
     assert rc == 3 and "no autopilot heartbeat" in out and "3.0 s" in out, out
     assert "packets with a bad signature - a different key?" in out, out
-    assert dt < 3.0 + 5.0  # the time-out plus interpreter start-up
+    # requirement: the time-out plus interpreter start-up; on a loaded machine plus the
+    # time the daemon waited for a CPU (its run-queue time, from the kernel): the load's
+    print(f"exit after {dt.wall_s:.2f} s, {dt.runq_s:.2f} s of it waiting for a CPU")
+    assert dt.wall_s < 3.0 + 5.0 + dt.runq_s
     sig, cnt = st["signing"], st["counters"]
     assert sig["rejected_bad_signature"] >= 2 and sig["accepted_signed"] == 0
     assert cnt["packets_in"] == cnt["commands"] == cnt["setpoints_accepted"] == 0
