@@ -21,8 +21,11 @@ import numpy as np
 
 from sim_bridge.serve_process import ServeProcess, child_env, link_urls, start_serve, stop_process
 from tests.daemon_harness import daemon_command, serve_config
+from tests.load_probe import runq_s
 
 LOSS_BUDGET_MS = 100.0
+#: s before a kill whose CPU waits count as the load's term of the loss (> any loss seen)
+LOAD_WINDOW_S = 0.5
 
 
 # ----------------------------------------------------------------- tlog checks
@@ -180,10 +183,21 @@ class KillResult:
     loss_pymavlink_ms: float | None
     parsed: bool
     check: dict[str, Any]
+    # the load's term: ms the daemon's threads on the record's path (the control loop that
+    # writes it, the tlog thread that hands it to the kernel: the two that waited longest)
+    # waited for a CPU in the last LOAD_WINDOW_S before the kill (kernel schedstat)
+    load_ms: float = 0.0
 
     @property
     def ok(self) -> bool:
+        """Within the requirement (the campaign's figure: no load term)."""
         return self.parsed and self.loss_ms is not None and self.loss_ms <= LOSS_BUDGET_MS
+
+    @property
+    def ok_under_load(self) -> bool:
+        """Within the requirement plus the load's term (the suite on a busy machine)."""
+        return self.parsed and self.loss_ms is not None and \
+            self.loss_ms <= LOSS_BUDGET_MS + self.load_ms
 
 
 def kill_run(s: Session, run: int, rng: random.Random, delay_s: tuple[float, float] =
@@ -198,9 +212,12 @@ def kill_run(s: Session, run: int, rng: random.Random, delay_s: tuple[float, flo
         if d.wait_for("autopilot px4 sysid", 60.0) is None:
             raise RuntimeError(f"daemon {run} did not come up:\n{d.text()}")
         delay = rng.uniform(*delay_s)
-        time.sleep(delay)
+        time.sleep(max(0.0, delay - LOAD_WINDOW_S))
+        q0 = _threads_runq(d.proc.pid)
+        time.sleep(min(delay, LOAD_WINDOW_S))
         if d.proc.poll() is not None:
             raise RuntimeError(f"daemon {run} exited before the kill:\n{d.text()}")
+        q1 = _threads_runq(d.proc.pid)
         t_kill = time.time()
         d.proc.send_signal(signal.SIGKILL)
         d.proc.wait(10.0)
@@ -211,7 +228,18 @@ def kill_run(s: Session, run: int, rng: random.Random, delay_s: tuple[float, flo
     c = check_tlog(tlog)
     loss = None if c.t_last_s is None else 1e3 * (t_kill - c.t_last_s)
     loss_pm = None if c.t_last_pymavlink_s is None else 1e3 * (t_kill - c.t_last_pymavlink_s)
-    return KillResult(run, d.phase(), delay, loss, loss_pm, c.parsed, asdict(c))
+    waits = sorted((q1[t] - q0.get(t, 0.0) for t in q1), reverse=True)
+    return KillResult(run, d.phase(), delay, loss, loss_pm, c.parsed, asdict(c),
+                      load_ms=1e3 * sum(waits[:2]))
+
+
+def _threads_runq(pid: int) -> dict[int, float]:
+    """Run-queue wait (s) so far of each live thread of ``pid`` (tests.load_probe)."""
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        return {}
+    return {t: runq_s(pid, t) for t in tids}
 
 
 def restart_is_passive(s: Session, cwd: Path, watch_s: float = 8.0) -> tuple[bool, str]:

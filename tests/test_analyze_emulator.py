@@ -97,4 +97,7 @@ def test_report_shows_gap_and_failsafe(flight: tuple[Path, dict[str, float]],
     sp = read_tlog(tlog, ["SET_ATTITUDE_TARGET"])["SET_ATTITUDE_TARGET"]
     rows = np.genfromtxt(out / "SET_ATTITUDE_TARGET.csv", delimiter=",", names=True)
     assert np.array_equal(rows["thrust"].astype(np.float32), sp.fields["thrust"])
-    assert np.array_equal(rows["t_s"], sp.t_s)
+    # the times are the analysis' (the autopilot's clock when the tlog's wall stamps ran
+    # at another rate, as a loaded machine makes them in lockstep)
+    t_an = analyze_log(tlog).tlog.columns["SET_ATTITUDE_TARGET"].t_s  # type: ignore[union-attr]
+    assert np.array_equal(rows["t_s"], t_an)

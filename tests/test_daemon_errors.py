@@ -7,7 +7,6 @@ from __future__ import annotations
 import os
 import socket
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
@@ -21,22 +20,18 @@ ENV = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
 
 
 def companion(*args: str, timeout_s: float = 20.0) -> tuple[int, str, float]:
-    t0 = time.monotonic()
-    p = subprocess.run([str(BIN / "companion"), *args], stdout=subprocess.PIPE,
-                       stderr=subprocess.STDOUT, text=True, env=ENV, timeout=timeout_s)
-    return p.returncode, p.stdout, time.monotonic() - t0
+    """rc, output, and the seconds it took less the time it waited for a CPU (its
+    run-queue time, counted by the kernel): what the bounds below (a time-out plus
+    start-up) are about; on a loaded machine the wait is the load's, not the product's."""
+    t = run_timed([str(BIN / "companion"), *args], timeout_s=max(timeout_s, 60.0), env=ENV)
+    return t.rc, t.stdout, t.wall_s - t.runq_s
 
 
 def test_no_heartbeat_is_an_error_within_the_connect_timeout() -> None:
-    """Requirement: exit 3 within the connect time-out (2 s) plus interpreter start-up
-    (4 s). On a loaded machine the process also waits for a CPU; that wait (its run-queue
-    time, measured by the kernel for this very process) is the load's term."""
-    t = run_timed([str(BIN / "companion"), "run", CFG, "--mavlink",
-                   f"udpin:127.0.0.1:{free_port()}", "--set", "link.connect_timeout_s=2",
-                   "--tlog", ""], timeout_s=60.0, env=ENV)
-    assert t.rc == 3 and "no autopilot heartbeat" in t.stdout and "2.0 s" in t.stdout
-    print(f"no heartbeat: exit after {t.wall_s:.2f} s, {t.runq_s:.2f} s of it waiting for a CPU")
-    assert t.wall_s < 2.0 + 4.0 + t.runq_s  # the time-out plus start-up, plus the load's
+    rc, out, dt = companion("run", CFG, "--mavlink", f"udpin:127.0.0.1:{free_port()}",
+                            "--set", "link.connect_timeout_s=2", "--tlog", "")
+    assert rc == 3 and "no autopilot heartbeat" in out and "2.0 s" in out
+    assert dt < 2.0 + 4.0  # the time-out plus interpreter start-up (CPU waits excluded)
 
 
 def test_unopenable_mavlink_url_is_an_error() -> None:
