@@ -134,7 +134,14 @@ class Serve:
         if cfg.link.tlog:
             from companion.logs.tlog import TlogWriter
 
-            tlog = TlogWriter(cfg.link.tlog, append=False)
+            clock = time.time
+            if opts.lockstep:  # stamped in simulated time (UNIX time at start + t_s): the
+                # wall clock of a lockstep run is the machine's speed, not the flight's
+                t_unix0 = time.time()
+
+                def clock() -> float:
+                    return t_unix0 + self.emu.t_s
+            tlog = TlogWriter(cfg.link.tlog, append=False, clock_s=clock)
         self.link = _Link(conn, tlog)
         self.rng = self.emu.rng
         self.camera: Any = None

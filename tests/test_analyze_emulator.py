@@ -40,7 +40,7 @@ def _stream(ls: Lockstep, sim_s: float) -> int:
 def flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, float]]:
     tmp = tmp_path_factory.mktemp("emu")
     tlog = tmp / "serve.tlog"
-    with served(tmp, "--tlog", str(tlog), "--lockstep", speed=1.0) as s:
+    with served(tmp, "--tlog", str(tlog), "--lockstep", speed=0.0) as s:
         ls = Lockstep(client(s))
         ls.start()
         n1 = _stream(ls, 1.5)
@@ -97,7 +97,7 @@ def test_report_shows_gap_and_failsafe(flight: tuple[Path, dict[str, float]],
     sp = read_tlog(tlog, ["SET_ATTITUDE_TARGET"])["SET_ATTITUDE_TARGET"]
     rows = np.genfromtxt(out / "SET_ATTITUDE_TARGET.csv", delimiter=",", names=True)
     assert np.array_equal(rows["thrust"].astype(np.float32), sp.fields["thrust"])
-    # the times are the analysis' (the autopilot's clock when the tlog's wall stamps ran
-    # at another rate, as a loaded machine makes them in lockstep)
+    # the times are the analysis' (re-stamped in the autopilot's clock if it ran at
+    # another rate than the log's)
     t_an = analyze_log(tlog).tlog.columns["SET_ATTITUDE_TARGET"].t_s  # type: ignore[union-attr]
     assert np.array_equal(rows["t_s"], t_an)
