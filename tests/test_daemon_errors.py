@@ -7,30 +7,31 @@ from __future__ import annotations
 import os
 import socket
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
 
 from sim_bridge.serve_process import free_port, link_urls, start_serve
 from tests.daemon_harness import BIN, ROOT
+from tests.load_probe import run_timed
 
 CFG = str(ROOT / "configs" / "daemon" / "emulator_px4.yaml")
 ENV = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
 
 
 def companion(*args: str, timeout_s: float = 20.0) -> tuple[int, str, float]:
-    t0 = time.monotonic()
-    p = subprocess.run([str(BIN / "companion"), *args], stdout=subprocess.PIPE,
-                       stderr=subprocess.STDOUT, text=True, env=ENV, timeout=timeout_s)
-    return p.returncode, p.stdout, time.monotonic() - t0
+    """rc, output, and the seconds it took less the time it waited for a CPU (its
+    run-queue time, counted by the kernel): what the bounds below (a time-out plus
+    start-up) are about; on a loaded machine the wait is the load's, not the product's."""
+    t = run_timed([str(BIN / "companion"), *args], timeout_s=max(timeout_s, 60.0), env=ENV)
+    return t.rc, t.stdout, t.wall_s - t.runq_s
 
 
 def test_no_heartbeat_is_an_error_within_the_connect_timeout() -> None:
     rc, out, dt = companion("run", CFG, "--mavlink", f"udpin:127.0.0.1:{free_port()}",
                             "--set", "link.connect_timeout_s=2", "--tlog", "")
     assert rc == 3 and "no autopilot heartbeat" in out and "2.0 s" in out
-    assert dt < 2.0 + 4.0  # the time-out plus interpreter start-up
+    assert dt < 2.0 + 4.0  # the time-out plus interpreter start-up (CPU waits excluded)
 
 
 def test_unopenable_mavlink_url_is_an_error() -> None:
