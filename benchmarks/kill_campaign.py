@@ -79,8 +79,7 @@ def kills(tmp: Path, n: int, per_session: int, seed: int) -> tuple[list[KillResu
 
 
 def disk_ok(r: DiskResult, midflight: bool) -> bool:
-    ok = r.rc == 0 and bool(r.warnings) and bool(r.statustexts) and r.sp_rate_hz > 45.0 \
-        and r.sp_max_gap_s < 0.25
+    ok = r.rc == 0 and bool(r.warnings) and bool(r.statustexts) and r.rate_ok(under_load=False)
     if midflight:
         ok = ok and r.err_end_m is not None and r.err_end_m < 0.15
     return ok

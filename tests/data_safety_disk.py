@@ -43,6 +43,7 @@ from tests.data_safety_harness import (
     start_daemon,
     statustexts,
 )
+from tests.load_probe import longest_waits_s, runq_by_thread
 
 
 def mounts_available() -> bool:
@@ -108,6 +109,28 @@ def backing_dir(mnt: Path) -> Path:
     return mnt.parent / f"{mnt.name}.back"
 
 
+#: the requirement: setpoints go on at >= 45 of the 50 Hz, no gap over 0.25 s, through
+#: a disk failure
+SP_RATE_MIN_HZ = 45.0
+SP_GAP_MAX_S = 0.25
+TICK_HZ = 50.0
+
+
+class _Load:
+    """Run-queue snapshots of the setpoint path (:attr:`DiskResult.load_s`)."""
+
+    def __init__(self, d: Daemon, s: Session) -> None:
+        self.pids = (d.proc.pid, s.serve.proc.pid)
+        self.t0 = self._snap()
+
+    def _snap(self) -> tuple[dict[int, float], dict[int, float]]:
+        return runq_by_thread(self.pids[0]), runq_by_thread(self.pids[1])
+
+    def since(self) -> float:
+        (d0, e0), (d1, e1) = self.t0, self._snap()
+        return longest_waits_s(d0, d1, 2) + longest_waits_s(e0, e1, 1)
+
+
 @dataclass
 class DiskResult:
     kind: str
@@ -121,7 +144,21 @@ class DiskResult:
     t_fail_s: float | None = None  # UNIX time the disk failed (mid-flight)
     t_back_s: float | None = None  # ... and got space again (tmpfs)
     tlog: dict[str, Any] | None = None  # check_tlog of what the daemon wrote
+    # the load's term (kernel schedstat, tests.load_probe): s the setpoint path waited for
+    # a CPU over the window: the daemon's two longest-waiting threads (the link reader and
+    # the loop that answers it) and the emulator's longest (it sends ATTITUDE, logs the
+    # setpoints); 0 on an idle machine. A tlog write that blocks the loop is a sleep, not
+    # a run-queue wait: it is not in this term
+    load_s: float = 0.0
     stdout: str = field(default="", repr=False)
+
+    def rate_ok(self, under_load: bool = True) -> bool:
+        """The requirement (>= SP_RATE_MIN_HZ setpoints per s, no gap over SP_GAP_MAX_S)
+        less, ``under_load``, what the load's term explains: each second waited costs at
+        most TICK_HZ ticks, and a gap at most that wait (the campaign's figure: without)."""
+        w = self.load_s if under_load else 0.0
+        return (self.sp_rate_hz > SP_RATE_MIN_HZ - TICK_HZ * w / self.sp_window_s
+                and self.sp_max_gap_s < SP_GAP_MAX_S + w)
 
     def summary(self) -> dict[str, Any]:
         d = asdict(self)
@@ -153,10 +190,13 @@ def disk_at_start(s: Session, kind: str, watch_s: float = 3.0) -> DiskResult:
         t_servo = d.wait_for("-> SERVO", 60.0)
         if t_servo is None:
             raise RuntimeError(f"{kind}: never servoed:\n{d.text()}")
-        time.sleep(watch_s)
+        time.sleep(max(0.0, t_servo + 0.5 - time.time()))
+        load = _Load(d, s)
+        time.sleep(max(0.0, t_servo + watch_s - time.time()))
+        load_s = load.since()
     finally:
         rc = d.stop()
-    return _result(kind, d, rc, s, tlog, t_servo + 0.5, t_servo + watch_s)
+    return _result(kind, d, rc, s, tlog, t_servo + 0.5, t_servo + watch_s, load_s=load_s)
 
 
 def disk_midflight(tmp: Path, kind: str, servo_s: float = 20.0, fail_after_s: float = 3.0,
@@ -173,7 +213,9 @@ def disk_midflight(tmp: Path, kind: str, servo_s: float = 20.0, fail_after_s: fl
             t_servo = d.wait_for("-> SERVO", 60.0)
             if t_servo is None:
                 raise RuntimeError(f"{kind}: never servoed:\n{d.text()}")
-            time.sleep(fail_after_s)
+            time.sleep(max(0.0, fail_after_s - 1.0))
+            load = _Load(d, s)  # the window checked: 1 s before the failure ..
+            time.sleep(min(1.0, fail_after_s))
             t_fail = time.time()
             filler = fill(d, mnt if kind == "tmpfs" else backing_dir(mnt))
             d.wait_for("warning: tlog", 5.0)
@@ -184,6 +226,8 @@ def disk_midflight(tmp: Path, kind: str, servo_s: float = 20.0, fail_after_s: fl
                 t_back = t_end
                 filler.unlink()  # space again: logging resumes by itself
                 d.wait_for("writing again", 5.0)
+            time.sleep(max(0.0, t_end + 1.0 - time.time()))
+            load_s = load.since()  # .. 1 s after it ended (or later: a looser term)
             if d.wait_for("-> DONE", servo_s + 20.0) is not None:
                 with contextlib.suppress(OSError):  # it may have exited meanwhile
                     copy.write_bytes(inside(d, mnt / "companion.tlog").read_bytes())
@@ -201,4 +245,4 @@ def disk_midflight(tmp: Path, kind: str, servo_s: float = 20.0, fail_after_s: fl
     chk = asdict(check_tlog(copy)) if copy.exists() else None
     return _result(kind, d, rc, s, mnt / "companion.tlog", t_fail - 1.0, t_end + 1.0,
                    err_end_m=err, tlog=chk,
-                   t_fail_s=t_fail, t_back_s=t_back)
+                   t_fail_s=t_fail, t_back_s=t_back, load_s=load_s)

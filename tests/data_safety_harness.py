@@ -21,7 +21,7 @@ import numpy as np
 
 from sim_bridge.serve_process import ServeProcess, child_env, link_urls, start_serve, stop_process
 from tests.daemon_harness import daemon_command, serve_config
-from tests.load_probe import runq_s
+from tests.load_probe import longest_waits_s, runq_by_thread
 
 LOSS_BUDGET_MS = 100.0
 #: s before a kill whose CPU waits count as the load's term of the loss (> any loss seen)
@@ -213,11 +213,11 @@ def kill_run(s: Session, run: int, rng: random.Random, delay_s: tuple[float, flo
             raise RuntimeError(f"daemon {run} did not come up:\n{d.text()}")
         delay = rng.uniform(*delay_s)
         time.sleep(max(0.0, delay - LOAD_WINDOW_S))
-        q0 = _threads_runq(d.proc.pid)
+        q0 = runq_by_thread(d.proc.pid)
         time.sleep(min(delay, LOAD_WINDOW_S))
         if d.proc.poll() is not None:
             raise RuntimeError(f"daemon {run} exited before the kill:\n{d.text()}")
-        q1 = _threads_runq(d.proc.pid)
+        q1 = runq_by_thread(d.proc.pid)
         t_kill = time.time()
         d.proc.send_signal(signal.SIGKILL)
         d.proc.wait(10.0)
@@ -228,18 +228,8 @@ def kill_run(s: Session, run: int, rng: random.Random, delay_s: tuple[float, flo
     c = check_tlog(tlog)
     loss = None if c.t_last_s is None else 1e3 * (t_kill - c.t_last_s)
     loss_pm = None if c.t_last_pymavlink_s is None else 1e3 * (t_kill - c.t_last_pymavlink_s)
-    waits = sorted((q1[t] - q0.get(t, 0.0) for t in q1), reverse=True)
     return KillResult(run, d.phase(), delay, loss, loss_pm, c.parsed, asdict(c),
-                      load_ms=1e3 * sum(waits[:2]))
-
-
-def _threads_runq(pid: int) -> dict[int, float]:
-    """Run-queue wait (s) so far of each live thread of ``pid`` (tests.load_probe)."""
-    try:
-        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
-    except OSError:
-        return {}
-    return {t: runq_s(pid, t) for t in tids}
+                      load_ms=1e3 * longest_waits_s(q0, q1, 2))
 
 
 def restart_is_passive(s: Session, cwd: Path, watch_s: float = 8.0) -> tuple[bool, str]:

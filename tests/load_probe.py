@@ -45,6 +45,22 @@ def threads_runq_s(pid: int) -> float:
     return sum(runq_s(pid, t) for t in tids)
 
 
+def runq_by_thread(pid: int) -> dict[int, float]:
+    """Run-queue wait (s) so far of each live thread of ``pid`` (thread id -> s)."""
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        return {}
+    return {t: runq_s(pid, t) for t in tids}
+
+
+def longest_waits_s(before: dict[int, float], after: dict[int, float], n: int) -> float:
+    """The run-queue wait between two :func:`runq_by_thread` snapshots of the ``n``
+    threads that waited longest, summed."""
+    waits = sorted((after[t] - before.get(t, 0.0) for t in after), reverse=True)
+    return sum(waits[:n])
+
+
 @dataclass(frozen=True)
 class Timed:
     rc: int

@@ -57,11 +57,20 @@ def test_ibvs_section_matches_the_daemon(flight: Flight, tmp_path: Path) -> None
     assert 0.0 <= hold - b.failsafes[0].t_s < 1.0
     sp = s.setpoints
     assert sp is not None and (sp.sysid, sp.compid) == (1, 191)
-    # gaps (a loaded machine makes some) are the intervals pymavlink's reading shows too
-    ref = [m._timestamp for m in tlog_messages(flight.out / "companion.tlog",
-                                               {"SET_ATTITUDE_TARGET"})]
+    # gaps (a loaded machine makes some) are the intervals pymavlink's reading shows too,
+    # in the analysis' clock: the record times themselves in real time, re-stamped in the
+    # autopilot's clock when the flight ran at another rate (lockstep: as fast as the
+    # machine allows, so a loaded machine's wall-clock gaps are not the vehicle's)
+    ref = np.array([m._timestamp for m in tlog_messages(flight.out / "companion.tlog",
+                                                        {"SET_ATTITUDE_TARGET"})])
     assert len(ref) == sp.count
-    dt = np.diff(ref)
+    assert a.tlog is not None
+    t_an = a.tlog.columns["SET_ATTITUDE_TARGET"].t_s
+    if s.clock == "log":
+        assert np.allclose(t_an, ref, atol=2e-6)
+    else:
+        assert s.clock == "autopilot" and np.all(np.diff(t_an) >= 0.0)
+    dt = np.diff(t_an)
     want = dt[dt > sp.gap_threshold_s]
     assert len(sp.gaps) == len(want)
     assert np.allclose([g.duration_s for g in sp.gaps], want, atol=2e-6)

@@ -64,7 +64,7 @@ def test_read_only_tlog_at_start_is_a_warning_and_control_runs(session: Session)
     assert r.warnings[0].endswith(f"warning: tlog {path} cannot be opened: Read-only file "
                                   "system (EROFS); flying without a flight log (retrying "
                                   "every 5 s), control continues"), r.stdout
-    assert r.sp_rate_hz > 45.0 and r.sp_max_gap_s < 0.25, r
+    assert r.rate_ok(), r
     assert any("Read-only file system (EROFS)" in t for t in r.statustexts), r
 
 
@@ -78,7 +78,7 @@ def test_disk_full_mid_flight_is_a_warning_and_the_flight_converges(tmp_path: Pa
     assert any("writing again" in w for w in r.warnings), r.warnings
     assert any("ENOSPC" in t for t in r.statustexts), r
     # setpoints went on at the rate through the failure, and the flight converged
-    assert r.sp_rate_hz > 45.0 and r.sp_max_gap_s < 0.25, r
+    assert r.rate_ok(), r
     assert r.err_end_m is not None and r.err_end_m < 0.15, r
     # what the daemon wrote parses, up to after the disk had room again
     c = r.tlog

@@ -365,7 +365,12 @@ def test_a_flooding_camera_does_not_starve_the_reader() -> None:
 
     cam = open_camera(f"http://127.0.0.1:{srv.getsockname()[1]}/s", count, 2.0, 2.0)
     try:
-        time.sleep(1.0)
+        # 20 frames delivered (the bug: one in 3 s, the drain loop never ending) and at
+        # most one part left queued; no rate asked of the machine (a loaded one delivered
+        # 18 in the first second): the 30 s only ends a broken reader's wait
+        t_end = time.monotonic() + 30.0
+        while n[0] < 20 and time.monotonic() < t_end:
+            time.sleep(0.02)
         assert n[0] >= 20 and len(cam._src._c._pending) <= 1  # type: ignore[attr-defined]
     finally:
         stop.set()
