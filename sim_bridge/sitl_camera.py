@@ -50,6 +50,10 @@ from sim_bridge.world_config import WorldConfig
 
 READY = "sim-bridge sitl-camera READY "
 TRUTH_STALE_S = 0.5  # autopilot seconds without a truth sample: no frames
+#: autopilot seconds of fixes the pose filter averages after a (re)start before frames
+#: are rendered from it (sitl_truth.filter_step: a quantised fix alone is up to 1.1 cm
+#: off, 0.7 px at 4.5 m)
+SETTLE_S = 0.5
 #: local seconds: an ATTITUDE this close to a truth sample is its twin. Both autopilots
 #: send the two in the same loop iteration when both are due (requested at one rate), so
 #: the ATTITUDE's time_boot_ms stamps the truth exactly, whatever the transport delay
@@ -93,6 +97,7 @@ class SitlCamera:
         self.armed: bool | None = None
         self.period_s = 1.0 / world.sensing.camera_rate_hz
         self.max_wait_s = 2.5 / opts.truth_rate_hz
+        self.truth_rate_hz = opts.truth_rate_hz
         self.next_k: int | None = None
         self.seq = 0
         self.samples = 0
@@ -180,6 +185,12 @@ class SitlCamera:
     def origin_known(self) -> bool:
         return self.scene is not None
 
+    @property
+    def settled(self) -> bool:
+        """The pose filter has averaged ``SETTLE_S`` of fixes since its (re)start."""
+        p = self.pose
+        return p is not None and (p.fixes is None or p.fixes >= SETTLE_S * self.truth_rate_hz)
+
     def truth_at(self, t_boot_s: float) -> Pose | None:
         """The filtered true pose at an autopilot time: interpolated between the two
         newest samples, extrapolated beyond them (None when stale)."""
@@ -197,7 +208,7 @@ class SitlCamera:
         extrapolated: the attitude changes too fast between 50 Hz samples), unless that
         is more than ``max_wait_s`` late (then it is extrapolated)."""
         self.flush(local_s)
-        if not self.clock.synced or self.pose is None:
+        if not self.clock.synced or self.pose is None or not self.settled:
             return 0
         now = self.clock.boot_at(local_s)
         k_now = math.floor(now / self.period_s + 1e-9)
@@ -311,7 +322,7 @@ def run_sitl_camera(world: WorldConfig, cam: CameraConfig, opts: BridgeOptions, 
                     bridge.feed(m, time.monotonic())
                 m = link.recv_match(blocking=False)
             bridge.tick(time.monotonic())
-            if not announced and bridge.origin_known and bridge.pose is not None:
+            if not announced and bridge.origin_known and bridge.settled:
                 print(READY + json.dumps(bridge.status()), flush=True)
                 announced = True
             if not announced and bridge.armed and opts.origin is None \

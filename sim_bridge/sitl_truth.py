@@ -212,6 +212,9 @@ class Pose:
     R_WB: F64
     omega_B_rad_s: F64
     restarts: int = 0
+    # fixes averaged since the (re)start while the filter's memory is still growing
+    # (:func:`filter_step`); None: settled, the tau pull alone
+    fixes: int | None = None
 
     def at(self, t_boot_s: float, max_dt_s: float = 0.2) -> Pose:
         """Extrapolated to ``t_boot_s`` (constant velocity and body rates), at most
@@ -236,17 +239,27 @@ def filter_step(prev: Pose | None, s: TruthSample, scene: Scene,
                 params: FilterParams = FilterParams()) -> Pose:
     """One complementary-filter step: ``p = p_pred + k (fix - p_pred)`` with
     ``p_pred = p + (v_prev + v) dt / 2`` and ``k = dt / (tau + dt)``; restarts on the fix
-    after a gap, a backwards stamp or a fix far from the prediction."""
+    after a gap, a backwards stamp or a fix far from the prediction.
+
+    After a (re)start the memory grows: ``k = max(1 / n, dt / (tau + dt))`` for the n-th
+    fix, so the estimate is the mean of the velocity-compensated fixes until the memory
+    reaches ``tau`` (a start on one quantised fix kept its error, up to 1.1 cm, decaying
+    only with ``tau``: 0.7 px at 4.5 m in the first seconds of frames)."""
     fix = scene.world_of(s.lat_deg, s.lon_deg, s.alt_m)
     R = quat_wxyz_to_R(s.q_wxyz)
     if prev is None:
-        return Pose(s.t_boot_s, fix, s.v_ned_m_s, R, s.omega_B_rad_s)
+        return Pose(s.t_boot_s, fix, s.v_ned_m_s, R, s.omega_B_rad_s, 0, 1)
     dt = s.t_boot_s - prev.t_boot_s
     if not 0.0 <= dt <= params.max_gap_s:
-        return Pose(s.t_boot_s, fix, s.v_ned_m_s, R, s.omega_B_rad_s, prev.restarts + 1)
+        return Pose(s.t_boot_s, fix, s.v_ned_m_s, R, s.omega_B_rad_s, prev.restarts + 1, 1)
     pred = prev.p_W_m + 0.5 * (prev.v_W_m_s + s.v_ned_m_s) * dt
     if float(np.linalg.norm(fix - pred)) > params.reset_m:
-        return Pose(s.t_boot_s, fix, s.v_ned_m_s, R, s.omega_B_rad_s, prev.restarts + 1)
+        return Pose(s.t_boot_s, fix, s.v_ned_m_s, R, s.omega_B_rad_s, prev.restarts + 1, 1)
     k = dt / (params.tau_s + dt)
+    n = None if prev.fixes is None else prev.fixes + 1
+    if n is not None and 1.0 / n > k:
+        k = 1.0 / n  # a running mean: p_n = p_pred + (fix - p_pred) / n
+    else:
+        n = None  # the memory has reached tau
     return Pose(s.t_boot_s, pred + k * (fix - pred), s.v_ned_m_s, R, s.omega_B_rad_s,
-                prev.restarts)
+                prev.restarts, n)

@@ -144,4 +144,6 @@ def test_bridged_frames_match_the_emulators_camera(tmp_path: Path, flavour: str)
     moved = np.abs(emu[pairs[-1][1]] - emu[pairs[0][1]]).max()
     assert moved > 3.0, moved  # the marks moved in the image: the pairing is by time
     rms = float(np.sqrt(np.mean(err**2)))
-    assert rms < CENTROID_RMS_PX and err.max() < CENTROID_MAX_PX, (rms, float(err.max()))
+    status = [ln for ln in out.splitlines() if "STATUS" in ln]
+    assert rms < CENTROID_RMS_PX and err.max() < CENTROID_MAX_PX, (rms, float(err.max()),
+                                                                    status)

@@ -167,3 +167,58 @@ def test_filter_restarts_on_a_gap_or_a_jump_and_extrapolates() -> None:
     assert np.allclose(x.p_W_m, [0.1, 0, 0]) and x.t_boot_s == pytest.approx(5.1)
     assert math.atan2(x.R_WB[1, 0], x.R_WB[0, 0]) == pytest.approx(0.05)
     assert w.at(9.0).t_boot_s == pytest.approx(5.2)  # at most 0.2 s ahead
+
+
+def test_filter_starts_as_the_mean_of_its_fixes_until_its_memory_reaches_tau() -> None:
+    """Exact velocity, fixes off by known offsets: after a (re)start the estimate is
+    exactly the mean of the velocity-compensated fixes (a start on the first fix alone
+    kept its error, decaying only with tau); from n = (tau + dt) / dt on, the tau pull."""
+    sc, par, dt = _scene(), FilterParams(tau_s=0.2), 0.02  # memory full at n = 11
+    v = np.array([0.4, 0.2, 0.0])
+    p0 = np.array([-4.0, -1.0, -3.0])
+    rng = np.random.default_rng(3)
+    e = rng.uniform(-0.01, 0.01, (30, 3))  # 1 cm: a quantised fix's size of error
+    est = None
+    for k in range(30):
+        p = p0 + v * k * dt
+        est = filter_step(est, _truth(k * dt, p + e[k], v, sc, False), sc, par)
+        if k < 10:  # n = k + 1 fixes; 1/n > dt / (tau + dt) = 1/11
+            assert est.fixes == k + 1
+            # float64 geodetic round trip: 1e-9 m
+            assert np.allclose(est.p_W_m - p, e[: k + 1].mean(axis=0), atol=1e-9), k
+    assert est is not None and est.fixes is None  # settled: the tau pull alone
+    jump = filter_step(est, _truth(0.6, p0 + np.array([2.0, 0, 0]), v, sc, False), sc, par)
+    assert jump.restarts == 1 and jump.fixes == 1  # a restart grows its memory again
+
+
+def test_bridge_renders_frames_only_after_its_filter_averaged_settle_s() -> None:
+    """`sim-bridge sitl-camera` fed ATTITUDE + SIM_STATE twins at 100 Hz: no frame before
+    SETTLE_S of fixes (frames from one quantised fix were 0.7 px off at 4.5 m), then
+    frames on the 30 Hz grid."""
+    from sim_bridge.emulator_config import load_emulator
+    from sim_bridge.sitl_camera import SETTLE_S, BridgeOptions, SitlCamera
+    from sim_bridge.world_config import load_world
+
+    cfg, doc = load_emulator(None, "ardupilot")
+    world = load_world(doc, source=cfg.source)
+    br = SitlCamera(world, cfg.camera, BridgeOptions("ardupilot", origin=(LAT0, LON0, ALT0)),
+                    start_camera=False)
+    sc = br.scene
+    assert sc is not None
+    q = [1.0, 0.0, 0.0, 0.0]
+    first: float | None = None
+    t0 = 2.0
+    for k in range(150):
+        t = t0 + 0.01 * k
+        local = 100.0 + t
+        lat, lon, alt = sc.geodetic_of(np.array([-4.5, -2.0, -4.0]))
+        br.feed(mav.MAVLink_attitude_message(round(t * 1e3), 0, 0, 0, 0, 0, 0), local)
+        br.feed(mav.MAVLink_sim_state_message(
+            *q, 0, 0, 0, 0, 0, -9.8, 0, 0, 0, lat * 1e7, lon * 1e7, alt, 0, 0, 0, 0, 0,
+            round(lat * 1e7), round(lon * 1e7)), local + 1e-4)
+        if br.tick(local + 2e-4) and first is None:
+            first = t
+    assert br.samples > 100 and first is not None, (br.samples, br.paired)
+    t_start = t0 + 0.01 * (150 - br.samples)  # the first sample the filter took
+    assert SETTLE_S - 0.02 <= first - t_start <= SETTLE_S + 0.05, (first, t_start)
+    assert br.seq >= 0.3 * 30 * (1.5 - SETTLE_S)  # then frames (30 Hz, grid start)
