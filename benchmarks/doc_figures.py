@@ -1,0 +1,104 @@
+"""The commands behind the figures quoted in README.md and docs/, each run with its output
+committed beside the docs as ``docs/figures/<name>.txt`` (the command line first, then
+what it printed, then its exit code and wall time).
+
+    .venv/bin/python -m benchmarks.doc_figures [--only NAME[,NAME]] [--list]
+
+Figures from other committed commands keep their own output files:
+``docs/fault_matrix.md`` / ``.json`` (``python -m tests.fault_matrix``),
+``docs/fuzz_engaged_campaign.txt``, ``docs/figures/bench_lockstep.txt``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+FIGURES = os.path.join(REPO, "docs", "figures")
+
+
+@dataclass(frozen=True)
+class Figure:
+    name: str  # docs/figures/<name>.txt
+    argv: tuple[str, ...]  # run from the repository root; "{out}" is a scratch directory
+    quoted_in: str  # where the figure is quoted
+
+
+def _py(*args: str) -> tuple[str, ...]:
+    return (sys.executable, *args)
+
+
+def _sim(*args: str) -> tuple[str, ...]:
+    return _py("-m", "sim_bridge.cli", *args)
+
+
+FIGS: tuple[Figure, ...] = (
+    Figure("simulate_realistic", _sim("simulate", "configs/realistic.yaml", "--out", "{out}"),
+           "README.md (the realistic scene), docs/derivation.md section 7"),
+    Figure("simulate_jitter", _sim("simulate", "configs/jitter.yaml", "--out", "{out}"),
+           "README.md (frames at their capture time), docs/derivation.md section 9"),
+    Figure("sweep_realistic", _sim("sweep", "configs/realistic.yaml", "--out", "{out}",
+                                   "--offsets=-0.4:0.4:0.05"),
+           "README.md (the converging hover-offset range), docs/derivation.md section 7"),
+    Figure("bench_heading", _py("benchmarks/bench_heading.py", "--closed-loop"),
+           "README.md (compass-free yaw), docs/derivation.md section 8"),
+    Figure("bench_timing", _py("benchmarks/bench_timing.py", "--seeds", "0,1,2,3,4,5"),
+           "README.md (frames at their capture time), docs/derivation.md section 9"),
+    Figure("bench_law_step", _py("benchmarks/bench_law_step.py"),
+           "the law step's time (issue 11: within today's time)"),
+    Figure("mutations", _py("benchmarks/mutations.py", "--jobs", "2"),
+           "README.md (mutations.py), docs/derivation.md"),
+)
+
+
+def run_figure(f: Figure) -> int:
+    """Run one figure's command and write its output file; returns its exit code."""
+    os.makedirs(FIGURES, exist_ok=True)
+    with tempfile.TemporaryDirectory() as out:
+        argv = [a.replace("{out}", out) for a in f.argv]
+        shown = " ".join(os.path.relpath(a, REPO) if a == sys.executable else a
+                         for a in f.argv)
+        print(f"doc_figures: {f.name}: {shown}", flush=True)
+        t0 = time.monotonic()
+        p = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, check=False)
+        wall = time.monotonic() - t0
+    path = os.path.join(FIGURES, f"{f.name}.txt")
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write(f"$ {shown}\n# quoted in: {f.quoted_in}\n\n{p.stdout}")
+        if p.stderr.strip():
+            fh.write(f"\n# stderr:\n{p.stderr}")
+        fh.write(f"\n# exit {p.returncode}, {wall:.0f} s wall\n")
+    print(f"doc_figures: {f.name}: exit {p.returncode}, {wall:.0f} s -> "
+          f"{os.path.relpath(path, REPO)}", flush=True)
+    return p.returncode
+
+
+def run_figures(only: list[str]) -> int:
+    """Run the named figures (all when ``only`` is empty); the number that failed."""
+    known = {f.name for f in FIGS}
+    bad = [n for n in only if n not in known]
+    if bad:
+        raise SystemExit(f"doc_figures: unknown figure(s) {bad}; known: {sorted(known)}")
+    return sum(run_figure(f) != 0 for f in FIGS if not only or f.name in only)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--only", default="", help="comma-separated figure names")
+    ap.add_argument("--list", action="store_true", help="list the figures and exit")
+    a = ap.parse_args()
+    if a.list:
+        for f in FIGS:
+            print(f"{f.name:20s} {' '.join(f.argv[1:])}  ({f.quoted_in})")
+        return 0
+    return 1 if run_figures([n for n in a.only.split(",") if n]) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
