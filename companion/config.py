@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -35,7 +36,13 @@ from companion.ibvs.backstepping import ControlGains
 from companion.ibvs.features import FeatureError, image_length_scale
 from companion.ibvs.heading import DesiredView, HeadingGains, desired_bearings_W
 from companion.ibvs.law import LawParams, Limits, Projection, b_star_from_pose
-from companion.ibvs.observer import ObserverGains, check_conditions_12
+from companion.ibvs.normalise import (
+    DesiredScales,
+    NormalisedGains,
+    desired_scales,
+    normalised_control_gains,
+)
+from companion.ibvs.observer import ObserverGains, check_conditions_12, gain_coefficients
 
 
 def _positive(**kv: float) -> None:
@@ -179,13 +186,35 @@ class HeadingConfig:
 
 
 @dataclass(frozen=True)
+class TuningConfig:
+    """Scene-normalised gains (the default; docs/derivation.md section 10,
+    companion.ibvs.normalise): ``k1 = depth_rate_1_s / lambda_min(Q*)``,
+    ``kappa0 = (inner_rate_1_s - k3) / lambda_max(M3* M3*^T)`` at the desired image,
+    ``k2``, ``k3``, ``kappa_rho``, ``kappa_a`` as given. ``controller.gains`` (raw gains,
+    e.g. the paper's) replaces it."""
+
+    depth_rate_1_s: float = 0.2
+    k2_1_s: float = 0.5
+    k3_1_s: float = 0.5
+    inner_rate_1_s: float = 40.0
+    kappa_rho: float = 0.01
+    kappa_a: float = 0.01
+
+    def spec(self) -> NormalisedGains:
+        return NormalisedGains(self.depth_rate_1_s, self.k2_1_s, self.k3_1_s,
+                               self.inner_rate_1_s, self.kappa_rho, self.kappa_a)
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
-    """The ``controller:`` section."""
+    """The ``controller:`` section. The backstepping gains are ``gains`` (raw, as the
+    paper's) or, without them, the scene-normalised design of ``tuning`` (the default)."""
 
     vehicle_mass_kg: float
-    gains: ControlGains  # eqs. (23), (33), (38), (29), (39); validated by the core
     observer: ObserverConfig
     desired: DesiredConfig
+    gains: ControlGains | None = None  # raw eqs. (23), (33), (38), (29), (39)
+    tuning: TuningConfig | None = None  # the normalised design (default when no gains)
     sigma: float = 0.3  # lower bound of Q assumed by (9) and (12)
     allow_unproven_gains: bool = False
     limits: LimitsConfig = field(default_factory=LimitsConfig)
@@ -214,12 +243,50 @@ class ControllerConfig:
                 + " (set allow_unproven_gains: true to run outside the proof)"
             )
         object.__setattr__(self, "unproven", tuple(bad))
+        if self.gains is not None and self.tuning is not None:
+            raise ValueError("give raw gains or tuning (the normalised design), not both")
+        if self.gains is None and self.tuning is None:
+            object.__setattr__(self, "tuning", TuningConfig())
+        if self.tuning is not None:
+            self.tuning.spec()  # validates
+            if not self.tuning.inner_rate_1_s <= self.rate_hz:
+                raise ValueError(f"tuning.inner_rate_1_s = {self.tuning.inner_rate_1_s} "
+                                 f"exceeds rate_hz = {self.rate_hz}: the discrete inner "
+                                 "loop needs inner_rate / rate_hz <= 1 (unstable beyond 2)")
+            if self.desired.bearings() is None:
+                raise ValueError("tuning (the normalised gains) needs the desired image's "
+                                 "bearings: desired.marks_W_m with xi_star_W_m, or "
+                                 "desired.bearings_W; or give raw gains")
         if self.heading.source == "target" and self.desired.bearings() is None:
             raise ValueError(
                 "heading.source: target (compass-free yaw) needs the desired image's "
                 "bearings: desired.marks_W_m with xi_star_W_m, or desired.bearings_W with "
                 "b_star_W (`companion teach` records both); or set heading.source: "
                 "autopilot")
+
+    @property
+    def normalised(self) -> bool:
+        """The gains (and the monitors' thresholds) follow the desired image."""
+        return self.tuning is not None
+
+    @cached_property
+    def desired_scales(self) -> DesiredScales:
+        """``lambda_min(Q*)``, ``lambda_max(Q0*)`` of the desired image."""
+        b = self.desired.bearings()
+        if b is None:
+            raise ValueError("the desired image's bearings are needed for its scales")
+        return desired_scales(b, np.asarray(self.desired.normal_W, dtype=float))
+
+    @cached_property
+    def control_gains(self) -> ControlGains:
+        """The backstepping gains: raw ``gains``, or the normalised design for this
+        desired image, vehicle mass and target-size guess."""
+        if self.gains is not None:
+            return self.gains
+        assert self.tuning is not None
+        rho0, _a0 = self.initial_estimates()
+        return normalised_control_gains(self.tuning.spec(), self.desired_scales, rho0,
+                                        gain_coefficients(self.observer.gains()))
 
     def desired_view(self) -> DesiredView | None:
         """The desired image for the compass-free heading (None: the autopilot's yaw)."""
@@ -267,7 +334,7 @@ class ControllerConfig:
         o = self.observer
         return LawParams(
             observer=o.gains(),
-            control=self.gains,
+            control=self.control_gains,
             limits=Limits(rate_max_rad_s=lim.rate_max_rad_s,
                           yaw_rate_max_rad_s=lim.yaw_rate_max_rad_s,
                           thrust_min_N=lim.thrust_min_over_hover * Th,
@@ -303,6 +370,7 @@ def load_controller(path_or_dict: str | os.PathLike[str] | dict[str, Any],
         cfg.b_star_W()
         cfg.target_size_m()
         cfg.desired_view()
+        cfg.control_gains  # noqa: B018 (the normalised design, validated at load)
     except (FeatureError, ValueError) as exc:
         raise ConfigError(src, "controller.desired", str(exc)) from None
     return cfg
@@ -316,7 +384,9 @@ def _apply_overrides(raw: dict[str, Any], overrides: dict[str, Any], src: str) -
         node = out
         parts = dotted.split(".")
         for p in parts[:-1]:
-            nxt = node.setdefault(p, {})
+            if node.get(p) is None:  # absent, or null (raw gains of a normalised log)
+                node[p] = {}
+            nxt = node[p]
             if not isinstance(nxt, dict):
                 raise ConfigError(src, f"controller.{dotted}", "is not a section")
             node = nxt

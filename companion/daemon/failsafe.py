@@ -16,7 +16,7 @@ State in, state out: no clocks; the caller passes the time.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -25,17 +25,46 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 
 
+#: the thresholds of raw (unnormalised) gains when none is configured: the paper's
+#: section 4 (``m_delta`` = 2.5) and the Q bound used with it
+RAW_SIGMA_MIN = 0.15
+RAW_DELTA1_MAX = 2.5
+
+
 @dataclass(frozen=True)
 class FailsafeParams:
-    sigma_min: float = 0.15  # trip when lambda_min(Q) < sigma_min for q_low_max_s
+    """The monitors' thresholds. ``sigma_min`` and ``delta1_max`` absolute when given;
+    when None (the default) they follow the desired image as the gains do
+    (:meth:`resolved`, docs/derivation.md section 10): ``sigma_min_over_star`` x
+    ``lambda_min(Q*)`` and ``delta1_max_over_star`` x ``lambda_max(Q0*)`` with the
+    normalised gains, :data:`RAW_SIGMA_MIN` and :data:`RAW_DELTA1_MAX` with raw gains."""
+
+    sigma_min: float | None = None  # trip when lambda_min(Q) < sigma_min for q_low_max_s
     q_low_max_s: float = 0.5
     saturation_max_s: float = 2.0
-    delta1_max: float = 2.5  # m_delta of the paper's basin (eq. 45)
+    delta1_max: float | None = None  # m_delta of the paper's basin (eq. 45)
+    sigma_min_over_star: float = 0.2
+    delta1_max_over_star: float = 0.66
 
     def __post_init__(self) -> None:
-        for k in ("sigma_min", "q_low_max_s", "saturation_max_s", "delta1_max"):
-            if not getattr(self, k) > 0.0:
-                raise ValueError(f"{k} = {getattr(self, k)} must be > 0")
+        for k in ("sigma_min", "q_low_max_s", "saturation_max_s", "delta1_max",
+                  "sigma_min_over_star", "delta1_max_over_star"):
+            v = getattr(self, k)
+            if v is not None and not v > 0.0:
+                raise ValueError(f"{k} = {v} must be > 0")
+
+    def resolved(self, lambda_min_Q_star: float | None,
+                 lambda_max_Q0_star: float | None) -> FailsafeParams:
+        """The absolute thresholds: the configured ones, else the normalised ones from
+        the desired image's scales (None: raw gains, the raw defaults)."""
+        sig, d1 = self.sigma_min, self.delta1_max
+        if sig is None:
+            sig = RAW_SIGMA_MIN if lambda_min_Q_star is None else \
+                self.sigma_min_over_star * lambda_min_Q_star
+        if d1 is None:
+            d1 = RAW_DELTA1_MAX if lambda_max_Q0_star is None else \
+                self.delta1_max_over_star * lambda_max_Q0_star
+        return replace(self, sigma_min=sig, delta1_max=d1)
 
 
 _EPS_S = 1e-9
@@ -107,6 +136,12 @@ def _advance(p: FailsafeParams, t_s: float, lam: Any, sat: Any, d1: Any, q_since
     return q_since, sat_since, code, value
 
 
+def _absolute(p: FailsafeParams) -> FailsafeParams:
+    """``p`` with absolute thresholds (unresolved ones: the raw defaults)."""
+    return p if p.sigma_min is not None and p.delta1_max is not None else \
+        p.resolved(None, None)
+
+
 def _opt(x: float | None) -> float:
     return math.nan if x is None else x
 
@@ -116,6 +151,7 @@ def update(s: FailsafeState, p: FailsafeParams, t_s: float, lambda_min_Q: float,
     """Advance the monitors; once tripped the state stays tripped (latched)."""
     if s.tripped is not None:
         return s
+    p = _absolute(p)
     q_since, sat_since, code, value = _advance(
         p, t_s, float(lambda_min_Q), bool(saturated), float(delta1_norm),
         _opt(s.q_low_since_s), _opt(s.saturated_since_s), _ONE)
@@ -125,8 +161,8 @@ def update(s: FailsafeState, p: FailsafeParams, t_s: float, lambda_min_Q: float,
         return FailsafeState(q_low_since_s=qs, saturated_since_s=ss)
     v = float(value)
     cause = {
-        1: lambda: f"image error |delta1| = {v:.3g} beyond {p.delta1_max}",
-        2: lambda: (f"Q > sigma I lost: lambda_min(Q) = {v:.3g} < {p.sigma_min} "
+        1: lambda: f"image error |delta1| = {v:.3g} beyond {p.delta1_max:.3g}",
+        2: lambda: (f"Q > sigma I lost: lambda_min(Q) = {v:.3g} < {p.sigma_min:.3g} "
                     f"for {t_s - float(q_since):.2f} s"),
         3: lambda: f"command saturated for {v:.2f} s",
     }[int(code)]()
@@ -137,6 +173,7 @@ def update(s: FailsafeState, p: FailsafeParams, t_s: float, lambda_min_Q: float,
 def update_batch(s: FailsafeBatch, p: FailsafeParams, t_s: float, lambda_min_Q: Array,
                  saturated: Array, delta1_norm: Array) -> FailsafeBatch:
     """:func:`update` for a batch (the same monitors; a trip is latched per entry)."""
+    p = _absolute(p)
     q_since, sat_since, code, value = _advance(
         p, t_s, np.asarray(lambda_min_Q, dtype=float), np.asarray(saturated, dtype=bool),
         np.asarray(delta1_norm, dtype=float), s.q_low_since_s, s.saturated_since_s, _BATCH)

@@ -165,7 +165,7 @@ class HandoverMixin:
         """Why the law's own monitors would trip at once if it engaged on this tick."""
         if feats is None or self.inp is None:
             return f"features refused: {self.feature_error or 'no usable image'}"
-        fp = self.rc.daemon.failsafe
+        fp = self.sp.failsafe  # the thresholds resolved for this desired image
         lam = float(feats.lambda_min_Q)
         if not lam > fp.sigma_min:
             return (f"Q > sigma I fails: lambda_min(Q) = {lam:.3g} <= "

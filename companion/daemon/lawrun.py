@@ -112,7 +112,11 @@ class SessionParams:
         # autopilot held the last setpoint meanwhile, as the law's zero-order hold assumes)
         gap = attitude_stale_s + 2.0 / controller.rate_hz
         lp = replace(lp, max_dt_s=max(lp.max_dt_s, gap))
-        return SessionParams(lp, controller, failsafe_p, tracking, tracking_gain_1_s)
+        # the monitors' thresholds follow the desired image with the normalised gains
+        sc = controller.desired_scales if controller.normalised else None
+        fs = failsafe_p.resolved(sc.lambda_min_Q if sc else None,
+                                 sc.lambda_max_Q0 if sc else None)
+        return SessionParams(lp, controller, fs, tracking, tracking_gain_1_s)
 
     @cached_property
     def desired_view(self) -> DesiredView | None:  # None: the autopilot's yaw
@@ -293,7 +297,9 @@ def params_from_json(text: str, src: str, overrides: dict[str, Any] | None = Non
             top[key] = ov.pop(key)
         elif head == "controller" and rest:
             ov[rest] = ov.pop(key)
-    ctl_raw = dict(d["controller"])
+    # null: the gains the log did not use (raw gains, or the normalised design)
+    ctl_raw = {k: v for k, v in d["controller"].items() if v is not None or k not in
+               ("gains", "tuning")}
     # a log from before the compass-free heading flew with the autopilot's yaw
     ctl_raw.setdefault("heading", {"source": "autopilot"})
     ctl = load_controller({"controller": ctl_raw}, ov)
