@@ -1,5 +1,5 @@
-"""`companion run | teach | analyze | replay | keygen`: parse the command line and call one library
-function."""
+"""`companion run | teach | tune | analyze | replay | keygen`: parse the command line and
+call one library function."""
 
 from __future__ import annotations
 
@@ -63,6 +63,14 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--mavlink", metavar="URL")
     t.add_argument("--camera", metavar="SOURCE")
     t.add_argument("--frames", type=int, default=30, help="frames to average (default 30)")
+    tu = sub.add_parser("tune", help="design the scene-normalised gains for CONFIG's "
+                        "desired image, check them in simulation (latency, jitter, drag, "
+                        "thrust error, noise, wind), print the margins, write a config")
+    tu.add_argument("config")
+    tu.add_argument("--out", required=True, metavar="FILE")
+    tu.add_argument("--duration", type=float, default=120.0, metavar="S",
+                    help="seconds flown per check (default 120: the bounds at 60 and 120 s)")
+    tu.add_argument("--jobs", type=int, default=1, help="checks flown in parallel")
     k = sub.add_parser("keygen", help="create a MAVLink 2 signing key file (32 random "
                        "bytes as hex, mode 0600) for link.signing_key_file / --signing-key")
     k.add_argument("file")
@@ -101,6 +109,14 @@ def main(argv: list[str] | None = None) -> int:
         return replay_cli.run(args, _overrides(args.set))
     if args.cmd == "keygen":
         return _keygen(args.file, args.force)
+    if args.cmd == "tune":
+        from sim_bridge.tune import main_tune
+
+        try:
+            return main_tune(args.config, args.out, args.duration, args.jobs)
+        except ConfigError as exc:
+            print(f"companion: error: {exc}", file=sys.stderr)
+            return 2
     from dataclasses import replace
 
     from companion.daemon.config import check_sources, load_run_config

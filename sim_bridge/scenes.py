@@ -142,13 +142,14 @@ def default_scenes() -> list[Scene]:
 
 @dataclass(frozen=True)
 class SceneResult:
-    scene: Scene
+    name: str
     error_at_m: dict[float, float | None]  # None: the run had ended (failsafe, fault)
     failsafe_monitor: str | None
     failsafe_t_s: float | None
     fault: str | None
     start_error_m: float
     wall_s: float
+    final_error_m: float = math.nan  # at the run's end (a failsafe's time, if one tripped)
 
     @property
     def passed(self) -> bool:
@@ -157,39 +158,59 @@ class SceneResult:
                 and e120 is not None and e60 < BOUND_60_M and e120 < BOUND_120_M)
 
 
-def fly_scene(s: Scene, base: dict[str, Any] | None = None) -> SceneResult:
-    """Fly one scene for :data:`DURATION_S` with its monitors on."""
+def fly(name: str, scenario: dict[str, Any], overrides: dict[str, Any] | None = None
+        ) -> SceneResult:
+    """Fly one scenario (a dict, as ``sim-bridge simulate`` reads) with its monitors on,
+    for its ``simulation.duration_s``; the error at :data:`REPORT_TIMES_S`."""
     t0 = time.perf_counter()
-    res = run(load_scenario(scenario_dict(s, base), s.overrides or None))
+    res = run(load_scenario(scenario, overrides or None))
     err = position_error(res)
     at: dict[float, float | None] = {}
     for tq in REPORT_TIMES_S:
         i = int(np.searchsorted(res.t_s, tq - 1e-9))
         at[tq] = float(err[i]) if i < len(err) and abs(res.t_s[i] - tq) < 0.05 else None
-    return SceneResult(s, at, res.failsafe_monitor, res.failsafe_t_s, res.fault,
-                       float(err[0]), time.perf_counter() - t0)
+    return SceneResult(name, at, res.failsafe_monitor, res.failsafe_t_s, res.fault,
+                       float(err[0]), time.perf_counter() - t0, float(err[-1]))
+
+
+def fly_scene(s: Scene, base: dict[str, Any] | None = None) -> SceneResult:
+    """Fly one scene for :data:`DURATION_S` with its monitors on."""
+    return fly(s.name, scenario_dict(s, base), s.overrides)
+
+
+def _fly_args(a: tuple[str, dict[str, Any], dict[str, Any] | None]) -> SceneResult:
+    return fly(*a)
+
+
+def fly_many(cases: Sequence[tuple[str, dict[str, Any], dict[str, Any] | None]],
+             jobs: int = 1, progress: Callable[[str], None] | None = None
+             ) -> list[SceneResult]:
+    """Fly ``(name, scenario, overrides)`` cases (``jobs`` processes), in their order."""
+    t0 = time.perf_counter()
+    say = progress or (lambda m: None)
+    out: list[SceneResult] = []
+    if jobs <= 1:
+        results = map(_fly_args, cases)
+        for i, r in enumerate(results):
+            out.append(r)
+            say(_progress_line(i + 1, len(cases), r, t0))
+        return out
+    with ProcessPoolExecutor(max_workers=jobs) as ex:
+        for i, r in enumerate(ex.map(_fly_args, cases)):
+            out.append(r)
+            say(_progress_line(i + 1, len(cases), r, t0))
+    return out
 
 
 def fly_scenes(scenes: Sequence[Scene], jobs: int = 1, base: dict[str, Any] | None = None,
                progress: Callable[[str], None] | None = None) -> list[SceneResult]:
     """Fly every scene (``jobs`` processes); results in the scenes' order."""
-    t0 = time.perf_counter()
-    out: list[SceneResult] = []
-    say = progress or (lambda m: None)
-    if jobs <= 1:
-        for i, s in enumerate(scenes):
-            out.append(fly_scene(s, base))
-            say(_progress_line(i + 1, len(scenes), out[-1], t0))
-        return out
-    with ProcessPoolExecutor(max_workers=jobs) as ex:
-        for i, r in enumerate(ex.map(fly_scene, scenes, [base] * len(scenes))):
-            out.append(r)
-            say(_progress_line(i + 1, len(scenes), r, t0))
-    return out
+    return fly_many([(s.name, scenario_dict(s, base), s.overrides) for s in scenes], jobs,
+                    progress)
 
 
 def _progress_line(i: int, n: int, r: SceneResult, t0: float) -> str:
-    return (f"[{i}/{n}, {time.perf_counter() - t0:.0f} s] {r.scene.name}: "
+    return (f"[{i}/{n}, {time.perf_counter() - t0:.0f} s] {r.name}: "
             f"{'PASS' if r.passed else 'FAIL'}")
 
 
@@ -212,7 +233,7 @@ def table(results: Sequence[SceneResult]) -> str:
             fs = f"{r.failsafe_monitor} at {r.failsafe_t_s:.2f} s"
         elif r.fault is not None:
             fs = f"fault: {r.fault}"
-        lines.append(f"| {r.scene.name} | {r.start_error_m:.2f} | "
+        lines.append(f"| {r.name} | {r.start_error_m:.2f} | "
                      + " | ".join(_fmt(r.error_at_m[t]) for t in REPORT_TIMES_S)
                      + f" | {fs} | {'PASS' if r.passed else 'FAIL'} |")
     n_pass = sum(r.passed for r in results)

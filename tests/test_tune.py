@@ -1,0 +1,44 @@
+"""`companion tune`: the written config flies the design that was checked (the normalised
+gains and the monitors' thresholds of its desired image, explicitly), and the checks
+report a margin per stress case."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from companion.cli import main
+from companion.config import load_controller
+from companion.daemon.failsafe import FailsafeParams
+from companion.daemon.lawrun import SessionParams
+from sim_bridge.scenes import REALISTIC
+from sim_bridge.tune import CHECKS
+
+PX4 = os.path.join(os.path.dirname(REALISTIC), "daemon", "emulator_px4.yaml")
+
+
+def test_tune_writes_the_checked_design_explicitly(tmp_path) -> None:
+    """A daemon config with raw gains (no world sections: the realistic plant around its
+    target): the written gains are the normalised design of its desired image
+    (k1 = 0.2 / 0.40164, kappa0 = 0.058274) and the thresholds 0.0803 / 2.502, which the
+    raw-gain file then runs as absolute values; every check is flown (2 s here)."""
+    out = tmp_path / "tuned.yaml"
+    rc = main(["tune", PX4, "--out", str(out), "--duration", "2"])
+    assert rc in (0, 1)
+    text = out.read_text()
+    for ch in CHECKS:
+        assert ch.name in text
+    tuned = load_controller(str(out))
+    designed = load_controller(REALISTIC)  # the same desired image, normalised
+    assert not tuned.normalised
+    assert tuned.control_gains == pytest.approx(designed.control_gains)
+    assert tuned.control_gains.k1 == pytest.approx(0.2 / 0.4016371, rel=1e-6)
+    assert tuned.control_gains.kappa0 == pytest.approx(0.0582738, rel=1e-5)
+    import yaml
+
+    fs = yaml.safe_load(text)["daemon"]["failsafe"]
+    sp = SessionParams.from_config(tuned, FailsafeParams(**fs), True, 2.0, 0.2)
+    ref = SessionParams.from_config(designed, FailsafeParams(), True, 2.0, 0.2)
+    assert (sp.failsafe.sigma_min, sp.failsafe.delta1_max) == pytest.approx(
+        (ref.failsafe.sigma_min, ref.failsafe.delta1_max))
