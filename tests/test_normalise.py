@@ -132,22 +132,40 @@ def test_the_slowest_closed_loop_rate_stays_within_a_factor_two_across_scenes() 
 
 
 def test_monitor_thresholds_follow_the_desired_image_and_raw_gains_keep_raw_ones() -> None:
-    """sigma_min = 0.2 lambda_min(Q*), delta1_max = 0.66 lambda_max(Q0*) with the
-    normalised gains (realistic: 0.0803, 2.502; 8 m: 0.0258, 2.62); raw gains keep
-    0.15 and 2.5; a configured absolute value wins."""
+    """delta1_max = 0.66 lambda_max(Q0*); sigma_min capped at 0.37 lambda_min(Q*) with a
+    floor of 0.2 lambda_min(Q*) (realistic: 2.502, 0.1486, 0.0803; 8 m: 2.62, 0.0477,
+    0.0258); raw gains keep 0.15 and 2.5 (no per-session rule); a configured absolute
+    value wins."""
     fp = FailsafeParams()
     got = {}
     for name, sc in (("realistic", SCENES["realistic.yaml as shipped (1 m, 3 m, hover +1 %)"]),
                      ("far", FAR)):
-        sp = SessionParams.from_config(_controller(sc), fp, True, 2.0, 0.2)
-        got[name] = (sp.failsafe.sigma_min, sp.failsafe.delta1_max)
-    assert got["realistic"] == pytest.approx((0.08033, 2.5020), abs=1e-4)
-    assert got["far"] == pytest.approx((0.02583, 2.6187), abs=1e-3)
-    sp = SessionParams.from_config(_controller(FAR, raw=True), fp, True, 2.0, 0.2)
-    assert (sp.failsafe.sigma_min, sp.failsafe.delta1_max) == (0.15, 2.5)
-    sp = SessionParams.from_config(_controller(FAR), FailsafeParams(sigma_min=0.05), True,
-                                   2.0, 0.2)
-    assert sp.failsafe.sigma_min == 0.05
+        f = SessionParams.from_config(_controller(sc), fp, True, 2.0, 0.2).failsafe
+        got[name] = (f.delta1_max, f.sigma_min, f.sigma_min_floor)
+    assert got["realistic"] == pytest.approx((2.5020, 0.14861, 0.080327), abs=1e-4)
+    assert got["far"] == pytest.approx((2.6196, 0.047679, 0.025772), abs=1e-4)
+    raw = SessionParams.from_config(_controller(FAR, raw=True), fp, True, 2.0, 0.2).failsafe
+    assert (raw.sigma_min, raw.delta1_max, raw.sigma_min_floor) == (0.15, 2.5, None)
+    assert raw.for_session(0.01) == raw
+    fixed = SessionParams.from_config(_controller(FAR), FailsafeParams(sigma_min=0.05), True,
+                                      2.0, 0.2).failsafe
+    assert fixed.for_session(0.01).sigma_min == 0.05
+
+
+def test_the_q_bound_of_a_session_follows_its_engage_image() -> None:
+    """Realistic scene (lambda_min(Q*) = 0.4016): engaged at its start (lambda 0.184) the
+    bound is 0.8 x 0.184 = 0.147 (a fly-away is caught once the image has shrunk by 20 %);
+    engaged 5.8 m behind (0.117) it is 0.093; at the set point the cap 0.149; a start
+    whose image is below the floor 0.080 is below its own bound (refused at engage)."""
+    c = _controller(SCENES["realistic.yaml as shipped (1 m, 3 m, hover +1 %)"])
+    fp = SessionParams.from_config(c, FailsafeParams(), True, 2.0, 0.2).failsafe
+    assert fp.for_session(0.184).sigma_min == pytest.approx(0.1472)
+    assert fp.for_session(0.117).sigma_min == pytest.approx(0.0936)
+    assert fp.for_session(0.4016).sigma_min == pytest.approx(0.14861, abs=1e-5)
+    low = fp.for_session(0.07).sigma_min
+    assert low == pytest.approx(0.080327, abs=1e-6) and low > 0.07
+    batch = fp.for_session(np.array([0.184, 0.07]))
+    assert batch.sigma_min == pytest.approx([0.1472, 0.080327], abs=1e-6)
 
 
 def test_tuning_is_the_default_raw_gains_remain_and_both_are_refused() -> None:

@@ -35,36 +35,63 @@ RAW_DELTA1_MAX = 2.5
 class FailsafeParams:
     """The monitors' thresholds. ``sigma_min`` and ``delta1_max`` absolute when given;
     when None (the default) they follow the desired image as the gains do
-    (:meth:`resolved`, docs/derivation.md section 10): ``sigma_min_over_star`` x
-    ``lambda_min(Q*)`` and ``delta1_max_over_star`` x ``lambda_max(Q0*)`` with the
-    normalised gains, :data:`RAW_SIGMA_MIN` and :data:`RAW_DELTA1_MAX` with raw gains."""
+    (:meth:`resolved`, :meth:`for_session`; docs/derivation.md section 10) with the
+    normalised gains, and are :data:`RAW_SIGMA_MIN`, :data:`RAW_DELTA1_MAX` with raw gains:
+
+    - ``delta1_max = delta1_max_over_star x lambda_max(Q0*)``;
+    - ``sigma_min``, per session: ``sigma_min_over_engage`` x ``lambda_min(Q)`` at engage
+      (the image may not shrink by more than that fraction below the one the session
+      started from), capped at ``sigma_min_over_star x lambda_min(Q*)`` and never below
+      ``sigma_min_floor_over_star x lambda_min(Q*)``."""
 
     sigma_min: float | None = None  # trip when lambda_min(Q) < sigma_min for q_low_max_s
     q_low_max_s: float = 0.5
     saturation_max_s: float = 2.0
     delta1_max: float | None = None  # m_delta of the paper's basin (eq. 45)
-    sigma_min_over_star: float = 0.2
+    sigma_min_over_star: float = 0.37
+    sigma_min_over_engage: float = 0.8
+    sigma_min_floor_over_star: float = 0.2
     delta1_max_over_star: float = 0.66
+    # resolved: the absolute floor of the per-session threshold (None: sigma_min is fixed)
+    sigma_min_floor: float | None = None
 
     def __post_init__(self) -> None:
         for k in ("sigma_min", "q_low_max_s", "saturation_max_s", "delta1_max",
-                  "sigma_min_over_star", "delta1_max_over_star"):
-            v = getattr(self, k)
-            if v is not None and not v > 0.0:
+                  "sigma_min_over_star", "sigma_min_over_engage",
+                  "sigma_min_floor_over_star", "delta1_max_over_star", "sigma_min_floor"):
+            v = getattr(self, k)  # sigma_min is an array for a batch's sessions
+            if v is not None and not np.all(np.asarray(v) > 0.0):
                 raise ValueError(f"{k} = {v} must be > 0")
+        if not self.sigma_min_floor_over_star <= self.sigma_min_over_star:
+            raise ValueError("sigma_min_floor_over_star must not exceed sigma_min_over_star")
 
     def resolved(self, lambda_min_Q_star: float | None,
                  lambda_max_Q0_star: float | None) -> FailsafeParams:
         """The absolute thresholds: the configured ones, else the normalised ones from
-        the desired image's scales (None: raw gains, the raw defaults)."""
-        sig, d1 = self.sigma_min, self.delta1_max
+        the desired image's scales (None: raw gains, the raw defaults); a normalised
+        ``sigma_min`` is the cap, refined per session by :meth:`for_session`."""
+        sig, d1, floor = self.sigma_min, self.delta1_max, self.sigma_min_floor
         if sig is None:
-            sig = RAW_SIGMA_MIN if lambda_min_Q_star is None else \
-                self.sigma_min_over_star * lambda_min_Q_star
+            if lambda_min_Q_star is None:
+                sig = RAW_SIGMA_MIN
+            else:
+                sig = self.sigma_min_over_star * lambda_min_Q_star
+                floor = self.sigma_min_floor_over_star * lambda_min_Q_star
         if d1 is None:
             d1 = RAW_DELTA1_MAX if lambda_max_Q0_star is None else \
                 self.delta1_max_over_star * lambda_max_Q0_star
-        return replace(self, sigma_min=sig, delta1_max=d1)
+        return replace(self, sigma_min=sig, delta1_max=d1, sigma_min_floor=floor)
+
+    def for_session(self, lambda_min_Q_engage: Any) -> FailsafeParams:
+        """The thresholds of a session engaged at ``lambda_min(Q)`` (an array for a
+        batch): ``max(floor, min(cap, sigma_min_over_engage x lambda_engage))``, or the
+        fixed ``sigma_min`` (configured, or raw gains)."""
+        if self.sigma_min_floor is None or self.sigma_min is None:
+            return self
+        lam = np.asarray(lambda_min_Q_engage, dtype=float)
+        sig = np.maximum(self.sigma_min_floor,
+                         np.minimum(self.sigma_min, self.sigma_min_over_engage * lam))
+        return replace(self, sigma_min=float(sig) if sig.ndim == 0 else sig)
 
 
 _EPS_S = 1e-9

@@ -165,8 +165,9 @@ class HandoverMixin:
         """Why the law's own monitors would trip at once if it engaged on this tick."""
         if feats is None or self.inp is None:
             return f"features refused: {self.feature_error or 'no usable image'}"
-        fp = self.sp.failsafe  # the thresholds resolved for this desired image
         lam = float(feats.lambda_min_Q)
+        # the thresholds a session engaged on this image would have
+        fp = self.sp.failsafe.for_session(lam)
         if not lam > fp.sigma_min:
             return (f"Q > sigma I fails: lambda_min(Q) = {lam:.3g} <= "
                     f"daemon.failsafe.sigma_min {fp.sigma_min:g} (the target is too small "

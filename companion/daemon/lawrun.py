@@ -137,6 +137,9 @@ class Session:
     omega_law_prev_B_rad_s: Array
     t_start_s: float
     heading: HeadingState | None = None  # the compass-free heading (None: autopilot yaw)
+    # the monitors' thresholds of this session (FailsafeParams.for_session); None: the
+    # session parameters' own
+    failsafe: FailsafeParams | None = None
 
 
 @dataclass(frozen=True)
@@ -221,7 +224,8 @@ def start(sp: SessionParams, inp: TickInput, feats: Features) -> Session:
                      c.hover_thrust_N, rho0, a0)
     tr = AttitudeTracker.start(R, inp.t_s, sp.tracking_gain_1_s) if sp.tracking else None
     fs = FailsafeBatch.start(R.shape[:-2]) if inp.batched else FailsafeState()
-    return Session(law, fs, tr, np.zeros(R.shape[:-2] + (3,)), inp.t_s, f.heading)
+    return Session(law, fs, tr, np.zeros(R.shape[:-2] + (3,)), inp.t_s, f.heading,
+                   sp.failsafe.for_session(f.lambda_min_Q))
 
 
 def step(sp: SessionParams, s: Session, inp: TickInput, feats: Features
@@ -238,11 +242,12 @@ def step(sp: SessionParams, s: Session, inp: TickInput, feats: Features
     except (LawError, FeatureError) as exc:
         return None, str(exc), s
     d1 = np.linalg.norm(out.terms.delta1, axis=-1)
+    fp = s.failsafe or sp.failsafe
     if isinstance(s.fs, FailsafeBatch):
         fs: FailsafeState | FailsafeBatch = failsafe.update_batch(
-            s.fs, sp.failsafe, inp.t_s, np.asarray(f.lambda_min_Q), out.saturated, d1)
+            s.fs, fp, inp.t_s, np.asarray(f.lambda_min_Q), out.saturated, d1)
     else:
-        fs = failsafe.update(s.fs, sp.failsafe, inp.t_s, float(f.lambda_min_Q),
+        fs = failsafe.update(s.fs, fp, inp.t_s, float(f.lambda_min_Q),
                              bool(out.saturated), float(d1))
     return out, None, replace(s, fs=fs, heading=f.heading)
 
@@ -260,7 +265,7 @@ def command(sp: SessionParams, s: Session, inp: TickInput, out: LawOutput
     tm = ThrustMap(inp.hover_throttle, sp.controller.hover_thrust_N)
     thr = tm.throttle(out.setpoint.thrust_N)
     cmd = Command(out, omega_law, omega_law + corr, corr, thr)
-    return Session(out.state, s.fs, tr, omega_law, s.t_start_s, s.heading), cmd
+    return Session(out.state, s.fs, tr, omega_law, s.t_start_s, s.heading, s.failsafe), cmd
 
 
 # ------------------------------------------------------------------ configuration record
