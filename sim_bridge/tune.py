@@ -160,7 +160,9 @@ def tune(config: str, duration_s: float = 120.0, jobs: int = 1,
              f"gains: k1 = {g.k1:.6g} (k1 lambda_min(Q*) = {g.k1 * sc.lambda_min_Q:.3g} 1/s),"
              f" k2 = {g.k2:.6g}, k3 = {g.k3:.6g}, kappa0 = {g.kappa0:.6g} (inner rate "
              f"{c3:.3g} 1/s), kappa_rho = {g.kappa_rho:g}, kappa_a = {g.kappa_a:g}",
-             f"monitors: sigma_min = {fs.sigma_min:.4g}, delta1_max = {fs.delta1_max:.4g}",
+             f"monitors: delta1_max = {fs.delta1_max:.4g}; sigma_min per session "
+             f"{fs.sigma_min_over_engage:g} x lambda_min(Q) at engage, within "
+             f"[{fs.sigma_min_floor or 0.0:.4g}, {fs.sigma_min:.4g}]",
              "", f"| check ({duration_s:g} s, monitors on) | 60 s m | 120 s m | end m | "
              "failsafe | margin |", "|---|---|---|---|---|---|"]
     cases = [(ch.name, _apply(d, ch), None) for ch in CHECKS]
@@ -180,6 +182,8 @@ def tune(config: str, duration_s: float = 120.0, jobs: int = 1,
     out["controller"]["gains"] = {k: float(v) for k, v in asdict(g).items()}
     dm = out.setdefault("daemon", {})
     dm["failsafe"] = {**dm.get("failsafe", {}), "sigma_min": float(fs.sigma_min or 0.0),
+                      "sigma_min_floor": float(fs.sigma_min_floor or 0.0),
+                      "sigma_min_over_engage": float(fs.sigma_min_over_engage),
                       "delta1_max": float(fs.delta1_max or 0.0)}
     return TuneResult(out, "\n".join(lines), margins)
 

@@ -21,8 +21,9 @@ PX4 = os.path.join(os.path.dirname(REALISTIC), "daemon", "emulator_px4.yaml")
 def test_tune_writes_the_checked_design_explicitly(tmp_path) -> None:
     """A daemon config with raw gains (no world sections: the realistic plant around its
     target): the written gains are the normalised design of its desired image
-    (k1 = 0.2 / 0.40164, kappa0 = 0.058274) and the thresholds 0.0803 / 2.502, which the
-    raw-gain file then runs as absolute values; every check is flown (2 s here)."""
+    (k1 = 0.2 / 0.40164, kappa0 = 0.058274) and the monitors' thresholds, which the
+    raw-gain file then runs as absolute values (the same per-session Q bound); every
+    check is flown (2 s here)."""
     out = tmp_path / "tuned.yaml"
     rc = main(["tune", PX4, "--out", str(out), "--duration", "2"])
     assert rc in (0, 1)
@@ -40,5 +41,7 @@ def test_tune_writes_the_checked_design_explicitly(tmp_path) -> None:
     fs = yaml.safe_load(text)["daemon"]["failsafe"]
     sp = SessionParams.from_config(tuned, FailsafeParams(**fs), True, 2.0, 0.2)
     ref = SessionParams.from_config(designed, FailsafeParams(), True, 2.0, 0.2)
-    assert (sp.failsafe.sigma_min, sp.failsafe.delta1_max) == pytest.approx(
-        (ref.failsafe.sigma_min, ref.failsafe.delta1_max))
+    for lam in (0.07, 0.117, 0.184, 0.4):  # the same per-session Q bound
+        assert sp.failsafe.for_session(lam).sigma_min == pytest.approx(
+            ref.failsafe.for_session(lam).sigma_min)
+    assert sp.failsafe.delta1_max == pytest.approx(ref.failsafe.delta1_max)
