@@ -85,8 +85,9 @@ MUTATIONS: list[Mutation] = [
     _m("monitor q_low disabled", FS, "q_for >= p.q_low_max_s", "q_for > np.inf", T_FS),
     _m("monitor saturation disabled", FS, "sat_for >= p.saturation_max_s", "sat_for > np.inf",
        T_FS),
-    _m("lawrun: monitors not advanced", LR, "    return out, None, replace(s, fs=fs)\n",
-       "    return out, None, s\n", T_FS),
+    _m("lawrun: monitors not advanced", LR,
+       "    return out, None, replace(s, fs=fs, heading=f.heading)\n",
+       "    return out, None, replace(s, heading=f.heading)\n", T_FS),
     _m("lawrun: attitude tracking dropped", LR, "    cmd = Command(out, omega_law, omega_law + corr,",
        "    cmd = Command(out, omega_law, omega_law + 0.0 * corr,", T_FS),
     # --- (38) sign flips
