@@ -112,7 +112,11 @@ class SessionParams:
         # autopilot held the last setpoint meanwhile, as the law's zero-order hold assumes)
         gap = attitude_stale_s + 2.0 / controller.rate_hz
         lp = replace(lp, max_dt_s=max(lp.max_dt_s, gap))
-        return SessionParams(lp, controller, failsafe_p, tracking, tracking_gain_1_s)
+        # the monitors' thresholds follow the desired image with the normalised gains
+        sc = controller.desired_scales if controller.normalised else None
+        fs = failsafe_p.resolved(sc.lambda_min_Q if sc else None,
+                                 sc.lambda_max_Q0 if sc else None)
+        return SessionParams(lp, controller, fs, tracking, tracking_gain_1_s)
 
     @cached_property
     def desired_view(self) -> DesiredView | None:  # None: the autopilot's yaw
@@ -133,6 +137,9 @@ class Session:
     omega_law_prev_B_rad_s: Array
     t_start_s: float
     heading: HeadingState | None = None  # the compass-free heading (None: autopilot yaw)
+    # the monitors' thresholds of this session (FailsafeParams.for_session); None: the
+    # session parameters' own
+    failsafe: FailsafeParams | None = None
 
 
 @dataclass(frozen=True)
@@ -217,7 +224,8 @@ def start(sp: SessionParams, inp: TickInput, feats: Features) -> Session:
                      c.hover_thrust_N, rho0, a0)
     tr = AttitudeTracker.start(R, inp.t_s, sp.tracking_gain_1_s) if sp.tracking else None
     fs = FailsafeBatch.start(R.shape[:-2]) if inp.batched else FailsafeState()
-    return Session(law, fs, tr, np.zeros(R.shape[:-2] + (3,)), inp.t_s, f.heading)
+    return Session(law, fs, tr, np.zeros(R.shape[:-2] + (3,)), inp.t_s, f.heading,
+                   sp.failsafe.for_session(f.lambda_min_Q))
 
 
 def step(sp: SessionParams, s: Session, inp: TickInput, feats: Features
@@ -234,11 +242,12 @@ def step(sp: SessionParams, s: Session, inp: TickInput, feats: Features
     except (LawError, FeatureError) as exc:
         return None, str(exc), s
     d1 = np.linalg.norm(out.terms.delta1, axis=-1)
+    fp = s.failsafe or sp.failsafe
     if isinstance(s.fs, FailsafeBatch):
         fs: FailsafeState | FailsafeBatch = failsafe.update_batch(
-            s.fs, sp.failsafe, inp.t_s, np.asarray(f.lambda_min_Q), out.saturated, d1)
+            s.fs, fp, inp.t_s, np.asarray(f.lambda_min_Q), out.saturated, d1)
     else:
-        fs = failsafe.update(s.fs, sp.failsafe, inp.t_s, float(f.lambda_min_Q),
+        fs = failsafe.update(s.fs, fp, inp.t_s, float(f.lambda_min_Q),
                              bool(out.saturated), float(d1))
     return out, None, replace(s, fs=fs, heading=f.heading)
 
@@ -256,7 +265,7 @@ def command(sp: SessionParams, s: Session, inp: TickInput, out: LawOutput
     tm = ThrustMap(inp.hover_throttle, sp.controller.hover_thrust_N)
     thr = tm.throttle(out.setpoint.thrust_N)
     cmd = Command(out, omega_law, omega_law + corr, corr, thr)
-    return Session(out.state, s.fs, tr, omega_law, s.t_start_s, s.heading), cmd
+    return Session(out.state, s.fs, tr, omega_law, s.t_start_s, s.heading, s.failsafe), cmd
 
 
 # ------------------------------------------------------------------ configuration record
@@ -293,7 +302,9 @@ def params_from_json(text: str, src: str, overrides: dict[str, Any] | None = Non
             top[key] = ov.pop(key)
         elif head == "controller" and rest:
             ov[rest] = ov.pop(key)
-    ctl_raw = dict(d["controller"])
+    # null: the gains the log did not use (raw gains, or the normalised design)
+    ctl_raw = {k: v for k, v in d["controller"].items() if v is not None or k not in
+               ("gains", "tuning")}
     # a log from before the compass-free heading flew with the autopilot's yaw
     ctl_raw.setdefault("heading", {"source": "autopilot"})
     ctl = load_controller({"controller": ctl_raw}, ov)
