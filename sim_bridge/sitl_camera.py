@@ -97,7 +97,6 @@ class SitlCamera:
         self.armed: bool | None = None
         self.period_s = 1.0 / world.sensing.camera_rate_hz
         self.max_wait_s = 2.5 / opts.truth_rate_hz
-        self.truth_rate_hz = opts.truth_rate_hz
         self.next_k: int | None = None
         self.seq = 0
         self.samples = 0
@@ -189,7 +188,7 @@ class SitlCamera:
     def settled(self) -> bool:
         """The pose filter has averaged ``SETTLE_S`` of fixes since its (re)start."""
         p = self.pose
-        return p is not None and (p.fixes is None or p.fixes >= SETTLE_S * self.truth_rate_hz)
+        return p is not None and (p.fixes is None or p.fixes >= SETTLE_S * self.opts.truth_rate_hz)
 
     def truth_at(self, t_boot_s: float) -> Pose | None:
         """The filtered true pose at an autopilot time: interpolated between the two

@@ -137,16 +137,14 @@ def stream_case(rng: random.Random, n_parts: int = 12) -> tuple[list[bytes], lis
     return parts, kinds
 
 
-class ScriptServer:
-    """A real HTTP server: each connection gets :func:`http_head` (or ``head``), then the
-    parts, ``gap_s`` apart, each in random-sized chunks; then it stays open until
-    :meth:`close` (so a reader error is the product's, not an end of stream)."""
+class LoopbackServer:
+    """A TCP listener on 127.0.0.1 whose thread hands each accepted connection to
+    :meth:`_handle` until :meth:`close`. Subclasses set their own state before calling
+    ``__init__`` (the thread starts here)."""
 
-    def __init__(self, parts: list[bytes], gap_s: float = 0.02, seed: int = 0,
-                 head: bytes | None = None) -> None:
-        self.parts, self.gap_s, self.seed = parts, gap_s, seed
-        self.head = http_head() if head is None else head
-        self.sent = threading.Event()
+    JOIN_S = 2.0
+
+    def __init__(self) -> None:
         self.sock = socket.socket()
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.sock.bind(("127.0.0.1", 0))
@@ -167,28 +165,47 @@ class ScriptServer:
                 c, _ = self.sock.accept()
             except OSError:
                 continue
-            with c:
-                try:
-                    c.recv(4096)
-                    c.sendall(self.head)
-                    rng = random.Random(self.seed)
-                    for p in self.parts:
-                        i = 0
-                        while i < len(p):
-                            n = rng.choice((1, 7, 100, 1400, 65536))
-                            c.sendall(p[i:i + n])
-                            i += n
-                        if self._stop.wait(self.gap_s):
-                            return
-                    self.sent.set()
-                    self._stop.wait()
-                except OSError:
-                    pass
+            self._handle(c)
+
+    def _handle(self, c: socket.socket) -> None:
+        raise NotImplementedError
 
     def close(self) -> None:
         self._stop.set()
-        self._th.join(2.0)
+        self._th.join(self.JOIN_S)
         self.sock.close()
+
+
+class ScriptServer(LoopbackServer):
+    """A real HTTP server: each connection gets :func:`http_head` (or ``head``), then the
+    parts, ``gap_s`` apart, each in random-sized chunks; then it stays open until
+    :meth:`close` (so a reader error is the product's, not an end of stream)."""
+
+    def __init__(self, parts: list[bytes], gap_s: float = 0.02, seed: int = 0,
+                 head: bytes | None = None) -> None:
+        self.parts, self.gap_s, self.seed = parts, gap_s, seed
+        self.head = http_head() if head is None else head
+        self.sent = threading.Event()
+        super().__init__()
+
+    def _handle(self, c: socket.socket) -> None:
+        with c:
+            try:
+                c.recv(4096)
+                c.sendall(self.head)
+                rng = random.Random(self.seed)
+                for p in self.parts:
+                    i = 0
+                    while i < len(p):
+                        n = rng.choice((1, 7, 100, 1400, 65536))
+                        c.sendall(p[i:i + n])
+                        i += n
+                    if self._stop.wait(self.gap_s):
+                        return
+                self.sent.set()
+                self._stop.wait()
+            except OSError:
+                pass
 
     def __enter__(self) -> ScriptServer:
         return self

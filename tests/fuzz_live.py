@@ -283,36 +283,20 @@ def absurd_ts(kind: str, ts_us: int) -> str:
             "zero": "0", "int64_max": str(2**63 - 1), "u64_beyond": str(2**64 + 5)}[kind]
 
 
-class MjpegProxy:
+class MjpegProxy(ff.LoopbackServer):
     """Serves ``url`` (give it to ``companion run --camera``): the emulator's stream at
     ``upstream`` (set it once the emulator is up), parts fuzzed in the bursts of ``mav``
     (autopilot time from the parts' own ``X-Timestamp-Us``)."""
 
+    JOIN_S = 3.0
+
     def __init__(self, mav: MavlinkProxy, seed: int) -> None:
         self.upstream, self.mav = "", mav
         self.rng = random.Random(f"live-frames:{seed}")
-        self.sock = socket.socket()
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.listen(4)
-        self.url = f"http://127.0.0.1:{self.sock.getsockname()[1]}/stream.mjpg"
-        self._stop = threading.Event()
-        self._th = threading.Thread(target=self._serve, daemon=True)
-        self._th.start()
+        super().__init__()
 
-    def close(self) -> None:
-        self._stop.set()
-        self._th.join(3.0)
-        self.sock.close()
-
-    def _serve(self) -> None:
-        self.sock.settimeout(0.2)
-        while not self._stop.is_set():
-            try:
-                c, _ = self.sock.accept()
-            except OSError:
-                continue
-            threading.Thread(target=self._client, args=(c,), daemon=True).start()
+    def _handle(self, c: socket.socket) -> None:
+        threading.Thread(target=self._client, args=(c,), daemon=True).start()
 
     def _client(self, c: socket.socket) -> None:
         for _ in range(200):
