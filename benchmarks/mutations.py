@@ -44,6 +44,10 @@ T_LAW = ["tests/test_ibvs_law_step.py", STORAGE, "tests/test_sim_law_behaviour.p
 T_FS = ["tests/test_failsafe_monitors.py", "tests/test_sim_one_controller.py"]
 T_TIMING = ["tests/test_timing.py"]
 LOG = "companion/daemon/logmsgs.py"
+NORM = "companion/ibvs/normalise.py"
+HDG = "companion/ibvs/heading.py"
+T_NORM = ["tests/test_normalise.py", "tests/test_scene_defaults.py"]
+T_HDG = ["tests/test_heading.py", "tests/test_scene_defaults.py"]
 
 
 @dataclass(frozen=True)
@@ -90,6 +94,20 @@ MUTATIONS: list[Mutation] = [
        "    return out, None, replace(s, heading=f.heading)\n", T_FS),
     _m("lawrun: attitude tracking dropped", LR, "    cmd = Command(out, omega_law, omega_law + corr,",
        "    cmd = Command(out, omega_law, omega_law + 0.0 * corr,", T_FS),
+    # --- the scene normalisation (docs/derivation.md section 10)
+    _m("k1 not normalised", NORM, "    k1 = n.depth_rate_1_s / scales.lambda_min_Q\n",
+       "    k1 = n.depth_rate_1_s\n", T_NORM),
+    _m("kappa0 not normalised", NORM, "    kappa0 = (n.inner_rate_1_s - n.k3_1_s) / m3_sq\n",
+       "    kappa0 = 0.1\n", T_NORM),
+    _m("observer speed-up removed", NORM, "    return bandwidth_rad_s * r\n",
+       "    return bandwidth_rad_s\n", T_NORM),
+    _m("heading gains not scaled by the fix noise", HDG,
+       "s = min(1.0, (noise_gain_ref / noise_gain) ** exponent)", "s = 1.0", T_HDG),
+    _m("heading k_i scaled as k_p", HDG, "bias_gain_1_s2=self.bias_gain_1_s2 * s * s)",
+       "bias_gain_1_s2=self.bias_gain_1_s2 * s)", T_HDG),
+    _m("heading start: running mean removed", HDG,
+       "min(1.0, max(g.correction_gain_1_s * dt, 1.0 / n))",
+       "min(1.0, g.correction_gain_1_s * dt)", T_HDG),
     # --- (38) sign flips
     _m("(38) -delta2 flipped", BS, "        -delta2\n", "        +delta2\n", T_BS),
     _m("(38) -k3 delta3 flipped", BS, "        - g.k3 * delta3\n", "        + g.k3 * delta3\n", T_BS),

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Any
 
@@ -34,13 +34,19 @@ import numpy as np
 from companion.configtools import ConfigError, build, load_yaml
 from companion.ibvs.backstepping import ControlGains
 from companion.ibvs.features import FeatureError, image_length_scale
-from companion.ibvs.heading import DesiredView, HeadingGains, desired_bearings_W
+from companion.ibvs.heading import (
+    DesiredView,
+    HeadingGains,
+    desired_bearings_W,
+    fix_noise_gain,
+)
 from companion.ibvs.law import LawParams, Limits, Projection, b_star_from_pose
 from companion.ibvs.normalise import (
     DesiredScales,
     NormalisedGains,
     desired_scales,
     normalised_control_gains,
+    observer_bandwidth_rad_s,
 )
 from companion.ibvs.observer import ObserverGains, check_conditions_12, gain_coefficients
 
@@ -161,12 +167,17 @@ class HeadingConfig:
     ``correction_gain_1_s`` pulls the heading to the image fix, ``bias_gain_1_s2``
     estimates the gyro's yaw-rate bias (0: off); an image whose best match leaves an rms
     residual above ``max_misfit`` of the image's angular radius gives no fix (the gyro
-    carries the heading)."""
+    carries the heading). Both gains are for a fix whose noise gain
+    (``companion.ibvs.heading.fix_noise_gain``) is at most ``fix_noise_gain_ref`` (a
+    1 m square 3 m in front of a forward camera: 18.7); a noisier desired image (a smaller
+    or farther target) scales them down (``HeadingGains.for_fix_noise``)."""
 
     source: str = "target"
     correction_gain_1_s: float = 0.2
     bias_gain_1_s2: float = 0.01
     max_misfit: float = 0.1
+    fix_noise_gain_ref: float = 20.0
+    fix_noise_exponent: float = 0.5  # gains x (ref / noise gain) ** this, beyond ref
 
     def __post_init__(self) -> None:
         if self.source not in HEADING_SOURCES:
@@ -179,10 +190,16 @@ class HeadingConfig:
                              "underdamped filter beyond)")
         if not 0.0 < self.max_misfit <= 0.5:
             raise ValueError("max_misfit must be in (0, 0.5]")
+        if not (math.isfinite(self.fix_noise_gain_ref) and self.fix_noise_gain_ref > 0.0):
+            raise ValueError("fix_noise_gain_ref must be finite and > 0")
+        if not 0.0 <= self.fix_noise_exponent <= 1.0:
+            raise ValueError("fix_noise_exponent must be in [0, 1]")
 
-    def gains(self) -> HeadingGains:
-        return HeadingGains(self.correction_gain_1_s, self.bias_gain_1_s2,
-                            self.max_misfit)
+    def gains(self, view: DesiredView) -> HeadingGains:
+        """The filter's gains for the desired image ``view``."""
+        g = HeadingGains(self.correction_gain_1_s, self.bias_gain_1_s2, self.max_misfit)
+        return g.for_fix_noise(fix_noise_gain(view), self.fix_noise_gain_ref,
+                               self.fix_noise_exponent)
 
 
 @dataclass(frozen=True)
@@ -190,7 +207,9 @@ class TuningConfig:
     """Scene-normalised gains (the default; docs/derivation.md section 10,
     companion.ibvs.normalise): ``k1 = depth_rate_1_s / lambda_min(Q*)``,
     ``kappa0 = (inner_rate_1_s - k3) / lambda_max(M3* M3*^T)`` at the desired image,
-    ``k2``, ``k3``, ``kappa_rho``, ``kappa_a`` as given. ``controller.gains`` (raw gains,
+    ``k2``, ``k3``, ``kappa_rho``, ``kappa_a`` as given; a pole-placement observer's
+    bandwidth raised by ``lambda_min(Q*) / observer_lambda_ref`` (at most
+    ``observer_speedup_max`` times, never lowered). ``controller.gains`` (raw gains,
     e.g. the paper's) replaces it."""
 
     depth_rate_1_s: float = 0.2
@@ -199,6 +218,15 @@ class TuningConfig:
     inner_rate_1_s: float = 40.0
     kappa_rho: float = 0.01
     kappa_a: float = 0.01
+    observer_lambda_ref: float = 0.4
+    observer_speedup_max: float = 2.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.observer_lambda_ref) and self.observer_lambda_ref > 0.0):
+            raise ValueError("observer_lambda_ref must be finite and > 0")
+        if not (math.isfinite(self.observer_speedup_max) and
+                1.0 <= self.observer_speedup_max <= 10.0):
+            raise ValueError("observer_speedup_max must be in [1, 10]")
 
     def spec(self) -> NormalisedGains:
         return NormalisedGains(self.depth_rate_1_s, self.k2_1_s, self.k3_1_s,
@@ -286,7 +314,19 @@ class ControllerConfig:
         assert self.tuning is not None
         rho0, _a0 = self.initial_estimates()
         return normalised_control_gains(self.tuning.spec(), self.desired_scales, rho0,
-                                        gain_coefficients(self.observer.gains()))
+                                        gain_coefficients(self.observer_gains))
+
+    @cached_property
+    def observer_gains(self) -> ObserverGains:
+        """The observer's gains: as configured, or with the normalised design a
+        pole-placement bandwidth that follows the desired image (TuningConfig)."""
+        g = self.observer.gains()
+        t = self.tuning
+        if t is None or g.design != "pole_placement":
+            return g
+        return replace(g, bandwidth_rad_s=observer_bandwidth_rad_s(
+            g.bandwidth_rad_s, self.desired_scales.lambda_min_Q, t.observer_lambda_ref,
+            t.observer_speedup_max))
 
     def desired_view(self) -> DesiredView | None:
         """The desired image for the compass-free heading (None: the autopilot's yaw)."""
@@ -331,9 +371,8 @@ class ControllerConfig:
         eta = np.asarray(self.desired.normal_W, dtype=float)
         yaw = self.desired.yaw_deg
         yaw_sp = np.radians(yaw) if yaw is not None else float(np.arctan2(eta[1], eta[0]))
-        o = self.observer
         return LawParams(
-            observer=o.gains(),
+            observer=self.observer_gains,
             control=self.control_gains,
             limits=Limits(rate_max_rad_s=lim.rate_max_rad_s,
                           yaw_rate_max_rad_s=lim.yaw_rate_max_rad_s,

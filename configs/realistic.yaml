@@ -33,11 +33,14 @@ controller:
   allow_unproven_gains: true       # pole-placement observer gains are outside the proof of (12)
   rate_hz: 50.0
   # the scene-normalised gains (docs/derivation.md section 10): k1 = 0.2 / lambda_min(Q*)
-  # (0.498 here), kappa0 from the inner rate 40 1/s (0.0583 here); raw gains instead:
+  # (0.498 here), kappa0 from the inner rate 40 1/s (0.0576 here), the observer's
+  # bandwidth x lambda_min(Q*) / 0.4 when above it, at most x 2 (1.004 rad/s here);
+  # raw gains instead:
   # gains: {k1: 0.5, k2: 0.5, k3: 0.5, kappa_rho: 0.01, kappa_a: 0.01, kappa0: 0.1}
   tuning: {depth_rate_1_s: 0.2, k2_1_s: 0.5, k3_1_s: 0.5, inner_rate_1_s: 40.0,
-           kappa_rho: 0.01, kappa_a: 0.01}
-  # all observer poles at -1 rad/s (docs/derivation.md); (11) leaves the depth direction
+           kappa_rho: 0.01, kappa_a: 0.01, observer_lambda_ref: 0.4,
+           observer_speedup_max: 2.0}
+  # all observer poles at -bandwidth (docs/derivation.md); (11) leaves the depth direction
   # with a force-estimate time constant of minutes, which a 1 % thrust error turns into
   # a fly-away
   observer: {design: pole_placement, bandwidth_rad_s: 1.0}

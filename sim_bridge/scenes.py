@@ -68,6 +68,7 @@ class Scene:
     hover_thrust_error: float = 0.01  # the realistic scene's 1 %
     wind_W_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     overrides: dict[str, Any] = field(default_factory=dict)  # dotted controller keys
+    sensing: dict[str, Any] = field(default_factory=dict)  # replaces sensing.<key>
 
 
 def target_marks(s: Scene) -> list[list[float]]:
@@ -113,6 +114,7 @@ def scenario_dict(s: Scene, base: dict[str, Any] | None = None) -> dict[str, Any
     d["simulation"]["duration_s"] = DURATION_S
     if any(s.wind_W_m_s):
         d["wind"] = {"mean_W_m_s": list(s.wind_W_m_s)}
+    d["sensing"] = {**d.get("sensing", {}), **s.sensing}
     return d
 
 
@@ -137,6 +139,21 @@ def default_scenes() -> list[Scene]:
         Scene("downward 2 m, steady wind (2, 2, 0) m/s", camera="downward", distance_m=2.0,
               wind_W_m_s=(2.0, 2.0, 0.0)),
     ]
+    return rows
+
+
+def design_scenes() -> list[Scene]:
+    """The rows behind the heading filter's design choices (docs/derivation.md section
+    10), not part of the issue's table: the 1 m square at 8 m with a yaw gyro bias of
+    0.001 rad/s under each scaling of the filter's gains (exponent 0: unscaled, 0.5: the
+    default, 1: the steady Kalman gain), and without the scene's roll/pitch bias."""
+    rows = [Scene(f"forward 1 m at 8 m, yaw gyro bias 0.001 rad/s, gain exponent {e:g}",
+                  distance_m=8.0, sensing={"gyro_bias_rad_s": [0.0, 0.0, 0.001]},
+                  overrides={"heading.fix_noise_exponent": e}) for e in (0.0, 0.5, 1.0)]
+    rows += [Scene(f"forward 1 m at 8 m, gain exponent {e:g}", distance_m=8.0,
+                   overrides={"heading.fix_noise_exponent": e}) for e in (0.0, 1.0)]
+    rows.append(Scene("forward 1 m at 8 m, no roll/pitch bias", distance_m=8.0,
+                      sensing={"attitude_bias_deg": [0.0, 0.0, 0.0]}))
     return rows
 
 
@@ -242,15 +259,29 @@ def table(results: Sequence[SceneResult]) -> str:
 
 
 def bench_main(argv: Sequence[str] | None = None) -> int:
-    """``benchmarks/bench_scenes.py [--jobs N] [--only SUBSTRING]``: fly the table and
-    print it (progress on stderr)."""
+    """``benchmarks/bench_scenes.py [--jobs N] [--only SUBSTRING] [--seeds 0,1,2]
+    [--design]``: fly
+    the table and print it (progress on stderr)."""
     import argparse
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--jobs", type=int, default=1)
     ap.add_argument("--only", default="", help="the rows whose name contains this")
+    ap.add_argument("--design", action="store_true",
+                    help="the heading filter's design rows instead of the issue's table")
+    ap.add_argument("--seeds", default="0", help="noise seeds, comma-separated (each row "
+                    "flown at each; the shipped table is seed 0)")
     a = ap.parse_args(argv)
-    scenes = [s for s in default_scenes() if a.only in s.name]
-    res = fly_scenes(scenes, a.jobs, progress=lambda m: print(m, file=sys.stderr, flush=True))
+    seeds = [int(x) for x in a.seeds.split(",")]
+    scenes = [s for s in (design_scenes() if a.design else default_scenes())
+              if a.only in s.name]
+    cases = []
+    for seed in seeds:
+        for s in scenes:
+            d = scenario_dict(s)
+            d["simulation"]["seed"] = seed
+            name = s.name if seeds == [0] else f"{s.name}, seed {seed}"
+            cases.append((name, d, s.overrides))
+    res = fly_many(cases, a.jobs, progress=lambda m: print(m, file=sys.stderr, flush=True))
     print(table(res))
     return 0 if all(r.passed for r in res) else 1

@@ -169,13 +169,19 @@ def test_no_fix_when_the_image_cannot_give_one() -> None:
 G = HeadingGains(correction_gain_1_s=0.2, bias_gain_1_s2=0.01, max_misfit=0.1)
 
 
-def _run(yaw_true, gyro_r, fix_of, t_end: float, e0: float = 0.0, dt: float = 0.02):
+def _run(yaw_true, gyro_r, fix_of, t_end: float, e0: float = 0.0, dt: float = 0.02,
+         n0: int = 1):
     """Filter a scene of true yaw ``yaw_true(t)`` and gyro yaw rate ``gyro_r(t)`` with
-    image fixes ``fix_of(t, yaw)``; returns times, estimate errors and bias estimates."""
+    image fixes ``fix_of(t, yaw)``, from a first fix ``e0`` off counted as ``n0`` fixes
+    (large: a running filter, past its start); returns times, estimate errors and bias
+    estimates."""
+    from dataclasses import replace
+
     from companion.ibvs.heading import HeadingFix
 
     s = heading_start(0.0, 0.0, 0.0, np.array([0.0, 0.0, gyro_r(0.0)]),
                       HeadingFix(yaw_true(0.0) + e0, 0.0, 1))
+    s = replace(s, n_fixes=n0)
     out = []
     for k in range(1, round(t_end / dt) + 1):
         t = k * dt
@@ -192,10 +198,27 @@ def test_fusion_error_decays_as_the_critically_damped_filter() -> None:
     from companion.ibvs.heading import HeadingFix
 
     e0 = 0.1
-    r = _run(lambda t: 0.3, lambda t: 0.0, lambda t, y: HeadingFix(y, 0.0, 1), 60.0, e0=e0)
+    r = _run(lambda t: 0.3, lambda t: 0.0, lambda t, y: HeadingFix(y, 0.0, 1), 60.0, e0=e0,
+             n0=10**9)
     a = 0.5 * G.correction_gain_1_s
     expect = e0 * (1.0 - a * r[:, 0]) * np.exp(-a * r[:, 0])
     assert np.max(np.abs(r[:, 1] - expect)) < 0.01 * e0
+
+
+def test_fusion_starts_as_the_running_mean_of_the_fixes() -> None:
+    """From its first fix (``e0`` off, the others exact) the estimate is the mean of the
+    fixes so far: the error after the n-th fix is ``e0 / n`` while ``1 / n > k_p dt``
+    (n < 250 at 0.2 1/s and 50 Hz), to 1 % of e0 (the bias estimate's coupling:
+    ``k_i dt sum(e)`` ~ 1e-3 e0 rad/s over 5 s); then the filter's own gain: 1 / (k_p t)
+    falls no further than the filter (e0 / 250 at the switch, below 2e-3 e0 at 60 s)."""
+    from companion.ibvs.heading import HeadingFix
+
+    e0 = 0.1
+    r = _run(lambda t: 0.3, lambda t: 0.0, lambda t, y: HeadingFix(y, 0.0, 1), 60.0, e0=e0)
+    n = np.arange(2, 2 + len(r))
+    start = n < 250
+    assert np.max(np.abs(r[start, 1] - e0 / n[start])) < 0.01 * e0
+    assert abs(r[-1, 1]) < 2e-3 * e0
 
 
 def test_fusion_rejects_a_gyro_bias_and_bridges_missing_fixes() -> None:
@@ -217,3 +240,79 @@ def test_fusion_rejects_a_gyro_bias_and_bridges_missing_fixes() -> None:
     assert abs(float(np.mean(last[:, 2])) - 0.01) < 0.05 * 0.01
     assert math.degrees(float(np.sqrt(np.mean(last[:, 1] ** 2)))) < 0.3
     assert abs(math.degrees(float(np.mean(last[:, 1])))) < 0.1
+
+
+# ------------------------------------------------------- the gains follow the fix's noise
+def _square_view(camera: str, size_m: float, dist_m: float) -> DesiredView:
+    h = 0.5 * size_m
+    if camera == "forward":
+        marks = np.array([[0.0, u, -3.0 + v] for u, v in ((h, -h), (-h, -h), (-h, h), (h, h))])
+        xi, eta = np.array([-dist_m, 0.0, -3.0]), FWD_ETA
+    else:
+        marks = np.array([[u, v, 0.0] for u, v in ((h, -h), (-h, -h), (-h, h), (h, h))])
+        xi, eta = np.array([0.0, 0.0, -dist_m]), DOWN_ETA
+    return DesiredView.of(desired_bearings_W(marks, xi), eta)
+
+
+@pytest.mark.parametrize("camera,size_m,dist_m", [("forward", 1.0, 3.0), ("forward", 1.0, 8.0),
+                                                  ("downward", 1.0, 2.0)])
+def test_fix_noise_gain_is_the_monte_carlo_spread_of_the_fix(camera, size_m, dist_m) -> None:
+    """``fix_noise_gain`` against 4000 fixes of the desired image with 1e-4 rad of
+    independent noise on each bearing component (small enough to stay linear): the std of
+    the fix / 1e-4 within 5 % (the Monte Carlo std's own error is 1.1 %, 1 sigma)."""
+    from companion.ibvs.heading import _view_basis, fix_noise_gain
+
+    view = _square_view(camera, size_m, dist_m)
+    g = fix_noise_gain(view)
+    rng = np.random.default_rng(7)
+    sig = 1e-4
+    psi = []
+    for _ in range(4000):
+        p = view.b_W.copy()
+        for i in range(view.n_marks):
+            e1, e2, _m = _view_basis(p[i:i + 1])
+            p[i] += sig * (rng.standard_normal() * e1 + rng.standard_normal() * e2)
+        psi.append(heading_fix(p, 0.0, 0.0, view, 0.0, 0.5).yaw_rad)
+    assert np.std(psi) / sig == pytest.approx(g, rel=0.05)
+
+
+def test_fix_noise_gain_of_a_pad_below_is_the_rotation_of_its_image() -> None:
+    """Closed form for a downward camera above a square pad's centre: the heading is the
+    image's rotation, each mark's tangential noise moves it by ``sigma / sin(theta)``, so
+    the gain is ``1 / (sin(theta) sqrt(N))`` (1 m pad, 2 m: tan(theta) = 0.354, 1.50; to
+    1e-6, the central difference's error). The forward camera's keystone is far weaker
+    and falls about as the target's angular size squared: 3 m -> 8 m multiplies the gain
+    by 6.87 ((8/3)^2 = 7.1)."""
+    from companion.ibvs.heading import fix_noise_gain
+
+    th = math.atan(math.sqrt(0.5) / 2.0)
+    want = 1.0 / (math.sin(th) * 2.0)
+    got = fix_noise_gain(_square_view("downward", 1.0, 2.0))
+    assert got == pytest.approx(want, rel=1e-6)
+    r = fix_noise_gain(_square_view("forward", 1.0, 8.0)) / \
+        fix_noise_gain(_square_view("forward", 1.0, 3.0))
+    assert 6.5 < r < 8.0
+
+
+def test_the_filter_gains_shrink_as_the_square_root_of_the_fix_noise_beyond_the_ref() -> None:
+    """Up to the reference the gains stay; at 4x the reference k_p halves and k_i drops
+    by 4 (the damping ratio kept); a non-finite noise gain is refused by name. Through
+    the config: a 1 m square from 3 m (gain 18.7 < 20) keeps 0.2 / 0.01; from 8 m (128.7)
+    gets 0.0788 / 0.00155."""
+    from companion.config import HeadingConfig
+
+    g = HeadingGains(0.2, 0.01, 0.1)
+    assert g.for_fix_noise(15.0, 20.0) == g
+    h = g.for_fix_noise(80.0, 20.0)
+    assert (h.correction_gain_1_s, h.bias_gain_1_s2) == pytest.approx((0.1, 0.0025))
+    assert h.max_misfit == 0.1
+    with pytest.raises(ValueError, match="fix noise gain nan"):
+        g.for_fix_noise(math.nan, 20.0)
+    cfg = HeadingConfig()
+    near = cfg.gains(_square_view("forward", 1.0, 3.0))
+    far = cfg.gains(_square_view("forward", 1.0, 8.0))
+    assert (near.correction_gain_1_s, near.bias_gain_1_s2) == (0.2, 0.01)
+    assert far.correction_gain_1_s == pytest.approx(0.2 * math.sqrt(20.0 / 128.75), rel=1e-3)
+    assert far.bias_gain_1_s2 == pytest.approx(far.correction_gain_1_s**2 / 4.0, rel=1e-9)
+    with pytest.raises(ValueError, match="fix_noise_gain_ref"):
+        HeadingConfig(fix_noise_gain_ref=0.0)

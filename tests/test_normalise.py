@@ -186,3 +186,27 @@ def test_tuning_is_the_default_raw_gains_remain_and_both_are_refused() -> None:
     d["controller"]["tuning"] = {"inner_rate_1_s": 80.0}
     with pytest.raises(ConfigError, match="rate_hz"):
         load_controller(d)
+
+
+def test_the_observer_speeds_up_with_the_desired_images_depth_sensitivity() -> None:
+    """Pole placement at 1 rad/s, normalised: x lambda_min(Q*) / 0.4 when above 0.4, at most
+    x 2, never slower (realistic 0.4016: 1.004; a 1 m pad 2 m below: 0.7095 -> 1.774;
+    a 2 m square at 3 m: 1.105 -> the cap 2; 8 m: 0.129 -> 1). The law, the gains'
+    kappa0 and the linear model all use the sped-up one; raw gains keep 1 rad/s."""
+    from companion.ibvs.normalise import observer_bandwidth_rad_s
+
+    assert observer_bandwidth_rad_s(1.0, 0.3, 0.4, 2.0) == 1.0
+    assert observer_bandwidth_rad_s(1.0, 0.6, 0.4, 2.0) == pytest.approx(1.5)
+    assert observer_bandwidth_rad_s(1.0, 1.2, 0.4, 2.0) == 2.0
+    pad = Scene("downward 1 m pad, 2 m above", camera="downward", distance_m=2.0)
+    want = {"realistic.yaml as shipped (1 m, 3 m, hover +1 %)": 0.401637 / 0.4,
+            pad.name: 0.709513 / 0.4, BIG.name: 2.0, FAR.name: 1.0}
+    for sc in (SCENES["realistic.yaml as shipped (1 m, 3 m, hover +1 %)"], pad, BIG, FAR):
+        c = _controller(sc)
+        assert c.observer_gains.bandwidth_rad_s == pytest.approx(want[sc.name], rel=1e-4)
+        assert c.law_params().observer == c.observer_gains
+        assert _controller(sc, raw=True).law_params().observer.bandwidth_rad_s == 1.0
+    d = scenario_dict(pad)
+    d["controller"]["tuning"]["observer_speedup_max"] = 0.5
+    with pytest.raises(ConfigError, match="observer_speedup_max"):
+        load_controller(d)

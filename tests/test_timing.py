@@ -250,16 +250,17 @@ def observer_error_matrix(coeffs: GainCoefficients, s: float, tau_s: float) -> n
 
 
 def test_predicted_innovation_keeps_the_observer_exponentially_stable() -> None:
-    """The shipped pole placement (all poles at -1 1/s without delay): for every Q
-    eigenvalue in [0.1, 10] and a frame up to frame_prediction_max_s = 0.5 s old the
-    observer error still decays, its slowest pole no slower than -0.5 1/s (computed:
-    -0.52); at tau = 0 the matrix is the paper's error dynamics (14) with its triple
-    pole at -1."""
+    """The shipped pole placement (all poles at -omega without delay; omega = 1.004 1/s at
+    the realistic scene, section 10): for every Q eigenvalue in [0.1, 10] and a frame up
+    to frame_prediction_max_s = 0.5 s old the observer error still decays, its slowest
+    pole no slower than -0.5 1/s (computed: -0.52); at tau = 0 the matrix is the paper's
+    error dynamics (14) with its triple pole at -omega."""
     cfg = load_controller("configs/realistic.yaml")
     c = cfg.law_params().coeffs
-    assert cfg.frame_prediction_max_s == 0.5
+    w = cfg.observer_gains.bandwidth_rad_s
+    assert cfg.frame_prediction_max_s == 0.5 and w == pytest.approx(0.401637 / 0.4, rel=1e-5)
     for s in np.geomspace(0.1, 10.0, 40):
-        assert np.allclose(np.linalg.eigvals(observer_error_matrix(c, s, 0.0)).real, -1.0,
+        assert np.allclose(np.linalg.eigvals(observer_error_matrix(c, s, 0.0)).real, -w,
                            atol=1e-4)
         for tau in np.linspace(0.02, 0.5, 13):
             assert np.linalg.eigvals(observer_error_matrix(c, s, tau)).real.max() < -0.5

@@ -21,9 +21,9 @@ PX4 = os.path.join(os.path.dirname(REALISTIC), "daemon", "emulator_px4.yaml")
 def test_tune_writes_the_checked_design_explicitly(tmp_path) -> None:
     """A daemon config with raw gains (no world sections: the realistic plant around its
     target): the written gains are the normalised design of its desired image
-    (k1 = 0.2 / 0.40164, kappa0 = 0.058274) and the monitors' thresholds, which the
-    raw-gain file then runs as absolute values (the same per-session Q bound); every
-    check is flown (2 s here)."""
+    (k1 = 0.2 / 0.40164, kappa0 = 0.057557 with the observer at 1.004 rad/s) and the
+    monitors' thresholds, which the raw-gain file then runs as absolute values (the same
+    per-session Q bound); every check is flown (2 s here)."""
     out = tmp_path / "tuned.yaml"
     rc = main(["tune", PX4, "--out", str(out), "--duration", "2"])
     assert rc in (0, 1)
@@ -34,8 +34,11 @@ def test_tune_writes_the_checked_design_explicitly(tmp_path) -> None:
     designed = load_controller(REALISTIC)  # the same desired image, normalised
     assert not tuned.normalised
     assert tuned.control_gains == pytest.approx(designed.control_gains)
+    # the observer's bandwidth the design chose (1.004 rad/s here), written explicitly
+    assert tuned.law_params().observer == designed.law_params().observer
+    assert tuned.observer_gains.bandwidth_rad_s == pytest.approx(0.4016371 / 0.4, rel=1e-6)
     assert tuned.control_gains.k1 == pytest.approx(0.2 / 0.4016371, rel=1e-6)
-    assert tuned.control_gains.kappa0 == pytest.approx(0.0582738, rel=1e-5)
+    assert tuned.control_gains.kappa0 == pytest.approx(0.0575568, rel=1e-5)
     import yaml
 
     fs = yaml.safe_load(text)["daemon"]["failsafe"]

@@ -123,8 +123,9 @@ class SessionParams:
         return self.controller.desired_view()
 
     @cached_property
-    def heading_gains(self) -> HeadingGains:
-        return self.controller.heading.gains()
+    def heading_gains(self) -> HeadingGains | None:  # None: the autopilot's yaw
+        v = self.desired_view
+        return None if v is None else self.controller.heading.gains(v)
 
 
 @dataclass(frozen=True)
@@ -174,6 +175,7 @@ def frame(inp: TickInput, sp: SessionParams, prev: HeadingState | None
         return inp.R_WB, None
     roll, pitch, yaw_ap = inp.rpy_rad
     g = sp.heading_gains
+    assert g is not None  # a desired view has its gains
     fix = heading_fix(inp.p_B, roll, pitch, view, yaw_ap if prev is None else prev.yaw_rad,
                       g.max_misfit)
     if prev is None:

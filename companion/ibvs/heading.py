@@ -47,7 +47,10 @@ conditioned); a forward camera facing a vertical target sees it only through per
 (the keystone of the image: a yaw and a lateral offset differ at second order in the
 target's angular size), so the fix is noisier by ``d / l`` and is averaged by the filter.
 
-**Fusion** (:func:`heading_update`). A complementary filter with gyro-bias estimation:
+**Fusion** (:func:`heading_update`). It starts as the running mean of the fixes
+(gyro-propagated: gain ``1 / n`` at the n-th fix, as a Kalman filter from an uninformed
+prior) and continues, once ``k_p dt`` exceeds ``1 / n``, as a complementary filter with
+gyro-bias estimation:
 ``dpsi/dt = psidot_gyro - b + k_p e``, ``db/dt = -k_i e``, ``e = wrap(psi_fix - psi)``,
 ``psidot_gyro = (q sin(roll) + r cos(roll)) / cos(pitch)`` (ZYX Euler rate from the body
 rates, trapezoid between ticks). Its error obeys ``[psi~, b~]' = [[-k_p, -1], [k_i, 0]]
@@ -61,7 +64,7 @@ Pure numpy: no I/O, no clocks.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -243,16 +246,52 @@ def heading_fix(p_B: Array, roll_rad: float, pitch_rad: float, view: DesiredView
     return HeadingFix(_wrap(float(psi[k])), float(rms[k]), int(cand.size))
 
 
+def fix_noise_gain(view: DesiredView, eps_rad: float = 1e-6) -> float:
+    """The image fix's heading noise per rad of bearing noise at the desired image: the
+    rms of ``d psi / d n_j`` over the two tangent components of every mark (independent
+    noise of equal size), by central differences at the desired pose (level, yaw 0: the
+    body bearings are ``view.b_W``). 18.7 for a 1 m square seen from 3 m by a forward
+    camera, 129 from 8 m (the keystone weakens about as ``(l / d)^2``), 1.5 for a 1 m pad
+    2 m under a downward camera (the image's rotation: ``1 / (sin(theta) sqrt(N))``)."""
+    b = view.b_W
+    sq = 0.0
+    for i in range(view.n_marks):
+        e1, e2, _m = _view_basis(b[i:i + 1])
+        for e in (e1, e2):
+            psi = []
+            for sgn in (1.0, -1.0):
+                p = b.copy()
+                p[i] = p[i] + sgn * eps_rad * e
+                p[i] /= np.linalg.norm(p[i])
+                psi.append(heading_fix(p, 0.0, 0.0, view, 0.0, 0.5).yaw_rad)
+            sq += ((psi[0] - psi[1]) / (2.0 * eps_rad)) ** 2
+    return math.sqrt(sq)
+
+
 # ------------------------------------------------------------------ fusion with the gyro
 @dataclass(frozen=True)
 class HeadingGains:
     """Complementary filter: ``correction_gain_1_s`` (k_p) pulls the heading to the image
     fix, ``bias_gain_1_s2`` (k_i) estimates the gyro's yaw-rate bias (0: none)."""
 
-    correction_gain_1_s: float = 0.2
-    bias_gain_1_s2: float = 0.01
-    max_misfit: float = 0.1  # rms residual / the image's angular radius of a usable fix
+    correction_gain_1_s: float
+    bias_gain_1_s2: float
+    max_misfit: float  # rms residual / the image's angular radius of a usable fix
     max_bias_rad_s: float = 0.05  # projection of the bias estimate
+
+    def for_fix_noise(self, noise_gain: float, noise_gain_ref: float,
+                      exponent: float = 0.5) -> HeadingGains:
+        """The gains for a fix of ``noise_gain`` (:func:`fix_noise_gain`): as given up
+        to ``noise_gain_ref``, beyond it ``k_p`` scaled by ``s = (ref / noise_gain) **
+        exponent`` and ``k_i`` by ``s^2`` (the same damping ratio). Why the square root
+        by default: the steady Kalman gain of a gyro random walk against the fix's white
+        noise falls as ``1 / noise_gain`` (exponent 1), which rejects a gyro bias too
+        slowly (docs/derivation.md section 10)."""
+        if not (math.isfinite(noise_gain) and noise_gain > 0.0):
+            raise ValueError(f"fix noise gain {noise_gain} must be finite and > 0")
+        s = min(1.0, (noise_gain_ref / noise_gain) ** exponent)
+        return replace(self, correction_gain_1_s=self.correction_gain_1_s * s,
+                       bias_gain_1_s2=self.bias_gain_1_s2 * s * s)
 
 
 @dataclass(frozen=True)
@@ -262,6 +301,7 @@ class HeadingState:
     gyro_bias_rad_s: float  # estimated bias of the gyro's Euler yaw rate
     yaw_rate_rad_s: float  # the gyro's Euler yaw rate at t_s (start of the next trapezoid)
     fix: HeadingFix  # this tick's image fix
+    n_fixes: int = 1  # usable fixes fused so far (the start's running mean)
 
     def R_WB(self, roll_rad: float, pitch_rad: float) -> Array:
         """The features' inertial frame: roll and pitch as given, yaw from the estimate."""
@@ -292,8 +332,12 @@ def heading_update(s: HeadingState, t_s: float, roll_rad: float, pitch_rad: floa
     rate = euler_yaw_rate(roll_rad, pitch_rad, omega_B_rad_s)
     yaw = s.yaw_rad + dt * (0.5 * (s.yaw_rate_rad_s + rate) - s.gyro_bias_rad_s)
     bias = s.gyro_bias_rad_s
+    n = s.n_fixes
     if fix.ok:
         e = _wrap(fix.yaw_rad - yaw)
-        yaw += min(1.0, g.correction_gain_1_s * dt) * e
+        n += 1
+        # the start: the running mean of the fixes (gyro-propagated), until the filter's
+        # own gain is the larger (a Kalman gain from an uninformed prior falls as 1 / n)
+        yaw += min(1.0, max(g.correction_gain_1_s * dt, 1.0 / n)) * e
         bias = min(max(bias - g.bias_gain_1_s2 * dt * e, -g.max_bias_rad_s), g.max_bias_rad_s)
-    return HeadingState(t_s, _wrap(yaw), bias, rate, fix)
+    return HeadingState(t_s, _wrap(yaw), bias, rate, fix, n)

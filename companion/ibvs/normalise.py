@@ -23,6 +23,13 @@ rate already. The normalised design fixes:
   ``2 / dt`` (100 1/s at 50 Hz) the discrete law's inner loop is unstable;
 - ``k2``, ``k3`` as given (rates);
 
+- the pole-placement observer's bandwidth ``omega`` as configured up to
+  ``lambda_min(Q*) = lambda_ref``, raised in proportion beyond it, up to
+  ``speedup_max x omega`` (:func:`observer_bandwidth_rad_s`): a near or large target
+  measures depth with less noise, and there a thrust error along the depth axis (a
+  downward camera) drove the image out of the monitors' bounds before a 1 rad/s
+  observer had estimated the force;
+
 and the monitors' scales: ``lambda_min(Q*)`` (``Q > sigma I``) and
 ``lambda_max(Q0*)`` (``|delta1|``, which is ``Q0* (xi - xi*) / d`` near the set point).
 
@@ -107,3 +114,11 @@ def linear_closed_loop(k1: float, k2: float, c3: float, s: float, a: float) -> A
     """The linearised closed loop of one eigen-direction (module docstring), the matrix
     of ``(y1, y2, y3)``: its eigenvalues are the closed-loop poles along it."""
     return np.array([[-k1 * s, -1.0, 0.0], [a * s * s, -k2, 1.0], [0.0, -1.0, -c3]])
+
+
+def observer_bandwidth_rad_s(bandwidth_rad_s: float, lambda_min_Q_star: float,
+                             lambda_ref: float, speedup_max: float) -> float:
+    """The pole-placement observer's bandwidth for a desired image (module docstring):
+    ``omega x min(max(lambda_min(Q*) / lambda_ref, 1), speedup_max)``."""
+    r = min(max(lambda_min_Q_star / lambda_ref, 1.0), speedup_max)
+    return bandwidth_rad_s * r

@@ -1,0 +1,31 @@
+"""The shipped defaults in the scenes that needed the fix-noise heading gains and the
+sped-up observer (issue 11; docs/derivation.md section 10), flown through the daemon's
+own tick with the monitors on (:func:`sim_bridge.scenes.fly`) for 60 s. The bound is the
+issue's "done when" at 60 s (0.10 m, no failsafe), written before measuring; what the
+table measured at 60 s (docs/figures/bench_scenes.txt) is 0.008 m for the pad rows and
+0.041 m at 8 m. Each row failed before its fix: the pad rows tripped ``delta1`` /
+``q_low`` at 1.5 / 1.8 s with a 1 rad/s observer, the 8 m row was 0.13 m at 60 s with the
+heading gain of a 3 m scene."""
+
+from __future__ import annotations
+
+import pytest
+
+from sim_bridge.scenes import BOUND_60_M, Scene, fly, scenario_dict
+
+ROWS = [
+    Scene("downward 1 m pad, 2 m above, hover +20%", camera="downward", distance_m=2.0,
+          hover_thrust_error=0.2),
+    Scene("downward 1 m pad, 2 m above, hover -20%", camera="downward", distance_m=2.0,
+          hover_thrust_error=-0.2),
+    Scene("forward 1 m square, set point 8 m", distance_m=8.0),
+]
+
+
+@pytest.mark.parametrize("scene", ROWS, ids=lambda s: s.name)
+def test_the_shipped_defaults_hold_the_scene_at_60_s(scene: Scene) -> None:
+    d = scenario_dict(scene)
+    d["simulation"]["duration_s"] = 60.0
+    r = fly(scene.name, d)
+    assert r.failsafe_monitor is None and r.fault is None, (r.failsafe_monitor, r.fault)
+    assert r.error_at_m[60.0] is not None and r.error_at_m[60.0] < BOUND_60_M, r.error_at_m
