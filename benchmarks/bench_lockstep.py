@@ -4,9 +4,14 @@ how it fares on a loaded machine. For each flavour it flies the loopback twice w
 20 s, the achieved simulated/wall ratio and whether the two metrics.json are identical.
 
     .venv/bin/python benchmarks/bench_lockstep.py [--busy 2] [--duration 30] [--out DIR]
+    .venv/bin/python benchmarks/bench_lockstep.py --real-time [--busy 2] [--duration 60]
 
 Requirement (issue 12), written before the measurement: both flavours converge below
 0.06 m with two busy processes beside them, and two flights give identical metrics.json.
+``--real-time`` (issue 11: "`sim-bridge loopback` on a machine loaded by two busy
+processes ends below 0.06 m, both flavours"): one real-time flight per flavour (no
+lockstep: the frames' latency and the ticks jitter with the load), final error against
+the same 0.06 m.
 """
 
 from __future__ import annotations
@@ -32,13 +37,42 @@ def _spin() -> None:  # a busy process: what a loaded board or CI runner has bes
         pass
 
 
+def _real_time(out: Path, busy: int, duration_s: float) -> int:
+    hogs = [mp.Process(target=_spin, daemon=True) for _ in range(busy)]
+    for h in hogs:
+        h.start()
+    ok = True
+    try:
+        for ap_name in ("px4", "ardupilot"):
+            d = out / f"{ap_name}_rt"
+            t0 = time.monotonic()
+            r = run_loopback(str(d), ap_name, speed=1.0, duration_s=duration_s,
+                             progress=False)
+            wall = time.monotonic() - t0
+            good = r.converged and r.final_position_error_m < BOUND_M
+            ok = ok and good
+            print(f"{ap_name} real time: final {r.final_position_error_m:.4f} m, at 20 s "
+                  f"{r.error_at_s.get('20', float('nan')):.4f} m, converged {r.converged}, "
+                  f"{wall:.1f} s wall for {duration_s:g} s of servoing, {busy} busy "
+                  f"processes beside; below {BOUND_M} m: {good}", flush=True)
+    finally:
+        for h in hogs:
+            h.terminate()
+    print(f"bench_lockstep --real-time: {'PASS' if ok else 'FAIL'} ({out})")
+    return 0 if ok else 1
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--busy", type=int, default=2, help="busy-looping processes beside")
     ap.add_argument("--duration", type=float, default=30.0, help="servoing time [s]")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--real-time", action="store_true",
+                    help="one real-time flight per flavour (issue 11), not lockstep")
     a = ap.parse_args()
     out = Path(a.out or tempfile.mkdtemp(prefix="bench_lockstep_"))
+    if a.real_time:
+        return _real_time(out, a.busy, a.duration)
     hogs = [mp.Process(target=_spin, daemon=True) for _ in range(a.busy)]
     for h in hogs:
         h.start()

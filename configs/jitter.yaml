@@ -33,7 +33,11 @@ controller:
   sigma: 0.3
   allow_unproven_gains: true       # pole-placement observer gains are outside the proof of (12)
   rate_hz: 50.0
-  gains: {k1: 0.5, k2: 0.5, k3: 0.5, kappa_rho: 0.01, kappa_a: 0.01, kappa0: 0.1}
+  # the product's default: gains and monitors normalised by the desired image
+  # (docs/derivation.md section 10; configs/realistic.yaml)
+  tuning: {depth_rate_1_s: 0.2, k2_1_s: 0.5, k3_1_s: 0.5, inner_rate_1_s: 40.0,
+           kappa_rho: 0.01, kappa_a: 0.01, observer_lambda_ref: 0.4,
+           observer_speedup_max: 2.0}
   # all observer poles at -1 rad/s (docs/derivation.md); (11) leaves the depth direction
   # with a force-estimate time constant of minutes, which a 1 % thrust error turns into
   # a fly-away

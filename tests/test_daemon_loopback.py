@@ -255,7 +255,7 @@ def test_replay_with_a_changed_gain_departs_at_the_first_step(px4: Flight) -> No
     from companion.logs.replay import replay
 
     base = replay(px4.out / "companion.tlog")
-    r = replay(px4.out / "companion.tlog", {"gains.k1": 0.8})
+    r = replay(px4.out / "companion.tlog", {"tuning.depth_rate_1_s": 0.32})
     assert not r.reproduced
     assert r.first_divergence_t_s == pytest.approx(base.series.t_s[0], abs=1e-9)
     om = next(f for f in r.fields if f.name == "omega_sent")

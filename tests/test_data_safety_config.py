@@ -73,8 +73,8 @@ def _paper_gains_broken(d: dict[str, Any]) -> None:
 Mut = Callable[[dict[str, Any]], None]
 # (mutation of the daemon config, extra args, key, reason); the file is the config
 DAEMON_CASES: dict[str, tuple[Mut | None, list[str], str, str]] = {
-    "wrong type": (lambda d: d["controller"]["gains"].update(k1="fast"), [],
-                   "controller.gains.k1", "expected a number, got 'fast'"),
+    "wrong type": (lambda d: d["controller"]["tuning"].update(k2_1_s="fast"), [],
+                   "controller.tuning.k2_1_s", "expected a number, got 'fast'"),
     "wrong type (daemon section)": (lambda d: d["link"].update(connect_timeout_s="soon"), [],
                                     "link.connect_timeout_s", "expected a number"),
     "unknown key": (lambda d: d["daemon"].update(tlogg="x.tlog"), [], "daemon.tlogg",
@@ -116,7 +116,7 @@ def test_companion_run_refuses_bad_yaml_a_bad_calibration_and_bad_key_files(
         tmp_path: Path) -> None:
     text = DAEMON_CFG.read_text().replace("  rate_hz: 50.0", "  rate_hz: [50.0")
     name = write(tmp_path, text, "syntax.yaml")
-    refused("companion", ["run", name], tmp_path, name, "line 10 column 8",
+    refused("companion", ["run", name], tmp_path, name, "line 12 column 3",
             "invalid YAML: expected ',' or ']'")
     (tmp_path / "cam.yaml").write_text("image_width: 640\n")
     d = daemon_doc()

@@ -103,10 +103,10 @@ def test_replay_with_changed_gains_and_config_file(tmp_path: Path) -> None:
     # the frames' ages are logged and used: without the prediction the commands differ
     r0 = replay(tmp_path / "f.tlog", {"frame_prediction_max_s": 0.0})
     assert not r0.reproduced and r0.first_divergence_t_s is not None
-    r = replay(tmp_path / "f.tlog", {"gains.k1": 0.9, "observer.bandwidth_rad_s": 1.5})
+    r = replay(tmp_path / "f.tlog", {"tuning.depth_rate_1_s": 0.36, "observer.bandwidth_rad_s": 1.5})
     assert not r.reproduced and r.first_divergence_field is not None
     assert r.first_divergence_t_s == pytest.approx(r.series.t_s[0], abs=1e-9)
-    assert ("gains.k1", "0.9") in r.overrides
+    assert ("tuning.depth_rate_1_s", "0.36") in r.overrides
     # the same flight replayed with the YAML the daemon ran is reproduced too
     r2 = replay(tmp_path / "f.tlog", config_yaml=str(CFG))
     assert r2.reproduced and r2.config_source == str(CFG)
@@ -161,5 +161,5 @@ def test_replay_refuses_a_log_without_inputs_and_the_cli_reports_it(
     assert (tmp_path / "o" / "replay.png").stat().st_size > 10_000
     out = capsys.readouterr().out
     assert "REPRODUCED" in out
-    assert main(["replay", str(tmp_path / "f.tlog"), "--set", "gains.k2=0.9"]) == 0
+    assert main(["replay", str(tmp_path / "f.tlog"), "--set", "tuning.k2_1_s=0.9"]) == 0
     assert "DIFFERS" in capsys.readouterr().out

@@ -1,13 +1,17 @@
 # `companion run configs/daemon/emulator_ardupilot.yaml --engage` against
 # `sim-bridge serve --autopilot ardupilot` (the built-in scenario: the paper's geometry, a
 # 640x480 forward camera over MJPEG). The controller is the product's default
-# (configs/realistic.yaml: k = 0.5, pole-placement observer).
+# (configs/realistic.yaml: normalised gains, pole-placement observer).
 controller:
   vehicle_mass_kg: 5.0
   sigma: 0.3
   allow_unproven_gains: true       # pole-placement observer: outside the proof of (12)
   rate_hz: 50.0
-  gains: {k1: 0.5, k2: 0.5, k3: 0.5, kappa_rho: 0.01, kappa_a: 0.01, kappa0: 0.1}
+  # the product's default: gains and monitors normalised by the desired image
+  # (docs/derivation.md section 10; configs/realistic.yaml)
+  tuning: {depth_rate_1_s: 0.2, k2_1_s: 0.5, k3_1_s: 0.5, inner_rate_1_s: 40.0,
+           kappa_rho: 0.01, kappa_a: 0.01, observer_lambda_ref: 0.4,
+           observer_speedup_max: 2.0}
   observer: {design: pole_placement, bandwidth_rad_s: 1.0}
   limits:
     rate_max_rad_s: 1.0
