@@ -302,12 +302,12 @@ def test_the_filter_gains_shrink_as_the_square_root_of_the_fix_noise_beyond_the_
     from companion.config import HeadingConfig
 
     g = HeadingGains(0.2, 0.01, 0.1)
-    assert g.for_fix_noise(15.0, 20.0) == g
-    h = g.for_fix_noise(80.0, 20.0)
+    assert g.for_fix_noise(15.0, 20.0, 0.5) == g
+    h = g.for_fix_noise(80.0, 20.0, 0.5)
     assert (h.correction_gain_1_s, h.bias_gain_1_s2) == pytest.approx((0.1, 0.0025))
     assert h.max_misfit == 0.1
     with pytest.raises(ValueError, match="fix noise gain nan"):
-        g.for_fix_noise(math.nan, 20.0)
+        g.for_fix_noise(math.nan, 20.0, 0.5)
     cfg = HeadingConfig()
     near = cfg.gains(_square_view("forward", 1.0, 3.0))
     far = cfg.gains(_square_view("forward", 1.0, 8.0))

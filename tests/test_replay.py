@@ -103,7 +103,8 @@ def test_replay_with_changed_gains_and_config_file(tmp_path: Path) -> None:
     # the frames' ages are logged and used: without the prediction the commands differ
     r0 = replay(tmp_path / "f.tlog", {"frame_prediction_max_s": 0.0})
     assert not r0.reproduced and r0.first_divergence_t_s is not None
-    r = replay(tmp_path / "f.tlog", {"tuning.depth_rate_1_s": 0.36, "observer.bandwidth_rad_s": 1.5})
+    r = replay(tmp_path / "f.tlog", {"tuning.depth_rate_1_s": 0.36,
+                                     "observer.bandwidth_rad_s": 1.5})
     assert not r.reproduced and r.first_divergence_field is not None
     assert r.first_divergence_t_s == pytest.approx(r.series.t_s[0], abs=1e-9)
     assert ("tuning.depth_rate_1_s", "0.36") in r.overrides

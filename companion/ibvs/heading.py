@@ -280,13 +280,13 @@ class HeadingGains:
     max_bias_rad_s: float = 0.05  # projection of the bias estimate
 
     def for_fix_noise(self, noise_gain: float, noise_gain_ref: float,
-                      exponent: float = 0.5) -> HeadingGains:
+                      exponent: float) -> HeadingGains:
         """The gains for a fix of ``noise_gain`` (:func:`fix_noise_gain`): as given up
         to ``noise_gain_ref``, beyond it ``k_p`` scaled by ``s = (ref / noise_gain) **
         exponent`` and ``k_i`` by ``s^2`` (the same damping ratio). Why the square root
-        by default: the steady Kalman gain of a gyro random walk against the fix's white
-        noise falls as ``1 / noise_gain`` (exponent 1), which rejects a gyro bias too
-        slowly (docs/derivation.md section 10)."""
+        (``heading.fix_noise_exponent`` 0.5) by default: the steady Kalman gain of a gyro
+        random walk against the fix's white noise falls as ``1 / noise_gain`` (exponent
+        1), which rejects a gyro bias too slowly (docs/derivation.md section 10)."""
         if not (math.isfinite(noise_gain) and noise_gain > 0.0):
             raise ValueError(f"fix noise gain {noise_gain} must be finite and > 0")
         s = min(1.0, (noise_gain_ref / noise_gain) ** exponent)
