@@ -2,8 +2,8 @@
 sped-up observer (issue 11; docs/derivation.md section 10), flown through the daemon's
 own tick with the monitors on (:func:`sim_bridge.scenes.fly`) for 60 s. The bound is the
 issue's "done when" at 60 s (0.10 m, no failsafe), written before measuring; what the
-table measured at 60 s (docs/figures/bench_scenes.txt) is 0.008 m for the pad rows and
-0.041 m at 8 m. Each row failed before its fix: the pad rows tripped ``delta1`` /
+table measured at 60 s (docs/figures/bench_scenes.txt, seed 0) is 0.008 m for the pad
+rows and 0.058 m at 8 m. Each row failed before its fix: the pad rows tripped ``delta1`` /
 ``q_low`` at 1.5 / 1.8 s with a 1 rad/s observer, the 8 m row was 0.13 m at 60 s with the
 heading gain of a 3 m scene."""
 
