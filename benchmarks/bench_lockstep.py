@@ -17,11 +17,13 @@ the same 0.06 m.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import multiprocessing as mp
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,12 +39,22 @@ def _spin() -> None:  # a busy process: what a loaded board or CI runner has bes
         pass
 
 
-def _real_time(out: Path, busy: int, duration_s: float) -> int:
-    hogs = [mp.Process(target=_spin, daemon=True) for _ in range(busy)]
+@contextlib.contextmanager
+def _busy(n: int) -> Iterator[None]:
+    """``n`` busy-looping processes for the duration of the block."""
+    hogs = [mp.Process(target=_spin, daemon=True) for _ in range(n)]
     for h in hogs:
         h.start()
-    ok = True
     try:
+        yield
+    finally:
+        for h in hogs:
+            h.terminate()
+
+
+def _real_time(out: Path, busy: int, duration_s: float) -> int:
+    ok = True
+    with _busy(busy):
         for ap_name in ("px4", "ardupilot"):
             d = out / f"{ap_name}_rt"
             t0 = time.monotonic()
@@ -55,10 +67,32 @@ def _real_time(out: Path, busy: int, duration_s: float) -> int:
                   f"{r.error_at_s.get('20', float('nan')):.4f} m, converged {r.converged}, "
                   f"{wall:.1f} s wall for {duration_s:g} s of servoing, {busy} busy "
                   f"processes beside; below {BOUND_M} m: {good}", flush=True)
-    finally:
-        for h in hogs:
-            h.terminate()
     print(f"bench_lockstep --real-time: {'PASS' if ok else 'FAIL'} ({out})")
+    return 0 if ok else 1
+
+
+def _lockstep(out: Path, busy: int, duration_s: float) -> int:
+    ok = True
+    with _busy(busy):
+        for ap_name in ("px4", "ardupilot"):
+            rows = []
+            for i in (1, 2):
+                d = out / f"{ap_name}{i}"
+                t0 = time.monotonic()
+                r = run_loopback(str(d), ap_name, speed=0.0, duration_s=duration_s,
+                                 progress=False, lockstep=True)
+                wall = time.monotonic() - t0
+                st = json.loads((d / "metrics.json").read_text())
+                rows.append((r, wall, (d / "metrics.json").read_bytes()))
+                print(f"{ap_name} run {i}: final {r.final_position_error_m:.4f} m, at 20 s "
+                      f"{r.error_at_s.get('20', float('nan')):.4f} m, converged "
+                      f"{st['converged']}, {wall:.1f} s wall for {duration_s:g} s of "
+                      f"servoing, {busy} busy processes beside", flush=True)
+            same = rows[0][2] == rows[1][2]
+            good = all(r.final_position_error_m < BOUND_M and r.converged for r, _, _ in rows)
+            ok = ok and same and good
+            print(f"{ap_name}: metrics.json identical: {same}; below {BOUND_M} m: {good}")
+    print(f"bench_lockstep: {'PASS' if ok else 'FAIL'} ({out})")
     return 0 if ok else 1
 
 
@@ -71,36 +105,8 @@ def main() -> int:
                     help="one real-time flight per flavour (issue 11), not lockstep")
     a = ap.parse_args()
     out = Path(a.out or tempfile.mkdtemp(prefix="bench_lockstep_"))
-    if a.real_time:
-        return _real_time(out, a.busy, a.duration)
-    hogs = [mp.Process(target=_spin, daemon=True) for _ in range(a.busy)]
-    for h in hogs:
-        h.start()
-    ok = True
-    try:
-        for ap_name in ("px4", "ardupilot"):
-            rows = []
-            for i in (1, 2):
-                d = out / f"{ap_name}{i}"
-                t0 = time.monotonic()
-                r = run_loopback(str(d), ap_name, speed=0.0, duration_s=a.duration,
-                                 progress=False, lockstep=True)
-                wall = time.monotonic() - t0
-                st = json.loads((d / "metrics.json").read_text())
-                rows.append((r, wall, (d / "metrics.json").read_bytes()))
-                print(f"{ap_name} run {i}: final {r.final_position_error_m:.4f} m, at 20 s "
-                      f"{r.error_at_s.get('20', float('nan')):.4f} m, converged "
-                      f"{st['converged']}, {wall:.1f} s wall for {a.duration:g} s of "
-                      f"servoing, {a.busy} busy processes beside", flush=True)
-            same = rows[0][2] == rows[1][2]
-            good = all(r.final_position_error_m < BOUND_M and r.converged for r, _, _ in rows)
-            ok = ok and same and good
-            print(f"{ap_name}: metrics.json identical: {same}; below {BOUND_M} m: {good}")
-    finally:
-        for h in hogs:
-            h.terminate()
-    print(f"bench_lockstep: {'PASS' if ok else 'FAIL'} ({out})")
-    return 0 if ok else 1
+    fly = _real_time if a.real_time else _lockstep
+    return fly(out, a.busy, a.duration)
 
 
 if __name__ == "__main__":

@@ -220,10 +220,18 @@ def fly_many(cases: Sequence[tuple[str, dict[str, Any], dict[str, Any] | None]],
 
 
 def fly_scenes(scenes: Sequence[Scene], jobs: int = 1, base: dict[str, Any] | None = None,
-               progress: Callable[[str], None] | None = None) -> list[SceneResult]:
-    """Fly every scene (``jobs`` processes); results in the scenes' order."""
-    return fly_many([(s.name, scenario_dict(s, base), s.overrides) for s in scenes], jobs,
-                    progress)
+               progress: Callable[[str], None] | None = None,
+               seeds: Sequence[int] = (0,)) -> list[SceneResult]:
+    """Fly every scene at every noise seed (``jobs`` processes), seed by seed in the
+    scenes' order; a row's name carries its seed unless the only seed is 0."""
+    cases = []
+    for seed in seeds:
+        for s in scenes:
+            d = scenario_dict(s, base)
+            d["simulation"]["seed"] = seed
+            name = s.name if list(seeds) == [0] else f"{s.name}, seed {seed}"
+            cases.append((name, d, s.overrides))
+    return fly_many(cases, jobs, progress)
 
 
 def _progress_line(i: int, n: int, r: SceneResult, t0: float) -> str:
@@ -272,16 +280,9 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seeds", default="0", help="noise seeds, comma-separated (each row "
                     "flown at each; the shipped table is seed 0)")
     a = ap.parse_args(argv)
-    seeds = [int(x) for x in a.seeds.split(",")]
     scenes = [s for s in (design_scenes() if a.design else default_scenes())
               if a.only in s.name]
-    cases = []
-    for seed in seeds:
-        for s in scenes:
-            d = scenario_dict(s)
-            d["simulation"]["seed"] = seed
-            name = s.name if seeds == [0] else f"{s.name}, seed {seed}"
-            cases.append((name, d, s.overrides))
-    res = fly_many(cases, a.jobs, progress=lambda m: print(m, file=sys.stderr, flush=True))
+    res = fly_scenes(scenes, a.jobs, progress=lambda m: print(m, file=sys.stderr, flush=True),
+                     seeds=[int(x) for x in a.seeds.split(",")])
     print(table(res))
     return 0 if all(r.passed for r in res) else 1

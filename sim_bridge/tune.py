@@ -148,11 +148,12 @@ def tune(config: str, duration_s: float = 120.0, jobs: int = 1,
     d = _scene(raw, tun)
     d.setdefault("simulation", {})["duration_s"] = duration_s
     ctl = load_controller(d)
-    fs = SessionParams.from_config(ctl, FailsafeParams(**(d.get("daemon") or {}).get(
-        "failsafe", {})), True, 2.0, 0.2).failsafe
+    sp = SessionParams.from_config(ctl, FailsafeParams(**(d.get("daemon") or {}).get(
+        "failsafe", {})), True, 2.0, 0.2)
+    fs, hg = sp.failsafe, sp.heading_gains
+    heading = "the autopilot's" if hg is None else \
+        f"k_p = {hg.correction_gain_1_s:.4g} 1/s, k_i = {hg.bias_gain_1_s2:.4g} 1/s^2"
     g = ctl.control_gains
-    view = ctl.desired_view()
-    hg = None if view is None else ctl.heading.gains(view)
     sc = ctl.desired_scales
     rho0, _ = ctl.initial_estimates()
     M3 = M3_at_set_point(sc.Q_star, g.k1, rho0, ctl.law_params().coeffs)
@@ -163,10 +164,7 @@ def tune(config: str, duration_s: float = 120.0, jobs: int = 1,
              f" k2 = {g.k2:.6g}, k3 = {g.k3:.6g}, kappa0 = {g.kappa0:.6g} (inner rate "
              f"{c3:.3g} 1/s), kappa_rho = {g.kappa_rho:g}, kappa_a = {g.kappa_a:g}",
              f"observer: {ctl.observer_gains.design}, bandwidth "
-             f"{ctl.observer_gains.bandwidth_rad_s:.4g} rad/s; heading filter: k_p = "
-             f"{hg.correction_gain_1_s:.4g} 1/s, k_i = {hg.bias_gain_1_s2:.4g} 1/s^2"
-             if hg is not None else f"observer: {ctl.observer_gains.design}, bandwidth "
-             f"{ctl.observer_gains.bandwidth_rad_s:.4g} rad/s; heading: the autopilot's",
+             f"{ctl.observer_gains.bandwidth_rad_s:.4g} rad/s; heading filter: {heading}",
              f"monitors: delta1_max = {fs.delta1_max:.4g}; sigma_min per session "
              f"{fs.sigma_min_over_engage:g} x lambda_min(Q) at engage, within "
              f"[{fs.sigma_min_floor or 0.0:.4g}, {fs.sigma_min:.4g}]",
