@@ -48,6 +48,8 @@ NORM = "companion/ibvs/normalise.py"
 HDG = "companion/ibvs/heading.py"
 T_NORM = ["tests/test_normalise.py", "tests/test_scene_defaults.py"]
 T_HDG = ["tests/test_heading.py", "tests/test_scene_defaults.py"]
+SINK = "companion/daemon/sink.py"
+T_SINK = ["tests/test_sink.py"]
 
 
 @dataclass(frozen=True)
@@ -89,6 +91,24 @@ MUTATIONS: list[Mutation] = [
     _m("monitor q_low disabled", FS, "q_for >= p.q_low_max_s", "q_for > np.inf", T_FS),
     _m("monitor saturation disabled", FS, "sat_for >= p.saturation_max_s", "sat_for > np.inf",
        T_FS),
+    # --- the sink monitor (companion/daemon/sink.py) and where it is wired
+    _m("sink: deficit trip disabled", SINK,
+       "if deficit > p.deficit_m_s2 and sink_m_s > p.min_sink_m_s:", "if False:", T_SINK),
+    _m("sink: sinking gate dropped", SINK,
+       "if deficit > p.deficit_m_s2 and sink_m_s > p.min_sink_m_s:",
+       "if deficit > p.deficit_m_s2:", T_SINK),
+    _m("sink: backstop disabled", SINK, "over = s.over + 1 if sink_m_s > p.max_sink_m_s else 0",
+       "over = 0", T_SINK),
+    _m("sink: model's thrust sign flipped", SINK, "return gravity_m_s2 * (1.0 - throttle",
+       "return gravity_m_s2 * (1.0 + throttle", T_SINK),
+    _m("sink: model not integrated", SINK, "deficit = (sink_m_s - smp[0][1] - model_dv) / span",
+       "deficit = (sink_m_s - smp[0][1]) / span", T_SINK),
+    _m("simulate: sink monitor not run", "sim_bridge/simulate.py",
+       "            if sk.tripped is not None and sim.stop_on_failsafe:\n                break\n",
+       "", ["tests/test_sim_one_controller.py"]),
+    _m("daemon: sink trip not passed to the machine", "companion/daemon/runner.py",
+       "(self.sess.fs.tripped or self.sink.tripped)", "(self.sess.fs.tripped)",
+       ["tests/test_fault_matrix.py::test_fault_matrix_row[thrust_model_minus20_not_measured_px4]"]),
     _m("lawrun: monitors not advanced", LR,
        "    return out, None, replace(s, fs=fs, heading=f.heading)\n",
        "    return out, None, replace(s, heading=f.heading)\n", T_FS),

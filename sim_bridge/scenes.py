@@ -167,6 +167,10 @@ class SceneResult:
     start_error_m: float
     wall_s: float
     final_error_m: float = math.nan  # at the run's end (a failsafe's time, if one tripped)
+    # how far the vehicle went below the lower of its start and its set point [m]
+    lowest_m: float = math.nan
+    max_sink_m_s: float = math.nan  # fastest true descent (NED +z)
+    max_deficit_m_s2: float = math.nan  # the sink monitor's largest window deficit
 
     @property
     def passed(self) -> bool:
@@ -186,8 +190,14 @@ def fly(name: str, scenario: dict[str, Any], overrides: dict[str, Any] | None = 
     for tq in REPORT_TIMES_S:
         i = int(np.searchsorted(res.t_s, tq - 1e-9))
         at[tq] = float(err[i]) if i < len(err) and abs(res.t_s[i] - tq) < 0.05 else None
+    z = res.p_W_m[:, 2]  # NED: down is +z
+    floor_z = max(float(z[0]), float(res.xi_star_W_m[2]))
+    dfc = res.sink_deficit_m_s2
+    max_dfc = float(np.nanmax(dfc)) if dfc is not None and np.isfinite(dfc).any() else math.nan
     return SceneResult(name, at, res.failsafe_monitor, res.failsafe_t_s, res.fault,
-                       float(err[0]), time.perf_counter() - t0, float(err[-1]))
+                       float(err[0]), time.perf_counter() - t0, float(err[-1]),
+                       max(0.0, float(z.max()) - floor_z), float(res.v_W_m_s[:, 2].max()),
+                       max_dfc)
 
 
 def fly_scene(s: Scene, base: dict[str, Any] | None = None) -> SceneResult:
@@ -243,6 +253,10 @@ def _fmt(x: float | None) -> str:
     return "-" if x is None else f"{x:.4f}"
 
 
+def _fmt2(x: float) -> str:
+    return "-" if math.isnan(x) else f"{x:.2f}"  # -: no full window before the run ended
+
+
 def table(results: Sequence[SceneResult]) -> str:
     """The results as a markdown table, with the bounds and a count."""
     lines = [f"bounds (issue 11, done when): error < {BOUND_60_M} m at 60 s and < "
@@ -250,8 +264,9 @@ def table(results: Sequence[SceneResult]) -> str:
              f"configs/realistic.yaml, monitors on",
              "",
              "| scene | start error m | " + " | ".join(f"{t:g} s" for t in REPORT_TIMES_S)
-             + " | failsafe | result |",
-             "|---|---|" + "---|" * len(REPORT_TIMES_S) + "---|---|"]
+             + " | failsafe | below start/goal m | sink max m/s | deficit max m/s^2 "
+             "| result |",
+             "|---|---|" + "---|" * len(REPORT_TIMES_S) + "---|---|---|---|---|"]
     for r in results:
         fs = "none"
         if r.failsafe_monitor is not None:
@@ -260,7 +275,8 @@ def table(results: Sequence[SceneResult]) -> str:
             fs = f"fault: {r.fault}"
         lines.append(f"| {r.name} | {r.start_error_m:.2f} | "
                      + " | ".join(_fmt(r.error_at_m[t]) for t in REPORT_TIMES_S)
-                     + f" | {fs} | {'PASS' if r.passed else 'FAIL'} |")
+                     + f" | {fs} | {r.lowest_m:.2f} | {r.max_sink_m_s:.2f} | "
+                     f"{_fmt2(r.max_deficit_m_s2)} | {'PASS' if r.passed else 'FAIL'} |")
     n_pass = sum(r.passed for r in results)
     lines += ["", f"{n_pass} / {len(results)} rows pass"]
     return "\n".join(lines)

@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from companion.config import ControllerConfig, load_controller
 from companion.configtools import ConfigError, build, load_yaml
-from companion.daemon import lawrun
+from companion.daemon import lawrun, sink
 from companion.daemon.config import DaemonConfig, LinkConfig
 from companion.daemon.failsafe import FailsafeState
 from companion.frames import E3, R_WB_to_euler, euler_to_R_WB
@@ -42,6 +42,7 @@ from companion.ibvs.features import (
     image_length_scale,
 )
 from companion.ibvs.law import LawParams
+from companion.link.autopilot import SINK_SAMPLE_HZ
 from sim_bridge import plant
 from sim_bridge.frame_timing import FrameTiming
 from sim_bridge.sim_metrics import SimMetrics, compute_metrics, lyapunov_41
@@ -143,6 +144,9 @@ class SimResult:
     fault: str | None  # a law fault (feature error, non-finite), which ends the run
     failsafe_monitor: str | None = None  # companion.daemon.failsafe.MONITORS
     failsafe_value: float | None = None  # the monitored value when it tripped
+    # the sink monitor's latest window deficit at each tick (companion.daemon.sink; NaN
+    # until a window is full; None where the monitor did not run: batches)
+    sink_deficit_m_s2: Array | None = None
 
 
 def sim_hover_throttle(vehicle: plant.VehicleParams) -> float:
@@ -193,6 +197,11 @@ def run(sc: Scenario, duration_s: float | None = None,
     rec: dict[str, list[Any]] = {k: [] for k in SimResult.__dataclass_fields__}
     sess: lawrun.Session | None = None
     cmd = plant.PlantCommand(np.zeros(3), c.hover_thrust_N)
+    # the daemon's sink monitor (companion.daemon.sink) on the autopilot's vertical speed
+    # (here the true one) at VFR_HUD's rate, against the throttle last sent
+    sk, sk_p = sink.SinkState(), sc.daemon.sink
+    sk_every = max(1, round(1.0 / (SINK_SAMPLE_HZ * dt_p)))
+    throttle_sent: float | None = None
     fault = None
     for k in range(n_steps + 1):
         t = k * dt_p
@@ -206,6 +215,12 @@ def run(sc: Scenario, duration_s: float | None = None,
         while frames and frames[0][0] <= k:
             _, pc, Rc, tc = frames.pop(0)
             latest = (pc, Rc, tc)
+        if k % sk_every == 0 and throttle_sent is not None:
+            r_, p_, _ = R_WB_to_euler(R_est)
+            sk = sink.update(sk, sk_p, t, float(ps.v_W_m_s[2]), sink.model_accel_down_m_s2(
+                throttle_sent, hover_thr, r_, p_, c.gravity_m_s2))
+            if sk.tripped is not None and sim.stop_on_failsafe:
+                break
         if k % ctl_every == 0 and latest is not None:
             gyro = (ps.omega_B_rad_s + np.asarray(sens.gyro_bias_rad_s)
                     + sens.gyro_noise_rad_s * rng.standard_normal(3))
@@ -231,11 +246,13 @@ def run(sc: Scenario, duration_s: float | None = None,
                 fault = f"t={t:.2f} s: {err}"
                 break
             sess, sent = lawrun.command(sp, sess, inp, out)
+            throttle_sent = sent.throttle
             T_before = cmd.thrust_sp_N
             cmd = plant.PlantCommand(sent.omega_sent_B_rad_s,
                                      plant.throttle_to_thrust_N(sent.throttle, w.vehicle))
             _record(rec, ps, vp, w, t, cmd, out, f, a_true, l_true, lp, c, T_before)
             rec["tracking_corr_B_rad_s"].append(sent.tracking_corr_B_rad_s)
+            rec["sink_deficit_m_s2"].append(sk.deficit_m_s2)
             if sess.fs.tripped is not None and sim.stop_on_failsafe:
                 break
         if k < n_steps:
@@ -243,6 +260,9 @@ def run(sc: Scenario, duration_s: float | None = None,
     arrays = {k: np.asarray(v, dtype=float) for k, v in rec.items() if v}
     fs = sess.fs if sess is not None else None
     assert fs is None or isinstance(fs, FailsafeState)
+    if sk.tripped is not None and (fs is None or fs.tripped is None):
+        fs = FailsafeState(tripped=sk.tripped, tripped_at_s=sk.samples[-1][0],
+                           monitor="sink", value=sk.samples[-1][1])
     return SimResult(
         **arrays, xi_star_W_m=np.asarray(c.desired.xi_star_W_m if c.desired.xi_star_W_m
                                          is not None else np.full(3, np.nan)),

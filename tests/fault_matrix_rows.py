@@ -43,7 +43,8 @@ never re-bounded.
   configured limit is exceeded (3 camera frames, 10 attitude samples: the limit is the
   user's, the daemon may only add its loop latency): attitude stale 0.2 s -> 0.3 s,
   target lost 0.5 s -> 0.6 s, the attitude-rate monitor (1 s window) -> 1.1 s, the
-  pilot's mode switch (seen in the 1 Hz HEARTBEAT) -> 1.1 s.
+  pilot's mode switch (seen in the 1 Hz HEARTBEAT) -> 1.1 s, the sink monitor (a
+  20 % thrust loss over its 0.2 s window; added with the monitor) -> 0.3 s.
 * Hand-over (``HANDOVER_S``): the vehicle is in the safe mode at most 0.5 s after the
   daemon could reach the autopilot (mode change, its ACK and the mode report): for a
   monitored fault ``react + 0.5 s`` after the onset; with the link down, the autopilot's
@@ -91,6 +92,7 @@ RATE_WINDOW_S = 1.0
 HEARTBEAT_PERIOD_S = 1.0
 PX4_OF_LOSS_S = 1.0  # COM_OF_LOSS_T
 AP_GUID_TIMEOUT_S = 3.0  # GUID_TIMEOUT
+SINK_WINDOW_S = 0.2  # daemon.sink.window_s (companion.daemon.sink)
 
 
 @dataclass(frozen=True)
@@ -241,6 +243,10 @@ R_STALE = ATTITUDE_STALE_S + DETECT_SLACK_S  # 0.3 s
 R_LOST = TARGET_LOST_S + DETECT_SLACK_S  # 0.6 s
 R_RATE = RATE_WINDOW_S + DETECT_SLACK_S  # 1.1 s
 R_MODE = HEARTBEAT_PERIOD_S + DETECT_SLACK_S  # 1.1 s
+# a 20 % thrust loss is a 1.96 m/s^2 deficit: the window's mean passes the 1.5 m/s^2
+# limit when 77 % of the window follows the onset; the window is the monitor's limit
+R_SINK = SINK_WINDOW_S + DETECT_SLACK_S  # 0.3 s
+SINK = "thrust below the model"
 H_PX4_LINK = PX4_OF_LOSS_S + HANDOVER_S  # 1.5 s: PX4 holds on its own
 H_LOST = R_LOST + HANDOVER_S  # 1.1 s
 NOT_MEASURED = ("link.hover_throttle=value", "link.hover_throttle_value=0.365")
@@ -310,21 +316,23 @@ ROWS: tuple[Row, ...] = (
     Row("thrust scale -20 % (hover measured)", "ardupilot",
         (F("thrust_scale", 0.0, scale=0.8),), _conv()),
     # ... without the measurement (the unscaled hover throttle, 0.365, given as a value) the
-    # law's adaptation alone has to absorb the 20 % thrust-model error: the known
-    # behaviour is the target-lost failsafe (docs/reliability.md); the requirement on the
-    # failsafe's excursion and height is the same as every failsafe's
+    # law's adaptation alone has to absorb the 20 % thrust-model error: climbing, the
+    # known behaviour is the target-lost failsafe (docs/reliability.md); sinking, the
+    # sink monitor (companion.daemon.sink) hands over on the autopilot's vertical speed.
+    # The requirement on the failsafe's excursion and height is the same as every
+    # failsafe's
     Row("thrust model +20 % (not measured)", "px4", (F("thrust_scale", 0.0, scale=1.2),),
         _fs(LOST, None, HANDOVER_S), daemon_set=NOT_MEASURED,
         note="the fault acts from boot: no reaction bound; hold and excursion from the "
         "failsafe, height below the goal's"),
     Row("thrust model -20 % (not measured)", "px4", (F("thrust_scale", 0.0, scale=0.8),),
-        _fs(LOST, None, HANDOVER_S), daemon_set=NOT_MEASURED,
+        _fs(SINK, None, HANDOVER_S), daemon_set=NOT_MEASURED, ci=True,
         note="the fault acts from boot: no reaction bound; hold and excursion from the "
         "failsafe, height below the goal's"),
     Row("thrust step -20 % (after convergence)", "px4", (F("thrust_scale", LATE, scale=0.8),),
-        _fs(LOST, None, HANDOVER_S), servo_s=40.0,
-        note="a sudden loss (battery sag, payload): the target-lost monitor sees the "
-        "consequence, not the fault: no reaction or hold-time bound"),
+        _fs(SINK, R_SINK, R_SINK + HANDOVER_S), servo_s=40.0,
+        note="a sudden loss (battery sag, payload): the sink monitor compares the "
+        "autopilot's vertical speed with the thrust sent"),
     Row("gyro bias 0.02 rad/s", "px4",
         (F("gyro_bias", EARLY, bias_B_rad_s=(0.02, 0.02, 0.02)),), _conv()),
     # --- the companion computer ------------------------------------------------------

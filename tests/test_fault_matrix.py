@@ -4,13 +4,14 @@ and figures, docs/fault_matrix.md and .json: `python -m benchmarks.reliability_c
 
 The rows marked ``ci`` in tests/fault_matrix_rows.py, each one loopback flight at the
 product's daemon settings, in lockstep once ``sim-bridge serve --lockstep`` exists (the
-same flight on a loaded machine), with every bound of the row asserted. Two rows that
+same flight on a loaded machine), with every bound of the row asserted. Three rows that
 pass in docs/fault_matrix.md (a known hazard cannot be a green test), chosen not to
 repeat tests/test_daemon_loopback.py (occlusion, PX4 link outage, the pilot's mode
 switch) or tests/test_data_safety_flight.py (SIGKILL and a passive restart): a 2 s camera
-freeze with stuck timestamps (the frame-age failsafe, PX4) and a 1.5 s link outage on
-ArduPilot (the 0.2 s stale limit, BRAKE when the link returns). A mis-set hover thrust
-is flown in CI by tests/test_daemon_loopback.py (ArduPilot with MOT_THST_HOVER off)."""
+freeze with stuck timestamps (the frame-age failsafe, PX4), a 1.5 s link outage on
+ArduPilot (the 0.2 s stale limit, BRAKE when the link returns) and a hover throttle
+given 20 % too low (the sink monitor on VFR_HUD; before it the vehicle reached the
+ground). A mis-set MOT_THST_HOVER is flown in CI by tests/test_daemon_loopback.py."""
 
 from __future__ import annotations
 

@@ -66,6 +66,27 @@ def test_image_error_monitor_ends_the_run_at_once():
     assert m.failsafe_value == pytest.approx(np.linalg.norm(res.delta1[0]))
 
 
+def test_the_sink_monitor_ends_a_run_whose_thrust_is_20_percent_short():
+    """The controller's hover thrust 20 % above the vehicle's (the real thrust 0.8 x the
+    commanded one: 1.96 m/s^2 down at the first tick, 0.04 s): the daemon's sink monitor,
+    fed the true vertical speed at 20 Hz, has its first window at 0.15 s (samples at 0.05,
+    0.10, 0.15 s: half a window, all of it in the fault: 1.96 m/s^2 > 1.5, the sink past
+    0.2 m/s) and trips then, when the vehicle has sunk less than 5 cm (0.5 x 1.96 x
+    0.11^2 = 1.2 cm). Without the monitor the same run sinks on: 0.87 m in its first
+    second, 2.34 m in two."""
+    d = realistic()
+    d["simulation"]["hover_thrust_error"] = -0.2
+    res = run(load_scenario(d))
+    m = compute_metrics(res)
+    assert m.ended_by == "failsafe" and m.failsafe_monitor == "sink"
+    assert m.failsafe_t_s == pytest.approx(0.15)
+    assert "thrust below the model" in res.failsafe_cause
+    assert res.p_W_m[-1, 2] - res.p_W_m[0, 2] < 0.05  # NED: down is +z
+    d["daemon"] = {"sink": {"enabled": False}}
+    off = run(load_scenario(d))
+    assert off.failsafe_cause is None and off.p_W_m[-1, 2] - off.p_W_m[0, 2] > 0.3
+
+
 def test_old_simulation_failsafe_key_is_refused_with_its_new_place():
     d = realistic()
     d["simulation"]["failsafe"] = {"sigma_min": 0.1}

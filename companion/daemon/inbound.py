@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.daemon import lawrun, logmsgs
+from companion.daemon import lawrun, logmsgs, sink
 from companion.daemon.attitude import attitude_problem
 from companion.daemon.hover import HoverEstimate
 from companion.frames import euler_to_R_WB
@@ -65,6 +65,19 @@ class InboundMixin:
             if self.hb_t is not None and self.hb_t > boot_s:
                 self.hb_t = boot_s
         return bool(ok)
+
+    def _sink_sample(self: Any, t_s: float, sink_m_s: float) -> None:
+        """One vertical speed (down positive) for the sink monitor, while the law flies:
+        the thrust model's acceleration at the throttle last sent and the newest attitude."""
+        if self.ms.phase.name != "SERVO" or self.throttle_sent is None or \
+                self.hover_throttle is None:
+            return
+        roll, pitch, _ = self.att_rpy
+        a = sink.model_accel_down_m_s2(self.throttle_sent, self.hover_throttle, roll, pitch,
+                                       self.c.gravity_m_s2)
+        self.sink = sink.update(self.sink, self.rc.daemon.sink, t_s, sink_m_s, a)
+        self.link.log_only(logmsgs.nvf(t_s, "sink_m_s", sink_m_s))
+        self.link.log_only(logmsgs.nvf(t_s, "sink_def", self.sink.deficit_m_s2))
 
     def _handle(self: Any, msg: Any, now: float) -> None:
         typ = msg.get_type()
@@ -121,6 +134,14 @@ class InboundMixin:
             self.seen_t[typ] = self.clock.boot_at(now) if self.clock.synced else 0.0
             if self.clock.synced and all(math.isfinite(v) for v in (msg.x, msg.y, msg.z)):
                 self.pos_t = self.clock.boot_at(now)
+        elif typ == "VFR_HUD":
+            if not self.clock.synced:
+                return
+            if not math.isfinite(msg.climb):
+                self._drop("VFR_HUD with a non-finite climb rate")
+                return
+            self.climb_t = t = self.clock.boot_at(now)  # VFR_HUD has no time field
+            self._sink_sample(t, -float(msg.climb))
         elif typ == "EKF_STATUS_REPORT":
             self.seen_t[typ] = self.clock.boot_at(now) if self.clock.synced else 0.0
             self.ekf_pos = bool(int(msg.flags) & 24)  # EKF_POS_HORIZ_REL | _ABS

@@ -33,6 +33,7 @@ from companion.daemon.latency import LatencyStats
 from companion.daemon.lockstep import LOCKSTEP_CAMERA_READ_TIMEOUT_S, Lockstep, LockstepError
 from companion.daemon.loop import LoopMixin
 from companion.daemon.measure import FrameProcessor, Measurement
+from companion.daemon.sink import SinkState
 from companion.daemon.states import Decision, Inputs, MachineState, Phase, RcSwitch, advance
 from companion.frames import camera_mount_R_BC
 from companion.ibvs.features import FeatureError, Features, derotate_bearings
@@ -78,6 +79,9 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
         self.mode_name = "?"
         self.armed = False
         self.hover = HoverEstimate()
+        self.sink = SinkState()  # the sink monitor while servoing (companion.daemon.sink)
+        self.throttle_sent: float | None = None  # the law's last throttle (SERVO)
+        self.climb_t: float | None = None  # autopilot time of the last VFR_HUD
         self.hover_throttle: float | None = None
         if rc.link.hover_throttle == "value":
             self.hover_throttle = float(lawrun.f32(rc.link.hover_throttle_value))
@@ -257,7 +261,8 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
         if engage or self.ms.engage_pending:
             self._ensure_params(t)
         prereq, detail = self._prereq(feats, engage or self.ms.engage_pending)
-        trip = self.sess.fs.tripped if self.ms.phase is Phase.SERVO and self.sess else None
+        trip = (self.sess.fs.tripped or self.sink.tripped) if self.ms.phase is Phase.SERVO \
+            and self.sess else None
         inp = Inputs(t, link_ok, att_ok, self.armed, self.mode, age, prereq, detail, engage,
                      fault, trip, self.stop_reason, takeover=self.engage_takeover,
                      mode_name=self.mode_name, mode_by_ack=self.mode_by_ack,
@@ -297,6 +302,8 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
             self.sess = lawrun.start(self.sp, self.inp, feats)
             self._status(f"t={t:.2f} law engaged; hover throttle {self.hover_throttle:.4f}")
             out, _ = self._law_step(feats)
+        if self.ms.phase is not Phase.SERVO:
+            self.sink, self.throttle_sent = SinkState(), None
         if not d.send_setpoint:
             if self.ms.phase is not Phase.SERVO:
                 self.sess = None
@@ -307,6 +314,7 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
             self.sess, cmd = lawrun.command(self.sp, self.sess, self.inp, out)
             self.link.set_attitude_target(int(t * 1000), cmd.omega_sent_B_rad_s,
                                           cmd.throttle)
+            self.throttle_sent = cmd.throttle
             if self.sync.fresh and self.sync.latest is not None:  # first setpoint from it
                 self.lat.e2e_s.append(self._now() - self.sync.latest.rx_monotonic_s)
                 self.sync.fresh = False

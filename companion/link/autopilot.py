@@ -125,6 +125,9 @@ MSG_CAMERA_TRIGGER = 112
 MSG_TIMESYNC = 111
 MSG_LOCAL_POSITION_NED = 32
 MSG_RC_CHANNELS = 65
+MSG_VFR_HUD = 74
+#: VFR_HUD's requested rate: the sink monitor's samples (companion.daemon.sink)
+SINK_SAMPLE_HZ = 20.0
 MSG_EKF_STATUS_REPORT = 193
 
 
@@ -217,13 +220,15 @@ class AutopilotProfile:
 
     # --- streams ---------------------------------------------------------------
     def streams(self, attitude_rate_hz: float) -> tuple[StreamRequest, ...]:
-        """Telemetry the daemon asks for: attitude at the control-grade rate and the
-        applied thrust (hover measurement). Frame times come from the camera stream."""
+        """Telemetry the daemon asks for: attitude at the control-grade rate, the
+        applied thrust (hover measurement) and the estimator's vertical speed (the sink
+        monitor, companion.daemon.sink). Frame times come from the camera stream."""
         # ATTITUDE carries the gyro rates too (rollspeed...), so it is the IMU stream
         # the law needs; HIGHRES_IMU at 100 Hz would double the traffic for nothing.
         return (
             StreamRequest("ATTITUDE", MSG_ATTITUDE, attitude_rate_hz),
             StreamRequest("ATTITUDE_TARGET", MSG_ATTITUDE_TARGET, 20.0),
+            StreamRequest("VFR_HUD", MSG_VFR_HUD, SINK_SAMPLE_HZ),
         )
 
     def optional_streams(self) -> tuple[StreamRequest, ...]:

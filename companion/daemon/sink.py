@@ -1,0 +1,119 @@
+"""Sink monitor (pure): the vehicle going down faster than the law's thrust explains.
+
+The paper's law measures neither velocity nor thrust (section 2): a thrust the law
+overestimates (a configured hover throttle 20 % too low, a battery sagging, a payload
+picked up) makes the vehicle sink at up to 2 m/s^2 for seconds before the image shows
+it. Flown in the fault matrix before this monitor existed, a 20 % thrust loss lost
+2.0 m (after convergence) and 3.0 m (from the engage: the ground) of height before the
+target left the view and the target-lost monitor handed over. The autopilot does
+measure the vertical speed (its estimator, baro + IMU: ``VFR_HUD.climb``), so while the
+law flies, the daemon compares it with the thrust it sends. Either condition trips:
+
+- **thrust deficit**: over the last ``window_s`` the measured downward acceleration
+  exceeds the thrust model's by more than ``deficit_m_s2`` while the vehicle sinks
+  faster than ``min_sink_m_s``. The model is the daemon's thrust map
+  (:class:`companion.link.autopilot.ThrustMap`, linear through the hover point):
+  ``a_model = g (1 - (throttle / hover_throttle) cos(roll) cos(pitch))`` (NED, down
+  positive), integrated over the window against the measured change of the sink speed.
+- **sink speed**: faster than ``max_sink_m_s`` at ``consecutive`` samples in a row (a
+  backstop that needs no model).
+
+The thresholds come from the requirement, written before the runs that check them:
+
+- **what it must absorb**: a thrust-model error up to 15 % (the hover measurement's
+  1-2 %, an uncompensated battery sag and thrust-curve error of up to ~10 %) never trips:
+  ``deficit_m_s2`` 1.5 m/s^2 is 15 % of g (7 standard deviations of the window's
+  deficit under 0.03 m/s of estimator noise, ``tests/test_sink.py``); beyond it the law
+  sinks the vehicle by metres before the image shows it (2.3 m in two seconds at 20 %,
+  ``tests/test_sim_one_controller.py``), so it hands over;
+- **how fast**: a failsafe loses at most 0.3 m of height (tests/fault_matrix_rows.py
+  ``FS_SINK_M``). At a 20 % thrust loss (1.96 m/s^2) the mean deficit of a 0.2 s window
+  passes 1.5 m/s^2 once about 3/4 of the window follows the onset, when the vehicle sinks
+  at ~0.3 m/s (past ``min_sink_m_s`` 0.2 m/s at 0.1 s) and has lost ~0.02 m: the trip
+  comes 0.15-0.2 s after the onset (the sample's phase); the autopilot's hold brakes from
+  there. VFR_HUD is asked for at 20 Hz (:data:`companion.link.autopilot.SINK_SAMPLE_HZ`)
+  so that a window holds 4 samples;
+- **the backstop**: ``max_sink_m_s`` 1.0 m/s is PX4's default descent limit
+  (MPC_Z_VEL_MAX_DN) and nearly twice the largest sink of any converging run of the
+  scene table (0.55 m/s, the forward 1 m target at 8 m; docs/figures/bench_scenes.txt).
+
+State in, state out: no clocks; the caller passes the autopilot time of each sample.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from itertools import pairwise
+
+
+@dataclass(frozen=True)
+class SinkParams:
+    enabled: bool = True
+    deficit_m_s2: float = 1.5  # measured downward acceleration beyond the thrust model's
+    window_s: float = 0.2
+    min_sink_m_s: float = 0.2  # the deficit counts only while sinking faster than this
+    max_sink_m_s: float = 1.0  # sinking faster than this trips, model or not
+    consecutive: int = 2  # samples in a row beyond max_sink_m_s
+    stale_s: float = 1.0  # no vertical speed for this long: an engage waits
+
+    def __post_init__(self) -> None:
+        for k in ("deficit_m_s2", "window_s", "min_sink_m_s", "max_sink_m_s", "stale_s"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"{k} = {v} must be > 0")
+        if self.consecutive < 1:
+            raise ValueError("consecutive must be >= 1")
+        if not self.min_sink_m_s < self.max_sink_m_s:
+            raise ValueError("min_sink_m_s must be below max_sink_m_s")
+
+
+def model_accel_down_m_s2(throttle: float, hover_throttle: float, roll_rad: float,
+                          pitch_rad: float, gravity_m_s2: float) -> float:
+    """The downward (NED z) acceleration the thrust map predicts for a throttle."""
+    return gravity_m_s2 * (1.0 - throttle / hover_throttle
+                           * math.cos(roll_rad) * math.cos(pitch_rad))
+
+
+@dataclass(frozen=True)
+class SinkState:
+    # (t_s, sink_m_s, a_model_m_s2) over the window, oldest first
+    samples: tuple[tuple[float, float, float], ...] = ()
+    over: int = 0  # consecutive samples beyond max_sink_m_s
+    tripped: str | None = None  # cause, once tripped (latched)
+    deficit_m_s2: float = math.nan  # the window's last deficit (logged)
+
+
+def update(s: SinkState, p: SinkParams, t_s: float, sink_m_s: float,
+           a_model_m_s2: float) -> SinkState:
+    """One vertical-speed sample (down positive) and the model's acceleration then.
+    A non-finite sample or time going back restarts the window (it is the caller's to
+    count); once tripped the state stays tripped."""
+    if s.tripped is not None or not p.enabled:
+        return s
+    if not (math.isfinite(t_s) and math.isfinite(sink_m_s) and math.isfinite(a_model_m_s2)):
+        return SinkState()
+    if s.samples and t_s <= s.samples[-1][0]:
+        return s if t_s == s.samples[-1][0] else SinkState()
+    smp = (*s.samples, (t_s, sink_m_s, a_model_m_s2))
+    k = 0
+    while k + 1 < len(smp) and smp[k + 1][0] <= t_s - p.window_s:
+        k += 1
+    smp = smp[k:]
+    over = s.over + 1 if sink_m_s > p.max_sink_m_s else 0
+    if over >= p.consecutive:
+        return SinkState(smp, over, f"sinking at {sink_m_s:.2f} m/s > daemon.sink."
+                         f"max_sink_m_s {p.max_sink_m_s:g} (the autopilot's vertical speed)")
+    span = t_s - smp[0][0]
+    deficit = math.nan
+    if len(smp) >= 3 and span >= 0.5 * p.window_s - 1e-9:  # (float rounding of the times)
+        model_dv = sum(0.5 * (a0 + a1) * (t1 - t0)
+                       for (t0, _, a0), (t1, _, a1) in pairwise(smp))
+        deficit = (sink_m_s - smp[0][1] - model_dv) / span
+        if deficit > p.deficit_m_s2 and sink_m_s > p.min_sink_m_s:
+            return SinkState(smp, over, (
+                f"thrust below the model: sinking at {sink_m_s:.2f} m/s, accelerating "
+                f"{deficit:.2f} m/s^2 faster than the thrust sent explains (> daemon.sink."
+                f"deficit_m_s2 {p.deficit_m_s2:g}; a hover throttle set too low, a "
+                "battery sagging or a payload?)"), deficit)
+    return SinkState(smp, over, None, deficit)
