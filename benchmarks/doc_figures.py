@@ -54,6 +54,11 @@ FIGS: tuple[Figure, ...] = (
            "the law step's time (issue 11: within today's time)"),
     Figure("mutations", _py("benchmarks/mutations.py", "--jobs", "2"),
            "README.md (mutations.py), docs/derivation.md"),
+    Figure("bench_scenes", _py("benchmarks/bench_scenes.py", "--jobs", "2", "--seeds", "0,1,2"),
+           "README.md (issue 11's scene table), docs/derivation.md section 10, "
+           "companion/daemon/sink.py (the fastest intended sink)"),
+    Figure("hold_floor", _py("benchmarks/hold_floor.py"),
+           "docs/reliability.md (fault-matrix row 27: the autopilot's own hold)"),
 )
 
 
