@@ -51,7 +51,7 @@ def _one(args: tuple[Scenario, float]) -> SweepRow:
     err = position_error(res)
     at = None
     if res.failsafe_t_s is not None:
-        at = float(err[int(np.searchsorted(res.t_s, res.failsafe_t_s))])
+        at = float(err[int(np.searchsorted(res.t_s, res.failsafe_t_s, side="right")) - 1])
     return SweepRow(hover_thrust_error=e, converged=m.converged,
                     final_position_error_m=m.final_position_error_m,
                     max_position_error_m=m.max_position_error_m, failsafe=res.failsafe_cause,
