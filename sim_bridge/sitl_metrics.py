@@ -87,6 +87,12 @@ def _daemon_figures(out: Path) -> dict[str, Any]:
         if s is not None and s.ibvs is not None and s.ibvs.latency_ms is not None:
             fig["latency_ms_p50"] = s.ibvs.latency_ms.p50
             fig["latency_ms_p95"] = s.ibvs.latency_ms.p95
+        if s is not None and s.ibvs is not None and s.ibvs.sink_deficit_m_s2 is not None:
+            # how near the sink monitor came to tripping on this autopilot's estimator
+            fig["sink_deficit_m_s2_p95"] = s.ibvs.sink_deficit_m_s2.p95
+            fig["sink_deficit_m_s2_max"] = s.ibvs.sink_deficit_m_s2.max
+        if s is not None and s.ibvs is not None and s.ibvs.sink_m_s is not None:
+            fig["sink_m_s_max"] = s.ibvs.sink_m_s.max
         if s is not None and s.ibvs is not None:
             tr = s.ibvs.transitions
             ts = tr[0].t_autopilot_s if tr else None

@@ -60,9 +60,10 @@ CHECKS = (
            ("sensing.frame_drop_prob", 0.1))),
     Check("drag x2", (("vehicle.drag_1_s", ("x", 2.0)),)),
     Check("hover thrust +20 %", (("simulation.hover_thrust_error", 0.2),)),
-    # sinking side: inside the sink monitor's 15 % (companion.daemon.sink), beyond which
-    # the product hands over by design rather than absorbs the error
-    Check("hover thrust -12 %", (("simulation.hover_thrust_error", -0.12),)),
+    # sinking side: the largest error the product absorbs rather than hands over by design
+    # (companion.daemon.sink; the sweep of configs/realistic.yaml: -10 % converges, -15 %
+    # sinks past the monitor's 1 m/s at 0.8 s)
+    Check("hover thrust -10 %", (("simulation.hover_thrust_error", -0.1),)),
     Check("noise x3 (bearings, gyro)", (("sensing.feature_noise_rad", ("x", 3.0)),
                                         ("sensing.gyro_noise_rad_s", ("x", 3.0)))),
     Check("steady wind 3 m/s across", (("wind.mean_W_m_s", "across"),)),

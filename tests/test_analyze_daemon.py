@@ -45,6 +45,15 @@ def test_ibvs_section_matches_the_daemon(flight: Flight, tmp_path: Path) -> None
     assert b.n_ticks >= 10 and abs(b.law_rate_hz - 50.0) < 0.15 * 50.0
     assert b.latency_ms is not None and 0.0 < b.latency_ms.p50 < 200.0
     assert b.hover_throttle is not None and 0.3 < b.hover_throttle < 0.45
+    # the sink monitor's samples (VFR_HUD at 20 Hz while servoing): the emulator's vertical
+    # speed is its truth and its thrust the daemon's map, so the deficit stays near 0
+    # (far below the 1.5 m/s^2 limit) and the approach sinks < 0.3 m/s (docs/figures/
+    # bench_scenes.txt: 0.18 m/s in this scene)
+    nvf0 = a.tlog["NAMED_VALUE_FLOAT"] if a.tlog else None
+    assert nvf0 is not None
+    n_sink = int(np.sum(nvf0.fields["name"] == "sink_m_s"))
+    assert b.sink_m_s is not None and n_sink >= 10 and 0.0 < b.sink_m_s.max < 0.3
+    assert b.sink_deficit_m_s2 is not None and abs(b.sink_deficit_m_s2.max) < 0.5
     # the vector and the NAMED_VALUE_FLOATs carry the same state, tick by tick
     nvf = a.tlog["NAMED_VALUE_FLOAT"] if a.tlog else None
     assert nvf is not None
@@ -80,6 +89,8 @@ def test_ibvs_section_matches_the_daemon(flight: Flight, tmp_path: Path) -> None
     page = Path(write_report(a, str(tmp_path)).html).read_text()
     for _, src, _, reason in fs:
         assert f"{src} &rarr; FAILSAFE: {html.escape(reason)}" in page
+    assert (f"<td>{b.sink_m_s.p95:.2f} / {b.sink_m_s.max:.2f}, "
+            f"{b.sink_deficit_m_s2.p95:.2f} / {b.sink_deficit_m_s2.max:.2f}</td>") in page
 
 
 def test_replay_reproduces_a_flight_that_failed_safe(flight: Flight) -> None:

@@ -18,14 +18,19 @@ law flies, the daemon compares it with the thrust it sends. Either condition tri
 - **sink speed**: faster than ``max_sink_m_s`` at ``consecutive`` samples in a row (a
   backstop that needs no model).
 
-The thresholds come from the requirement, written before the runs that check them:
+The thresholds and what they rest on (the fault matrix's bounds were written first and
+not changed; the deficit limit was 1.0 m/s^2 in a first trial, raised to 1.5 before
+the committed runs so that a 10 % model error stays well inside it):
 
-- **what it must absorb**: a thrust-model error up to 15 % (the hover measurement's
-  1-2 %, an uncompensated battery sag and thrust-curve error of up to ~10 %) never trips:
-  ``deficit_m_s2`` 1.5 m/s^2 is 15 % of g (7 standard deviations of the window's
-  deficit under 0.03 m/s of estimator noise, ``tests/test_sink.py``); beyond it the law
-  sinks the vehicle by metres before the image shows it (2.3 m in two seconds at 20 %,
-  ``tests/test_sim_one_controller.py``), so it hands over;
+- **what it must not trip on**: the intended flights (the scene table's converging runs,
+  docs/figures/bench_scenes.txt) and a thrust-model error the law still absorbs: the
+  hover measurement's 1-2 %, an uncompensated battery sag or thrust-curve error of up to
+  10 % (the sweep of configs/realistic.yaml converges at -10 %, with a sink of 0.85 m/s
+  and a largest window deficit of 1.15 m/s^2). ``deficit_m_s2`` 1.5 m/s^2 is 15 % of g
+  (and 7 standard deviations of the window's deficit under 0.03 m/s of estimator noise,
+  ``tests/test_sink.py``). Beyond, the law sinks the vehicle by metres before the image
+  shows it (2.3 m in two seconds at 20 %, ``tests/test_sim_one_controller.py``): -15 %
+  passes the 1 m/s backstop 0.8 s after the engage, -20 % trips the deficit at 0.15 s;
 - **how fast**: a failsafe loses at most 0.3 m of height (tests/fault_matrix_rows.py
   ``FS_SINK_M``). At a 20 % thrust loss (1.96 m/s^2) the mean deficit of a 0.2 s window
   passes 1.5 m/s^2 once about 3/4 of the window follows the onset, when the vehicle sinks

@@ -96,6 +96,10 @@ class IbvsSummary:
     F_hat_final: tuple[float, ...]
     latency_ms: Stats | None
     hover_throttle: float | None
+    # the sink monitor while servoing (companion.daemon.sink): the autopilot's vertical
+    # speed (down +, m/s) and the window's thrust deficit (m/s^2): how near it came to trip
+    sink_m_s: Stats | None
+    sink_deficit_m_s2: Stats | None
     phases: tuple[PhaseSpan, ...]
     transitions: tuple[Transition, ...]
     failsafes: tuple[Transition, ...]  # transitions into FAILSAFE, with their reasons
@@ -220,6 +224,8 @@ def summarize_ibvs(nvf: MessageColumns | None, dfa: MessageColumns | None,
         W_hat_final=tuple(s.W_hat[-1].tolist()) if len(s.W_hat) else (),
         F_hat_final=tuple(s.F_hat[-1].tolist()) if len(s.F_hat) else (),
         latency_ms=_stats(s.latency_ms), hover_throttle=float(hv[-1]) if len(hv) else None,
+        sink_m_s=_stats(_named(nvf, "sink_m_s", t0)[1]),
+        sink_deficit_m_s2=_stats(_named(nvf, "sink_def", t0)[1]),
         phases=phases, transitions=trans,
         failsafes=tuple(tr for tr in trans if tr.dst == Phase.FAILSAFE.name),
     ), s

@@ -137,6 +137,13 @@ def _table(head: list[str], rows: list[list[Any]]) -> str:
     return f"<table><tr>{th}</tr>{body}</table>"
 
 
+def _sink_text(v: Any, d: Any) -> str:
+    if v is None:
+        return "-"
+    dd = "-" if d is None else f"{d.p95:.2f} / {d.max:.2f}"
+    return f"{v.p95:.2f} / {v.max:.2f}, {dd}"
+
+
 def _ibvs_html(s: FlightSummary) -> str:
     b = s.ibvs
     if b is None:
@@ -154,7 +161,9 @@ def _ibvs_html(s: FlightSummary) -> str:
             ["F_hat final", ", ".join(f"{v:.3g}" for v in b.F_hat_final)],
             ["hover throttle", "-" if b.hover_throttle is None else b.hover_throttle],
             ["vision latency [ms] mean/p50/p95/max", "-" if lat is None else
-             f"{lat.mean:.1f} / {lat.p50:.1f} / {lat.p95:.1f} / {lat.max:.1f}"]]
+             f"{lat.mean:.1f} / {lat.p50:.1f} / {lat.p95:.1f} / {lat.max:.1f}"],
+            ["sink monitor: sink [m/s] p95/max, thrust deficit [m/s^2] p95/max",
+             _sink_text(b.sink_m_s, b.sink_deficit_m_s2)]]
     out = _table(["metric", "value"], rows)
     out += "<h3>State machine</h3>" + _table(
         ["phase", "from [s]", "to [s]"], [[p.phase, p.t_start_s, p.t_end_s] for p in b.phases])
