@@ -149,3 +149,25 @@ def test_bad_parameters_are_refused_by_name(key: str, value: float) -> None:
     with pytest.raises(ConfigError) as exc:
         build(DaemonConfig, {"sink": {key: value}}, "x.yaml", "daemon")
     assert key.split("_")[0] in str(exc.value)
+
+
+def test_an_engage_waits_for_the_vertical_speed_the_monitor_needs() -> None:
+    """The daemon's engage check (HandoverMixin._prereq) on a daemon otherwise ready: no
+    VFR_HUD yet, or none for longer than stale_s, holds the engage with a message naming
+    the stream and the switch; a fresh one, or the monitor off, lets it through."""
+    from types import SimpleNamespace
+
+    from companion.daemon.handover import HandoverMixin
+
+    def daemon(climb_t: float | None, sink_p: sink.SinkParams = P) -> SimpleNamespace:
+        return SimpleNamespace(
+            hover_throttle=H, first_t=0.0, safe_said="HOLD", climb_t=climb_t, last_tick=10.0,
+            rc=SimpleNamespace(daemon=SimpleNamespace(sink=sink_p)),
+            prof=SimpleNamespace(required_params=lambda: ()), params={})
+
+    for climb_t in (None, 10.0 - P.stale_s - 0.01):
+        ok, why = HandoverMixin._prereq(daemon(climb_t), None, False)
+        assert not ok and "VFR_HUD" in why and "daemon.sink.enabled" in why
+    assert HandoverMixin._prereq(daemon(10.0 - P.stale_s), None, False) == (True, "")
+    off = sink.SinkParams(enabled=False)
+    assert HandoverMixin._prereq(daemon(None, off), None, False) == (True, "")

@@ -119,11 +119,6 @@ class HandoverMixin:
         every 0.5 s until the echo verifies them. Not while another controller flies
         GUIDED / GUIDED_NOGPS and no engage is pending: the bit changes what that
         controller's thrust means (a climb rate becomes a throttle)."""
-        sk = self.rc.daemon.sink
-        if sk.enabled and (self.climb_t is None or self.last_tick is None
-                           or self.last_tick - self.climb_t > sk.stale_s):
-            return False, ("no vertical speed from the autopilot (VFR_HUD) for the sink "
-                           "monitor (daemon.sink; daemon.sink.enabled: false turns it off)")
         for name, v in self.prof.required_params():
             got = self.params.get(name)
             if got is not None and self.prof.param_ok(name, v, got):
@@ -156,6 +151,11 @@ class HandoverMixin:
         if self.first_t is None or self.safe_said is None:
             return False, ("safe mode not chosen yet (telemetry settling for "
                            f"{SAFE_SETTLE_S:g} s)")
+        sk = self.rc.daemon.sink
+        if sk.enabled and (self.climb_t is None or self.last_tick is None
+                           or self.last_tick - self.climb_t > sk.stale_s):
+            return False, ("no vertical speed from the autopilot (VFR_HUD) for the sink "
+                           "monitor (daemon.sink; daemon.sink.enabled: false turns it off)")
         for name, v in self.prof.required_params():
             got = self.params.get(name)
             if got is None or not self.prof.param_ok(name, v, got):
