@@ -5,7 +5,12 @@ issue's "done when" at 60 s (0.10 m, no failsafe), written before measuring; wha
 table measured at 60 s (docs/figures/bench_scenes.txt, seed 0) is 0.008 m for the pad
 rows and 0.058 m at 8 m. Each row failed before its fix: the pad rows tripped ``delta1`` /
 ``q_low`` at 1.5 / 1.8 s with a 1 rad/s observer, the 8 m row was 0.13 m at 60 s with the
-heading gain of a 3 m scene."""
+heading gain of a 3 m scene.
+
+The -20 % pad row flies with the daemon's sink monitor off: the product hands that case
+over by design 0.15 s after the engage (companion/daemon/sink.py,
+tests/test_sim_one_controller.py), while this row is about the law and its own monitors
+(``delta1``, ``q_low``), which must ride out the sinking start."""
 
 from __future__ import annotations
 
@@ -26,6 +31,8 @@ ROWS = [
 def test_the_shipped_defaults_hold_the_scene_at_60_s(scene: Scene) -> None:
     d = scenario_dict(scene)
     d["simulation"]["duration_s"] = 60.0
+    if scene.hover_thrust_error < -0.1:
+        d.setdefault("daemon", {})["sink"] = {"enabled": False}
     r = fly(scene.name, d)
     assert r.failsafe_monitor is None and r.fault is None, (r.failsafe_monitor, r.fault)
     assert r.error_at_m[60.0] is not None and r.error_at_m[60.0] < BOUND_60_M, r.error_at_m
