@@ -249,12 +249,10 @@ def _progress_line(i: int, n: int, r: SceneResult, t0: float) -> str:
             f"{'PASS' if r.passed else 'FAIL'}")
 
 
-def _fmt(x: float | None) -> str:
-    return "-" if x is None else f"{x:.4f}"
-
-
-def _fmt2(x: float) -> str:
-    return "-" if math.isnan(x) else f"{x:.2f}"  # -: no full window before the run ended
+def _fmt(x: float | None, spec: str = ".4f") -> str:
+    """A figure, or "-" where there is none (None: the run had ended; NaN: the sink
+    monitor had no full window before the run ended)."""
+    return "-" if x is None or math.isnan(x) else format(x, spec)
 
 
 def table(results: Sequence[SceneResult]) -> str:
@@ -276,7 +274,7 @@ def table(results: Sequence[SceneResult]) -> str:
         lines.append(f"| {r.name} | {r.start_error_m:.2f} | "
                      + " | ".join(_fmt(r.error_at_m[t]) for t in REPORT_TIMES_S)
                      + f" | {fs} | {r.lowest_m:.2f} | {r.max_sink_m_s:.2f} | "
-                     f"{_fmt2(r.max_deficit_m_s2)} | {'PASS' if r.passed else 'FAIL'} |")
+                     f"{_fmt(r.max_deficit_m_s2, '.2f')} | {'PASS' if r.passed else 'FAIL'} |")
     n_pass = sum(r.passed for r in results)
     lines += ["", f"{n_pass} / {len(results)} rows pass"]
     return "\n".join(lines)
