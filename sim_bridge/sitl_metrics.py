@@ -84,26 +84,34 @@ def _daemon_figures(out: Path) -> dict[str, Any]:
         if s is not None and s.setpoints is not None:
             fig["setpoint_rate_hz"] = s.setpoints.rate_hz  # 1 / median interval
             fig["setpoint_mean_rate_hz"] = s.setpoints.mean_rate_hz
-        if s is not None and s.ibvs is not None and s.ibvs.latency_ms is not None:
-            fig["latency_ms_p50"] = s.ibvs.latency_ms.p50
-            fig["latency_ms_p95"] = s.ibvs.latency_ms.p95
-        if s is not None and s.ibvs is not None and s.ibvs.sink_deficit_m_s2 is not None:
-            # how near the sink monitor came to tripping on this autopilot's estimator
-            fig["sink_deficit_m_s2_p95"] = s.ibvs.sink_deficit_m_s2.p95
-            fig["sink_deficit_m_s2_max"] = s.ibvs.sink_deficit_m_s2.max
-        if s is not None and s.ibvs is not None and s.ibvs.sink_m_s is not None:
-            fig["sink_m_s_max"] = s.ibvs.sink_m_s.max
         if s is not None and s.ibvs is not None:
-            tr = s.ibvs.transitions
-            ts = tr[0].t_autopilot_s if tr else None
-            t0 = next((t.t_autopilot_s for t in tr if t.dst == "PRESTREAM"), None)
-            t1 = next((t.t_autopilot_s for t in tr if t.dst == "SERVO"), None)
-            if t0 is not None and t1 is not None:
-                fig["engage_time_s"] = t1 - t0  # engage request -> servoing
-            if ts is not None and t1 is not None:
-                fig["start_to_servo_s"] = t1 - ts  # daemon up -> servoing
-            fig["transitions"] = [f"{t.t_autopilot_s:.2f} {t.src} -> {t.dst}: {t.reason}"
-                                  for t in tr]
+            fig.update(_ibvs_figures(s.ibvs))
+    return fig
+
+
+def _ibvs_figures(b: Any) -> dict[str, Any]:
+    """Latency, the sink monitor's margin and the engage times from the daemon's IBVS
+    summary (companion.logs.analyze_ibvs.IbvsSummary)."""
+    fig: dict[str, Any] = {}
+    if b.latency_ms is not None:
+        fig["latency_ms_p50"] = b.latency_ms.p50
+        fig["latency_ms_p95"] = b.latency_ms.p95
+    if b.sink_deficit_m_s2 is not None:
+        # how near the sink monitor came to tripping on this autopilot's estimator
+        fig["sink_deficit_m_s2_p95"] = b.sink_deficit_m_s2.p95
+        fig["sink_deficit_m_s2_max"] = b.sink_deficit_m_s2.max
+    if b.sink_m_s is not None:
+        fig["sink_m_s_max"] = b.sink_m_s.max
+    tr = b.transitions
+    ts = tr[0].t_autopilot_s if tr else None
+    t0 = next((t.t_autopilot_s for t in tr if t.dst == "PRESTREAM"), None)
+    t1 = next((t.t_autopilot_s for t in tr if t.dst == "SERVO"), None)
+    if t0 is not None and t1 is not None:
+        fig["engage_time_s"] = t1 - t0  # engage request -> servoing
+    if ts is not None and t1 is not None:
+        fig["start_to_servo_s"] = t1 - ts  # daemon up -> servoing
+    fig["transitions"] = [f"{t.t_autopilot_s:.2f} {t.src} -> {t.dst}: {t.reason}"
+                          for t in tr]
     return fig
 
 
