@@ -10,7 +10,6 @@ import argparse
 import os
 
 from sim_bridge.basin import basin_map, load_basin_config
-from sim_bridge.simulate import load_scenario
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -20,7 +19,7 @@ def main() -> None:
     ap.add_argument("--grid", type=int, default=50)
     a = ap.parse_args()
     path = os.path.join(REPO, "configs", "paper.yaml")
-    res = basin_map(load_scenario(path), load_basin_config(path, a.grid))
+    res = basin_map(path, load_basin_config(path, a.grid))
     n = res.n_initial_conditions
     print(f"basin map: {n} initial conditions x 80 s simulated in {res.wall_time_s:.1f} s wall "
           f"({res.wall_time_s / n * 1e3:.1f} ms each) on {os.cpu_count()} cores; "

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.configtools import ConfigError, build, load_yaml
+from companion.configtools import ConfigError, apply_overrides, build, load_yaml
 from companion.ibvs.backstepping import ControlGains
 from companion.ibvs.features import FeatureError, image_length_scale
 from companion.ibvs.heading import (
@@ -403,7 +403,7 @@ def load_controller(path_or_dict: str | os.PathLike[str] | dict[str, Any],
     raw = data.get("controller")
     if raw is None:
         raise ConfigError(src, "controller", "required section missing")
-    raw = _apply_overrides(raw, overrides or {}, src)
+    raw = apply_overrides(raw, overrides or {}, src, "controller")
     cfg = build(ControllerConfig, raw, src, "controller")
     try:
         cfg.b_star_W()
@@ -413,21 +413,3 @@ def load_controller(path_or_dict: str | os.PathLike[str] | dict[str, Any],
     except (FeatureError, ValueError) as exc:
         raise ConfigError(src, "controller.desired", str(exc)) from None
     return cfg
-
-
-def _apply_overrides(raw: dict[str, Any], overrides: dict[str, Any], src: str) -> dict[str, Any]:
-    import copy
-
-    out = copy.deepcopy(raw)
-    for dotted, value in overrides.items():
-        node = out
-        parts = dotted.split(".")
-        for p in parts[:-1]:
-            if node.get(p) is None:  # absent, or null (raw gains of a normalised log)
-                node[p] = {}
-            nxt = node[p]
-            if not isinstance(nxt, dict):
-                raise ConfigError(src, f"controller.{dotted}", "is not a section")
-            node = nxt
-        node[parts[-1]] = value
-    return out

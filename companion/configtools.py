@@ -218,3 +218,49 @@ def build(cls: type[T], raw: Any, src: str, where: str = "") -> T:
         raise
     except (ValueError, TypeError) as exc:
         raise ConfigError(src, where or "<top>", str(exc)) from None
+
+
+def apply_overrides(raw: Mapping[str, Any], overrides: Mapping[str, Any], src: str,
+                    where: str = "") -> dict[str, Any]:
+    """A deep copy of ``raw`` with dotted keys set (``gains.k1``, ``initial.p_W_m[0]``):
+    missing or null sections are created, ``[i]`` sets one element of an existing list.
+    Whether the result is a valid configuration is :func:`build`'s to say; a key that
+    runs through a value that is no section, or an index out of range, is refused here.
+    ``where`` prefixes the key in messages (``controller``)."""
+    import copy
+
+    out = copy.deepcopy(dict(raw))
+    for dotted, value in overrides.items():
+        name = f"{where}.{dotted}" if where else dotted
+        node: dict[str, Any] = out
+        parts = dotted.split(".")
+        for p in parts[:-1]:
+            if node.get(p) is None:  # absent, or null (raw gains of a normalised log)
+                node[p] = {}
+            nxt = node[p]
+            if not isinstance(nxt, dict):
+                raise ConfigError(src, name, f"{p!r} is not a section")
+            node = nxt
+        leaf, index = _split_index(parts[-1], src, name)
+        if index is None:
+            node[leaf] = copy.deepcopy(value)
+            continue
+        seq = node.get(leaf)
+        if not isinstance(seq, list) or not -len(seq) <= index < len(seq):
+            size = f"a list of {len(seq)}" if isinstance(seq, list) else "not a list"
+            raise ConfigError(src, name, f"index {index} out of range ({leaf} is {size})")
+        seq[index] = copy.deepcopy(value)
+    return out
+
+
+def _split_index(leaf: str, src: str, name: str) -> tuple[str, int | None]:
+    """``"p_W_m[0]"`` -> ``("p_W_m", 0)``; ``"k1"`` -> ``("k1", None)``."""
+    if not leaf.endswith("]"):
+        return leaf, None
+    key, sep, idx = leaf[:-1].partition("[")
+    try:
+        if not sep or not key:
+            raise ValueError
+        return key, int(idx)
+    except ValueError:
+        raise ConfigError(src, name, "want KEY or KEY[INDEX]") from None

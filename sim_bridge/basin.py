@@ -11,7 +11,8 @@ the set point's height, vehicle hovering level at rest), it computes:
 - which initial conditions actually converge: the closed loop (ideal plant, exact
   features, the daemon's own tick ``companion.daemon.lawrun`` with the scenario's gains,
   attitude tracking and failsafe monitors) simulated from every grid point at once,
-  vectorised across initial conditions and split over a process pool. ``converged`` is
+  vectorised across initial conditions, as a campaign (``sim_bridge.campaign``: the
+  ``ideal_batch`` runner on dask.distributed, its rows in ``DIR/campaign/``). ``converged`` is
   the product's answer (converged and no monitor tripped); ``converged_monitors_off``
   what the law alone does (the batch runs go on after a trip, so both come from one run).
 """
@@ -20,9 +21,8 @@ from __future__ import annotations
 
 import json
 import os
-import sys
+import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
@@ -30,17 +30,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.configtools import build, load_yaml
-from companion.daemon import lawrun
-from companion.daemon.failsafe import MONITORS, FailsafeBatch
-from companion.frames import R_WB_to_euler
+from companion.daemon.failsafe import MONITORS
 from companion.ibvs.features import (
     bearings_from_points,
     compute_features,
     features_valid,
     image_length_scale,
 )
-from sim_bridge import plant
-from sim_bridge.simulate import Scenario, load_scenario, sim_hover_throttle
+from sim_bridge.campaign import CampaignError, run_campaign
+from sim_bridge.campaign_runners import BATCH_DEFAULT, IdealParams
+from sim_bridge.campaign_spec import CampaignSpec, spec_from_mapping
+from sim_bridge.campaign_store import read_cases
+from sim_bridge.simulate import load_scenario
 
 Array = NDArray[np.float64]
 
@@ -55,9 +56,9 @@ class BasinConfig:
     z_m: float | None = None  # plane height (NED); None: the set point's
     grid: int = 50  # points per axis
     duration_s: float = 80.0
-    rate_hz: float = 20.0  # the law's rate in the batch runs (ideal sensing)
-    converged_error_m: float = 0.3  # final |xi - xi*| below this counts as converged
-    chunk: int = 320  # initial conditions per vectorised batch
+    rate_hz: float = IdealParams.rate_hz  # the law's rate in the batch (ideal sensing)
+    converged_error_m: float = IdealParams.converged_error_m  # final |xi - xi*| below
+    chunk: int = BATCH_DEFAULT["ideal_batch"]  # initial conditions per batch (a task)
 
     def __post_init__(self) -> None:
         if not self.grid >= 2:
@@ -91,82 +92,38 @@ class BasinResult:
     d_delta_inside_d_sigma: bool = False  # the paper's requirement on m_delta
 
 
-@dataclass(frozen=True)
-class BatchOutcome:
-    """Per initial condition: the final position error (inf where the run broke down),
-    whether the run stayed valid, and the failsafe the product's monitors raised (code 0:
-    none, else 1 + index in ``companion.daemon.failsafe.MONITORS``), when, and the
-    position error then. The runs go on after a trip, so the final error says what the
-    law alone would have done."""
-
-    final_error_m: Array
-    valid: Array
-    trip_code: Array
-    trip_t_s: Array
-    error_at_trip_m: Array
-
-
-def _chunk_run(args: tuple[Any, ...]) -> BatchOutcome:
-    sc, xi0, duration_s, rate_hz = args
-    return run_batch(sc, xi0, duration_s, rate_hz)
+def basin_spec(base: dict[str, Any], cfg: BasinConfig, source: str = "<dict>"
+               ) -> CampaignSpec:
+    """The basin as a campaign: the grid's north and east as axes of the start, at the
+    plane's height, flown by the ``ideal_batch`` runner."""
+    xs = np.asarray(load_scenario(base).controller.desired.xi_star_W_m, dtype=float)
+    z = float(xs[2] if cfg.z_m is None else cfg.z_m)
+    raw = {"runner": "ideal_batch", "batch": cfg.chunk,
+           "set": {"simulation.duration_s": cfg.duration_s, "initial.p_W_m[2]": z},
+           "axes": {"initial.p_W_m[0]": np.linspace(*cfg.x_range_m, cfg.grid).tolist(),
+                    "initial.p_W_m[1]": np.linspace(*cfg.y_range_m, cfg.grid).tolist()},
+           "metrics": ["converged", "converged_monitors_off", "final_position_error_m",
+                       "failsafe_monitor", "failsafe_t_s"],
+           "ideal": {"rate_hz": cfg.rate_hz, "converged_error_m": cfg.converged_error_m}}
+    return spec_from_mapping(raw, base, source)
 
 
-def run_batch(sc: Scenario, xi0_W_m: Array, duration_s: float,
-              rate_hz: float) -> BatchOutcome:
-    """Closed loop from many initial positions at once (ideal plant and sensing), through
-    the daemon's tick (``companion.daemon.lawrun`` on a batch: law, attitude tracking,
-    saturation, throttle map, failsafe monitors) at ``rate_hz``."""
-    w = sc.world
-    sc = replace(sc, controller=replace(sc.controller, rate_hz=rate_hz))
-    sp = sc.session_params()
-    vp = replace(w.vehicle, drag_1_s=0.0)
-    hover_thr = sim_hover_throttle(w.vehicle)
-    marks = w.target.marks_W_m
-    B = xi0_W_m.shape[0]
-    p = np.array(xi0_W_m, dtype=float)
-    v = np.zeros((B, 3))
-    R = np.broadcast_to(w.initial.R_WB, (B, 3, 3)).copy()
-    T0 = sc.controller.hover_thrust_N
-    xs = np.asarray(sc.controller.desired.xi_star_W_m, dtype=float)
-    dt = 1.0 / rate_hz
-    valid = np.ones(B, dtype=bool)
-    gyro = np.zeros((B, 3))
-    err_trip = np.full(B, np.nan)
-    sess: lawrun.Session | None = None
-    n = round(duration_s / dt)
-    for k in range(n + 1):
-        inp = lawrun.TickInput(k * dt, R_WB_to_euler(R), gyro,
-                               bearings_from_points(marks, p, R), hover_thr, k == 0)
-        f = lawrun.features(inp, sp, sess, check=False)
-        valid &= features_valid(f)
-        if sess is None:
-            sess = lawrun.start(sp, inp, f)
-        was = sess.fs.tripped.copy()  # type: ignore[union-attr]
-        out, _, sess = lawrun.step(sp, sess, inp, f)
-        assert out is not None  # a batch raises only on a bad time step
-        sess, cmd = lawrun.command(sp, sess, inp, out)
-        new = sess.fs.tripped & ~was  # type: ignore[union-attr]
-        err_trip = np.where(new, np.linalg.norm(p - xs, axis=1), err_trip)
-        om = np.where(valid[:, None], cmd.omega_sent_B_rad_s, 0.0)
-        T = np.where(valid, plant.throttle_to_thrust_N(cmd.throttle, w.vehicle), T0)
-        if k < n:
-            p, v, R = plant.step_ideal_batch(p, v, R, om, T, dt, vp, n_sub=2)
-        valid &= np.all(np.isfinite(p), axis=1) & np.all(np.isfinite(sess.law.filt.x),
-                                                         axis=(1, 2))
-    err = np.where(valid, np.linalg.norm(p - xs, axis=1), np.inf)
-    assert sess is not None and isinstance(sess.fs, FailsafeBatch)
-    return BatchOutcome(err, valid, sess.fs.code, sess.fs.tripped_at_s, err_trip)
-
-
-def basin_map(sc: Scenario, cfg: BasinConfig, workers: int | None = None,
-              progress: bool = True) -> BasinResult:
-    """Compute the regions and the simulated basin over the grid (see module doc)."""
+def basin_map(config: str | dict[str, Any], cfg: BasinConfig, workers: int | None = None,
+              progress: bool = True, out_dir: str | None = None,
+              scheduler: str | None = None) -> BasinResult:
+    """Compute the regions and the simulated basin over the grid (see module doc). The
+    simulated part is a campaign (``sim_bridge.campaign``) in ``out_dir`` (resumed if it
+    is there; default: a temporary directory)."""
     t0 = time.perf_counter()
+    base = load_yaml(config) if not isinstance(config, dict) else config
+    source = config if isinstance(config, str) else "<dict>"
+    sc = load_scenario(base)
     c, w = sc.controller, sc.world
+    spec = basin_spec(base, cfg, source)
+    x = np.asarray(spec.axes[0].values)
+    y = np.asarray(spec.axes[1].values)
+    z = dict(spec.fixed)["initial.p_W_m[2]"]
     xs = np.asarray(c.desired.xi_star_W_m, dtype=float)
-    z = xs[2] if cfg.z_m is None else cfg.z_m
-    x = np.linspace(*cfg.x_range_m, cfg.grid)
-    y = np.linspace(*cfg.y_range_m, cfg.grid)
     X, Y = np.meshgrid(x, y, indexing="ij")
     xi0 = np.stack([X.ravel(), Y.ravel(), np.full(X.size, z)], axis=1)
     R0 = np.broadcast_to(w.initial.R_WB, (xi0.shape[0], 3, 3))
@@ -182,28 +139,26 @@ def basin_map(sc: Scenario, cfg: BasinConfig, workers: int | None = None,
     dd = np.einsum("bi,bi->b", d1, d1)
     L0 = 0.5 * a * (dQd + (k1b + k2b * dQd) * dd) + (a + g.k1**2) / (2 * a) * dd  # (51)
 
-    chunks = [xi0[i:i + cfg.chunk] for i in range(0, len(xi0), cfg.chunk)]
-    workers = workers or os.cpu_count() or 1
-    outs: list[BatchOutcome] = []
-    with ProcessPoolExecutor(max_workers=workers) as ex:
-        jobs = [(sc, ch, cfg.duration_s, cfg.rate_hz) for ch in chunks]
-        for i, o in enumerate(ex.map(_chunk_run, jobs)):
-            outs.append(o)
-            if progress:
-                print(f"\rbasin: {min((i + 1) * cfg.chunk, len(xi0))}/{len(xi0)} initial "
-                      f"conditions, {time.perf_counter() - t0:.1f} s", end="", file=sys.stderr)
-    if progress:
-        print(file=sys.stderr)
-    err = np.concatenate([o.final_error_m for o in outs])
-    code = np.concatenate([o.trip_code for o in outs])
-    conv_law = err < cfg.converged_error_m
+    with tempfile.TemporaryDirectory(prefix="basin-") as tmp:
+        run = run_campaign(spec, out_dir or tmp, scheduler, workers, progress, plots=False)
+        if run.tasks_lost:
+            raise CampaignError(f"{run.tasks_lost} tasks of the basin lost (their workers "
+                                "died)")
+        cols = read_cases(out_dir or tmp).to_pydict()
+    err = np.array([np.inf if e is None else e for e in cols["final_position_error_m"]])
+    code = np.array([0 if m is None else 1 + MONITORS.index(m)
+                     for m in cols["failsafe_monitor"]])
     shape = X.shape
     res = BasinResult(
         x_m=x, y_m=y, z_m=float(z), lambda_min_Q=lam.reshape(shape),
         delta1_norm=np.sqrt(dd).reshape(shape), L0_estimate=L0.reshape(shape),
-        converged=(conv_law & (code == 0)).reshape(shape), final_error_m=err.reshape(shape),
-        converged_monitors_off=conv_law.reshape(shape), failsafe_code=code.reshape(shape),
-        failsafe_t_s=np.concatenate([o.trip_t_s for o in outs]).reshape(shape),
+        converged=np.array(cols["converged"], dtype=bool).reshape(shape),
+        final_error_m=err.reshape(shape),
+        converged_monitors_off=np.array(cols["converged_monitors_off"],
+                                        dtype=bool).reshape(shape),
+        failsafe_code=code.reshape(shape),
+        failsafe_t_s=np.array([np.nan if t is None else t for t in cols["failsafe_t_s"]]
+                              ).reshape(shape),
         sigma=c.sigma,
         m_delta=cfg.m_delta, xi_star_W_m=xs, wall_time_s=time.perf_counter() - t0,
         n_initial_conditions=int(xi0.shape[0]),
@@ -245,12 +200,13 @@ def load_basin_config(path: str, grid: int | None = None,
 
 def basin_to_dir(config: str, out_dir: str, grid: int | None = None,
                  duration_s: float | None = None,
-                 workers: int | None = None) -> BasinResult:
-    """`sim-bridge basin`: write ``basin.json`` and ``basin.png``."""
-    sc = load_scenario(config)
+                 workers: int | None = None, scheduler: str | None = None) -> BasinResult:
+    """`sim-bridge basin`: write ``basin.json``, ``basin.png`` and the campaign's rows
+    (``campaign/cases.parquet``)."""
     cfg = load_basin_config(config, grid, duration_s)
-    res = basin_map(sc, cfg, workers)
     os.makedirs(out_dir, exist_ok=True)
+    res = basin_map(config, cfg, workers, out_dir=os.path.join(out_dir, "campaign"),
+                    scheduler=scheduler)
     d = asdict(res)
     js = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()}
     js["final_error_m"] = [[None if not np.isfinite(e) else e for e in row]

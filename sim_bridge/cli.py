@@ -4,6 +4,8 @@ Subcommands:
 - ``simulate CONFIG --out DIR``: in-process closed loop (no MAVLink), metrics + plots.
 - ``basin CONFIG --out DIR``: basin-of-attraction map (the paper's Fig. 2).
 - ``sweep CONFIG --out DIR``: hover-thrust offset sweep (convergence, failsafes).
+- ``campaign SPEC --out DIR [--scheduler ADDRESS] [--workers N]``: many runs over axes of
+  a scenario on dask.distributed, one Parquet row per case (docs/campaign.md).
 - ``loopback --out DIR``: the daemon against the emulator, two processes (SITL-style).
 - ``serve [CONFIG] [--autopilot px4|ardupilot]``: the MAVLink plant emulator.
 - ``sitl-camera [CONFIG] --autopilot ardupilot|px4 --mavlink URL``: the synthetic camera
@@ -35,6 +37,7 @@ def _build_parser() -> argparse.ArgumentParser:
                    help="grid points per axis (default: the config's basin.grid, else 50)")
     b.add_argument("--duration", type=float, default=None, help="simulated time per run [s]")
     b.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    b.add_argument("--scheduler", default=None, help="a running dask scheduler (campaign)")
 
     w = sub.add_parser("sweep", help="hover-thrust offset sweep (convergence and failsafes)")
     w.add_argument("config", help="scenario YAML, e.g. configs/realistic.yaml")
@@ -42,6 +45,17 @@ def _build_parser() -> argparse.ArgumentParser:
     w.add_argument("--offsets", default="-0.3:0.3:0.05",
                    help="start:stop:step or a comma list of ratios (default %(default)s)")
     w.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    w.add_argument("--scheduler", default=None, help="a running dask scheduler (campaign)")
+
+    c = sub.add_parser("campaign", help="many closed-loop runs over axes of a scenario "
+                       "(dask.distributed), one Parquet row per case")
+    c.add_argument("spec", help="campaign SPEC YAML (docs/campaign.md)")
+    c.add_argument("--out", required=True, help="output directory (resumed if it exists)")
+    c.add_argument("--scheduler", default=None,
+                   help="a running dask scheduler, e.g. tcp://10.0.0.5:8786 (default: a "
+                        "LocalCluster on this machine)")
+    c.add_argument("--workers", type=int, default=None,
+                   help="LocalCluster worker processes (default: all cores)")
 
     lb = sub.add_parser("loopback", help="fly `companion run` against `sim-bridge serve` "
                         "(two processes, real MAVLink and MJPEG)")
@@ -73,6 +87,7 @@ def _build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _build_parser().parse_args(argv)
+
     try:
         if args.cmd == "simulate":
             from sim_bridge.simulate import simulate_to_dir
@@ -83,11 +98,16 @@ def main(argv: list[str] | None = None) -> int:
             from sim_bridge.basin import basin_to_dir
 
             basin_to_dir(args.config, args.out, grid=args.grid, duration_s=args.duration,
-                         workers=args.workers)
+                         workers=args.workers, scheduler=args.scheduler)
         elif args.cmd == "sweep":
             from sim_bridge.sweep import sweep_to_dir
 
-            sweep_to_dir(args.config, args.out, args.offsets, workers=args.workers)
+            sweep_to_dir(args.config, args.out, args.offsets, workers=args.workers,
+                         scheduler=args.scheduler)
+        elif args.cmd == "campaign":
+            from sim_bridge.campaign import campaign_main
+
+            return campaign_main(args.spec, args.out, args.scheduler, args.workers)
         elif args.cmd == "loopback":
             from sim_bridge.loopback import loopback_main
 
@@ -107,6 +127,13 @@ def main(argv: list[str] | None = None) -> int:
 
             return sitl_fly.run(args)
     except (ValueError, FileNotFoundError) as exc:
+        print(f"sim-bridge: error: {exc}", file=sys.stderr)
+        return 2
+    except RuntimeError as exc:  # a campaign's cluster (campaign, basin, sweep)
+        from sim_bridge.campaign import CampaignError
+
+        if not isinstance(exc, CampaignError):
+            raise
         print(f"sim-bridge: error: {exc}", file=sys.stderr)
         return 2
     return 0

@@ -21,6 +21,10 @@ if TYPE_CHECKING:
     from sim_bridge.simulate import SimResult
 
 
+# the times of SimMetrics.error_at_s (when the run lasts that long)
+ERROR_AT_TIMES_S = (20.0, 40.0, 60.0, 120.0)
+
+
 def mu_48(lp: LawParams, sigma: float) -> float:
     """A ``mu`` satisfying (48) (10 % above the bound)."""
     g, o = lp.control, lp.observer
@@ -96,7 +100,7 @@ def compute_metrics(res: SimResult, settle_threshold_m: float = 0.1) -> SimMetri
     obs = np.sqrt(np.sum((res.W - res.W_hat) ** 2, axis=1) + np.sum((res.F - res.F_hat) ** 2,
                                                                       axis=1))
     at = {}
-    for tq in (20.0, 40.0, 60.0, 120.0):
+    for tq in ERROR_AT_TIMES_S:
         if res.t_s[-1] >= tq:
             at[f"{tq:g}"] = float(err[int(np.searchsorted(res.t_s, tq))])
     ok = ts is not None and res.failsafe_cause is None and res.fault is None

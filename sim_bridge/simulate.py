@@ -47,9 +47,12 @@ from sim_bridge import plant
 from sim_bridge.frame_timing import FrameTiming
 from sim_bridge.sim_metrics import SimMetrics, compute_metrics, lyapunov_41
 from sim_bridge.wind import wind_at
-from sim_bridge.world_config import WorldConfig, load_world
+from sim_bridge.world_config import WORLD_SECTIONS, WorldConfig, load_world
 
 Array = NDArray[np.float64]
+
+# the top-level sections a scenario reads (others, such as ``basin:``, belong to tools)
+SCENARIO_SECTIONS = (*WORLD_SECTIONS, "controller", "simulation", "daemon", "link")
 
 
 @dataclass(frozen=True)

@@ -6,22 +6,26 @@ saturation timers, |delta1| bound): a run that trips ends there, as a flight wou
 vehicle was from the set point then.
 
 Each offset is a full closed-loop run of :func:`sim_bridge.simulate.run` (the daemon's
-tick, ``companion.daemon.lawrun``); runs are spread over a process pool.
+tick, ``companion.daemon.lawrun``), a case of a campaign (``sim_bridge.campaign``, the
+``simulate`` runner on dask.distributed; its rows in ``DIR/campaign/``).
 """
 
 from __future__ import annotations
 
 import json
 import os
-import sys
+import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
-from sim_bridge.sim_metrics import compute_metrics, position_error
-from sim_bridge.simulate import Scenario, load_scenario, run, with_simulation
+from companion.configtools import load_yaml
+from sim_bridge.campaign import CampaignError, run_campaign
+from sim_bridge.campaign_spec import CampaignSpec, spec_from_mapping
+from sim_bridge.campaign_store import read_cases
+from sim_bridge.simulate import load_scenario
 
 
 @dataclass(frozen=True)
@@ -44,33 +48,41 @@ class SweepResult:
     wall_time_s: float
 
 
-def _one(args: tuple[Scenario, float]) -> SweepRow:
-    sc, e = args
-    res = run(with_simulation(sc, hover_thrust_error=e))
-    m = compute_metrics(res, sc.simulation.settle_threshold_m)
-    err = position_error(res)
-    at = None
-    if res.failsafe_t_s is not None:
-        at = float(err[int(np.searchsorted(res.t_s, res.failsafe_t_s, side="right")) - 1])
-    return SweepRow(hover_thrust_error=e, converged=m.converged,
-                    final_position_error_m=m.final_position_error_m,
-                    max_position_error_m=m.max_position_error_m, failsafe=res.failsafe_cause,
-                    failsafe_t_s=res.failsafe_t_s, error_at_failsafe_m=at)
+def sweep_spec(base: dict[str, Any], offsets: list[float], source: str = "<dict>"
+               ) -> CampaignSpec:
+    """The sweep as a campaign: one ``simulate`` run per offset."""
+    raw = {"runner": "simulate", "batch": 1,
+           "axes": {"simulation.hover_thrust_error": list(offsets)},
+           "metrics": ["converged", "final_position_error_m", "max_position_error_m",
+                       "failsafe", "failsafe_t_s", "error_at_failsafe_m"]}
+    return spec_from_mapping(raw, base, source)
 
 
-def sweep_hover_thrust(sc: Scenario, offsets: list[float], workers: int | None = None,
-                       progress: bool = True) -> SweepResult:
+def sweep_hover_thrust(config: str | dict[str, Any], offsets: list[float],
+                       workers: int | None = None, progress: bool = True,
+                       out_dir: str | None = None, scheduler: str | None = None
+                       ) -> SweepResult:
+    """Run the sweep as a campaign in ``out_dir`` (default: a temporary directory)."""
     t0 = time.perf_counter()
-    rows: list[SweepRow] = []
-    with ProcessPoolExecutor(max_workers=workers or os.cpu_count() or 1) as ex:
-        for r in ex.map(_one, [(sc, e) for e in offsets]):
-            rows.append(r)
-            if progress:
-                print(f"\rsweep: {len(rows)}/{len(offsets)} runs, "
-                      f"{time.perf_counter() - t0:.0f} s", end="", file=sys.stderr)
-    if progress:
-        print(file=sys.stderr)
-    rows.sort(key=lambda r: r.hover_thrust_error)
+    base = config if isinstance(config, dict) else load_yaml(config)
+    spec = sweep_spec(base, offsets, config if isinstance(config, str) else "<dict>")
+    with tempfile.TemporaryDirectory(prefix="sweep-") as tmp:
+        run = run_campaign(spec, out_dir or tmp, scheduler, workers, progress, plots=False)
+        if run.tasks_lost:
+            raise CampaignError(f"{run.tasks_lost} runs of the sweep lost (workers died)")
+        cols = read_cases(out_dir or tmp).to_pylist()
+    bad = [c for c in cols if c["error"] is not None]
+    if bad:
+        raise ValueError(f"hover_thrust_error {bad[0]['simulation.hover_thrust_error']}: "
+                         f"{bad[0]['error']}")
+    rows = sorted((SweepRow(hover_thrust_error=c["simulation.hover_thrust_error"],
+                            converged=c["converged"],
+                            final_position_error_m=c["final_position_error_m"],
+                            max_position_error_m=c["max_position_error_m"],
+                            failsafe=c["failsafe"], failsafe_t_s=c["failsafe_t_s"],
+                            error_at_failsafe_m=c["error_at_failsafe_m"]) for c in cols),
+                  key=lambda r: r.hover_thrust_error)
+    sc = load_scenario(base)
     xi0 = np.asarray(sc.world.initial.p_W_m)
     e0 = float(np.linalg.norm(xi0 - np.asarray(sc.controller.desired.xi_star_W_m)))
     return SweepResult(rows=tuple(rows), initial_error_m=e0,
@@ -103,11 +115,12 @@ def parse_offsets(spec: str) -> list[float]:
     return [float(x) for x in spec.split(",")]
 
 
-def sweep_to_dir(config: str, out_dir: str, offsets: str,
-                 workers: int | None = None) -> SweepResult:
+def sweep_to_dir(config: str, out_dir: str, offsets: str, workers: int | None = None,
+                 scheduler: str | None = None) -> SweepResult:
     """`sim-bridge sweep`: write ``sweep.json`` and ``sweep.png``."""
-    res = sweep_hover_thrust(load_scenario(config), parse_offsets(offsets), workers)
     os.makedirs(out_dir, exist_ok=True)
+    res = sweep_hover_thrust(config, parse_offsets(offsets), workers,
+                             out_dir=os.path.join(out_dir, "campaign"), scheduler=scheduler)
     with open(os.path.join(out_dir, "sweep.json"), "w", encoding="utf-8") as fh:
         json.dump(asdict(res), fh, indent=1)
     _plot(res, os.path.join(out_dir, "sweep.png"), os.path.basename(config))

@@ -187,9 +187,9 @@ class WorldConfig:
     source: str = "<dict>"
 
 
-_CLASSES: dict[str, type] = {"vehicle": VehicleParams, "target": TargetGeometry,
-                             "initial": InitialState, "sensing": SensingParams,
-                             "wind": WindParams}
+WORLD_SECTIONS: dict[str, type] = {"vehicle": VehicleParams, "target": TargetGeometry,
+                                   "initial": InitialState, "sensing": SensingParams,
+                                   "wind": WindParams}
 
 
 def load_world(path_or_dict: str | os.PathLike[str] | dict[str, Any], *,
@@ -204,13 +204,13 @@ def load_world(path_or_dict: str | os.PathLike[str] | dict[str, Any], *,
     for sec in ("vehicle", "target", "initial"):
         if sec not in doc:
             raise ConfigError(src, sec, "required section missing")
-    parts = {sec: build(cls, doc.get(sec), src, sec) for sec, cls in _CLASSES.items()}
+    parts = {sec: build(cls, doc.get(sec), src, sec) for sec, cls in WORLD_SECTIONS.items()}
     world = WorldConfig(source=src, **parts)  # type: ignore[arg-type]
-    _cross_check(world, src)
+    cross_check(world, src)
     return world
 
 
-def _cross_check(w: WorldConfig, src: str) -> None:
+def cross_check(w: WorldConfig, src: str) -> None:
     """Checks that need two sections."""
     rel = w.target.marks_W_m - np.array(w.initial.p_W_m)
     depth = rel @ w.target.normal_W

@@ -32,6 +32,8 @@ IMPORTS: dict[str, tuple[str, ...]] = {
     "matplotlib": ("matplotlib", "matplotlib.pyplot"),
     "pyulog": ("pyulog",),
     "numba": ("numba",),
+    "distributed": ("distributed", "dask"),
+    "pyarrow": ("pyarrow", "pyarrow.parquet"),
 }
 
 
@@ -53,7 +55,8 @@ def required() -> list[str]:
 
 def test_every_required_dependency_has_its_import_names() -> None:
     deps = required()
-    assert len(deps) >= 8, deps  # numpy pymavlink mavsdk opencv pyyaml matplotlib pyulog numba
+    # numpy pymavlink mavsdk opencv pyyaml matplotlib pyulog numba distributed pyarrow
+    assert len(deps) >= 10, deps
     missing = [d for d in deps if d not in IMPORTS]
     assert not missing, (f"{missing}: in [project.dependencies] but not in "
                          "tests/test_dependencies.py IMPORTS (add their import names)")

@@ -7,7 +7,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim_bridge.simulate import load_scenario
 from sim_bridge.sweep import sweep_hover_thrust
 from tests.test_sim_one_controller import realistic
 
@@ -16,8 +15,7 @@ def test_a_sink_trip_between_ticks_is_a_row_with_its_time_and_error() -> None:
     """-20 %: the sink monitor trips at 0.15 s, a VFR_HUD sample between the ticks at 0.14
     and 0.16 s: the row's error is the last tick's (the start is 2.69 m away, and 0.11 s
     of 1.96 m/s^2 moves the vehicle 1.2 cm); 0 %: no trip in the 2 s run."""
-    sc = load_scenario(realistic())
-    res = sweep_hover_thrust(sc, [-0.2, 0.0], workers=2, progress=False)
+    res = sweep_hover_thrust(realistic(), [-0.2, 0.0], workers=2, progress=False)
     low, zero = res.rows
     assert low.failsafe is not None and "thrust below the model" in low.failsafe
     assert low.failsafe_t_s == pytest.approx(0.15)
