@@ -70,11 +70,20 @@ def connect(scheduler: str | None, workers: int | None) -> tuple[Client, Any]:
             raise CampaignError(f"cannot reach the dask scheduler at {scheduler}: "
                                 f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
                                 ) from None
+    import dask
+
     n = workers or os.cpu_count() or 1
-    # on 127.0.0.1 and free ports only (the scheduler's HTTP server too: never :8787)
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           host="127.0.0.1", scheduler_port=0,
-                           dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
+    # the nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536 (for large dataframes),
+    # which makes glibc return memory at every free: the batch's many small numpy arrays
+    # then run 1.6x slower (benchmarks/bench_campaign.py). Read once by each nanny, so it
+    # holds for the workers it restarts too.
+    env = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
+           if k != "MALLOC_TRIM_THRESHOLD_"}
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
+        # on 127.0.0.1 and free ports only (the scheduler's HTTP server too: never :8787)
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               host="127.0.0.1", scheduler_port=0,
+                               dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
     return Client(cluster), cluster
 
 

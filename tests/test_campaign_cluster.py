@@ -164,9 +164,16 @@ def test_a_killed_worker_loses_only_its_task_and_every_case_lands_once(local, sp
             if parts.is_dir() and any(p.suffix == ".parquet" for p in parts.iterdir()):
                 break
             time.sleep(0.02)
+        from distributed import Client
+
+        with Client(c.address, timeout="30s") as probe:
+            info = probe.scheduler_info()["workers"]
+            w0 = next(a for a, w in info.items() if w["name"] == "w0")
+            in_flight = probe.processing()[w0]
+            os.kill(c.workers[0].pid, signal.SIGKILL)
         n_before = len(list(parts.glob("*.parquet")))
         assert cli.poll() is None and n_before < 8, "the campaign ended before the kill"
-        os.kill(c.workers[0].pid, signal.SIGKILL)
+        assert in_flight, "w0 held no task when it was killed"
         stdout, stderr = cli.communicate(timeout=300)
         assert cli.returncode == 0, stderr
         assert c.workers[0].wait(timeout=10) == -signal.SIGKILL
