@@ -65,6 +65,12 @@ FIGS: tuple[Figure, ...] = (
            "docs/reliability.md (fault-matrix row 27: the autopilot's own hold)"),
     Figure("bench_onboard_logs", _py("benchmarks/bench_onboard_logs.py"),
            "docs/flight_logs.md (reading speed against DFReader)"),
+    Figure("bench_campaign", _py("benchmarks/bench_campaign.py", "--reps", "3"),
+           "docs/campaign.md (cases/s against the process-pool basin, overhead per case)"),
+    Figure("campaign_hover_latency", _sim("campaign", "configs/campaigns/hover_latency.yaml",
+                                          "--out", "{out}"),
+           "README.md and docs/campaign.md (the example campaign; its plots are "
+           "docs/figures/campaign_hover_latency_*.png)"),
 )
 
 

@@ -79,7 +79,12 @@ def connect(scheduler: str | None, workers: int | None) -> tuple[Client, Any]:
     # holds for the workers it restarts too.
     env = {k: v for k, v in dask.config.get("distributed.nanny.pre-spawn-environ").items()
            if k != "MALLOC_TRIM_THRESHOLD_"}
-    with dask.config.set({"distributed.nanny.pre-spawn-environ": env}):
+    # and the workers' statistical profiler (a stack walk every 10 ms) and the event loop's
+    # 20 ms tick take the GIL from the task: 15 % of a batch's time on 2 cores
+    quiet = {"distributed.nanny.pre-spawn-environ": env,
+             "distributed.worker.profile.enabled": False,
+             "distributed.admin.tick.interval": "1s"}
+    with dask.config.set(quiet):
         # on 127.0.0.1 and free ports only (the scheduler's HTTP server too: never :8787)
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                host="127.0.0.1", scheduler_port=0,
