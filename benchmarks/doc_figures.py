@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -32,6 +33,7 @@ class Figure:
     name: str  # docs/figures/<name>.txt
     argv: tuple[str, ...]  # run from the repository root; "{out}" is a scratch directory
     quoted_in: str  # where the figure is quoted
+    keep: tuple[str, ...] = ()  # files of {out} copied to docs/figures/<name>_<file>
 
 
 def _py(*args: str) -> tuple[str, ...]:
@@ -70,7 +72,8 @@ FIGS: tuple[Figure, ...] = (
     Figure("campaign_hover_latency", _sim("campaign", "configs/campaigns/hover_latency.yaml",
                                           "--out", "{out}"),
            "README.md and docs/campaign.md (the example campaign; its plots are "
-           "docs/figures/campaign_hover_latency_*.png)"),
+           "docs/figures/campaign_hover_latency_*.png)",
+           keep=("map_0_1.png", "converged.png", "errors.png", "campaign.json")),
 )
 
 
@@ -85,6 +88,10 @@ def run_figure(f: Figure) -> int:
         t0 = time.monotonic()
         p = subprocess.run(argv, cwd=REPO, capture_output=True, text=True, check=False)
         wall = time.monotonic() - t0
+        for name in f.keep:
+            if os.path.exists(os.path.join(out, name)):
+                shutil.copyfile(os.path.join(out, name),
+                                os.path.join(FIGURES, f"{f.name}_{name}"))
     path = os.path.join(FIGURES, f"{f.name}.txt")
     with open(path, "w", encoding="utf-8") as fh:
         fh.write(f"$ {shown}\n# quoted in: {f.quoted_in}\n\n{p.stdout}")

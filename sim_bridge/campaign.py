@@ -142,7 +142,7 @@ def _run_tasks(client: Client, spec: CampaignSpec, todo: list[Task], out_dir: st
 
     keys = [f"campaign-{spec.digest()}-task-{t.index}" for t in todo]
     futures = client.map(run_task, [spec] * len(todo), todo, key=keys, pure=False)
-    compute, lost, n_done = 0.0, [], skipped
+    compute, lost, n_done, shown = 0.0, [], skipped, 0.0
     by_key = {k: t for k, t in zip(keys, todo, strict=True)}
     for fut, res in as_completed(futures, with_results=True, raise_errors=False):
         task = by_key[fut.key]
@@ -155,15 +155,26 @@ def _run_tasks(client: Client, spec: CampaignSpec, todo: list[Task], out_dir: st
         compute += res.compute_s
         n_done += len(task.cases)
         if progress:
-            el = time.perf_counter() - t0
-            left = spec.n_cases - n_done
-            rate = (n_done - skipped) / el if el > 0 else 0.0
-            eta = f", {left / rate:.0f} s left" if rate > 0 and left else ""
-            print(f"\rcampaign: {n_done}/{spec.n_cases} cases, {el:.1f} s{eta}   ",
-                  end="", file=sys.stderr)
-    if progress:
+            shown = _progress(spec.n_cases, n_done, skipped, t0, shown)
+    if progress and sys.stderr.isatty():
         print(file=sys.stderr)
     return compute, sorted(lost)
+
+
+def _progress(n: int, done: int, skipped: int, t0: float, shown: float) -> float:
+    """A progress line on stderr: redrawn in place on a terminal; in a log, a new line
+    at most every 10 s and at the end. Returns when it last printed."""
+    now = time.perf_counter()
+    tty = sys.stderr.isatty()
+    if not tty and done < n and now - shown < 10.0:
+        return shown
+    el = now - t0
+    rate = (done - skipped) / el if el > 0 else 0.0
+    eta = f", {(n - done) / rate:.0f} s left" if rate > 0 and done < n else ""
+    bar = "#" * round(20 * done / n) if n else ""
+    print(f"{chr(13) if tty else ''}campaign: [{bar:20s}] {done}/{n} cases, {el:.1f} s{eta}",
+          end="   " if tty else "\n", file=sys.stderr, flush=True)
+    return now
 
 
 def campaign_main(spec_path: str, out_dir: str, scheduler: str | None = None,
