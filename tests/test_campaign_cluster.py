@@ -235,3 +235,31 @@ def test_seeds_and_workers_do_not_change_a_simulate_row(tmp_path):
     assert a[0]["final_position_error_m"] != a[1]["final_position_error_m"]
     tab = pq.read_table(tmp_path / "one" / "cases.parquet")
     assert tab.schema.field("simulation.hover_thrust_error").type == "double"
+
+
+def test_a_killed_campaign_keeps_its_finished_tasks_and_resumes(local, external, spec_path,
+                                                                tmp_path):
+    """The CLI itself SIGKILLed once a part is written (no chance to clean up): every part
+    left in DIR is whole, the same command then runs only the rest, and the table is the
+    one of an uninterrupted run."""
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "sim_bridge.cli", "campaign", str(spec_path), "--out",
+            str(out), "--scheduler", external.address]
+    cli = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL)
+    parts = out / "parts"
+    t0 = time.monotonic()
+    while cli.poll() is None and time.monotonic() - t0 < 300:
+        if parts.is_dir() and any(p.suffix == ".parquet" for p in parts.iterdir()):
+            break
+        time.sleep(0.02)
+    cli.kill()
+    cli.wait(timeout=30)
+    kept = sorted(parts.glob("*.parquet"))
+    assert 1 <= len(kept) < 8 and not (out / "cases.parquet").exists()
+    for p in kept:
+        assert pq.read_table(p).num_rows == 8  # whole parts only
+    res = run_campaign(load_spec(spec_path), str(out), scheduler=external.address,
+                       progress=False, plots=False)
+    assert res.cases_skipped == 8 * len(kept) and res.cases_run == N - 8 * len(kept)
+    assert same(rows(out), rows(local[1]))
