@@ -5,7 +5,8 @@ A SPEC (YAML)::
 
     base: ../configs/realistic.yaml     # a scenario file (relative to the SPEC), or a mapping
     runner: simulate                    # simulate (default) | ideal_batch
-    seeds: 3                            # simulation.seed 0, 1, 2 at every point (or a list)
+    seeds: 3                            # simulation.seed 0, 1, 2 at every point (or a list;
+                                        # default: the base's own simulation.seed)
     seed: 0                             # the draws of random axes
     set: {simulation.duration_s: 60.0}  # fixed changes to the base
     axes:                               # the campaign is their product, times the seeds
@@ -177,7 +178,7 @@ def spec_from_mapping(raw: Mapping[str, Any], base: Any, src: str) -> CampaignSp
             raise ConfigError(src, f"set.{k}", "also an axis")
     spec = CampaignSpec(
         base=base, source=src, runner=runner, axes=axes,
-        seeds=_seeds(src, raw.get("seeds", 1), runner), fixed=fixed,
+        seeds=_seeds(src, raw.get("seeds", [_base_seed(base)]), runner), fixed=fixed,
         metrics=_metrics(src, raw.get("metrics"), runner),
         batch=_positive_int(src, "batch", raw.get("batch", BATCH_DEFAULT[runner])),
         ideal=build(IdealParams, raw.get("ideal"), src, "ideal"), seed=seed)
@@ -281,6 +282,12 @@ def _kind(v: Any) -> str | None:
     if isinstance(v, list) and v and all(_kind(x) == "float" for x in v):
         return f"list{len(v)}"
     return None
+
+
+def _base_seed(base: dict[str, Any]) -> Any:
+    """Without ``seeds:``, the base scenario's own ``simulation.seed`` (default 0)."""
+    sim = base.get("simulation")
+    return sim.get("seed", 0) if isinstance(sim, dict) else 0
 
 
 def _seeds(src: str, v: Any, runner: str) -> tuple[int, ...]:

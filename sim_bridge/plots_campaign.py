@@ -108,7 +108,7 @@ def _plot_map(cols: dict[str, list[Any]], conv: np.ndarray, a: Any, b: Any, i: i
     fig.colorbar(m, ax=ax, label="converged fraction")
     ax.set_xlabel(b.key)
     ax.set_ylabel(a.key)
-    ax.set_title(f"{title}: converged over {a.key} x {b.key}", fontsize=9)
+    ax.set_title(f"{title}: converged fraction\n{a.key} x {b.key}", fontsize=9)
     fig.tight_layout()
     path = os.path.join(out_dir, f"map_{i}_{j}.png")
     fig.savefig(path, dpi=90)

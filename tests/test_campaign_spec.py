@@ -41,6 +41,13 @@ def test_cases_are_the_product_of_the_axes_with_the_seeds_innermost():
     assert PAPER["controller"]["sigma"] != 0.35  # the base is not touched
 
 
+def test_without_seeds_a_case_keeps_the_base_scenarios_seed():
+    base = {**PAPER, "simulation": {**PAPER.get("simulation", {}), "seed": 7}}
+    s = spec_from_mapping({"axes": {"controller.sigma": [0.3]}}, base, "t.yaml")
+    assert s.seeds == (7,) and s.scenario_raw(s.cases()[0])["simulation"]["seed"] == 7
+    assert spec(axes={"controller.sigma": [0.3]}).seeds == (0,)
+
+
 def test_tasks_split_consecutive_cases_and_ideal_tasks_never_mix_other_axes():
     s = spec(seeds=3, batch=4, axes={"simulation.hover_thrust_error": [0.0, 0.1, 0.2]})
     tasks = s.tasks()
