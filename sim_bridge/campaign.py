@@ -192,8 +192,25 @@ def campaign_main(spec_path: str, out_dir: str, scheduler: str | None = None,
           f"workers, {res.wall_time_s:.1f} s ({res.cases_per_s:.1f} cases/s, "
           f"{res.overhead_per_case_s * 1e3:.1f} ms overhead per case); "
           f"{os.path.join(out_dir, 'cases.parquet')}")
+    summary = outcome_summary(store.read_cases(out_dir).to_pydict())
+    if summary:
+        print(f"campaign: {summary}")
     if res.tasks_lost:
         print(f"campaign: {res.tasks_lost} tasks lost (their workers died); run the same "
               "command again to run them", file=sys.stderr)
         return 1
     return 0
+
+
+def outcome_summary(cols: dict[str, list[Any]]) -> str:
+    """``converged 48/54; failsafes: sink 6`` from the table's columns (where kept)."""
+    parts = []
+    if "converged" in cols:
+        parts.append(f"converged {sum(bool(c) for c in cols['converged'])}/"
+                     f"{len(cols['converged'])}")
+    if "failsafe_monitor" in cols:
+        names = [m for m in cols["failsafe_monitor"] if m is not None]
+        counts = {m: names.count(m) for m in sorted(set(names))}
+        parts.append("failsafes: " + (", ".join(f"{m} {n}" for m, n in counts.items())
+                                      if counts else "none"))
+    return "; ".join(parts)

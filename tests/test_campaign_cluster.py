@@ -178,6 +178,7 @@ def test_a_killed_worker_loses_only_its_task_and_every_case_lands_once(local, sp
         assert cli.returncode == 0, stderr
         assert c.workers[0].wait(timeout=10) == -signal.SIGKILL
         assert f"{N} cases ({N} run now" in stdout
+        assert "campaign: converged " in stdout and "failsafes: " in stdout
         r = rows(out)
         assert [x["case"] for x in r] == list(range(N))  # each case exactly once
         assert same(r, rows(local[1]))

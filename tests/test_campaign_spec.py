@@ -168,3 +168,13 @@ def test_the_shipped_campaign_specs_load():
     for name in os.listdir(REPO / "configs" / "campaigns"):
         s = load_spec(REPO / "configs" / "campaigns" / name)
         assert s.n_cases >= 2, name
+
+
+def test_the_outcome_summary_counts_converged_runs_and_failsafes_by_monitor():
+    from sim_bridge.campaign import outcome_summary
+
+    cols = {"converged": [True, False, False, None, True],
+            "failsafe_monitor": [None, "sink", "q_low", None, None]}
+    assert outcome_summary(cols) == "converged 2/5; failsafes: q_low 1, sink 1"
+    assert outcome_summary({"failsafe_monitor": [None]}) == "failsafes: none"
+    assert outcome_summary({"final_position_error_m": [0.1]}) == ""
