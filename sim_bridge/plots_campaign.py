@@ -39,13 +39,13 @@ def _label(v: Any) -> str:
 def converged_fraction(col: list[Any], conv: np.ndarray, values: tuple[Any, ...]
                        ) -> np.ndarray:
     """Per axis value: the fraction of its cases that converged (NaN: none ran)."""
-    keys = [repr(v) for v in col]
-    out = np.full(len(values), np.nan)
-    for i, v in enumerate(values):
-        sel = np.array([k == repr(v) for k in keys]) & ~np.isnan(conv)
-        if sel.any():
-            out[i] = float(np.mean(conv[sel]))
-    return out
+    s: dict[str, list[float]] = {repr(v): [0.0, 0.0] for v in values}
+    for v, c in zip(col, conv, strict=True):
+        if not np.isnan(c):
+            acc = s[repr(v)]
+            acc[0] += c
+            acc[1] += 1.0
+    return np.array([a / n if n else np.nan for a, n in (s[repr(v)] for v in values)])
 
 
 def plot_campaign(spec: CampaignSpec, table: pa.Table, out_dir: str) -> list[str]:

@@ -178,3 +178,12 @@ def test_the_outcome_summary_counts_converged_runs_and_failsafes_by_monitor():
     assert outcome_summary(cols) == "converged 2/5; failsafes: q_low 1, sink 1"
     assert outcome_summary({"failsafe_monitor": [None]}) == "failsafes: none"
     assert outcome_summary({"final_position_error_m": [0.1]}) == ""
+
+
+def test_the_converged_fraction_per_axis_value_leaves_out_cases_that_did_not_run():
+    from sim_bridge.plots_campaign import converged_fraction
+
+    frac = converged_fraction([0.1, 0.2, 0.1, 0.3, [1.0, 2.0]],
+                              np.array([1.0, 0.0, 0.0, np.nan, 1.0]),
+                              (0.1, 0.2, 0.3, [1.0, 2.0]))
+    assert frac[0] == 0.5 and frac[1] == 0.0 and np.isnan(frac[2]) and frac[3] == 1.0
