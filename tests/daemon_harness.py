@@ -81,14 +81,15 @@ def fly(tmp: Path, flavour: str = "px4", speed: float | None = None, servo_s: fl
         linger_s: float = 3.0, p0_W_m: tuple[float, float, float] | None = None,
         serve_extra: dict[str, Any] | None = None, lockstep: bool = True,
         stale_set: bool | None = None,
-        on_daemon: Callable[[subprocess.Popen[str]], Callable[[], None]] | None = None
-        ) -> Flight:
+        on_daemon: Callable[[subprocess.Popen[str]], Callable[[], None]] | None = None,
+        daemon_argv0: tuple[str, ...] | None = None) -> Flight:
     """One flight; ``linger_s``: simulated seconds flown after the daemon's first FAILSAFE
     / PASSIVE (then it is stopped). ``speed``: real-time flights 4x by default; lockstep
     flights unpaced (None) or capped at ``speed``. ``stale_set``: STALE_SET on (True) or
     off (False, the product's ``link.attitude_stale_s``); None: off in lockstep, on in
     real time. ``on_daemon(proc)``: called once the daemon started, returns what to call
-    before it is stopped (the fault matrix's CPU starvation)."""
+    before it is stopped (the fault matrix's CPU starvation). ``daemon_argv0``: what runs
+    `companion` (default its console script; the slim install's test: a wrapper)."""
     tmp.mkdir(parents=True, exist_ok=True)
     (tmp / "companion.session").unlink(missing_ok=True)  # a fresh emulator: a fresh start
     extra: dict[str, Any] = {"initial": {"p_W_m": list(p0_W_m)}} if p0_W_m is not None \
@@ -109,6 +110,8 @@ def fly(tmp: Path, flavour: str = "px4", speed: float | None = None, servo_s: fl
         cmd = daemon_command(flavour, d_url, serve.camera_url, tmp / "companion.tlog",
                              servo_s, target, daemon_set, lockstep=lockstep,
                              stale_set=stale_set)
+        if daemon_argv0 is not None:
+            cmd = [*daemon_argv0, *cmd[1:]]
         with open(tmp / "daemon.txt", "w") as log:
             d = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True, env=env,
                                  cwd=tmp)

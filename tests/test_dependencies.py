@@ -1,6 +1,7 @@
-"""Every required dependency of pyproject.toml's ``[project.dependencies]`` is installed,
-imports, and does the one thing the product needs of it; a broken install is a failure
-naming the distribution and the module, never a skipped test.
+"""Every required dependency of pyproject.toml (``[project.dependencies]``, the daemon's
+slim install, and the extras ``analysis`` and ``sim`` that ``[dev]`` installs) is
+installed, imports, and does the one thing the product needs of it; a broken install is a
+failure naming the distribution and the module, never a skipped test.
 
 No test in ``tests/`` may skip for a required dependency (``importorskip``): they import
 them plainly, so a missing module is a collection ERROR naming it. Skips are only for
@@ -41,16 +42,34 @@ def _norm(name: str) -> str:
     return re.sub(r"[-_.]+", "-", name).lower()
 
 
-def required() -> list[str]:
-    """The distribution names of ``[project.dependencies]`` (normalised, PEP 503)."""
-    with open(ROOT / "pyproject.toml", "rb") as fh:
-        deps = tomllib.load(fh)["project"]["dependencies"]
+def _names(specs: list[str]) -> list[str]:
     out = []
-    for spec in deps:
+    for spec in specs:
         m = re.match(r"\s*([A-Za-z0-9][A-Za-z0-9._-]*)", spec)
         assert m, f"pyproject.toml: cannot read the dependency {spec!r}"
         out.append(_norm(m.group(1)))
     return out
+
+
+def _project() -> dict:
+    with open(ROOT / "pyproject.toml", "rb") as fh:
+        return tomllib.load(fh)["project"]
+
+
+def core() -> list[str]:
+    """The distribution names of ``[project.dependencies]``: the daemon's slim install."""
+    return _names(_project()["dependencies"])
+
+
+def required() -> list[str]:
+    """What the product needs with its extras ``analysis`` and ``sim`` (what ``[dev]``
+    installs besides the test tools), normalised (PEP 503), each once."""
+    extras = _project()["optional-dependencies"]
+    return list(dict.fromkeys(core() + _names(extras["analysis"] + extras["sim"])))
+
+
+#: the extras' distributions, which the daemon never imports (tests/test_slim_install.py)
+NOT_IN_CORE = ("matplotlib", "pyulog", "numba", "distributed", "pyarrow")
 
 
 def test_every_required_dependency_has_its_import_names() -> None:
@@ -58,8 +77,16 @@ def test_every_required_dependency_has_its_import_names() -> None:
     # numpy pymavlink mavsdk opencv pyyaml matplotlib pyulog numba distributed pyarrow
     assert len(deps) >= 10, deps
     missing = [d for d in deps if d not in IMPORTS]
-    assert not missing, (f"{missing}: in [project.dependencies] but not in "
+    assert not missing, (f"{missing}: in pyproject.toml's dependencies but not in "
                          "tests/test_dependencies.py IMPORTS (add their import names)")
+
+
+def test_the_slim_install_has_only_what_the_daemon_needs() -> None:
+    assert sorted(core()) == sorted(["numpy", "pymavlink", "mavsdk", "opencv-python-headless",
+                                     "pyyaml"])
+    assert not set(NOT_IN_CORE) & set(core())
+    assert set(NOT_IN_CORE) <= set(required())
+    assert "ibvs-companion[analysis,sim]" in _project()["optional-dependencies"]["dev"]
 
 
 @pytest.mark.parametrize("dist", required())
@@ -67,8 +94,8 @@ def test_required_dependency_imports(dist: str) -> None:
     try:
         version = md.version(dist)
     except md.PackageNotFoundError:
-        pytest.fail(f"required dependency {dist!r} (pyproject.toml [project.dependencies]) "
-                    f"is not installed: pip install -e .", pytrace=False)
+        pytest.fail(f"required dependency {dist!r} (pyproject.toml) is not installed: "
+                    f"pip install -e '.[dev]'", pytrace=False)
     for mod in IMPORTS.get(dist, ()):
         try:
             importlib.import_module(mod)

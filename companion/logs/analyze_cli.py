@@ -66,6 +66,7 @@ class LogResult:
     error: str | None
     elapsed_s: float
     warnings: tuple[str, ...] = ()  # the report was written, but not all of it (a --csv)
+    plots_missing: str | None = None  # a report without plots by design (slim install)
 
 
 def _progress_printer(path: str) -> Callable[[int, int], None]:
@@ -95,7 +96,7 @@ def analyze_one(path: str, out_dir: str, want_json: bool, csv_specs: tuple[str, 
         a = analyze_log(path, opt, _progress_printer(path) if big else None)
         files = write_report(a, out_dir, want_json, specs)
         return LogResult(path, out_dir, a.summary, None, time.perf_counter() - t,
-                         tuple(_one_line(p) for p in files.csv_problems))
+                         tuple(_one_line(p) for p in files.csv_problems), files.plots_missing)
     except (ValueError, OSError) as exc:
         return LogResult(path, out_dir, None, _one_line(str(exc)), time.perf_counter() - t)
     except Exception as exc:  # a bug of ours must not end the batch: one row, one line
@@ -215,7 +216,7 @@ def run(args: argparse.Namespace) -> int:
         what = (f"{r.summary.duration_s:.1f} s of log" if r.summary else f"FAILED: {r.error}")
         print(f"analyze: [{len(results)}/{len(logs)}] {r.path}: {what} ({r.elapsed_s:.1f} s)",
               file=sys.stderr, flush=True)
-        for w in r.warnings:
+        for w in (*r.warnings, *filter(None, [r.plots_missing])):
             print(f"analyze: {r.path}: report written without {w}", file=sys.stderr,
                   flush=True)
 

@@ -26,7 +26,6 @@ from companion.logs.analyze import FlightSummary, failsafe_texts
 from companion.logs.analyze_load import Analysis
 from companion.logs.columns import MessageColumns, SeriesColumns
 from companion.logs.mavschema import load_dialect
-from companion.logs.report_plots import plot_all
 
 
 @dataclass(frozen=True)
@@ -43,6 +42,7 @@ class ReportFiles:
     pngs: tuple[str, ...]
     csvs: tuple[str, ...]
     csv_problems: tuple[str, ...] = ()  # specs this log could not meet, each named
+    plots_missing: str | None = None  # why there are no plots (a slim install)
 
 
 def parse_csv_spec(text: str) -> CsvSpec:
@@ -219,7 +219,7 @@ def _params_html(s: FlightSummary) -> str:
     return "".join(out)
 
 
-def render_html(s: FlightSummary, pngs: list[str]) -> str:
+def render_html(s: FlightSummary, pngs: list[str], plots_missing: str | None = None) -> str:
     v = s.vehicle
     head = [["file", s.path], ["format", s.format],
             ["date / time of the log start (UTC)", s.start_utc or "not in the log"],
@@ -279,6 +279,8 @@ def render_html(s: FlightSummary, pngs: list[str]) -> str:
         ["type", "count", "rate over log [Hz]", "rate while present [Hz]"],
         [[r.name, r.count, r.rate_hz, r.active_rate_hz] for r in s.rates])]
     parts.append("<h2>Plots</h2>")
+    if plots_missing:
+        parts.append(f"<p>Written without {html.escape(plots_missing)}.</p>")
     for p in pngs:
         with open(p, "rb") as fh:
             b64 = base64.b64encode(fh.read()).decode("ascii")
@@ -312,10 +314,10 @@ def write_report(a: Analysis, out_dir: str, want_json: bool = False,
         else:
             good.append(spec)
     os.makedirs(out_dir, exist_ok=True)
-    pngs = plot_all(a, out_dir)
+    pngs, missing = _plots(a, out_dir)
     page = os.path.join(out_dir, "report.html")
     with open(page, "w") as fh:
-        fh.write(render_html(a.summary, pngs))
+        fh.write(render_html(a.summary, pngs, missing))
     js = None
     if want_json:
         js = os.path.join(out_dir, "metrics.json")
@@ -323,4 +325,19 @@ def write_report(a: Analysis, out_dir: str, want_json: bool = False,
             json.dump(summary_dict(a.summary), fh, indent=1)
     csvs = tuple(write_csv(a, spec, os.path.join(out_dir, f"{spec.type}.csv"))
                  for spec in good)
-    return ReportFiles(out_dir, page, js, tuple(pngs), csvs, tuple(problems))
+    return ReportFiles(out_dir, page, js, tuple(pngs), csvs, tuple(problems), missing)
+
+
+PLOTS_MISSING = ("the plots: matplotlib is not installed (the daemon's slim install); "
+                 "pip install 'ibvs-companion[analysis]' for them")
+
+
+def _plots(a: Analysis, out_dir: str) -> tuple[list[str], str | None]:
+    """The report's PNGs, or none and why, where matplotlib is not installed."""
+    try:
+        from companion.logs.report_plots import plot_all
+    except ModuleNotFoundError as exc:
+        if (exc.name or "").split(".")[0] != "matplotlib":
+            raise
+        return [], PLOTS_MISSING
+    return plot_all(a, out_dir), None

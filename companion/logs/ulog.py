@@ -289,8 +289,9 @@ def read_ulog(path: str | os.PathLike[str],
     try:
         from pyulog import ULog
         from pyulog.core import ULogException
-    except ImportError as exc:  # pragma: no cover - pyulog is installed in dev/CI
-        raise FlightLogError("reading .ulg files needs pyulog (pip install pyulog)") from exc
+    except ImportError as exc:  # the daemon's slim install (tests/test_slim_install.py)
+        raise FlightLogError("reading .ulg files needs pyulog: pip install "
+                             "'ibvs-companion[analysis]'") from exc
 
     path_s = os.fspath(path)
     try:
