@@ -45,6 +45,7 @@ class LoopMixin:
         self._done_at: float | None = None
         if self.ls is not None:
             self.ls.ready()
+        self.notify.ready(self.ms.phase.name)
         while True:
             if self.ls is not None and self.ls.active:
                 msgs = self.ls.next_batch(self.stop_reason is not None)
@@ -79,6 +80,7 @@ class LoopMixin:
     def _pass(self: Any, now: float) -> int | None:
         """Frames, a due tick, timers; the exit code when the daemon is done."""
         lk = self.rc.link
+        self.notify.ping(time.monotonic(), self.ms.phase.name)  # systemd's watchdog: wall time
         cnt, m = self.cam.latest()
         if cnt != self.meas_count and m is not None:
             self.meas_count = cnt

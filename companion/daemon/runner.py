@@ -13,6 +13,7 @@ stepped, the state machine advanced, and a setpoint sent if it says so.
 from __future__ import annotations
 
 import math
+import os
 import signal
 import sys
 from dataclasses import replace
@@ -33,6 +34,7 @@ from companion.daemon.latency import LatencyStats
 from companion.daemon.lockstep import LOCKSTEP_CAMERA_READ_TIMEOUT_S, Lockstep, LockstepError
 from companion.daemon.loop import LoopMixin
 from companion.daemon.measure import FrameProcessor, Measurement
+from companion.daemon.sdnotify import Notifier
 from companion.daemon.sink import SinkState
 from companion.daemon.states import Decision, Inputs, MachineState, Phase, RcSwitch, advance
 from companion.frames import camera_mount_R_BC
@@ -60,6 +62,8 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
         self.max_servo_s = duration_s or rc.daemon.max_servo_s
         self.stop_reason: str | None = None
         self.ms = MachineState()
+        # systemd's Type=notify and watchdog (a no-op outside systemd)
+        self.notify = Notifier.from_env(os.environ, lambda t: _log(f"warning: {t}"))
         d = rc.daemon
         self.sp = lawrun.SessionParams.from_config(
             rc.controller, d.failsafe, d.attitude_tracking, d.attitude_tracking_gain_1_s,
@@ -119,6 +123,7 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
         try:
             return self._run(tlog)
         finally:
+            self.notify.stopping(f"stopped ({self.ms.phase.name})")
             if tlog is not None:
                 for text in tlog.close():
                     _log(f"warning: {text}")
