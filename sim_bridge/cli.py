@@ -72,6 +72,9 @@ def _build_parser() -> argparse.ArgumentParser:
     lb.add_argument("--daemon-config", default=None,
                     help="daemon YAML (default configs/daemon/emulator_<autopilot>.yaml)")
     lb.add_argument("--out", required=True, help="output directory")
+    lb.add_argument("--daemon-cpu-quota", type=float, default=None, metavar="CORES",
+                    help="hold the daemon to this many cores (a cgroup; needs root), e.g. "
+                         "0.25 for a companion board's budget; quota.json says what it used")
 
     from sim_bridge import serve_cli  # the emulator's own argument section
 
@@ -113,7 +116,8 @@ def main(argv: list[str] | None = None) -> int:
 
             speed = args.speed if args.speed is not None else (0.0 if args.lockstep else 1.0)
             return loopback_main(args.out, args.autopilot, speed, args.duration,
-                                 args.daemon_config, args.config, lockstep=args.lockstep)
+                                 args.daemon_config, args.config, lockstep=args.lockstep,
+                                 daemon_cpu_quota=args.daemon_cpu_quota)
         elif args.cmd == "serve":
             from sim_bridge import serve_cli
 
@@ -129,10 +133,11 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as exc:
         print(f"sim-bridge: error: {exc}", file=sys.stderr)
         return 2
-    except RuntimeError as exc:  # a campaign's cluster (campaign, basin, sweep)
+    except RuntimeError as exc:  # a campaign's cluster (campaign, basin, sweep), a quota
         from sim_bridge.campaign import CampaignError
+        from sim_bridge.cpu_quota import CpuQuotaError
 
-        if not isinstance(exc, CampaignError):
+        if not isinstance(exc, CampaignError | CpuQuotaError):
             raise
         print(f"sim-bridge: error: {exc}", file=sys.stderr)
         return 2

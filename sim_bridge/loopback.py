@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import subprocess
 import sys
 import time
@@ -23,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from sim_bridge.cpu_quota import CpuQuota
 from sim_bridge.serve_process import child_env, link_urls, start_serve, stop_process
 from sim_bridge.sim_metrics import settle_time
 
@@ -51,6 +53,15 @@ class LoopbackResult:
     out_dir: str
 
 
+def _cpu_s(pid: int, last: float) -> float:
+    """A live process's CPU time (user + system) from /proc, else ``last``."""
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return last
+
+
 def _bin(name: str) -> str:
     return str(Path(sys.executable).parent / name)
 
@@ -58,9 +69,13 @@ def _bin(name: str) -> str:
 def run_loopback(out_dir: str, autopilot: str = "px4", speed: float = 1.0,
                  duration_s: float = 60.0, daemon_config: str | None = None,
                  progress: bool = True, serve_config: str | None = None,
-                 lockstep: bool = False) -> LoopbackResult:
+                 lockstep: bool = False, daemon_cpu_quota: float | None = None
+                 ) -> LoopbackResult:
     """Fly the loopback (see the module docstring); returns the measured result.
-    ``lockstep``: both processes share simulated time (:mod:`sim_bridge.serve_lockstep`)."""
+    ``lockstep``: both processes share simulated time (:mod:`sim_bridge.serve_lockstep`).
+    ``daemon_cpu_quota``: the daemon's process held to this many cores (a cgroup,
+    :mod:`sim_bridge.cpu_quota`); its CPU time and throttling go to ``quota.json``."""
+    quota = CpuQuota.create(daemon_cpu_quota) if daemon_cpu_quota is not None else None
     out = Path(out_dir).resolve()  # the processes run in it: no relative paths
     out.mkdir(parents=True, exist_ok=True)
     # a fresh emulator: a marker from an earlier, killed loopback daemon means nothing
@@ -89,6 +104,10 @@ def run_loopback(out_dir: str, autopilot: str = "px4", speed: float = 1.0,
         with open(out / "companion.txt", "w", encoding="utf-8") as log:
             d = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True,
                                  env=child_env(), cwd=out)
+            t_start = time.monotonic()
+            if quota is not None:
+                quota.add(d.pid)
+            cpu_s = 0.0
             # a net against a hang, never a bound on the flight: lockstep's pace is the
             # machine's (a 30 s flight took 230 s of wall time at load 13), and a silent
             # peer ends lockstep after 30 s anyway
@@ -96,9 +115,21 @@ def run_loopback(out_dir: str, autopilot: str = "px4", speed: float = 1.0,
                                         60.0 + 2.0 * duration_s / max(speed, 0.1))
             while d.poll() is None and time.monotonic() < limit:
                 time.sleep(0.5)
+                cpu_s = _cpu_s(d.pid, cpu_s)
+            wall_s = time.monotonic() - t_start
             rc = stop_process(d, 10.0)
+        if quota is not None:
+            st = quota.stats()
+            (out / "quota.json").write_text(json.dumps(
+                {"cpu_quota_cores": quota.fraction, "cgroup": str(quota.path),
+                 "daemon_cpu_s": cpu_s, "daemon_wall_s": wall_s,
+                 "daemon_cpu_share": cpu_s / wall_s if wall_s > 0 else None,
+                 "periods": st.periods, "throttled_periods": st.throttled_periods,
+                 "throttled_s": st.throttled_s}, indent=1))
     finally:
         serve.stop()
+        if quota is not None:
+            quota.close()
     return _result(out, autopilot, duration_s, rc, desired,
                    float(controller["vehicle_mass_kg"]))
 
@@ -203,10 +234,11 @@ def _plot(t: np.ndarray, p: np.ndarray, xi_star: np.ndarray, t0: float, path: Pa
 
 def loopback_main(out_dir: str, autopilot: str, speed: float, duration_s: float,
                   daemon_config: str | None, serve_config: str | None = None,
-                  lockstep: bool = False) -> int:
+                  lockstep: bool = False, daemon_cpu_quota: float | None = None) -> int:
     """`sim-bridge loopback`: fly, print the summary; exit 0 when it converged."""
     r = run_loopback(out_dir, autopilot, speed, duration_s, daemon_config,
-                     serve_config=serve_config, lockstep=lockstep)
+                     serve_config=serve_config, lockstep=lockstep,
+                     daemon_cpu_quota=daemon_cpu_quota)
     for line in r.transitions:
         print(line)
     print(f"loopback ({r.autopilot}): final |xi - xi*| = {r.final_position_error_m:.3f} m; "
@@ -214,4 +246,9 @@ def loopback_main(out_dir: str, autopilot: str, speed: float, duration_s: float,
           + f"; settled (< 0.1 m) {r.settle_time_s} s after engaging; final image error "
           f"{r.final_image_error}; observer error {r.observer_error_final}; daemon exit "
           f"{r.daemon_exit_code}; {r.out_dir}/metrics.json")
+    if daemon_cpu_quota is not None:
+        q = json.loads((Path(r.out_dir) / "quota.json").read_text())
+        print(f"loopback: daemon held to {q['cpu_quota_cores']:g} core: it used "
+              f"{100 * (q['daemon_cpu_share'] or 0):.1f} % of one core, throttled in "
+              f"{q['throttled_periods']} of {q['periods']} periods ({q['throttled_s']:.1f} s)")
     return 0 if r.converged else 1
