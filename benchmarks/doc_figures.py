@@ -67,6 +67,8 @@ FIGS: tuple[Figure, ...] = (
            "docs/reliability.md (fault-matrix row 27: the autopilot's own hold)"),
     Figure("bench_onboard_logs", _py("benchmarks/bench_onboard_logs.py"),
            "docs/flight_logs.md (reading speed against DFReader)"),
+    Figure("bench_quota", _py("benchmarks/bench_quota.py"),
+           "README.md (the daemon on a quarter core), docs/daemon.md (as a service)"),
     Figure("bench_campaign", _py("benchmarks/bench_campaign.py", "--reps", "3"),
            "docs/campaign.md (cases/s against the process-pool basin, overhead per case)"),
     Figure("campaign_hover_latency", _sim("campaign", "configs/campaigns/hover_latency.yaml",
