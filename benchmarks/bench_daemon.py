@@ -10,7 +10,6 @@ core) and peak RSS.
 from __future__ import annotations
 
 import argparse
-import os
 import subprocess
 import sys
 import tempfile
@@ -20,13 +19,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from sim_bridge.serve_process import child_env, link_urls, start_serve  # noqa: E402
+from sim_bridge.serve_process import (  # noqa: E402
+    child_env,
+    link_urls,
+    process_cpu_s,
+    start_serve,
+)
 from tests.daemon_harness import BIN, serve_config  # noqa: E402
-
-
-def _cpu_s(pid: int) -> float:
-    f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _rss_mb(pid: int) -> float:
@@ -53,11 +52,11 @@ def main() -> None:
              str(tmp / "c.tlog"), "--out", str(tmp), "--duration", str(a.servo_s)],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
         time.sleep(8.0)  # start-up, hover measurement, engage
-        c0, t0, rss = _cpu_s(d.pid), time.monotonic(), 0.0
+        c0, t0, rss = process_cpu_s(d.pid), time.monotonic(), 0.0
         while d.poll() is None:
             try:
                 rss = max(rss, _rss_mb(d.pid))
-                c1, t1 = _cpu_s(d.pid), time.monotonic()
+                c1, t1 = process_cpu_s(d.pid), time.monotonic()
             except (FileNotFoundError, ProcessLookupError):
                 break
             time.sleep(0.5)

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import subprocess
 import sys
 import time
@@ -25,7 +24,13 @@ import numpy as np
 import yaml
 
 from sim_bridge.cpu_quota import CpuQuota
-from sim_bridge.serve_process import child_env, link_urls, start_serve, stop_process
+from sim_bridge.serve_process import (
+    child_env,
+    link_urls,
+    process_cpu_s,
+    start_serve,
+    stop_process,
+)
 from sim_bridge.sim_metrics import settle_time
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -51,15 +56,6 @@ class LoopbackResult:
     daemon_exit_code: int
     transitions: tuple[str, ...]  # the daemon's state-machine lines
     out_dir: str
-
-
-def _cpu_s(pid: int, last: float) -> float:
-    """A live process's CPU time (user + system) from /proc, else ``last``."""
-    try:
-        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
-    except (OSError, IndexError, ValueError):
-        return last
 
 
 def _bin(name: str) -> str:
@@ -115,7 +111,7 @@ def run_loopback(out_dir: str, autopilot: str = "px4", speed: float = 1.0,
                                         60.0 + 2.0 * duration_s / max(speed, 0.1))
             while d.poll() is None and time.monotonic() < limit:
                 time.sleep(0.5)
-                cpu_s = _cpu_s(d.pid, cpu_s)
+                cpu_s = process_cpu_s(d.pid, cpu_s)
             wall_s = time.monotonic() - t_start
             rc = stop_process(d, 10.0)
         if quota is not None:

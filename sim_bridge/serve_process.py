@@ -52,6 +52,15 @@ def link_urls(autopilot: str) -> tuple[str, str]:
     return f"tcpin:127.0.0.1:{port}", f"tcp:127.0.0.1:{port}"
 
 
+def process_cpu_s(pid: int, last: float = 0.0) -> float:
+    """A live process's CPU time so far (user + system, /proc), else ``last``."""
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return last
+
+
 def child_env() -> dict[str, str]:
     """Environment for our child processes: MAVLink 2, unbuffered output."""
     return dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
