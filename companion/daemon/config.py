@@ -146,6 +146,10 @@ class DaemonConfig:
     takeover: bool = False  # an engage may take over a control mode another controller holds
     tlog: str = "companion.tlog"  # "" = no tlog (relative to --out DIR, else the config's dir)
     session_file: str = "companion.session"  # "" = none; relative as tlog (session_marker)
+    # earlier sessions' tlogs kept as companion.1.tlog, .2, ... (companion.logs.tlog_rotate):
+    # at most this many, and this much together (the newest first); 0 keeps none
+    tlog_keep: int = 20
+    tlog_keep_total_mb: float = 2000.0
     machine: MachineParams = field(default_factory=MachineParams)
     failsafe: FailsafeParams = field(default_factory=FailsafeParams)
     hover: HoverParams = field(default_factory=HoverParams)
@@ -158,6 +162,8 @@ class DaemonConfig:
             raise ValueError("engage: rc needs engage_rc_channel in 1..18")
         if self.attitude_tracking_gain_1_s < 0.0 or self.max_servo_s < 0.0:
             raise ValueError("attitude_tracking_gain_1_s and max_servo_s must be >= 0")
+        if self.tlog_keep < 0 or not self.tlog_keep_total_mb > 0.0:
+            raise ValueError("tlog_keep must be >= 0 and tlog_keep_total_mb > 0")
 
 
 @dataclass(frozen=True)

@@ -47,6 +47,7 @@ from companion.link.autopilot import (
 )
 from companion.link.clock import ClockMap
 from companion.link.mavlink_io import AsyncTlog, LinkError, MavlinkLink
+from companion.logs.tlog_rotate import numbered, rotate
 from companion.vision.calibration import load_calibration
 from companion.vision.camera import CameraError, CameraReader, open_camera
 
@@ -118,8 +119,9 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
         # a SIGKILL loses at most ~100 ms: queue thread every 20 ms, kernel every 50 ms.
         # Opened and written on the tlog thread: a full, read-only or failing disk is a
         # warning (_tlog_problem), never a wait or an error of the control loop
-        tlog = AsyncTlog.open(rc.daemon.tlog, on_problem=self._tlog_problem, append=False,
-                              flush_interval_s=0.05) if rc.daemon.tlog else None
+        path = self._rotate_tlogs(rc.daemon.tlog)
+        tlog = AsyncTlog.open(path, on_problem=self._tlog_problem, append=False,
+                              flush_interval_s=0.05) if path else None
         try:
             return self._run(tlog)
         finally:
@@ -127,6 +129,23 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
             if tlog is not None:
                 for text in tlog.close():
                     _log(f"warning: {text}")
+
+    def _rotate_tlogs(self, path: str) -> str:
+        """Keep the previous sessions' tlogs (companion.logs.tlog_rotate); the path this
+        session writes: the configured one, or, when the rotation failed, a new name
+        beside it (an earlier flight's log is never overwritten)."""
+        if not path:
+            return path
+        d = self.rc.daemon
+        try:
+            for note in rotate(path, d.tlog_keep, int(d.tlog_keep_total_mb * 1e6)):
+                _log(f"tlog: {note}")
+        except OSError as exc:
+            alt = numbered(path, os.getpid())
+            _log(f"warning: cannot keep the previous tlog {path} ({exc.strerror or exc}); "
+                 f"this session's tlog is {alt}")
+            return alt
+        return path
 
     def _tlog_problem(self, text: str) -> bool:
         """AsyncTlog's report hook (control thread): a warning on stdout and STATUSTEXT,
