@@ -47,7 +47,9 @@ def test_a_busy_process_held_to_a_quarter_core_gets_a_quarter_core():
     # loaded test machine may not even give it its quarter)
     assert cpu_s <= 0.25 * wall_s + 0.1, (cpu_s, wall_s)
     assert cpu_s >= 0.125 * wall_s, (cpu_s, wall_s)
-    assert st.throttled_periods >= 10 and st.throttled_s > 0.5 * wall_s
+    # it hit the quota in most periods (on a loaded machine it also waits for a core,
+    # which is not throttling: no bound on the throttled time)
+    assert st.throttled_periods >= 0.5 * st.periods and st.throttled_s > 0.0
     assert not q.path.exists()  # removed on close
 
 
