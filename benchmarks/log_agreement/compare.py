@@ -25,7 +25,6 @@ every criterion, and a wrong duration / an extra mode must fail (companion not r
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import os
@@ -36,7 +35,7 @@ import sys
 import tempfile
 import time
 
-from .corpus import Corpus, add_corpus_args, companion_command, repo_root
+from .corpus import Corpus, companion_command, corpus_parser, repo_root
 from .judge import CRITERIA, comp_modes, judge, ref_modes
 from .reference import ensure
 
@@ -154,9 +153,7 @@ def _write(path: str, text: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_corpus_args(ap)
+    ap = corpus_parser(__doc__)
     ap.add_argument("--out", default=None,
                     help="companion's output directory, emptied first (default: a new "
                          "temporary directory)")

@@ -94,11 +94,15 @@ class Corpus:
                 dict(e, source=os.path.join(self.root, e["source"])) for e in entries}
 
 
-def add_corpus_args(ap: argparse.ArgumentParser) -> None:
+def corpus_parser(doc: str | None) -> argparse.ArgumentParser:
+    """The tools' argument parser: their module doc as the help, ``--corpus``, ``--cache``."""
+    ap = argparse.ArgumentParser(description=doc,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--corpus", default=None,
                     help=f"the log corpus directory (default ${ENV_CORPUS})")
     ap.add_argument("--cache", default=None,
                     help="reference JSON cache directory (default CORPUS/reference)")
+    return ap
 
 
 def repo_root() -> Path:

@@ -22,7 +22,6 @@ are replaced, the others kept.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import random
@@ -31,7 +30,7 @@ import sys
 import zlib
 from collections.abc import Callable, Iterator
 
-from .corpus import Corpus, add_corpus_args
+from .corpus import Corpus, corpus_parser
 
 DEFAULT_SOURCES = [
     "erle/pxf_copter_23-9-2014_51.BIN",  # ArduCopter 3.2-era, PX4 FMU
@@ -179,10 +178,8 @@ def make(corpus: Corpus, src: str, out: str, seed: int) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = corpus_parser(__doc__)
     ap.add_argument("logs", nargs="*", help="source logs (default: DEFAULT_SOURCES)")
-    add_corpus_args(ap)
     ap.add_argument("--out", default=None, help="output directory (default CORPUS/damaged)")
     ap.add_argument("--seed", type=int, default=DEFAULT_SEED)
     ap.add_argument("--default", action="store_true",

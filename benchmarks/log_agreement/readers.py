@@ -66,6 +66,12 @@ def _finish(res: dict, c0: float, w0: float, err: str | None) -> None:
     res["error"] = err
 
 
+def _failed(res: dict, exc: Exception) -> str:
+    """The reference reader itself failed: its traceback into ``res``; the error line."""
+    res["traceback"] = traceback.format_exc(limit=6)
+    return f"{type(exc).__name__}: {exc}"
+
+
 def _span(res: dict, first: float | None, last: float | None) -> None:
     res["t_first"] = first
     res["t_last"] = last
@@ -127,8 +133,7 @@ def ref_dataflash(path: str, keep_times: bool) -> dict:
                     modes_seq.append({"t": t, "mode": dfr.flightmode,
                                       "raw": raw if isinstance(raw, int | str) else str(raw)})
     except Exception as exc:  # the reference reader itself failed
-        err = f"{type(exc).__name__}: {exc}"
-        res["traceback"] = traceback.format_exc(limit=6)
+        err = _failed(res, exc)
     _finish(res, c0, w0, err)
     res["cpu_open_s"] = c_open
     res["n_messages"] = n
@@ -185,8 +190,7 @@ def ref_ulog(path: str, keep_times: bool) -> dict:
         with contextlib.redirect_stdout(sink), contextlib.redirect_stderr(sink):
             u = ULog(path)
     except Exception as exc:
-        err = f"{type(exc).__name__}: {exc}"
-        res["traceback"] = traceback.format_exc(limit=6)
+        err = _failed(res, exc)
     _finish(res, c0, w0, err)
     res["reader_output"] = sink.getvalue()[-2000:]
     if u is None:
@@ -272,8 +276,7 @@ def ref_tlog(path: str, keep_times: bool) -> dict:
                     texts.append({"t": t, "sysid": m.get_srcSystem(),
                                   "text": str(m.text).rstrip("\x00")})
     except Exception as exc:
-        err = f"{type(exc).__name__}: {exc}"
-        res["traceback"] = traceback.format_exc(limit=6)
+        err = _failed(res, exc)
     _finish(res, c0, w0, err)
     res["n_messages"] = n
     res["bad_data"] = bad

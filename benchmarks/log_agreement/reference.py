@@ -14,7 +14,6 @@ first/last), and ``source_duration_s``. Their sources' references are computed f
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import sys
@@ -22,7 +21,7 @@ import traceback
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures import TimeoutError as FutTimeout
 
-from .corpus import Corpus, add_corpus_args, detect
+from .corpus import Corpus, corpus_parser, detect
 from .readers import READERS, covered_seconds
 
 
@@ -101,10 +100,8 @@ def ensure(corpus: Corpus, paths: list[str], force: bool = False, jobs: int = 2,
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = corpus_parser(__doc__)
     ap.add_argument("logs", nargs="*", help="logs to reference (default: the whole corpus)")
-    add_corpus_args(ap)
     ap.add_argument("--force", action="store_true", help="recompute cached references")
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 2)
     a = ap.parse_args(argv)
