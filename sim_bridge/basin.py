@@ -39,8 +39,7 @@ from companion.ibvs.features import (
 )
 from sim_bridge.campaign import CampaignError, run_campaign
 from sim_bridge.campaign_runners import BATCH_DEFAULT, IdealParams
-from sim_bridge.campaign_spec import CampaignSpec, spec_from_mapping
-from sim_bridge.campaign_store import read_cases
+from sim_bridge.campaign_spec import CampaignSpec, scenario_base, spec_from_mapping
 from sim_bridge.simulate import load_scenario
 
 Array = NDArray[np.float64]
@@ -115,8 +114,7 @@ def basin_map(config: str | dict[str, Any], cfg: BasinConfig, workers: int | Non
     simulated part is a campaign (``sim_bridge.campaign``) in ``out_dir`` (resumed if it
     is there; default: a temporary directory)."""
     t0 = time.perf_counter()
-    base = load_yaml(config) if not isinstance(config, dict) else config
-    source = config if isinstance(config, str) else "<dict>"
+    base, source = scenario_base(config)
     sc = load_scenario(base)
     c, w = sc.controller, sc.world
     spec = basin_spec(base, cfg, source)
@@ -141,10 +139,9 @@ def basin_map(config: str | dict[str, Any], cfg: BasinConfig, workers: int | Non
 
     with tempfile.TemporaryDirectory(prefix="basin-") as tmp:
         run = run_campaign(spec, out_dir or tmp, scheduler, workers, progress, plots=False)
-        if run.tasks_lost:
-            raise CampaignError(f"{run.tasks_lost} tasks of the basin lost (their workers "
-                                "died)")
-        cols = read_cases(out_dir or tmp).to_pydict()
+    if run.tasks_lost:
+        raise CampaignError(f"{run.tasks_lost} tasks of the basin lost (their workers died)")
+    cols = run.table.to_pydict()
     err = np.array([np.inf if e is None else e for e in cols["final_position_error_m"]])
     code = np.array([0 if m is None else 1 + MONITORS.index(m)
                      for m in cols["failsafe_monitor"]])

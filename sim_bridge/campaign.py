@@ -15,7 +15,7 @@ import logging
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Any
 
 from sim_bridge import campaign_store as store
@@ -23,6 +23,7 @@ from sim_bridge.campaign_runners import TaskResult, run_task
 from sim_bridge.campaign_spec import CampaignSpec, Task, load_spec
 
 if TYPE_CHECKING:
+    import pyarrow as pa
     from distributed import Client
 
 
@@ -43,7 +44,13 @@ class CampaignResult:
     wall_time_s: float  # this call, the cluster's start included
     cluster_start_s: float
     compute_s: float  # the workers' own time on the tasks run by this call
+    table: pa.Table = field(repr=False, compare=False)  # what cases.parquet holds
     notes: tuple[str, ...] = ()
+
+    @property
+    def outcome(self) -> str:
+        """``converged 48/54; failsafes: sink 6`` (where those metrics are kept)."""
+        return outcome_summary(self.table.to_pydict())
 
     @property
     def cases_per_s(self) -> float:
@@ -105,7 +112,7 @@ def run_campaign(spec: CampaignSpec, out_dir: str, scheduler: str | None = None,
         print(f"campaign: {n}", file=sys.stderr)
     skipped = sum(len(t.cases) for t in tasks if t.index in done)
     compute = start_s = 0.0
-    lost: list[int] = []
+    lost: set[int] = set()
     n_workers = 0
     if todo:
         client, cluster = connect(scheduler, workers)
@@ -124,9 +131,10 @@ def run_campaign(spec: CampaignSpec, out_dir: str, scheduler: str | None = None,
         cases_run=sum(len(t.cases) for t in todo if t.index not in lost),
         cases_skipped=skipped, cases_failed=table.num_rows - table.column("error").null_count,
         tasks_lost=len(lost), workers=n_workers, wall_time_s=time.perf_counter() - t0,
-        cluster_start_s=start_s, compute_s=compute, notes=tuple(notes))
+        cluster_start_s=start_s, compute_s=compute, table=table, notes=tuple(notes))
+    figures = {f.name: getattr(res, f.name) for f in fields(res) if f.name != "table"}
     with open(os.path.join(out_dir, "campaign.json"), "w", encoding="utf-8") as fh:
-        json.dump({**asdict(res), "cases_per_s": res.cases_per_s,
+        json.dump({**figures, "cases_per_s": res.cases_per_s,
                    "overhead_per_case_s": res.overhead_per_case_s}, fh, indent=1)
     if plots and table.num_rows:
         from sim_bridge.plots_campaign import plot_campaign
@@ -136,18 +144,20 @@ def run_campaign(spec: CampaignSpec, out_dir: str, scheduler: str | None = None,
 
 
 def _run_tasks(client: Client, spec: CampaignSpec, todo: list[Task], out_dir: str,
-               skipped: int, t0: float, progress: bool) -> tuple[float, list[int]]:
+               skipped: int, t0: float, progress: bool) -> tuple[float, set[int]]:
     """Submit the tasks, write each part as it arrives. Returns (compute s, lost tasks)."""
     from distributed import as_completed
 
-    keys = [f"campaign-{spec.digest()}-task-{t.index}" for t in todo]
+    digest = spec.digest()
+    keys = [f"campaign-{digest}-task-{t.index}" for t in todo]
     futures = client.map(run_task, [spec] * len(todo), todo, key=keys, pure=False)
-    compute, lost, n_done, shown = 0.0, [], skipped, 0.0
+    compute, n_done, shown = 0.0, skipped, 0.0
+    lost: set[int] = set()
     by_key = {k: t for k, t in zip(keys, todo, strict=True)}
     for fut, res in as_completed(futures, with_results=True, raise_errors=False):
         task = by_key[fut.key]
         if not isinstance(res, TaskResult):  # its workers kept dying (KilledWorker)
-            lost.append(task.index)
+            lost.add(task.index)
             print(f"\ncampaign: task {task.index} lost: {type(res).__name__}: {res}",
                   file=sys.stderr)
             continue
@@ -158,7 +168,7 @@ def _run_tasks(client: Client, spec: CampaignSpec, todo: list[Task], out_dir: st
             shown = _progress(spec.n_cases, n_done, skipped, t0, shown)
     if progress and sys.stderr.isatty():
         print(file=sys.stderr)
-    return compute, sorted(lost)
+    return compute, lost
 
 
 def _progress(n: int, done: int, skipped: int, t0: float, shown: float) -> float:
@@ -192,9 +202,8 @@ def campaign_main(spec_path: str, out_dir: str, scheduler: str | None = None,
           f"workers, {res.wall_time_s:.1f} s ({res.cases_per_s:.1f} cases/s, "
           f"{res.overhead_per_case_s * 1e3:.1f} ms overhead per case); "
           f"{os.path.join(out_dir, 'cases.parquet')}")
-    summary = outcome_summary(store.read_cases(out_dir).to_pydict())
-    if summary:
-        print(f"campaign: {summary}")
+    if res.outcome:
+        print(f"campaign: {res.outcome}")
     if res.tasks_lost:
         print(f"campaign: {res.tasks_lost} tasks lost (their workers died); run the same "
               "command again to run them", file=sys.stderr)

@@ -157,6 +157,13 @@ def load_spec(path: str | os.PathLike[str]) -> CampaignSpec:
     return spec_from_mapping(raw, base, src)
 
 
+def scenario_base(config: str | dict[str, Any]) -> tuple[dict[str, Any], str]:
+    """A campaign's base from a scenario file or mapping, and its name for messages."""
+    if isinstance(config, dict):
+        return config, "<dict>"
+    return load_yaml(config), config
+
+
 def spec_from_mapping(raw: Mapping[str, Any], base: Any, src: str) -> CampaignSpec:
     """Validate a SPEC given as a mapping (``base`` already a scenario mapping)."""
     unknown = sorted(set(raw) - set(_TOP))

@@ -87,9 +87,10 @@ def prepare_dir(out_dir: str, spec: CampaignSpec) -> None:
                 held = json.load(fh).get("digest")
         except (OSError, ValueError, AttributeError):
             held = None
-        if held != spec.digest():
+        digest = spec.digest()
+        if held != digest:
             raise ConfigError(out_dir, "", f"holds another campaign (digest {held}, this "
-                              f"SPEC's {spec.digest()}): use another --out, or remove it")
+                              f"SPEC's {digest}): use another --out, or remove it")
         return
     tmp = f"{path}.tmp-{os.getpid()}"
     with open(tmp, "w", encoding="utf-8") as fh:
@@ -108,10 +109,9 @@ def done_tasks(out_dir: str, spec: CampaignSpec, tasks: list[Task]) -> tuple[set
         path = part_path(out_dir, t.index)
         if not os.path.exists(path):
             continue
-        try:
-            tab = pq.read_table(path)
-            ok = tab.schema.equals(sch) and \
-                tab.column("case").to_pylist() == [c.index for c in t.cases]
+        try:  # the schema and the case column only, not the whole part
+            ok = pq.read_schema(path).equals(sch) and pq.read_table(
+                path, columns=["case"]).column("case").to_pylist() == [c.index for c in t.cases]
         except (OSError, pa.ArrowException) as exc:
             ok, why = False, str(exc).splitlines()[0]
         else:

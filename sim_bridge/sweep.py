@@ -21,10 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from companion.configtools import load_yaml
 from sim_bridge.campaign import CampaignError, run_campaign
-from sim_bridge.campaign_spec import CampaignSpec, spec_from_mapping
-from sim_bridge.campaign_store import read_cases
+from sim_bridge.campaign_spec import CampaignSpec, scenario_base, spec_from_mapping
 from sim_bridge.simulate import load_scenario
 
 
@@ -64,13 +62,13 @@ def sweep_hover_thrust(config: str | dict[str, Any], offsets: list[float],
                        ) -> SweepResult:
     """Run the sweep as a campaign in ``out_dir`` (default: a temporary directory)."""
     t0 = time.perf_counter()
-    base = config if isinstance(config, dict) else load_yaml(config)
-    spec = sweep_spec(base, offsets, config if isinstance(config, str) else "<dict>")
+    base, source = scenario_base(config)
+    spec = sweep_spec(base, offsets, source)
     with tempfile.TemporaryDirectory(prefix="sweep-") as tmp:
         run = run_campaign(spec, out_dir or tmp, scheduler, workers, progress, plots=False)
-        if run.tasks_lost:
-            raise CampaignError(f"{run.tasks_lost} runs of the sweep lost (workers died)")
-        cols = read_cases(out_dir or tmp).to_pylist()
+    if run.tasks_lost:
+        raise CampaignError(f"{run.tasks_lost} runs of the sweep lost (workers died)")
+    cols = run.table.to_pylist()
     bad = [c for c in cols if c["error"] is not None]
     if bad:
         raise ValueError(f"hover_thrust_error {bad[0]['simulation.hover_thrust_error']}: "
