@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
@@ -37,7 +36,7 @@ from companion.ibvs.features import (
     features_valid,
     image_length_scale,
 )
-from sim_bridge.campaign import CampaignError, run_campaign
+from sim_bridge.campaign import campaign_table
 from sim_bridge.campaign_runners import BATCH_DEFAULT, IdealParams
 from sim_bridge.campaign_spec import CampaignSpec, scenario_base, spec_from_mapping
 from sim_bridge.simulate import load_scenario
@@ -137,11 +136,7 @@ def basin_map(config: str | dict[str, Any], cfg: BasinConfig, workers: int | Non
     dd = np.einsum("bi,bi->b", d1, d1)
     L0 = 0.5 * a * (dQd + (k1b + k2b * dQd) * dd) + (a + g.k1**2) / (2 * a) * dd  # (51)
 
-    with tempfile.TemporaryDirectory(prefix="basin-") as tmp:
-        run = run_campaign(spec, out_dir or tmp, scheduler, workers, progress, plots=False)
-    if run.tasks_lost:
-        raise CampaignError(f"{run.tasks_lost} tasks of the basin lost (their workers died)")
-    cols = run.table.to_pydict()
+    cols = campaign_table(spec, out_dir, scheduler, workers, progress, "basin").to_pydict()
     err = np.array([np.inf if e is None else e for e in cols["final_position_error_m"]])
     code = np.array([0 if m is None else 1 + MONITORS.index(m)
                      for m in cols["failsafe_monitor"]])

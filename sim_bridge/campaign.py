@@ -14,6 +14,7 @@ import json
 import logging
 import os
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field, fields
 from typing import TYPE_CHECKING, Any
@@ -141,6 +142,17 @@ def run_campaign(spec: CampaignSpec, out_dir: str, scheduler: str | None = None,
 
         plot_campaign(spec, table, out_dir)
     return res
+
+
+def campaign_table(spec: CampaignSpec, out_dir: str | None, scheduler: str | None,
+                   workers: int | None, progress: bool, what: str) -> pa.Table:
+    """A front end's campaign (basin, sweep): run it in ``out_dir`` (default: a temporary
+    directory), without plots; its table, or a :class:`CampaignError` if tasks were lost."""
+    with tempfile.TemporaryDirectory(prefix="campaign-") as tmp:
+        run = run_campaign(spec, out_dir or tmp, scheduler, workers, progress, plots=False)
+    if run.tasks_lost:
+        raise CampaignError(f"{run.tasks_lost} tasks of the {what} lost (their workers died)")
+    return run.table
 
 
 def _run_tasks(client: Client, spec: CampaignSpec, todo: list[Task], out_dir: str,

@@ -14,14 +14,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 
-from sim_bridge.campaign import CampaignError, run_campaign
+from sim_bridge.campaign import campaign_table
 from sim_bridge.campaign_spec import CampaignSpec, scenario_base, spec_from_mapping
 from sim_bridge.simulate import load_scenario
 
@@ -64,11 +63,7 @@ def sweep_hover_thrust(config: str | dict[str, Any], offsets: list[float],
     t0 = time.perf_counter()
     base, source = scenario_base(config)
     spec = sweep_spec(base, offsets, source)
-    with tempfile.TemporaryDirectory(prefix="sweep-") as tmp:
-        run = run_campaign(spec, out_dir or tmp, scheduler, workers, progress, plots=False)
-    if run.tasks_lost:
-        raise CampaignError(f"{run.tasks_lost} runs of the sweep lost (workers died)")
-    cols = run.table.to_pylist()
+    cols = campaign_table(spec, out_dir, scheduler, workers, progress, "sweep").to_pylist()
     bad = [c for c in cols if c["error"] is not None]
     if bad:
         raise ValueError(f"hover_thrust_error {bad[0]['simulation.hover_thrust_error']}: "

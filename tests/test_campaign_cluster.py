@@ -57,6 +57,17 @@ def same(a: list[dict], b: list[dict]) -> bool:
                                     for ra, rb in zip(a, b, strict=True))
 
 
+def wait_first_part(cli: subprocess.Popen, out: Path) -> Path:
+    """Until the campaign process has written its first part (or ended): DIR/parts."""
+    parts = out / "parts"
+    t0 = time.monotonic()
+    while cli.poll() is None and time.monotonic() - t0 < 300:
+        if parts.is_dir() and any(p.suffix == ".parquet" for p in parts.iterdir()):
+            break
+        time.sleep(0.02)
+    return parts
+
+
 class ExternalCluster:
     """``dask scheduler`` and ``dask worker`` as separate processes (no nanny: a killed
     worker stays dead)."""
@@ -158,12 +169,7 @@ def test_a_killed_worker_loses_only_its_task_and_every_case_lands_once(local, sp
                                 str(spec_path), "--out", str(out), "--scheduler", c.address],
                                cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                text=True)
-        t0 = time.monotonic()
-        parts = out / "parts"
-        while cli.poll() is None and time.monotonic() - t0 < 300:
-            if parts.is_dir() and any(p.suffix == ".parquet" for p in parts.iterdir()):
-                break
-            time.sleep(0.02)
+        parts = wait_first_part(cli, out)
         from distributed import Client
 
         with Client(c.address, timeout="30s") as probe:
@@ -248,12 +254,7 @@ def test_a_killed_campaign_keeps_its_finished_tasks_and_resumes(local, external,
             str(out), "--scheduler", external.address]
     cli = subprocess.Popen(argv, cwd=REPO, stdout=subprocess.DEVNULL,
                            stderr=subprocess.DEVNULL)
-    parts = out / "parts"
-    t0 = time.monotonic()
-    while cli.poll() is None and time.monotonic() - t0 < 300:
-        if parts.is_dir() and any(p.suffix == ".parquet" for p in parts.iterdir()):
-            break
-        time.sleep(0.02)
+    parts = wait_first_part(cli, out)
     cli.kill()
     cli.wait(timeout=30)
     kept = sorted(parts.glob("*.parquet"))
