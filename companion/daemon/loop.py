@@ -80,7 +80,8 @@ class LoopMixin:
     def _pass(self: Any, now: float) -> int | None:
         """Frames, a due tick, timers; the exit code when the daemon is done."""
         lk = self.rc.link
-        self.notify.ping(time.monotonic(), self.ms.phase.name)  # systemd's watchdog: wall time
+        if self.notify.watchdog_interval_s is not None:  # systemd's watchdog: wall time
+            self.notify.ping(time.monotonic(), self.ms.phase.name)
         cnt, m = self.cam.latest()
         if cnt != self.meas_count and m is not None:
             self.meas_count = cnt
