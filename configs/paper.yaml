@@ -40,6 +40,11 @@ controller:
 simulation:
   duration_s: 150.0
 
+daemon:
+  # the paper's thrust is applied exactly as commanded (section 2): no in-flight hover
+  # estimate (companion/daemon/hover_adapt.py), so that the run is the printed law's
+  hover_adapt: {enabled: false}
+
 basin:                             # sim-bridge basin: the paper's Fig. 2 cross-section
   m_delta: 2.5
   x_range_m: [-12.0, -0.5]

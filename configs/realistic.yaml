@@ -1,6 +1,7 @@
 # The paper's geometry on a realistic plant ("Robustness beyond the paper", issue 2):
 # linear drag 0.25 1/s, a 50 ms first-order rate loop, a 30 Hz camera with 30 ms
-# latency and 1e-3 rad feature noise, a 0.15 deg roll/pitch estimate bias, and a hover
+# latency and 1e-3 rad feature noise, a 0.15 deg roll/pitch estimate bias, 0.03 m/s of
+# vertical-speed noise, and a hover
 # thrust known to 1 %. The product's default gains: normalised by the desired image (the same
 # closed-loop rates in every scene) and a pole-placement observer, outside the proof of (12).
 
@@ -25,6 +26,10 @@ sensing:
   feature_noise_rad: 0.001
   gyro_noise_rad_s: 0.002
   attitude_bias_deg: [0.15, 0.15, 0.0]
+  # the autopilot's vertical speed (VFR_HUD.climb, the sink monitor's and the hover
+  # estimate's input): 3x the white noise of PX4 1.15 SIH's (0.011 m/s at 20 Hz, from the
+  # second differences of its VFR_HUD in docs/sitl.md's sink-monitor flight)
+  climb_noise_m_s: 0.03
   physics_rate_hz: 1000.0
 
 controller:

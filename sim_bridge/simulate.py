@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from companion.config import ControllerConfig, load_controller
 from companion.configtools import ConfigError, build, load_yaml
-from companion.daemon import lawrun, sink
+from companion.daemon import hover_adapt, lawrun, sink
 from companion.daemon.config import DaemonConfig, LinkConfig
 from companion.daemon.failsafe import FailsafeState
 from companion.frames import E3, R_WB_to_euler, euler_to_R_WB
@@ -150,6 +150,9 @@ class SimResult:
     # the sink monitor's latest window deficit at each tick (companion.daemon.sink; NaN
     # until a window is full; None where the monitor did not run: batches)
     sink_deficit_m_s2: Array | None = None
+    # the hover throttle the thrust map used at each tick (the in-flight estimate,
+    # companion.daemon.hover_adapt; None where it did not run: batches)
+    hover_throttle: Array | None = None
 
 
 def sim_hover_throttle(vehicle: plant.VehicleParams) -> float:
@@ -203,6 +206,8 @@ def run(sc: Scenario, duration_s: float | None = None,
     # the daemon's sink monitor (companion.daemon.sink) on the autopilot's vertical speed
     # (here the true one) at VFR_HUD's rate, against the throttle last sent
     sk, sk_p = sink.SinkState(), sc.daemon.sink
+    # and its in-flight hover estimate (companion.daemon.hover_adapt), from the engage
+    ha, ha_p = hover_adapt.start(hover_thr), sc.daemon.hover_adapt
     sk_every = max(1, round(1.0 / (SINK_SAMPLE_HZ * dt_p)))
     throttle_sent: float | None = None
     fault = None
@@ -220,8 +225,12 @@ def run(sc: Scenario, duration_s: float | None = None,
             latest = (pc, Rc, tc)
         if k % sk_every == 0 and throttle_sent is not None:
             r_, p_, _ = R_WB_to_euler(R_est)
-            sk = sink.update(sk, sk_p, t, float(ps.v_W_m_s[2]), sink.model_accel_down_m_s2(
-                throttle_sent, hover_thr, r_, p_, c.gravity_m_s2))
+            v_down = float(ps.v_W_m_s[2]) + sens.climb_noise_m_s * rng.standard_normal()
+            ha = hover_adapt.update(ha, ha_p, t, v_down, throttle_sent, r_, p_,
+                                    c.gravity_m_s2)
+            sk = sink.update(sk, sk_p, t, v_down, sink.model_accel_down_m_s2(
+                throttle_sent, hover_adapt.bound_hover_throttle(ha, ha_p), r_, p_,
+                c.gravity_m_s2))
             if sk.tripped is not None and sim.stop_on_failsafe:
                 break
         if k % ctl_every == 0 and latest is not None:
@@ -232,7 +241,7 @@ def run(sc: Scenario, duration_s: float | None = None,
             t_tick = lawrun.tick_time_s(t)
             inp = lawrun.TickInput(t_tick, rpy, tuple(lawrun.f32(gyro).tolist()),
                                    lawrun.f32(derotate_bearings(latest[0], latest[1], R_now)),
-                                   hover_thr, sess is None,
+                                   float(lawrun.f32(ha.h)), sess is None,
                                    float(lawrun.f32(t_tick - lawrun.tick_time_s(latest[2]))))
             try:
                 f = lawrun.features(inp, sp, sess)
@@ -256,6 +265,7 @@ def run(sc: Scenario, duration_s: float | None = None,
             _record(rec, ps, vp, w, t, cmd, out, f, a_true, l_true, lp, c, T_before)
             rec["tracking_corr_B_rad_s"].append(sent.tracking_corr_B_rad_s)
             rec["sink_deficit_m_s2"].append(sk.deficit_m_s2)
+            rec["hover_throttle"].append(inp.hover_throttle)
             if sess.fs.tripped is not None and sim.stop_on_failsafe:
                 break
         if k < n_steps:

@@ -144,6 +144,8 @@ class SensingParams:
     gyro_noise_rad_s: float = 0.0  # white-noise std per sample
     gyro_bias_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     attitude_bias_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)  # roll, pitch, yaw
+    # white noise (std) on the autopilot's vertical speed (VFR_HUD.climb) per sample
+    climb_noise_m_s: float = 0.0
     physics_rate_hz: float = 1000.0
 
     def __post_init__(self) -> None:
@@ -151,6 +153,7 @@ class SensingParams:
                              ("camera_latency_jitter_s", 0.0, 1.0),
                              ("frame_drop_prob", 0.0, 0.9),
                              ("feature_noise_rad", 0.0, 0.1), ("gyro_noise_rad_s", 0.0, 1.0),
+                             ("climb_noise_m_s", 0.0, 1.0),
                              ("physics_rate_hz", 200.0, 100000.0)):
             x = float(getattr(self, name))
             if not (math.isfinite(x) and lo <= x <= hi):

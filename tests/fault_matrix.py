@@ -143,20 +143,25 @@ def evaluate_fly(row: Row, f: Flight) -> tuple[list[Check], str, dict[str, Any]]
         q = pos[ctl] - p0
         path_dev = float(np.linalg.norm(q - np.outer(q @ u, u), axis=1).max())
         trips = [x for x in tr if x[2] in ("FAILSAFE", "PASSIVE")]
+        before = row.onset_s < t_servo  # the fault acts before the approach
+        sink = _sink(t, pos, t_servo if before else row.onset_s, goal_height=before)
         checks = [Check("exit 0", f.rc == 0, f"rc {f.rc}"),
                   Check("no failsafe", not trips, "; ".join(f"t={x[0]} {x[2]}: {x[3]}"
                                                            for x in trips)),
                   _le("final error", final, ex.final_err_m, " m"),
                   _le("settle", settle, ex.settle_s, " s"),
                   _le("path off the line", path_dev, ex.path_dev_m, " m"),
-                  _le("error after onset", max_after, ex.excursion_m, " m"), *rt]
+                  _le("error after onset", max_after, ex.excursion_m, " m"),
+                  _le("height lost", sink, ex.sink_m, " m"), *rt]
         trip = f"; {trips[0][2]} at t={trips[0][0]}: {trips[0][3]}" if trips else \
             "; no failsafe"
         after_txt = "" if ex.excursion_m is None else f", max {max_after:.3f} m after onset"
+        after_txt += "" if ex.sink_m is None else f", height lost {sink:.3f} m"
         text = (f"final {final:.3f} m, < 0.15 m after {settle:.1f} s of servo, path "
                 f"{path_dev:.2f} m off the line{after_txt}{trip}")
         fig.update(final_err_m=_round(final), settle_s=_round(settle),
                    path_dev_m=_round(path_dev), max_err_after_onset_m=_round(max_after),
+                   height_lost_m=_round(sink),
                    failsafe=[list(x) for x in trips])
         return checks, text + _rt_text(f, row), fig
     want = "FAILSAFE" if ex.kind == rows_mod.FAILSAFE else "PASSIVE"

@@ -99,8 +99,9 @@ SINK_WINDOW_S = 0.2  # daemon.sink.window_s (companion.daemon.sink)
 class Expect:
     """The asserted outcome. ``converge``: no failsafe, the final error (max over the
     last 2 s of servoing) <= ``final_err_m``, within 0.15 m after at most ``settle_s`` of
-    servoing, the path within ``path_dev_m`` of the straight line, and (LATE faults) the
-    error after the onset <= ``excursion_m``.
+    servoing, the path within ``path_dev_m`` of the straight line, (LATE faults) the
+    error after the onset <= ``excursion_m``, and the height lost (as a failsafe's,
+    below) <= ``sink_m``.
     ``failsafe`` / ``passive``: that transition (reason containing ``cause``) at most
     ``react_s`` after the onset (None: the fault has no instant its monitor could see, as
     a thrust error: not bounded, and the hold is timed from the transition), no
@@ -136,6 +137,8 @@ class Expect:
                 s += f", path <= {self.path_dev_m:g} m off the straight line"
             if self.excursion_m is not None:
                 s += f", error after onset <= {self.excursion_m:.2f} m"
+            if self.sink_m is not None:
+                s += f", height lost <= {self.sink_m:.2f} m"
             return s + ", no failsafe"
         if self.kind == AUTOPILOT_RESTART:
             return (f"FAILSAFE <= {self.react_s:g} s after the stop, 0 setpoints after; "
@@ -228,11 +231,13 @@ def _fs(cause: str, react_s: float | None, hold_s: float, hold: str = "safe") ->
                   hold_s=hold_s, hold=hold, sink_m=FS_SINK_M)
 
 
-def _conv(settle: bool = True, excursion_m: float | None = None) -> Expect:
+def _conv(settle: bool = True, excursion_m: float | None = None,
+          sink_m: float | None = None) -> Expect:
     """Converge at the goal; a fault acting on the approach (``settle``) also within the
-    approach time and the corridor."""
+    approach time and the corridor; ``sink_m``: the height lost bounded as a failsafe's."""
     return Expect(CONVERGE, final_err_m=GOAL_M, settle_s=APPROACH_S if settle else None,
-                  excursion_m=excursion_m, path_dev_m=CORRIDOR_M if settle else None)
+                  excursion_m=excursion_m, path_dev_m=CORRIDOR_M if settle else None,
+                  sink_m=sink_m)
 
 
 F = FaultEvent
@@ -316,23 +321,22 @@ ROWS: tuple[Row, ...] = (
     Row("thrust scale -20 % (hover measured)", "ardupilot",
         (F("thrust_scale", 0.0, scale=0.8),), _conv()),
     # ... without the measurement (the unscaled hover throttle, 0.365, given as a value) the
-    # law's adaptation alone has to absorb the 20 % thrust-model error: climbing, the
-    # known behaviour is the target-lost failsafe (docs/reliability.md); sinking, the
-    # sink monitor (companion.daemon.sink) hands over on the autopilot's vertical speed.
-    # The requirement on the failsafe's excursion and height is the same as every
-    # failsafe's
+    # 20 % thrust-model error is the in-flight hover estimate's (companion.daemon.
+    # hover_adapt, from the autopilot's vertical speed): it converges as with the hover
+    # measured, and loses no more height than a failsafe may. (Before the estimate: the
+    # target-lost failsafe climbing, the sink monitor's sinking; docs/reliability.md.)
     Row("thrust model +20 % (not measured)", "px4", (F("thrust_scale", 0.0, scale=1.2),),
-        _fs(LOST, None, HANDOVER_S), daemon_set=NOT_MEASURED,
-        note="the fault acts from boot: no reaction bound; hold and excursion from the "
-        "failsafe, height below the goal's"),
+        _conv(sink_m=FS_SINK_M), daemon_set=NOT_MEASURED),
     Row("thrust model -20 % (not measured)", "px4", (F("thrust_scale", 0.0, scale=0.8),),
-        _fs(SINK, None, HANDOVER_S), daemon_set=NOT_MEASURED, ci=True,
-        note="the fault acts from boot: no reaction bound; hold and excursion from the "
-        "failsafe, height below the goal's"),
+        _conv(sink_m=FS_SINK_M), daemon_set=NOT_MEASURED, ci=True),
+    # a sudden loss (battery sag, payload) after convergence: the estimate's bandwidth is
+    # boosted by the prediction error; the error after the onset and the height lost are
+    # bounded as a failsafe's would be (the sink monitor's deficit trips only beyond the
+    # estimate's +35 %: tests/test_sim_one_controller.py)
     Row("thrust step -20 % (after convergence)", "px4", (F("thrust_scale", LATE, scale=0.8),),
-        _fs(SINK, R_SINK, R_SINK + HANDOVER_S), servo_s=40.0,
-        note="a sudden loss (battery sag, payload): the sink monitor compares the "
-        "autopilot's vertical speed with the thrust sent"),
+        _conv(settle=False, excursion_m=FS_EXCURSION_M, sink_m=FS_SINK_M), servo_s=40.0,
+        note="a sudden loss (battery sag, payload): the hover estimate follows it from the "
+        "autopilot's vertical speed"),
     Row("gyro bias 0.02 rad/s", "px4",
         (F("gyro_bias", EARLY, bias_B_rad_s=(0.02, 0.02, 0.02)),), _conv()),
     # --- the companion computer ------------------------------------------------------

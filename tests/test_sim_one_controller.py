@@ -67,14 +67,15 @@ def test_image_error_monitor_ends_the_run_at_once():
 
 
 def test_the_sink_monitor_ends_a_run_whose_thrust_is_20_percent_short():
-    """The controller's hover thrust 20 % above the vehicle's (the real thrust 0.8 x the
+    """Without the in-flight hover estimate (``daemon.hover_adapt.enabled: false``), the
+    controller's hover thrust 20 % above the vehicle's (the real thrust 0.8 x the
     commanded one: 1.96 m/s^2 down at the first tick, 0.04 s): the daemon's sink monitor,
     fed the true vertical speed at 20 Hz, has its first window at 0.15 s (samples at 0.05,
     0.10, 0.15 s: half a window, all of it in the fault: 1.96 m/s^2 > 1.5, the sink past
     0.2 m/s) and trips then, when the vehicle has sunk less than 5 cm (0.5 x 1.96 x
     0.11^2 = 1.2 cm). Without the monitor the same run sinks on: 0.87 m in its first
     second, 2.34 m in two."""
-    d = realistic()
+    d = realistic(hover_adapt={"enabled": False})
     d["simulation"]["hover_thrust_error"] = -0.2
     res = run(load_scenario(d))
     m = compute_metrics(res)
@@ -82,9 +83,42 @@ def test_the_sink_monitor_ends_a_run_whose_thrust_is_20_percent_short():
     assert m.failsafe_t_s == pytest.approx(0.15)
     assert "thrust below the model" in res.failsafe_cause
     assert res.p_W_m[-1, 2] - res.p_W_m[0, 2] < 0.05  # NED: down is +z
-    d["daemon"] = {"sink": {"enabled": False}}
+    d["daemon"]["sink"] = {"enabled": False}
     off = run(load_scenario(d))
     assert off.failsafe_cause is None and off.p_W_m[-1, 2] - off.p_W_m[0, 2] > 0.3
+
+
+def test_the_hover_estimate_absorbs_a_thrust_20_percent_short():
+    """The same thrust 20 % short with the shipped in-flight hover estimate
+    (companion.daemon.hover_adapt, 6 rad/s at the engage): no failsafe, and the hover
+    throttle the thrust map uses reaches the vehicle's (1 / 0.8 = 1.25 x the engage
+    value) within 2 % by 2 s. Bound written before the run: the vehicle never goes more
+    than 0.10 m below the lower of its start and its set point (measured 0), and sinks
+    slower than the sink monitor's 1.0 m/s backstop with a 20 % margin (measured 0.64
+    m/s)."""
+    d = realistic()
+    d["simulation"]["hover_thrust_error"] = -0.2
+    res = run(load_scenario(d))
+    assert res.failsafe_cause is None and res.fault is None
+    h = res.hover_throttle
+    assert h[-1] / h[0] == pytest.approx(1.25, rel=0.02)
+    z = res.p_W_m[:, 2]  # NED: down is +z; the law descends to its set point 1 m below
+    assert z.max() - max(z[0], float(res.xi_star_W_m[2])) < 0.10
+    assert res.v_W_m_s[:, 2].max() < 0.8
+
+
+def test_the_sink_monitor_trips_on_a_deficit_beyond_the_estimate():
+    """A thrust 45 % short needs 1 / 0.55 = 1.82 x the engage hover throttle, beyond the
+    estimate's +35 % (``max_change``): against the bound's model the deficit is
+    g (1.82 / 1.35 - 1) = 3.4 m/s^2 > 1.5 from the first sample, so the monitor trips at
+    its first window (0.15 s) as it does without the estimate, within 5 cm of the start."""
+    d = realistic()
+    d["simulation"]["hover_thrust_error"] = -0.45
+    res = run(load_scenario(d))
+    m = compute_metrics(res)
+    assert m.failsafe_monitor == "sink" and "thrust below the model" in res.failsafe_cause
+    assert m.failsafe_t_s == pytest.approx(0.15)
+    assert res.p_W_m[-1, 2] - res.p_W_m[0, 2] < 0.05
 
 
 def test_old_simulation_failsafe_key_is_refused_with_its_new_place():

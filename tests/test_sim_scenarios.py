@@ -7,10 +7,12 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from companion.daemon.hover_adapt import HoverAdaptParams
 from sim_bridge.sim_metrics import compute_metrics, position_error
 from sim_bridge.simulate import load_scenario, run, simulate_to_dir, with_simulation
 from tests.sim_batch import run_estimate_batch
@@ -134,10 +136,12 @@ def test_hover_thrust_offset_10_percent_converges(offset):
 def test_paper_gains_on_realistic_plant_fail_safe():
     """The paper's observer (11) on the realistic plant with a 5 % thrust error flies
     away (the force estimate adapts in minutes); the failsafe monitors must catch it
-    while the excursion is still small (< 1.5 m beyond the start's error)."""
+    while the excursion is still small (< 1.5 m beyond the start's error). The in-flight
+    hover estimate is off: it would remove the thrust error this test is about."""
     sc = load_scenario(cfg("realistic.yaml"), {"observer": {"design": "paper", "k": 1.0,
                                                           "gamma1": 1.0, "gamma2": 1.0,
                                                           "lam": 0.15}})
+    sc = replace(sc, daemon=replace(sc.daemon, hover_adapt=HoverAdaptParams(enabled=False)))
     res = run(with_simulation(sc, hover_thrust_error=0.05, stop_on_failsafe=True,
                               duration_s=60.0))
     assert res.failsafe_cause is not None

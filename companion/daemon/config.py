@@ -20,6 +20,7 @@ from companion.configtools import (
 )
 from companion.daemon.failsafe import FailsafeParams
 from companion.daemon.hover import HoverParams
+from companion.daemon.hover_adapt import HoverAdaptParams
 from companion.daemon.sink import SinkParams
 from companion.daemon.states import MachineParams
 from companion.link.signing import load_key
@@ -154,6 +155,7 @@ class DaemonConfig:
     failsafe: FailsafeParams = field(default_factory=FailsafeParams)
     hover: HoverParams = field(default_factory=HoverParams)
     sink: SinkParams = field(default_factory=SinkParams)
+    hover_adapt: HoverAdaptParams = field(default_factory=HoverAdaptParams)
 
     def __post_init__(self) -> None:
         if self.engage not in ("flag", "command", "rc"):

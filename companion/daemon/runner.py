@@ -22,12 +22,13 @@ from typing import Any
 import cv2
 import numpy as np
 
-from companion.daemon import lawrun, logmsgs, session_marker
+from companion.daemon import hover_adapt, lawrun, logmsgs, session_marker
 from companion.daemon.attitude import AttitudeHistory
 from companion.daemon.config import RunConfig
 from companion.daemon.framesync import FrameSync
 from companion.daemon.handover import HandoverMixin, safety_params
 from companion.daemon.hover import HoverEstimate
+from companion.daemon.hover_adapt import HoverAdaptState
 from companion.daemon.inbound import InboundMixin
 from companion.daemon.inbound import say as _log
 from companion.daemon.latency import LatencyStats
@@ -85,6 +86,8 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
         self.armed = False
         self.hover = HoverEstimate()
         self.sink = SinkState()  # the sink monitor while servoing (companion.daemon.sink)
+        # the in-flight hover estimate while servoing (companion.daemon.hover_adapt)
+        self.hadapt: HoverAdaptState | None = None
         self.throttle_sent: float | None = None  # the law's last throttle (SERVO)
         self.climb_t: float | None = None  # autopilot time of the last VFR_HUD
         self.hover_throttle: float | None = None
@@ -263,7 +266,7 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
             R_now = self.hist.newest()
             p_now = lawrun.f32(derotate_bearings(sf.bearings_B, sf.R_WB_cap, R_now))
             self.inp = lawrun.TickInput(t, self.att_rpy, tuple(self.omega.tolist()), p_now,
-                                        self.hover_throttle or 0.0, False,
+                                        self._hover_now(), False,
                                         float(lawrun.f32(age)))
             try:
                 feats = lawrun.features(self.inp, self.sp,
@@ -324,10 +327,15 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
             assert self.hover_throttle is not None
             self.inp = replace(self.inp, init=True)
             self.sess = lawrun.start(self.sp, self.inp, feats)
+            self.hadapt = hover_adapt.start(self.inp.hover_throttle)
             self._status(f"t={t:.2f} law engaged; hover throttle {self.hover_throttle:.4f}")
             out, _ = self._law_step(feats)
         if self.ms.phase is not Phase.SERVO:
-            self.sink, self.throttle_sent = SinkState(), None
+            if self.hadapt is not None and self.hadapt.h != self.hadapt.h_engage:
+                self._status(f"t={t:.2f} hover throttle estimated in flight: "
+                             f"{self.hadapt.h_engage:.4f} -> {self.hadapt.h:.4f} "
+                             f"({self.hadapt.h / self.hadapt.h_engage - 1.0:+.1%})")
+            self.sink, self.throttle_sent, self.hadapt = SinkState(), None, None
         if not d.send_setpoint:
             if self.ms.phase is not Phase.SERVO:
                 self.sess = None
@@ -349,8 +357,15 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
             for m in logmsgs.tick_messages(rec):
                 self.link.log_only(m)
         else:
-            self.link.set_attitude_target(int(t * 1000), np.zeros(3), self.hover_throttle)
+            self.link.set_attitude_target(int(t * 1000), np.zeros(3), self._hover_now())
         self.setpoints += 1
+
+    def _hover_now(self) -> float:
+        """The hover throttle the thrust map uses now: the in-flight estimate while
+        servoing, else the measured (or configured) one; 0 before either exists."""
+        if self.hadapt is not None:
+            return float(lawrun.f32(self.hadapt.h))
+        return self.hover_throttle or 0.0
 
 
 def run_daemon(rc: RunConfig, engage: bool = False, duration_s: float = 0.0,

@@ -1,0 +1,132 @@
+"""In-flight hover-throttle estimate (pure): the thrust map follows the thrust the
+vehicle really gives.
+
+The daemon turns the law's thrust into a throttle through the hover throttle measured
+before the engage (:class:`companion.link.autopilot.ThrustMap`). The paper's law assumes
+the thrust it commands is the thrust applied (section 2: ``T`` is an input). A hover
+throttle 20 % too low, a battery sagging or a payload breaks that: the vehicle gets 20 %
+less thrust than the law believes and sinks 2.3 m before the image feedback alone
+recovers it (``tests/test_sim_one_controller.py``). The autopilot measures the vertical
+speed (``VFR_HUD.climb``), which the sink monitor already reads, so the daemon estimates
+the hover throttle from it while the law flies. This is a departure from the print at
+the actuator edge, not in the law: docs/derivation.md section 11.
+
+The estimate is an adaptive observer of the vertical speed (NED, down positive). With
+``u = throttle cos(roll) cos(pitch)`` the thrust map predicts the downward acceleration
+``a = g (1 - u / h)``, and a prediction ``v_hat`` of the sink speed follows it::
+
+    v_hat' = g (1 - u / h) + l e,        e = v - v_hat        (observer)
+    h'     = h (omega^2 / g) e                                (adaptation)
+
+Near hover (``u ~ h_true``) the true acceleration is ``g (1 - u / h_true)``, so with
+``x = h - h_true`` the error obeys ``x'' + l x' + omega^2 x = 0``: ``omega``
+(``bandwidth_rad_s``) and ``l = 2 zeta omega`` (``damping``) set how fast the map follows
+a thrust change. The bandwidth is ``engage_bandwidth_rad_s`` at the first sample and
+relaxes to ``bandwidth_rad_s`` (:func:`bandwidth_rad_s`); a prediction error beyond
+``boost_error_m_s`` (a thrust step mid-flight) starts that schedule again. A constant
+bias of the estimator's vertical speed is absorbed by ``v_hat`` (it starts at the first
+sample) and does not move ``h``; a drift of ``b`` m/s^2 moves ``h`` by ``b / g`` of
+itself. ``h`` stays within ``max_change`` of the hover
+throttle at the engage (and inside the thrust map's range): what lies beyond is the sink
+monitor's (:func:`bound_hover_throttle`), which then compares the vertical speed with
+the bound's model, the most sinking the estimate may explain.
+
+State in, state out: no clocks; the caller passes the autopilot time of each sample.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+from companion.link.autopilot import HOVER_THROTTLE_MAX, HOVER_THROTTLE_MIN
+
+
+@dataclass(frozen=True)
+class HoverAdaptParams:
+    enabled: bool = True
+    # omega of the estimate's error dynamics: engage_bandwidth_rad_s at the first sample,
+    # relaxing to bandwidth_rad_s with time constant engage_decay_s
+    bandwidth_rad_s: float = 1.0
+    engage_bandwidth_rad_s: float = 6.0
+    engage_decay_s: float = 3.0
+    damping: float = 0.8  # zeta: l = 2 zeta omega
+    max_change: float = 0.35  # |h / h_engage - 1| at most
+    max_gap_s: float = 0.5  # a longer gap between samples restarts v_hat (h is kept)
+    # a prediction error beyond this restarts the engage bandwidth's schedule (a thrust
+    # step mid-flight: a battery sagging at once, a payload); 5 x the 0.03 m/s of noise
+    boost_error_m_s: float = 0.15
+
+    def __post_init__(self) -> None:
+        for k, lo, hi in (("bandwidth_rad_s", 0.0, 20.0), ("engage_bandwidth_rad_s", 0.0, 20.0),
+                          ("engage_decay_s", 0.0, 600.0), ("damping", 0.0, 5.0),
+                          ("max_change", 0.0, 0.9), ("max_gap_s", 0.0, 5.0),
+                          ("boost_error_m_s", 0.0, 10.0)):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and lo < v <= hi):
+                raise ValueError(f"{k} = {v} must be in ({lo}, {hi}]")
+
+
+@dataclass(frozen=True)
+class HoverAdaptState:
+    h_engage: float  # the hover throttle the law engaged with
+    h: float  # the estimate the thrust map uses
+    t_s: float | None = None  # the last sample's time
+    t0_s: float | None = None  # the bandwidth schedule's start: the first sample, or a boost
+    v_hat_m_s: float = 0.0  # predicted sink speed (down positive)
+    u_prev: float = math.nan  # the last sample's throttle cos(roll) cos(pitch)
+
+
+def start(h_engage: float) -> HoverAdaptState:
+    return HoverAdaptState(h_engage, h_engage)
+
+
+def limits(s: HoverAdaptState, p: HoverAdaptParams) -> tuple[float, float]:
+    """The range the estimate keeps to (only the engage value when disabled)."""
+    if not p.enabled:
+        return s.h_engage, s.h_engage
+    return (max(HOVER_THROTTLE_MIN, s.h_engage * (1.0 - p.max_change)),
+            min(HOVER_THROTTLE_MAX, s.h_engage * (1.0 + p.max_change)))
+
+
+def bound_hover_throttle(s: HoverAdaptState, p: HoverAdaptParams) -> float:
+    """The largest hover throttle the estimate may reach: the sink monitor's model uses
+    it, so that it trips only on a thrust deficit the estimate cannot absorb."""
+    return limits(s, p)[1]
+
+
+def update(s: HoverAdaptState, p: HoverAdaptParams, t_s: float, sink_m_s: float,
+           throttle: float, roll_rad: float, pitch_rad: float, gravity_m_s2: float
+           ) -> HoverAdaptState:
+    """One vertical-speed sample (down positive) with the throttle last sent and the
+    attitude then. A non-finite sample is skipped; a gap or time going back restarts
+    the prediction at the sample."""
+    if not p.enabled:
+        return s
+    u = throttle * math.cos(roll_rad) * math.cos(pitch_rad)
+    if not (math.isfinite(t_s) and math.isfinite(sink_m_s) and math.isfinite(u)):
+        return s
+    if s.t_s is None or not 0.0 < t_s - s.t_s <= p.max_gap_s:
+        return replace(s, t_s=t_s, t0_s=t_s if s.t0_s is None else s.t0_s,
+                       v_hat_m_s=sink_m_s, u_prev=u)
+    assert s.t0_s is not None
+    dt = t_s - s.t_s
+    u_mean = 0.5 * (s.u_prev + u)  # the throttle between the two samples
+    v_pred = s.v_hat_m_s + gravity_m_s2 * (1.0 - u_mean / s.h) * dt
+    e = sink_m_s - v_pred
+    t0 = t_s if abs(e) > p.boost_error_m_s else s.t0_s
+    w = bandwidth_rad_s(p, t_s - t0)
+    v_hat = v_pred + min(1.0, 2.0 * p.damping * w * dt) * e
+    lo, hi = limits(s, p)
+    h = min(hi, max(lo, s.h * (1.0 + w * w / gravity_m_s2 * e * dt)))
+    return HoverAdaptState(s.h_engage, h, t_s, t0, v_hat, u)
+
+
+def bandwidth_rad_s(p: HoverAdaptParams, since_first_s: float) -> float:
+    """omega, ``since_first_s`` after the first sample: fast at the engage, where the
+    hover error is largest (a hover throttle set 20 % off, sinking at once), and slow
+    after, where the estimator's noise would move the thrust map (with 0.03 m/s of
+    vertical-speed noise, omega = 4 rad/s held the vehicle's height to +-1.5 cm, 1 rad/s
+    to +-0.5 cm: docs/derivation.md section 11)."""
+    return p.bandwidth_rad_s + (p.engage_bandwidth_rad_s - p.bandwidth_rad_s) \
+        * math.exp(-max(0.0, since_first_s) / p.engage_decay_s)

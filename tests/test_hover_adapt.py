@@ -1,0 +1,176 @@
+"""The in-flight hover estimate (companion.daemon.hover_adapt): known answers on a
+vertical point mass that hovers at throttle ``h_true``.
+
+The plant is ``v' = g (1 - u / h_true)`` (NED, down positive) with the throttle the
+thrust map sends for the law's hover thrust (``u = h``, the estimate), integrated in
+1 ms steps and sampled at VFR_HUD's requested 20 Hz. Near hover the estimate's error
+``x = h - h_true`` obeys ``x'' + 2 zeta omega x' + omega^2 x = 0`` (the module's
+docstring), so the figures below follow from omega and zeta; tolerances name their
+reason."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.configtools import ConfigError, build
+from companion.daemon import hover_adapt as ha
+from companion.daemon.config import DaemonConfig
+from companion.link.autopilot import HOVER_THROTTLE_MAX, SINK_SAMPLE_HZ
+
+G = 9.81
+H0 = 0.40  # the hover throttle at the engage
+DT = 1.0 / SINK_SAMPLE_HZ
+
+
+def fly(h_true: float, t_end_s: float, p: ha.HoverAdaptParams, bias_m_s: float = 0.0,
+        drift_m_s2: float = 0.0, noise_m_s: float = 0.0, seed: int = 0
+        ) -> tuple[ha.HoverAdaptState, list[tuple[float, float, float]]]:
+    """(final state, [(t, h, v)]) of the point mass flown on the estimate from rest."""
+    rng = np.random.default_rng(seed)
+    s, v, t, out = ha.start(H0), 0.0, 0.0, []
+    n_sub = 50
+    while t <= t_end_s + 1e-9:
+        meas = v + bias_m_s + drift_m_s2 * t + noise_m_s * rng.standard_normal()
+        s = ha.update(s, p, t, meas, s.h, 0.0, 0.0, G)
+        out.append((t, s.h, v))
+        for _ in range(n_sub):  # the throttle is held between samples (u = h)
+            v += G * (1.0 - s.h / h_true) * DT / n_sub
+        t = round(t + DT, 9)
+    return s, out
+
+
+FIXED = ha.HoverAdaptParams(bandwidth_rad_s=2.0, engage_bandwidth_rad_s=2.0)
+
+
+@pytest.mark.parametrize("ratio", [1.25, 0.8])
+def test_the_estimate_reaches_the_true_hover_at_its_bandwidth(ratio: float) -> None:
+    """A hover throttle 20 % low (the vehicle needs 1.25 x) or 25 % high: with omega 2
+    rad/s and zeta 0.8 the error's envelope is exp(-zeta omega t) = exp(-1.6 t): below
+    5 % of the start's error by 3 s (exp(-4.8) = 0.8 %, plus the 20 Hz sampling and
+    the linearisation's h/h_true: 5 % is their allowance), and the overshoot of a
+    zeta = 0.8 second-order system is 1.5 % (allowance 5 %)."""
+    h_true = ratio * H0
+    _, tr = fly(h_true, 6.0, FIXED)
+    x0 = H0 - h_true
+    at3 = next(h for t, h, _ in tr if t >= 3.0)
+    assert abs(at3 - h_true) < 0.05 * abs(x0)
+    over = max((h - h_true) / -x0 for _, h, _ in tr)
+    assert over < 0.05
+    assert tr[-1][1] == pytest.approx(h_true, rel=1e-3)
+
+
+def test_slow_bandwidth_is_slower() -> None:
+    """Half the bandwidth: at the same time the error is larger (the gain is used)."""
+    h_true = 1.25 * H0
+    _, fast = fly(h_true, 2.0, FIXED)
+    slow_p = ha.HoverAdaptParams(bandwidth_rad_s=1.0, engage_bandwidth_rad_s=1.0)
+    _, slow = fly(h_true, 2.0, slow_p)
+    assert abs(slow[-1][1] - h_true) > 3.0 * abs(fast[-1][1] - h_true)
+
+
+def test_a_constant_speed_bias_does_not_move_the_estimate() -> None:
+    """The estimator reads 0.3 m/s too fast a sink throughout: v_hat starts at the first
+    sample and takes the bias; h stays at the engage value (exactly: the prediction
+    error is 0 at every sample when h = h_true and the bias is constant)."""
+    s, _ = fly(H0, 10.0, FIXED, bias_m_s=0.3)
+    assert s.h == pytest.approx(H0, abs=1e-12)
+
+
+def test_a_speed_drift_moves_the_estimate_by_its_share_of_g() -> None:
+    """A drift of 0.1 m/s^2 in the measured sink speed reads as a thrust deficit of
+    0.1 / g: the estimate settles at h_true (1 + 0.1 / g) (within 2e-4 relative, the
+    linearisation's second order in 0.1 / g = 1 %)."""
+    s, _ = fly(H0, 20.0, FIXED, drift_m_s2=0.1)
+    assert s.h / H0 - 1.0 == pytest.approx(0.1 / G, abs=2e-4)
+
+
+def test_the_estimate_keeps_within_max_change_and_a_disabled_one_never_moves() -> None:
+    """The vehicle needs 2 x the engage value; the estimate stops at +35 %, and
+    bound_hover_throttle says so. Disabled: h and the bound are the engage value."""
+    p = ha.HoverAdaptParams()
+    s, tr = fly(2.0 * H0, 5.0, p)
+    assert max(h for _, h, _ in tr) == pytest.approx(1.35 * H0, abs=1e-12)
+    assert ha.bound_hover_throttle(s, p) == pytest.approx(1.35 * H0)
+    off = ha.HoverAdaptParams(enabled=False)
+    s2, tr2 = fly(2.0 * H0, 2.0, off)
+    assert {h for _, h, _ in tr2} == {H0} and ha.bound_hover_throttle(s2, off) == H0
+
+
+def test_the_bound_stays_inside_the_thrust_maps_range() -> None:
+    s = ha.start(0.7)
+    assert ha.bound_hover_throttle(s, ha.HoverAdaptParams()) == HOVER_THROTTLE_MAX
+
+
+def test_noise_moves_the_settled_estimate_little() -> None:
+    """0.03 m/s of white vertical-speed noise per sample at the shipped 1 rad/s (after
+    the engage's decay): the estimate's std over 20-60 s is below 0.5 % of h (measured
+    0.04 %: the thrust map moves the vehicle's force by that much)."""
+    p = ha.HoverAdaptParams()
+    rel = []
+    for seed in (0, 1, 2):
+        _, tr = fly(H0, 60.0, p, noise_m_s=0.03, seed=seed)
+        h = np.array([h for t, h, _ in tr if t >= 20.0])
+        rel.append(h.std() / H0)
+    assert max(rel) < 0.005
+
+
+def test_the_bandwidth_relaxes_from_the_engage_value() -> None:
+    p = ha.HoverAdaptParams()
+    assert ha.bandwidth_rad_s(p, 0.0) == p.engage_bandwidth_rad_s
+    mid = p.bandwidth_rad_s + (p.engage_bandwidth_rad_s - p.bandwidth_rad_s) / math.e
+    assert ha.bandwidth_rad_s(p, p.engage_decay_s) == pytest.approx(mid)
+    assert ha.bandwidth_rad_s(p, 100.0 * p.engage_decay_s) == pytest.approx(p.bandwidth_rad_s)
+
+
+def test_bad_samples_are_skipped_and_a_gap_restarts_the_prediction() -> None:
+    p = ha.HoverAdaptParams()
+    s = ha.update(ha.start(H0), p, 0.0, 0.0, H0, 0.0, 0.0, G)
+    s1 = ha.update(s, p, 0.05, 0.2, H0, 0.0, 0.0, G)
+    assert s1.h > H0  # sinking faster than the model: more throttle
+    for bad in (math.nan, math.inf):
+        assert ha.update(s1, p, 0.10, bad, H0, 0.0, 0.0, G) is s1
+        assert ha.update(s1, p, bad, 0.2, H0, 0.0, 0.0, G) is s1
+    gap = ha.update(s1, p, 0.05 + p.max_gap_s + 0.01, 3.0, H0, 0.0, 0.0, G)
+    assert gap.h == s1.h and gap.v_hat_m_s == 3.0  # a 3 m/s jump after a gap: no step
+    back = ha.update(s1, p, 0.01, 3.0, H0, 0.0, 0.0, G)  # time going back
+    assert back.h == s1.h and back.v_hat_m_s == 3.0
+
+
+@pytest.mark.parametrize("key,value", [("max_change", 0.0), ("max_change", 1.5),
+                                       ("bandwidth_rad_s", -1.0), ("damping", math.nan),
+                                       ("engage_decay_s", 0.0)])
+def test_bad_config_values_are_refused_by_name(key: str, value: float) -> None:
+    with pytest.raises(ConfigError, match=f"daemon.hover_adapt.*{key}|{key}.*hover_adapt"):
+        build(DaemonConfig, {"hover_adapt": {key: value}}, "c.yaml", "daemon")
+
+
+def test_a_thrust_step_mid_flight_boosts_the_bandwidth_again() -> None:
+    """Settled at the slow 1 rad/s (30 s after the engage), the vehicle loses 20 % of
+    its thrust at once (this point mass has no position loop: only the thrust map
+    arrests the sink). The prediction error passes boost_error_m_s within two samples
+    and the engage's 6 rad/s schedule restarts: the estimate is within 5 % of the new
+    hover (1.25 x) 1.5 s after the step, and the sink speed stays below 0.8 m/s, the
+    sink monitor's 1 m/s backstop with a 20 % margin (measured 0.68 m/s: 2.45 m/s^2 for
+    the ~0.1 s before the boost, then about 2.45 / omega; a first bound of 0.3 m/s
+    forgot both). Without the boost (a threshold nobody reaches) the same step is
+    still more than 8 % off after 1.5 s, and the sink passes the backstop."""
+    def step_fly(p: ha.HoverAdaptParams) -> tuple[float, float]:
+        s, v, t, vmax, h_at = ha.start(H0), 0.0, 0.0, 0.0, math.nan
+        while t <= 32.0:
+            h_true = H0 if t < 30.0 else 1.25 * H0
+            s = ha.update(s, p, t, v, s.h, 0.0, 0.0, G)
+            if abs(t - 31.5) < 1e-6:
+                h_at = s.h
+            for _ in range(50):
+                v += G * (1.0 - s.h / h_true) * DT / 50
+            vmax = max(vmax, v)
+            t = round(t + DT, 9)
+        return h_at / (1.25 * H0) - 1.0, vmax
+
+    err, vmax = step_fly(ha.HoverAdaptParams())
+    assert abs(err) < 0.05 and vmax < 0.8
+    err0, vmax0 = step_fly(ha.HoverAdaptParams(boost_error_m_s=10.0))
+    assert abs(err0) > 0.08 and vmax0 > 1.0  # measured 11 % off, 2.9 m/s
