@@ -43,32 +43,54 @@ def fly(h_true: float, t_end_s: float, p: ha.HoverAdaptParams, bias_m_s: float =
 
 
 FIXED = ha.HoverAdaptParams(bandwidth_rad_s=2.0, engage_bandwidth_rad_s=2.0)
+# the same omega and zeta as a pure integral (k_p = 2 zeta omega - leak = 0)
+PURE_I = ha.HoverAdaptParams(bandwidth_rad_s=2.0, engage_bandwidth_rad_s=2.0, leak_1_s=3.2)
+
+
+def first_within(tr: list[tuple[float, float, float]], h_true: float, frac: float) -> float:
+    return next(t for t, h, _ in tr if abs(h - h_true) < frac * abs(H0 - h_true))
 
 
 @pytest.mark.parametrize("ratio", [1.25, 0.8])
 def test_the_estimate_reaches_the_true_hover_at_its_bandwidth(ratio: float) -> None:
     """A hover throttle 20 % low (the vehicle needs 1.25 x) or 25 % high: with omega 2
-    rad/s and zeta 0.8 the error's envelope is exp(-zeta omega t) = exp(-1.6 t): below
-    5 % of the start's error by 3 s (exp(-4.8) = 0.8 %, plus the 20 Hz sampling and
-    the linearisation's h/h_true: 5 % is their allowance), and the overshoot of a
-    zeta = 0.8 second-order system is 1.5 % (allowance 5 %)."""
+    rad/s and zeta 0.8 the prediction error's envelope is exp(-zeta omega t) =
+    exp(-1.6 t), so the estimate is within 5 % of the start's error by 3 s
+    (exp(-4.8) = 0.8 %; allowance for the 20 Hz sampling and the linearisation's
+    h / h_true). The proportional part's zero overshoots the hover: bound 15 % (measured
+    8.9 % / 5.7 %), against 0.4-0.6 % for a pure integral of the same omega and zeta."""
     h_true = ratio * H0
     _, tr = fly(h_true, 6.0, FIXED)
     x0 = H0 - h_true
     at3 = next(h for t, h, _ in tr if t >= 3.0)
     assert abs(at3 - h_true) < 0.05 * abs(x0)
-    over = max((h - h_true) / -x0 for _, h, _ in tr)
-    assert over < 0.05
+    assert max((h - h_true) / -x0 for _, h, _ in tr) < 0.15
     assert tr[-1][1] == pytest.approx(h_true, rel=1e-3)
 
 
-def test_slow_bandwidth_is_slower() -> None:
-    """Half the bandwidth: at the same time the error is larger (the gain is used)."""
+def test_the_proportional_part_takes_back_the_sink_speed() -> None:
+    """This point mass has no position loop: whatever sink speed the hover error built
+    up stays unless the thrust map takes it back. A pure integral (k_p = 0) only stops
+    the acceleration, and the mass ends sinking at 1.81 m/s (about (g / h_true) |x0|
+    2 zeta / omega = 1.57 m/s, linearised); the shipped proportional-integral form ends
+    at 0.49 m/s (bound: under a third of it). Both reach the hover (within 10 %) about
+    as fast: 0.7 s and 1.7 s."""
     h_true = 1.25 * H0
-    _, fast = fly(h_true, 2.0, FIXED)
+    _, pi = fly(h_true, 20.0, FIXED)
+    _, pure = fly(h_true, 20.0, PURE_I)
+    assert pure[-1][2] == pytest.approx(1.57, rel=0.2)  # the linearisation's allowance
+    assert pi[-1][2] < pure[-1][2] / 3.0
+    assert first_within(pi, h_true, 0.1) < first_within(pure, h_true, 0.1)
+
+
+def test_slow_bandwidth_is_slower() -> None:
+    """Half the bandwidth: the estimate first comes within 10 % of the hover later
+    (measured 2.0 s against 0.7 s; bound: at least 2 x later)."""
+    h_true = 1.25 * H0
+    _, fast = fly(h_true, 5.0, FIXED)
     slow_p = ha.HoverAdaptParams(bandwidth_rad_s=1.0, engage_bandwidth_rad_s=1.0)
-    _, slow = fly(h_true, 2.0, slow_p)
-    assert abs(slow[-1][1] - h_true) > 3.0 * abs(fast[-1][1] - h_true)
+    _, slow = fly(h_true, 5.0, slow_p)
+    assert first_within(slow, h_true, 0.1) > 2.0 * first_within(fast, h_true, 0.1)
 
 
 def test_a_constant_speed_bias_does_not_move_the_estimate() -> None:
@@ -105,9 +127,9 @@ def test_the_bound_stays_inside_the_thrust_maps_range() -> None:
 
 
 def test_noise_moves_the_settled_estimate_little() -> None:
-    """0.03 m/s of white vertical-speed noise per sample at the shipped 1 rad/s (after
+    """0.03 m/s of white vertical-speed noise per sample at the shipped 0.5 rad/s (after
     the engage's decay): the estimate's std over 20-60 s is below 0.5 % of h (measured
-    0.04 %: the thrust map moves the vehicle's force by that much)."""
+    0.015 %: the thrust map moves the vehicle's force by that much)."""
     p = ha.HoverAdaptParams()
     rel = []
     for seed in (0, 1, 2):
@@ -148,15 +170,15 @@ def test_bad_config_values_are_refused_by_name(key: str, value: float) -> None:
 
 
 def test_a_thrust_step_mid_flight_boosts_the_bandwidth_again() -> None:
-    """Settled at the slow 1 rad/s (30 s after the engage), the vehicle loses 20 % of
+    """Settled at the slow 0.5 rad/s (30 s after the engage), the vehicle loses 20 % of
     its thrust at once (this point mass has no position loop: only the thrust map
     arrests the sink). The prediction error passes boost_error_m_s within two samples
     and the engage's 6 rad/s schedule restarts: the estimate is within 5 % of the new
-    hover (1.25 x) 1.5 s after the step, and the sink speed stays below 0.8 m/s, the
-    sink monitor's 1 m/s backstop with a 20 % margin (measured 0.68 m/s: 2.45 m/s^2 for
-    the ~0.1 s before the boost, then about 2.45 / omega; a first bound of 0.3 m/s
-    forgot both). Without the boost (a threshold nobody reaches) the same step is
-    still more than 8 % off after 1.5 s, and the sink passes the backstop."""
+    hover (1.25 x) 1.5 s after the step, and the sink speed stays below 0.3 m/s
+    (measured 0.22 m/s; the bound, written first, failed at 0.68 m/s with the first,
+    pure-integral design, which is why the estimate has its proportional part). Without
+    the boost (a threshold nobody reaches) the same step is still more than 8 % off
+    after 1.5 s (measured 17 %), and the sink passes the 1 m/s backstop (3.6 m/s)."""
     def step_fly(p: ha.HoverAdaptParams) -> tuple[float, float]:
         s, v, t, vmax, h_at = ha.start(H0), 0.0, 0.0, 0.0, math.nan
         while t <= 32.0:
@@ -171,6 +193,6 @@ def test_a_thrust_step_mid_flight_boosts_the_bandwidth_again() -> None:
         return h_at / (1.25 * H0) - 1.0, vmax
 
     err, vmax = step_fly(ha.HoverAdaptParams())
-    assert abs(err) < 0.05 and vmax < 0.8
+    assert abs(err) < 0.05 and vmax < 0.3
     err0, vmax0 = step_fly(ha.HoverAdaptParams(boost_error_m_s=10.0))
-    assert abs(err0) > 0.08 and vmax0 > 1.0  # measured 11 % off, 2.9 m/s
+    assert abs(err0) > 0.08 and vmax0 > 1.0

@@ -7,10 +7,11 @@ rows and 0.058 m at 8 m. Each row failed before its fix: the pad rows tripped ``
 ``q_low`` at 1.5 / 1.8 s with a 1 rad/s observer, the 8 m row was 0.13 m at 60 s with the
 heading gain of a 3 m scene.
 
-The -20 % pad row flies with the daemon's sink monitor off: the product hands that case
-over by design 0.15 s after the engage (companion/daemon/sink.py,
-tests/test_sim_one_controller.py), while this row is about the law and its own monitors
-(``delta1``, ``q_low``), which must ride out the sinking start."""
+The -20 % pad row flies twice: with every default (the in-flight hover estimate,
+companion/daemon/hover_adapt.py, absorbs the thrust error), and with the estimate and the
+sink monitor off, where it is about the law and its own monitors (``delta1``,
+``q_low``), which must ride out the sinking start (the sink monitor alone would hand
+that case over 0.15 s after the engage: tests/test_sim_one_controller.py)."""
 
 from __future__ import annotations
 
@@ -18,21 +19,25 @@ import pytest
 
 from sim_bridge.scenes import BOUND_60_M, Scene, fly, scenario_dict
 
+PAD_MINUS_20 = Scene("downward 1 m pad, 2 m above, hover -20%", camera="downward",
+                     distance_m=2.0, hover_thrust_error=-0.2)
+NO_ESTIMATE = {"hover_adapt": {"enabled": False}, "sink": {"enabled": False}}
 ROWS = [
-    Scene("downward 1 m pad, 2 m above, hover +20%", camera="downward", distance_m=2.0,
-          hover_thrust_error=0.2),
-    Scene("downward 1 m pad, 2 m above, hover -20%", camera="downward", distance_m=2.0,
-          hover_thrust_error=-0.2),
-    Scene("forward 1 m square, set point 8 m", distance_m=8.0),
+    (Scene("downward 1 m pad, 2 m above, hover +20%", camera="downward", distance_m=2.0,
+           hover_thrust_error=0.2), {}),
+    (PAD_MINUS_20, {}),
+    (PAD_MINUS_20, NO_ESTIMATE),
+    (Scene("forward 1 m square, set point 8 m", distance_m=8.0), {}),
 ]
 
 
-@pytest.mark.parametrize("scene", ROWS, ids=lambda s: s.name)
-def test_the_shipped_defaults_hold_the_scene_at_60_s(scene: Scene) -> None:
+@pytest.mark.parametrize("scene,daemon", ROWS,
+                         ids=lambda x: x.name if isinstance(x, Scene) else
+                         ("no hover estimate, no sink monitor" if x else "defaults"))
+def test_the_shipped_defaults_hold_the_scene_at_60_s(scene: Scene, daemon: dict) -> None:
     d = scenario_dict(scene)
     d["simulation"]["duration_s"] = 60.0
-    if scene.hover_thrust_error < -0.1:
-        d.setdefault("daemon", {})["sink"] = {"enabled": False}
+    d.setdefault("daemon", {}).update(daemon)
     r = fly(scene.name, d)
     assert r.failsafe_monitor is None and r.fault is None, (r.failsafe_monitor, r.fault)
     assert r.error_at_m[60.0] is not None and r.error_at_m[60.0] < BOUND_60_M, r.error_at_m

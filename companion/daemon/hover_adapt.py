@@ -13,23 +13,29 @@ the actuator edge, not in the law: docs/derivation.md section 11.
 
 The estimate is an adaptive observer of the vertical speed (NED, down positive). With
 ``u = throttle cos(roll) cos(pitch)`` the thrust map predicts the downward acceleration
-``a = g (1 - u / h)``, and a prediction ``v_hat`` of the sink speed follows it::
+``g (1 - u / h)``; a prediction ``v_hat`` of the sink speed follows it, and ``h`` is a
+proportional-integral correction on the prediction error ``e = v - v_hat``::
 
-    v_hat' = g (1 - u / h) + l e,        e = v - v_hat        (observer)
-    h'     = h (omega^2 / g) e                                (adaptation)
+    v_hat' = g (1 - u / h) + l e                       (observer, l = leak_1_s)
+    h_int' = h_int (omega^2 / g) e                     (integral part)
+    h      = h_int (1 + k_p e / g),  k_p = max(0, 2 zeta omega - l)
 
-Near hover (``u ~ h_true``) the true acceleration is ``g (1 - u / h_true)``, so with
-``x = h - h_true`` the error obeys ``x'' + l x' + omega^2 x = 0``: ``omega``
-(``bandwidth_rad_s``) and ``l = 2 zeta omega`` (``damping``) set how fast the map follows
-a thrust change. The bandwidth is ``engage_bandwidth_rad_s`` at the first sample and
-relaxes to ``bandwidth_rad_s`` (:func:`bandwidth_rad_s`); a prediction error beyond
-``boost_error_m_s`` (a thrust step mid-flight) starts that schedule again. A constant
-bias of the estimator's vertical speed is absorbed by ``v_hat`` (it starts at the first
-sample) and does not move ``h``; a drift of ``b`` m/s^2 moves ``h`` by ``b / g`` of
-itself. ``h`` stays within ``max_change`` of the hover
-throttle at the engage (and inside the thrust map's range): what lies beyond is the sink
-monitor's (:func:`bound_hover_throttle`), which then compares the vertical speed with
-the bound's model, the most sinking the estimate may explain.
+Near hover (``u ~ h_true``) the true acceleration is ``g (1 - u / h_true)``, so the
+prediction error obeys ``e'' + 2 zeta omega e' + omega^2 e = 0`` (while ``k_p > 0``) and
+``h -> h_true``: ``omega`` and ``zeta`` (``damping``) set how fast the map follows a
+thrust change. The proportional part also takes back the sink speed the error built up
+meanwhile (``v`` returns to the law's ``v_hat``, which forgets at ``l``), so a vehicle
+that starts to sink is stopped, not only kept from sinking faster. The bandwidth is
+``engage_bandwidth_rad_s`` at the first sample and relaxes to ``bandwidth_rad_s``
+(:func:`bandwidth_rad_s`): at the shipped 0.5 rad/s ``k_p`` is 0 and the estimate is a
+slow integral of the error, little moved by the estimator's noise. A prediction error
+beyond ``boost_error_m_s`` (a thrust step mid-flight) starts the schedule again. A
+constant bias of the estimator's vertical speed is absorbed by ``v_hat`` (it starts at
+the first sample) and does not move ``h``; a drift of ``b`` m/s^2 moves ``h`` by ``b / g``
+of itself. ``h`` stays within ``max_change`` of the hover throttle at the engage (and
+inside the thrust map's range): what lies beyond is the sink monitor's
+(:func:`bound_hover_throttle`), which then compares the vertical speed with the bound's
+model, the most sinking the estimate may explain.
 
 State in, state out: no clocks; the caller passes the autopilot time of each sample.
 """
@@ -47,10 +53,11 @@ class HoverAdaptParams:
     enabled: bool = True
     # omega of the estimate's error dynamics: engage_bandwidth_rad_s at the first sample,
     # relaxing to bandwidth_rad_s with time constant engage_decay_s
-    bandwidth_rad_s: float = 1.0
+    bandwidth_rad_s: float = 0.5
     engage_bandwidth_rad_s: float = 6.0
     engage_decay_s: float = 3.0
-    damping: float = 0.8  # zeta: l = 2 zeta omega
+    damping: float = 0.8  # zeta: 2 zeta omega = k_p + leak_1_s
+    leak_1_s: float = 0.8  # how fast v_hat forgets a velocity the estimate did not explain
     max_change: float = 0.35  # |h / h_engage - 1| at most
     max_gap_s: float = 0.5  # a longer gap between samples restarts v_hat (h is kept)
     # a prediction error beyond this restarts the engage bandwidth's schedule (a thrust
@@ -60,6 +67,7 @@ class HoverAdaptParams:
     def __post_init__(self) -> None:
         for k, lo, hi in (("bandwidth_rad_s", 0.0, 20.0), ("engage_bandwidth_rad_s", 0.0, 20.0),
                           ("engage_decay_s", 0.0, 600.0), ("damping", 0.0, 5.0),
+                          ("leak_1_s", 0.0, 10.0),
                           ("max_change", 0.0, 0.9), ("max_gap_s", 0.0, 5.0),
                           ("boost_error_m_s", 0.0, 10.0)):
             v = getattr(self, k)
@@ -70,7 +78,8 @@ class HoverAdaptParams:
 @dataclass(frozen=True)
 class HoverAdaptState:
     h_engage: float  # the hover throttle the law engaged with
-    h: float  # the estimate the thrust map uses
+    h: float  # the estimate the thrust map uses: h_int (1 + k_p e / g)
+    h_int: float  # its integral part
     t_s: float | None = None  # the last sample's time
     t0_s: float | None = None  # the bandwidth schedule's start: the first sample, or a boost
     v_hat_m_s: float = 0.0  # predicted sink speed (down positive)
@@ -78,7 +87,7 @@ class HoverAdaptState:
 
 
 def start(h_engage: float) -> HoverAdaptState:
-    return HoverAdaptState(h_engage, h_engage)
+    return HoverAdaptState(h_engage, h_engage, h_engage)
 
 
 def limits(s: HoverAdaptState, p: HoverAdaptParams) -> tuple[float, float]:
@@ -116,17 +125,21 @@ def update(s: HoverAdaptState, p: HoverAdaptParams, t_s: float, sink_m_s: float,
     e = sink_m_s - v_pred
     t0 = t_s if abs(e) > p.boost_error_m_s else s.t0_s
     w = bandwidth_rad_s(p, t_s - t0)
-    v_hat = v_pred + min(1.0, 2.0 * p.damping * w * dt) * e
+    v_hat = v_pred + min(1.0, p.leak_1_s * dt) * e
     lo, hi = limits(s, p)
-    h = min(hi, max(lo, s.h * (1.0 + w * w / gravity_m_s2 * e * dt)))
-    return HoverAdaptState(s.h_engage, h, t_s, t0, v_hat, u)
+    g = gravity_m_s2
+    h_int = min(hi, max(lo, s.h_int * (1.0 + w * w / g * e * dt)))
+    k_p = max(0.0, 2.0 * p.damping * w - p.leak_1_s)
+    h = min(hi, max(lo, h_int * (1.0 + k_p / g * e)))
+    return HoverAdaptState(s.h_engage, h, h_int, t_s, t0, v_hat, u)
 
 
 def bandwidth_rad_s(p: HoverAdaptParams, since_first_s: float) -> float:
-    """omega, ``since_first_s`` after the first sample: fast at the engage, where the
+    """omega, ``since_first_s`` after the schedule's start: fast at the engage, where the
     hover error is largest (a hover throttle set 20 % off, sinking at once), and slow
-    after, where the estimator's noise would move the thrust map (with 0.03 m/s of
-    vertical-speed noise, omega = 4 rad/s held the vehicle's height to +-1.5 cm, 1 rad/s
-    to +-0.5 cm: docs/derivation.md section 11)."""
+    after, where the estimator's noise would move the thrust map (docs/derivation.md
+    section 11: with 0.03 m/s of vertical-speed noise the height's std over 40-120 s
+    was 5.5 mm at 1 rad/s with a 0.3 1/s leak, 1.7 mm at the shipped 0.5 rad/s and
+    0.8 1/s, 0.4 mm with the estimate off)."""
     return p.bandwidth_rad_s + (p.engage_bandwidth_rad_s - p.bandwidth_rad_s) \
         * math.exp(-max(0.0, since_first_s) / p.engage_decay_s)
