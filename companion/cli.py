@@ -1,4 +1,4 @@
-"""`companion run | teach | tune | analyze | replay | keygen`: parse the command line and
+"""`companion run | teach | doctor | tune | analyze | replay | keygen`: parse the command line and
 call one library function."""
 
 from __future__ import annotations
@@ -71,6 +71,21 @@ def _parser() -> argparse.ArgumentParser:
     tu.add_argument("--duration", type=float, default=120.0, metavar="S",
                     help="seconds flown per check (default 120: the bounds at 60 and 120 s)")
     tu.add_argument("--jobs", type=int, default=1, help="checks flown in parallel")
+    d = sub.add_parser("doctor", help="read-only preflight: link, streams, parameters, "
+                       "hover, camera, calibration, target, clock, CPU, disk; a PASS / WARN "
+                       "/ FAIL table, exit 1 on a FAIL")
+    d.add_argument("config", help="the daemon's YAML (as for companion run)")
+    d.add_argument("--mavlink", metavar="URL", help="override link.url")
+    d.add_argument("--camera", metavar="SOURCE", help="override camera.source")
+    d.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key, as for companion run")
+    d.add_argument("--timeout", type=float, default=10.0, metavar="S",
+                   help="the most the measurements take, after the link and the camera "
+                   "are open (default 10; it ends early once every check has its answer)")
+    d.add_argument("--json", default="", metavar="FILE", help="write the checks and the "
+                   "measured facts as JSON")
+    d.add_argument("--out", metavar="DIR", help="the DIR companion run --out is given (where a "
+                   "relative daemon.tlog goes, for the disk check); not created")
     k = sub.add_parser("keygen", help="create a MAVLink 2 signing key file (32 random "
                        "bytes as hex, mode 0600) for link.signing_key_file / --signing-key")
     k.add_argument("file")
@@ -122,13 +137,13 @@ def main(argv: list[str] | None = None) -> int:
     from companion.daemon.config import check_sources, load_run_config
 
     try:
-        ov = _overrides(args.set) if args.cmd == "run" else {}
+        ov = _overrides(args.set) if args.cmd in ("run", "doctor") else {}
         if args.cmd == "run" and args.desired:
             from companion.daemon.teach import load_desired
 
             ov.update(load_desired(args.desired))
-        out_dir = getattr(args, "out", None) if args.cmd == "run" else None
-        if out_dir:
+        out_dir = getattr(args, "out", None) if args.cmd in ("run", "doctor") else None
+        if out_dir and args.cmd == "run":
             try:
                 os.makedirs(out_dir, exist_ok=True)
             except OSError as exc:
@@ -139,6 +154,9 @@ def main(argv: list[str] | None = None) -> int:
         rc = load_run_config(args.config, mavlink=args.mavlink, camera=args.camera,
                              overrides=ov, out_dir=out_dir)
         check_sources(rc, mavlink=bool(args.mavlink), camera=bool(args.camera))
+        if args.cmd == "doctor" and not (0.0 < args.timeout <= 3600.0):
+            raise ConfigError(args.config, "--timeout", f"must be in (0, 3600] s, got "
+                              f"{args.timeout:g}")
     except ConfigError as exc:
         print(f"companion: error: {exc}", file=sys.stderr)
         return 2
@@ -149,6 +167,10 @@ def main(argv: list[str] | None = None) -> int:
             rc = replace(rc, daemon=replace(rc.daemon, tlog=args.tlog))
         return run_daemon(rc, engage=args.engage, duration_s=args.duration,
                           lockstep=args.lockstep)
+    if args.cmd == "doctor":
+        from companion.doctor.report import run_doctor
+
+        return run_doctor(rc, args.timeout, args.json)
     from companion.daemon.teach import teach
 
     return teach(rc, args.out, args.frames)

@@ -188,7 +188,7 @@ class InboundMixin:
             if not math.isfinite(msg.param_value):
                 self._drop(f"PARAM_VALUE {name} not finite")
                 return
-            self.params[name] = _param_value(msg, self.prof.flavour)
+            self.params[name] = param_value(msg, self.prof.flavour)
             if name == self.prof.hover_param and self.rc.link.hover_throttle == "param" \
                     and self.hover_throttle is None:
                 h = float(lawrun.f32(msg.param_value))
@@ -215,20 +215,20 @@ class InboundMixin:
             self.seen_t[typ] = self.clock.boot_at(now) if self.clock.synced else 0.0
             thr_ch = int(self.params.get("RC_MAP_THROTTLE" if self.prof.flavour is
                                          Flavour.PX4 else "RCMAP_THROTTLE", 3) or 3)
-            v = _rc_value(msg, thr_ch)
+            v = rc_value(msg, thr_ch)
             if v:
                 self.rc_throttle_us = v
                 self.rc_t = self.clock.boot_at(now) if self.clock.synced else None
             if self.rc.daemon.engage == "rc":
                 self.rc_switch, edge = self.rc_switch.update(
-                    _rc_value(msg, self.rc.daemon.engage_rc_channel))
+                    rc_value(msg, self.rc.daemon.engage_rc_channel))
                 self.engage_event = self.engage_event or edge
         elif typ == "STATUSTEXT":  # printable only: no forged log lines, no escape codes
             text = "".join(c if c.isprintable() else "?" for c in str(msg.text))
             say(f"autopilot says: {text}")
 
 
-def _rc_value(msg: Any, ch: int) -> int:
+def rc_value(msg: Any, ch: int) -> int:
     """An RC_CHANNELS channel in us; 0 = no signal (unused, invalid, beyond chancount)."""
     if not 1 <= ch <= 18:
         return 0
@@ -241,7 +241,7 @@ def _rc_value(msg: Any, ch: int) -> int:
 _INT_TYPES = {1: "<B", 2: "<b", 3: "<H", 4: "<h", 5: "<I", 6: "<i"}  # MAV_PARAM_TYPE_*
 
 
-def _param_value(msg: Any, flavour: Flavour) -> float:
+def param_value(msg: Any, flavour: Flavour) -> float:
     """PARAM_VALUE's value: PX4 sends integers bytewise in the float's bytes
     (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE), ArduPilot as a C cast."""
     fmt = _INT_TYPES.get(int(msg.param_type))

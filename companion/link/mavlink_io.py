@@ -271,6 +271,12 @@ class MavlinkLink:
         s, c = self._tgt
         self.conn.mav.param_request_read_send(s, c, name.encode(), -1)
 
+    def request_message(self, message_id: int) -> None:
+        """One MAV_CMD_REQUEST_MESSAGE (e.g. AUTOPILOT_VERSION, 148)."""
+        s, c = self._tgt
+        self.conn.mav.command_long_send(s, c, mav.MAV_CMD_REQUEST_MESSAGE, 0,
+                                        float(message_id), 0, 0, 0, 0, 0, 0)
+
     def timesync(self, local_ns: int) -> None:
         self.conn.mav.timesync_send(0, int(local_ns))
 

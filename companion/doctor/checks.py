@@ -1,0 +1,434 @@
+"""`companion doctor`'s judgement (pure): the measured :class:`Facts` against what the
+daemon needs, one :class:`Check` a row. Every row that is not a PASS names the problem
+and the fix in one line. The bounds, and what each rests on:
+
+- streams: ATTITUDE as the daemon itself requires (``link.attitude_rate_min_ratio`` x
+  ``link.attitude_rate_hz``, no autopilot-time gap beyond ``link.attitude_stale_s``);
+  ATTITUDE_TARGET enough for the hover window (``daemon.hover.min_samples`` per
+  ``duration_s``); VFR_HUD 2 samples per sink window (``daemon.sink.window_s``); below
+  ``attitude_rate_min_ratio`` of the requested rate a warning;
+- hover parameter (MPC_THR_HOVER / MOT_THST_HOVER) against the hover measured as the
+  daemon measures it: within :data:`HOVER_WARN` (10 %) a pass, beyond
+  :data:`HOVER_FAIL` (15 %) a failure: the sweep of configs/realistic.yaml converges
+  from -10 % of hover thrust and the sink monitor hands over at -15 %
+  (docs/figures/sweep_realistic.txt), and the autopilot's own safe mode starts from the
+  parameter when the daemon hands over;
+- GUID_OPTIONS bit 3 clear is a failure (thrust would be a climb rate); the offboard
+  time-outs and COM_OBL_RC_ACT, which the daemon sets itself before it engages, warnings;
+- camera: below :data:`FPS_WARN` a warning, below 2 frames per
+  ``daemon.machine.target_lost_max_s`` a failure; a frame size other than the
+  calibration's a failure (the daemon refuses those frames);
+- CPU headroom is a warning at most (the load at the bench is not the load in flight).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+from companion.daemon.config import RunConfig
+from companion.doctor.facts import CameraFacts, Facts, HostFacts, StreamFacts
+from companion.link import safemode
+from companion.link.autopilot import GUID_OPTIONS_THRUST_IS_THRUST, GUID_TIMEOUT_S, Flavour
+from companion.vision.bearings import undistort_normalized
+from companion.vision.calibration import CameraCalibration
+
+HOVER_WARN, HOVER_FAIL = 0.10, 0.15  # |parameter / measured - 1|
+FPS_WARN = 15.0
+TARGET_MIN_RATIO = 0.8  # frames with the whole target, of the frames processed
+LATENCY_WARN_S = 0.1
+LATENCY_FAIL_S = 0.5  # the daemon pairs frames with attitude for at most 0.5 s
+AHEAD_FAIL_S = 0.02  # a capture time after its own receive: not the autopilot's clock
+RTT_WARN_S = 0.05
+CPU_WARN_IDLE_CORES = 1.0  # the daemon needs most of a Pi 4 core (issue 14)
+TLOG_GROWTH = 2.0  # tlog bytes per received link byte (sent setpoints, own records)
+SESSION_H = 1.0  # hours of one session's tlog that must fit
+COM_OF_LOSS_T_MAX_S = 1.0
+
+
+class Status(Enum):
+    PASS = "PASS"
+    WARN = "WARN"
+    FAIL = "FAIL"
+    SKIP = "SKIP"  # not measured: an earlier check failed
+
+
+@dataclass(frozen=True)
+class Check:
+    name: str
+    status: Status
+    value: str  # the measured value, as printed
+    detail: str  # one line: what it means, and the fix when it is not a PASS
+    number: float | None = None  # the measured number (JSON, tests)
+
+
+def _skip(name: str, why: str) -> Check:
+    return Check(name, Status.SKIP, "-", why)
+
+
+def _fmt(x: float | None, unit: str, digits: int = 1) -> str:
+    return "-" if x is None else f"{x:.{digits}f} {unit}".strip()
+
+
+def firmware(flight_sw_version: int | None) -> str:
+    """AUTOPILOT_VERSION.flight_sw_version as ``v4.5.7`` (+ the release type)."""
+    if not flight_sw_version:
+        return "firmware not answered"
+    v = int(flight_sw_version)
+    kind = {0: " dev", 64: " alpha", 128: " beta", 192: " rc"}.get(v & 0xFF, "")
+    return f"v{(v >> 24) & 0xFF}.{(v >> 16) & 0xFF}.{(v >> 8) & 0xFF}{kind}"
+
+
+# ------------------------------------------------------------------------- link
+def link_check(f: Facts) -> Check:
+    lf = f.link
+    if lf.error:
+        return Check("link", Status.FAIL, "no heartbeat", f"{lf.error}: check link.url / "
+                     "--mavlink, the wiring and the autopilot's MAVLink port (docs/deploy.md)")
+    return Check("link", Status.PASS, f"{lf.flavour} {firmware(lf.flight_sw_version)}",
+                 f"sysid {lf.system_id} compid {lf.component_id}, "
+                 f"{'armed' if lf.armed else 'disarmed'}, mode {lf.mode_name}")
+
+
+def stream_check(rc: RunConfig, s: StreamFacts) -> Check:
+    name, lk, r = f"stream {s.message}", rc.link, s.rate_hz
+    warn_hz = lk.attitude_rate_min_ratio * s.requested_hz
+    if s.message == "ATTITUDE":
+        need_hz, why = warn_hz, ("the daemon's own bound (link.attitude_rate_min_ratio x "
+                                 "link.attitude_rate_hz): below it, no engage")
+    elif s.message == "ATTITUDE_TARGET":
+        hp = rc.daemon.hover
+        need_hz = hp.min_samples / hp.duration_s if lk.hover_throttle == "measure" else 0.0
+        why = "the hover measurement's daemon.hover.min_samples per duration_s"
+    else:
+        sk = rc.daemon.sink
+        need_hz = 2.0 / sk.window_s if sk.enabled else 0.0
+        why = "2 samples per daemon.sink.window_s for the sink monitor"
+    value = _fmt(r, "Hz") + f" / {s.requested_hz:g}"
+    fix = ("the autopilot does not stream it at the requested rate: raise the link's "
+           "baud / stream rates (SRn_* / MAV_n_RATE) or free the link")
+    if r is None:
+        return Check(name, Status.FAIL if need_hz > 0 else Status.WARN, value,
+                     f"no {s.message} after the daemon's request: {fix}", None)
+    if r < need_hz:
+        return Check(name, Status.FAIL, value, f"{r:.1f} Hz < {need_hz:.3g} Hz, {why}: "
+                     f"{fix}", r)
+    if s.max_gap_s is not None and s.max_gap_s > lk.attitude_stale_s and \
+            s.message == "ATTITUDE":
+        return Check(name, Status.FAIL, value, f"a {s.max_gap_s:.3f} s gap (autopilot "
+                     f"time) > link.attitude_stale_s {lk.attitude_stale_s:g}: the daemon "
+                     "would fail safe on it; check the link for losses", r)
+    if r < warn_hz:
+        return Check(name, Status.WARN, value, f"below {warn_hz:.3g} Hz "
+                     f"(link.attitude_rate_min_ratio of the request): {fix}", r)
+    gap = f", largest gap {1e3 * s.max_gap_s:.0f} ms" if s.max_gap_s is not None else ""
+    return Check(name, Status.PASS, value, f"requested as the daemon does{gap}", r)
+
+
+# ------------------------------------------------------------------------- parameters
+def _param(f: Facts, name: str) -> float | None:
+    return f.params.get(name)
+
+
+def _missing(name: str) -> Check:
+    return Check(f"param {name}", Status.FAIL, "no answer", f"no PARAM_VALUE for {name} "
+                 "to PARAM_REQUEST_READ: a lossy link, or not the firmware the daemon knows")
+
+
+def param_checks(f: Facts) -> list[Check]:
+    fl = Flavour(f.link.flavour)
+    out: list[Check] = []
+    if fl is Flavour.ARDUPILOT:
+        g = _param(f, "GUID_OPTIONS")
+        if g is None:
+            out.append(_missing("GUID_OPTIONS"))
+        elif round(g) & GUID_OPTIONS_THRUST_IS_THRUST:
+            out.append(Check("param GUID_OPTIONS", Status.PASS, f"{g:g}", "bit 3 (8) set: "
+                             "SET_ATTITUDE_TARGET thrust is a throttle", g))
+        else:
+            out.append(Check("param GUID_OPTIONS", Status.FAIL, f"{g:g}", "bit 3 (8) clear: "
+                             "SET_ATTITUDE_TARGET thrust is a climb rate, not a throttle; "
+                             f"set GUID_OPTIONS = {round(g) | 8} in the ground station", g))
+        gt = _param(f, "GUID_TIMEOUT")
+        if gt is None:
+            out.append(_missing("GUID_TIMEOUT"))
+        else:
+            ok = gt <= GUID_TIMEOUT_S + 1e-6
+            out.append(Check("param GUID_TIMEOUT", Status.PASS if ok else Status.WARN,
+                             f"{gt:g} s", f"a dead daemon's last setpoint is flown {gt:g} s"
+                             + ("" if ok else f"; the daemon sets {GUID_TIMEOUT_S:g} s "
+                                "before it engages: set it now (GUID_TIMEOUT = 0.5)"), gt))
+    else:
+        lt = _param(f, "COM_OF_LOSS_T")
+        if lt is None:
+            out.append(_missing("COM_OF_LOSS_T"))
+        else:
+            ok = lt <= COM_OF_LOSS_T_MAX_S + 1e-6
+            out.append(Check("param COM_OF_LOSS_T", Status.PASS if ok else Status.WARN,
+                             f"{lt:g} s", "PX4 acts on lost setpoints after this" +
+                             ("" if ok else f": set COM_OF_LOSS_T = {COM_OF_LOSS_T_MAX_S:g}"),
+                             lt))
+        a = _param(f, "COM_OBL_RC_ACT")
+        if a is None:
+            out.append(_missing("COM_OBL_RC_ACT"))
+        else:
+            act = safemode.PX4_OBL_ACTIONS.get(round(a), f"action {a:g}")
+            ok = round(a) == 5
+            out.append(Check("param COM_OBL_RC_ACT", Status.PASS if ok else Status.WARN,
+                             f"{a:g} ({act})", "Hold on lost setpoints" if ok else
+                             f"{act} on lost setpoints descends without RC; the daemon sets "
+                             "5 (Hold) before it engages: set COM_OBL_RC_ACT = 5 now", a))
+    return out
+
+
+def hover_check(rc: RunConfig, f: Facts) -> Check:
+    fl = Flavour(f.link.flavour)
+    pname = "MPC_THR_HOVER" if fl is Flavour.PX4 else "MOT_THST_HOVER"
+    name = f"hover {pname}"
+    p = _param(f, pname)
+    h = f.hover
+    if p is None:
+        return _missing(pname)
+    if h is None or h.throttle is None:
+        why = h.problem if h is not None else "not measured"
+        return Check(name, Status.WARN, f"{p:.3f} / -", f"{pname} {p:.3f} not checked: "
+                     f"{why}; run doctor again with the vehicle hovering in Hold / LOITER",
+                     None)
+    d = p / h.throttle - 1.0
+    value = f"{p:.3f} / {h.throttle:.3f} ({100 * d:+.1f} %)"
+    use = (" and the daemon flies it (link.hover_throttle: param)"
+           if rc.link.hover_throttle == "param" else "")
+    if abs(d) > HOVER_FAIL:
+        return Check(name, Status.FAIL, value, f"stale hover parameter: {pname} {p:.3f} is "
+                     f"{100 * d:+.1f} % off the measured hover {h.throttle:.3f} (beyond "
+                     f"{100 * HOVER_FAIL:.0f} %): the safe mode starts from it{use}; set "
+                     f"{pname} = {h.throttle:.3f}", d)
+    if abs(d) > HOVER_WARN:
+        return Check(name, Status.WARN, value, f"{pname} is {100 * d:+.1f} % off the "
+                     f"measured hover (beyond {100 * HOVER_WARN:.0f} %){use}; set {pname} = "
+                     f"{h.throttle:.3f}", d)
+    return Check(name, Status.PASS, value, f"parameter / measured ({h.samples} "
+                 "ATTITUDE_TARGET samples in a steady hover)", d)
+
+
+def safe_mode_check(rc: RunConfig, f: Facts) -> Check:
+    fl = Flavour(f.link.flavour)
+    c = safemode.choose(fl, rc.link.safe_mode,
+                        safemode.Sensors(f.has_position, f.rc_throttle_us, dict(f.params)))
+    if not c.safe:
+        return Check("safe mode", Status.FAIL, f"none ({c.mode})", c.line())
+    if fl is Flavour.PX4:  # its one warning, COM_OBL_RC_ACT, is that parameter's row
+        return Check("safe mode", Status.PASS, c.mode, c.reason)
+    return Check("safe mode", Status.WARN if c.warnings else Status.PASS, c.mode,
+                 "; ".join((c.reason, *c.warnings)))
+
+
+# ------------------------------------------------------------------------- clock
+def clock_check(f: Facts) -> Check:
+    c = f.clock
+    if c is None:
+        return _skip("clock sync", "no link")
+    rtt = float(np.median(c.timesync_rtt_s)) if c.timesync_rtt_s else None
+    lag = f", ATTITUDE {1e3 * c.attitude_lag_s:.1f} ms behind" \
+        if c.attitude_lag_s is not None else ""
+    rate = f", rate {c.rate:.4f}" if c.rate is not None else ""
+    if rtt is None:
+        return Check("clock sync", Status.WARN, f"0 of {c.timesync_sent} TIMESYNC",
+                     "no TIMESYNC answer: the clock map follows ATTITUDE's time_boot alone "
+                     "and lags by the link's delay (frames look that much older)")
+    value = f"rtt {1e3 * rtt:.1f} ms"
+    detail = f"{len(c.timesync_rtt_s)} TIMESYNC answers{lag}{rate}"
+    if rtt > 0.2:
+        return Check("clock sync", Status.FAIL, value, f"{detail}: the daemon takes no "
+                     "TIMESYNC sample with a round trip over 200 ms; a saturated link?", rtt)
+    if rtt > RTT_WARN_S or c.rejected:
+        return Check("clock sync", Status.WARN, value, f"{detail}; {c.rejected} time jumps "
+                     "refused" if c.rejected else f"{detail}: a slow link", rtt)
+    if c.rate is not None and abs(c.rate - 1.0) > 0.01:
+        return Check("clock sync", Status.WARN, value, f"{detail}: the autopilot's clock "
+                     "runs at another rate than ours (a SITL speed-up?)", rtt)
+    return Check("clock sync", Status.PASS, value, detail, rtt)
+
+
+# ------------------------------------------------------------------------- camera
+def camera_checks(rc: RunConfig, calib: CameraCalibration, c: CameraFacts | None
+                  ) -> list[Check]:
+    if c is None or (c.error and not c.frames):
+        why = c.error if c is not None else "not opened"
+        return [Check("camera", Status.FAIL, "no frames", f"{why}: check camera.source / "
+                      "--camera, the cable, the stream's server"),
+                _skip("camera size", "no frames"), _skip("camera timestamps", "no frames"),
+                _skip("target", "no frames")]
+    out = []
+    fps = c.fps
+    need = 2.0 / rc.daemon.machine.target_lost_max_s
+    value = _fmt(fps, "fps")
+    if c.error:
+        out.append(Check("camera", Status.FAIL, value, f"stopped: {c.error}", fps))
+    elif fps is None or fps < need:
+        out.append(Check("camera", Status.FAIL, value, f"{c.frames} frames: fewer than 2 per "
+                         f"daemon.machine.target_lost_max_s ({need:g} fps); the target would "
+                         "count as lost", fps))
+    elif fps < FPS_WARN:
+        out.append(Check("camera", Status.WARN, value, f"below {FPS_WARN:g} fps: the law "
+                         "sees the image late and seldom; raise the camera's rate", fps))
+    else:
+        proc = f", detection + bearings median {1e3 * float(np.median(c.process_s)):.1f} ms" \
+            if c.process_s else ""
+        out.append(Check("camera", Status.PASS, value, f"{c.frames} frames in "
+                         f"{c.wall_s:.1f} s from {c.source}{proc}", fps))
+    want = (calib.width_px, calib.height_px)
+    sizes = ", ".join(f"{w}x{h}" for w, h in c.sizes)
+    if set(c.sizes) == {want}:
+        out.append(Check("camera size", Status.PASS, sizes, "as the calibration"))
+    else:
+        out.append(Check("camera size", Status.FAIL, sizes or "-", f"frames are {sizes}, the "
+                         f"calibration {want[0]}x{want[1]}: the daemon refuses them; set the "
+                         "camera's resolution or calibrate at this one"))
+    out.append(_timestamps(rc, c))
+    out.append(_target(rc, c))
+    return out
+
+
+def _timestamps(rc: RunConfig, c: CameraFacts) -> Check:
+    cam = rc.camera
+    if cam.timestamps == "latency" or c.stamped == 0:
+        why = "camera.timestamps: latency" if cam.timestamps == "latency" else \
+            f"no {' / '.join(cam.timestamp_headers)} part headers"
+        return Check("camera timestamps", Status.WARN, f"assumed {1e3 * cam.latency_s:.0f} ms",
+                     f"{why}: frames are stamped receive time - camera.latency_s, assumed, "
+                     "not measured: measure it (docs/deploy.md step 5)", cam.latency_s)
+    if c.stamped < c.frames:
+        return Check("camera timestamps", Status.FAIL, f"{c.stamped} of {c.frames}",
+                     "some frames without a capture time: the stream's headers come and go")
+    if not c.latency_s:
+        return Check("camera timestamps", Status.WARN, "headers, latency -", "capture time "
+                     "in the headers; latency not measured (no autopilot clock)")
+    lat = float(np.median(c.latency_s))
+    value = f"{1e3 * lat:.1f} ms"
+    src = f"capture time from the MJPEG part headers ({' / '.join(cam.timestamp_headers)})"
+    if lat < -AHEAD_FAIL_S:
+        return Check("camera timestamps", Status.FAIL, value, f"{src} is {-1e3 * lat:.0f} ms "
+                     "after its receive: not the autopilot's time_boot (a wall clock?)", lat)
+    if lat > LATENCY_FAIL_S:
+        return Check("camera timestamps", Status.FAIL, value, f"{src}: capture -> receive "
+                     f"over {LATENCY_FAIL_S:g} s: not the autopilot's time_boot, or a "
+                     "stalled pipeline", lat)
+    if lat > LATENCY_WARN_S:
+        return Check("camera timestamps", Status.WARN, value, f"{src}: capture -> receive "
+                     f"over {1e3 * LATENCY_WARN_S:.0f} ms", lat)
+    return Check("camera timestamps", Status.PASS, value, f"{src}; capture -> receive "
+                 f"median over {len(c.latency_s)} frames", lat)
+
+
+def _target(rc: RunConfig, c: CameraFacts) -> Check:
+    n = rc.n_marks()
+    what = f"{n} marks ({rc.vision.detector})"
+    value = f"{c.seen}/{c.frames} frames"
+    why = max(c.miss_reasons.items(), key=lambda kv: kv[1])[0] if c.miss_reasons else ""
+    if c.seen == 0:
+        return Check("target", Status.FAIL, value, f"target not seen: {why or 'no frame'}; "
+                     f"show the camera the {what} (the daemon waits for it to engage)", 0.0)
+    ratio = c.seen / c.frames
+    if ratio < TARGET_MIN_RATIO:
+        return Check("target", Status.WARN, value, f"{what} in only {100 * ratio:.0f} % of "
+                     f"the frames; else: {why}", ratio)
+    return Check("target", Status.PASS, value, f"{what} found by the daemon's detector",
+                 ratio)
+
+
+# ------------------------------------------------------------------------- calibration
+def calibration_check(calib: CameraCalibration) -> Check:
+    w, h = calib.width_px, calib.height_px
+    hfov = math.degrees(2.0 * math.atan(0.5 * w / calib.fx))
+    value = f"hfov {hfov:.0f} deg"
+    name = "calibration"
+    corners = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]])
+    try:
+        xy = undistort_normalized(corners, calib)
+    except ValueError as exc:
+        return Check(name, Status.FAIL, value, f"{exc} (the image corners): calibrate again",
+                     hfov)
+    r = float(np.max(np.linalg.norm(xy, axis=1)))
+    if r >= calib.max_valid_radius:
+        return Check(name, Status.FAIL, value, f"the distortion model folds back inside the "
+                     f"image (corner radius {r:.2f} > {calib.max_valid_radius:.2f}): "
+                     "calibrate again", hfov)
+    if not 20.0 <= hfov <= 150.0:
+        return Check(name, Status.WARN, value, f"fx {calib.fx:.0f} px gives a "
+                     f"{hfov:.0f} deg field of view for {w} px: the right image size?", hfov)
+    aspect = calib.fy / calib.fx
+    off = max(abs(calib.cx - 0.5 * (w - 1)) / w, abs(calib.cy - 0.5 * (h - 1)) / h)
+    if abs(aspect - 1.0) > 0.05 or off > 0.15:
+        return Check(name, Status.WARN, value, f"fy/fx {aspect:.3f}, principal point "
+                     f"{100 * off:.0f} % of the image off centre: a calibration of another "
+                     "resolution or crop?", hfov)
+    return Check(name, Status.PASS, value, f"fx {calib.fx:.1f} fy {calib.fy:.1f} px, "
+                 f"principal point ({calib.cx:.1f}, {calib.cy:.1f}) of {w}x{h}, distortion "
+                 f"{'none' if not calib.has_distortion else 'valid to the corners'}", hfov)
+
+
+# ------------------------------------------------------------------------- host
+def host_checks(rc: RunConfig, hf: HostFacts | None) -> list[Check]:
+    if hf is None:
+        return []
+    out = []
+    if hf.idle_fraction is None:
+        out.append(Check("cpu", Status.WARN, "-", "no /proc/stat: CPU headroom not measured"))
+    else:
+        idle = hf.idle_fraction * hf.cpus
+        load = f", load {hf.load_avg_1min:.2f}" if hf.load_avg_1min is not None else ""
+        value = f"{idle:.2f} of {hf.cpus} cores idle"
+        if idle < CPU_WARN_IDLE_CORES:
+            out.append(Check("cpu", Status.WARN, value, f"less than {CPU_WARN_IDLE_CORES:g} "
+                             f"core idle while doctor read the camera{load}: the daemon "
+                             "needs most of a Pi 4 core; stop what else runs", idle))
+        else:
+            out.append(Check("cpu", Status.PASS, value, f"idle over the window{load}", idle))
+    out.append(_disk(rc, hf))
+    return out
+
+
+def _disk(rc: RunConfig, hf: HostFacts) -> Check:
+    if not hf.tlog_path:
+        return Check("disk", Status.PASS, "no tlog", "daemon.tlog is \"\": nothing is logged")
+    if hf.tlog_dir_free_mb is None:
+        return Check("disk", Status.FAIL, "-", f"cannot stat the directory of {hf.tlog_path}")
+    free = hf.tlog_dir_free_mb
+    rate = hf.link_bytes_per_s or 0.0
+    session_mb = max(10.0, rate * TLOG_GROWTH * 3600.0 * SESSION_H / 1e6)
+    keep_mb = max(0.0, rc.daemon.tlog_keep_total_mb - hf.tlog_existing_mb)
+    value = f"{free:.0f} MB free"
+    where = f"where {hf.tlog_path} goes"
+    if free < session_mb:
+        return Check("disk", Status.FAIL, value, f"{where}: less than one hour's tlog "
+                     f"(~{session_mb:.0f} MB at this link's traffic); free space or move "
+                     "daemon.tlog", free)
+    if free < session_mb + keep_mb:
+        return Check("disk", Status.WARN, value, f"{where}: the kept tlogs may grow "
+                     f"{keep_mb:.0f} MB more (daemon.tlog_keep_total_mb) plus "
+                     f"~{session_mb:.0f} MB an hour; lower the cap or free space", free)
+    return Check("disk", Status.PASS, value, f"{where}: room for the kept tlogs' cap "
+                 f"({rc.daemon.tlog_keep_total_mb:g} MB) and ~{session_mb:.0f} MB an hour",
+                 free)
+
+
+def all_checks(rc: RunConfig, calib: CameraCalibration, f: Facts) -> list[Check]:
+    """Every row, in the table's order."""
+    out = [link_check(f)]
+    if f.link.error:
+        out += [_skip(n, "no link") for n in ("streams", "parameters", "hover", "safe mode",
+                                              "clock sync")]
+    else:
+        out += [stream_check(rc, s) for s in f.streams]
+        out += param_checks(f)
+        out.append(hover_check(rc, f))
+        out.append(safe_mode_check(rc, f))
+        out.append(clock_check(f))
+    out += camera_checks(rc, calib, f.camera)
+    out.append(calibration_check(calib))
+    out += host_checks(rc, f.host)
+    return out
