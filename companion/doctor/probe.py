@@ -56,6 +56,7 @@ RETRY_S = 1.0  # unanswered PARAM_REQUEST_READ / REQUEST_MESSAGE sent again
 VERSION_TRIES = 3
 OPTIONAL_AFTER_S = 1.5  # the safe mode's streams are asked for if not seen by then
 TARGET_FRAMES = 5  # frames with the whole target that make "seen" settled
+TARGET_TRIES = 30  # frames without it that make "not seen" settled
 MSG_AUTOPILOT_VERSION = 148
 _HOVERING = (ModeKind.SAFE, ModeKind.HOLD, ModeKind.CONTROL)  # as the daemon measures
 _STAMPED = ("ATTITUDE", "ATTITUDE_TARGET")  # streams with time_boot_ms
@@ -274,17 +275,15 @@ def _quiet(fn: Callable[[], Any]) -> Any:
         return fn()
 
 
-def _camera_facts(src: str, rows: list[_FrameRow], error: str, clock: ClockMap | None
+def _camera_facts(src: str, rows: list[_FrameRow], error: str, latency_s: list[float]
                   ) -> CameraFacts:
     if not rows:
         return CameraFacts(src, error or "no frame processed")
     seqs = [r.seq for r in rows]
     src_frames = seqs[-1] - seqs[0] + 1 if all(b > a for a, b in pairwise(seqs)) else None
-    lat = tuple(clock.boot_at(r.rx_s) - r.t_cap_us * 1e-6 for r in rows
-                if r.t_cap_us is not None) if clock is not None and clock.synced else ()
     return CameraFacts(src, error, len(rows), rows[-1].rx_s - rows[0].rx_s, src_frames,
                        dict(Counter(r.size for r in rows if r.size is not None)),
-                       sum(r.t_cap_us is not None for r in rows), lat,
+                       sum(r.t_cap_us is not None for r in rows), tuple(latency_s),
                        sum(r.seen for r in rows),
                        dict(Counter(r.reason for r in rows if not r.seen)),
                        tuple(r.process_s for r in rows))
@@ -357,12 +356,14 @@ def probe(rc: RunConfig, window_s: float, say: Say) -> Facts:
     if link is not None:
         col = _Collect(rc, link, t0)
     next_say = t0 + 2.0
+    picked = 0
+    latency_s: list[float] = []
     try:
         while True:
             now = time.monotonic()
             el = now - t0
             cam_done = reader is None or reader.error is not None or \
-                sum(r.seen for r in rec.rows) >= TARGET_FRAMES
+                sum(r.seen for r in rec.rows) >= TARGET_FRAMES or len(rec.rows) >= TARGET_TRIES
             if el >= window_s or (el >= MIN_WINDOW_S and cam_done and
                                   (col is None or col.settled())):
                 break
@@ -379,6 +380,13 @@ def probe(rc: RunConfig, window_s: float, say: Say) -> Facts:
             if msg is not None:
                 col.handle(msg, time.monotonic())
             col.timers(time.monotonic())
+            if reader is not None:  # as the daemon's loop: mapped when picked up
+                cnt, m = reader.latest()
+                if cnt != picked and m is not None:
+                    picked = cnt
+                    if m.capture_time_boot_us is not None and col.clock.synced:
+                        latency_s.append(col.clock.boot_at(m.rx_monotonic_s)
+                                         - m.capture_time_boot_us * 1e-6)
         if reader is not None and reader.error:
             cam_error = reader.error
     finally:
@@ -388,7 +396,7 @@ def probe(rc: RunConfig, window_s: float, say: Say) -> Facts:
             _quiet(link.close)
     wall = time.monotonic() - t0
     if col is None:
-        return Facts(link_facts, camera=_camera_facts(cam.source, rec.rows, cam_error, None),
+        return Facts(link_facts, camera=_camera_facts(cam.source, rec.rows, cam_error, []),
                      host=_host(rc, cpu0, None), window_s=wall)
     assert link is not None and link.peer is not None
     p = link.peer
@@ -400,6 +408,6 @@ def probe(rc: RunConfig, window_s: float, say: Say) -> Facts:
                  col.ekf_pos if col.ekf_pos is not None else col.pos_seen,
                  col.rc_throttle_us, dict(col.params), col.params_asked,
                  col.hover_facts(), col.clock_facts(),
-                 _camera_facts(cam.source, rec.rows, cam_error, col.clock),
+                 _camera_facts(cam.source, rec.rows, cam_error, latency_s),
                  _host(rc, cpu0, col.bytes_in / wall if wall > 0 else None), wall)
 
