@@ -1,4 +1,5 @@
-"""The daemon's slim install (issue 14): ``companion run`` and ``companion analyze`` work
+"""The daemon's slim install (issue 14): ``companion run``, ``companion doctor`` and
+``companion analyze`` work
 with only ``[project.dependencies]`` (numpy, pymavlink, mavsdk, OpenCV, PyYAML). The
 extras' modules (matplotlib, numba, pyulog, dask, pyarrow) and ``sim_bridge`` are refused
 at import by ``tests/slim_runner.py`` in the daemon's own process, and any attempt to
@@ -16,6 +17,7 @@ import pytest
 
 from tests.daemon_harness import Flight, fly
 from tests.dataflash_synth import write_log
+from tests.emulator_helpers import served
 from tests.test_daemon_loopback import in_control
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -86,3 +88,24 @@ def test_a_ulog_without_pyulog_is_a_row_naming_the_extra(tmp_path):
     summary = (tmp_path / "an" / "summary.csv").read_text()
     assert "pip install 'ibvs-companion[analysis]'" in summary, (summary, p.stderr)
     assert "internal error" not in summary
+
+
+def test_doctor_runs_without_the_extras(tmp_path):
+    """``companion doctor`` against the PX4 emulator on the slim set: its table, exit 0,
+    the target seen; no module of an extra was asked for."""
+    attempts = tmp_path / "attempts.txt"
+    with served(tmp_path, flavour="px4", camera=True) as s:
+        p = slim(["doctor", str(ROOT / "configs/daemon/emulator_px4.yaml"), "--mavlink",
+                  s.client_url, "--camera", s.camera_url, "--timeout", "20"], tmp_path,
+                 attempts)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert not attempts.exists(), attempts.read_text()
+    table = p.stdout.splitlines()[2:-1]  # under the title and the header, above the summary
+    status = {}
+    for x in table:  # "stream ATTITUDE  PASS  100.0 Hz / 100  ...": name, then its status
+        toks = x.split()
+        i = next(k for k, t in enumerate(toks) if t in ("PASS", "WARN", "FAIL", "SKIP"))
+        status[" ".join(toks[:i])] = toks[i]
+    assert status["target"] == "PASS" and status["link"] == "PASS", p.stdout
+    assert set(status.values()) <= {"PASS", "WARN"}, p.stdout
+    assert p.stdout.splitlines()[-1].endswith("0 FAIL -> exit 0"), p.stdout
