@@ -44,7 +44,11 @@ LATENCY_FAIL_S = 0.5  # the daemon pairs frames with attitude for at most 0.5 s
 AHEAD_FAIL_S = 0.02  # a capture time after its own receive: not the autopilot's clock
 RTT_WARN_S = 0.05
 CPU_WARN_IDLE_CORES = 1.0  # the daemon needs most of a Pi 4 core (issue 14)
-TLOG_GROWTH = 2.0  # tlog bytes per received link byte (sent setpoints, own records)
+#: the daemon's tlog bytes per received link byte while servoing (its setpoints and its
+#: 50 Hz records beside the link's packets): measured 114 kB/s of tlog (2.62 MB in 23 s,
+#: a PX4 emulator flight of the fault matrix) for 24 kB/s received
+TLOG_GROWTH = 4.7
+LINK_BYTES_PER_S = 24e3
 SESSION_H = 1.0  # hours of one session's tlog that must fit
 COM_OF_LOSS_T_MAX_S = 1.0
 
@@ -300,7 +304,7 @@ def _timestamps(rc: RunConfig, c: CameraFacts) -> Check:
             f"no {' / '.join(cam.timestamp_headers)} part headers"
         return Check("camera timestamps", Status.WARN, f"assumed {1e3 * cam.latency_s:.0f} ms",
                      f"{why}: frames are stamped receive time - camera.latency_s, assumed, "
-                     "not measured: measure it (docs/deploy.md step 5)", cam.latency_s)
+                     "not measured: measure it (docs/deploy.md step 6)", cam.latency_s)
     if c.stamped < c.frames:
         return Check("camera timestamps", Status.FAIL, f"{c.stamped} of {c.frames}",
                      "some frames without a capture time: the stream's headers come and go")
@@ -398,8 +402,8 @@ def _disk(rc: RunConfig, hf: HostFacts) -> Check:
     if hf.tlog_dir_free_mb is None:
         return Check("disk", Status.FAIL, "-", f"cannot stat the directory of {hf.tlog_path}")
     free = hf.tlog_dir_free_mb
-    rate = hf.link_bytes_per_s or 0.0
-    session_mb = max(10.0, rate * TLOG_GROWTH * 3600.0 * SESSION_H / 1e6)
+    rate = hf.link_bytes_per_s or LINK_BYTES_PER_S  # no link measured: the emulator's
+    session_mb = rate * TLOG_GROWTH * 3600.0 * SESSION_H / 1e6
     keep_mb = max(0.0, rc.daemon.tlog_keep_total_mb - hf.tlog_existing_mb)
     value = f"{free:.0f} MB free"
     where = f"where {hf.tlog_path} goes"
