@@ -262,7 +262,7 @@ def test_attitude_below_the_daemons_rate_or_with_a_stale_gap_fails() -> None:
 def test_a_distortion_that_folds_inside_the_image_fails() -> None:
     import numpy as np
 
-    from companion.doctor.checks import calibration_check
+    from companion.doctor.checks_camera import calibration_check
     from companion.vision.calibration import CameraCalibration
 
     K = np.array([[500.0, 0.0, 319.5], [0.0, 500.0, 239.5], [0.0, 0.0, 1.0]])

@@ -15,33 +15,23 @@ and the fix in one line. The bounds, and what each rests on:
   parameter when the daemon hands over;
 - GUID_OPTIONS bit 3 clear is a failure (thrust would be a climb rate); the offboard
   time-outs and COM_OBL_RC_ACT, which the daemon sets itself before it engages, warnings;
-- camera: below :data:`FPS_WARN` a warning, below 2 frames per
-  ``daemon.machine.target_lost_max_s`` a failure; a frame size other than the
-  calibration's a failure (the daemon refuses those frames);
+- camera, calibration, target: :mod:`companion.doctor.checks_camera`;
 - CPU headroom is a warning at most (the load at the bench is not the load in flight).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
 
 from companion.daemon.config import RunConfig
-from companion.doctor.facts import CameraFacts, Facts, HostFacts, StreamFacts
+from companion.doctor.facts import Facts, HostFacts, StreamFacts
 from companion.link import safemode
 from companion.link.autopilot import GUID_OPTIONS_THRUST_IS_THRUST, GUID_TIMEOUT_S, Flavour
-from companion.vision.bearings import undistort_normalized
-from companion.vision.calibration import CameraCalibration
 
 HOVER_WARN, HOVER_FAIL = 0.10, 0.15  # |parameter / measured - 1|
-FPS_WARN = 15.0
-TARGET_MIN_RATIO = 0.8  # frames with the whole target, of the frames processed
-LATENCY_WARN_S = 0.1
-LATENCY_FAIL_S = 0.5  # the daemon pairs frames with attitude for at most 0.5 s
-AHEAD_FAIL_S = 0.02  # a capture time after its own receive: not the autopilot's clock
 RTT_WARN_S = 0.05
 CPU_WARN_IDLE_CORES = 1.0  # the daemon needs most of a Pi 4 core (issue 14)
 #: the daemon's tlog bytes per received link byte while servoing (its setpoints and its
@@ -69,11 +59,11 @@ class Check:
     number: float | None = None  # the measured number (JSON, tests)
 
 
-def _skip(name: str, why: str) -> Check:
+def skip(name: str, why: str) -> Check:
     return Check(name, Status.SKIP, "-", why)
 
 
-def _fmt(x: float | None, unit: str, digits: int = 1) -> str:
+def fmt(x: float | None, unit: str, digits: int = 1) -> str:
     return "-" if x is None else f"{x:.{digits}f} {unit}".strip()
 
 
@@ -111,7 +101,7 @@ def stream_check(rc: RunConfig, s: StreamFacts) -> Check:
         sk = rc.daemon.sink
         need_hz = 2.0 / sk.window_s if sk.enabled else 0.0
         why = "2 samples per daemon.sink.window_s for the sink monitor"
-    value = _fmt(r, "Hz") + f" / {s.requested_hz:g}"
+    value = fmt(r, "Hz") + f" / {s.requested_hz:g}"
     fix = ("the autopilot does not stream it at the requested rate: raise the link's "
            "baud / stream rates (SRn_* / MAV_n_RATE) or free the link")
     if r is None:
@@ -142,6 +132,17 @@ def _missing(name: str) -> Check:
                  "to PARAM_REQUEST_READ: a lossy link, or not the firmware the daemon knows")
 
 
+def _timeout(f: Facts, name: str, max_s: float, means: str, fix: str) -> Check:
+    """An offboard time-out: a pass up to ``max_s``, else a warning."""
+    v = _param(f, name)
+    if v is None:
+        return _missing(name)
+    if v <= max_s + 1e-6:
+        return Check(f"param {name}", Status.PASS, f"{v:g} s", means, v)
+    return Check(f"param {name}", Status.WARN, f"{v:g} s", f"{means}; over {max_s:g} s: "
+                 f"{fix} ({name} = {max_s:g})", v)
+
+
 def param_checks(f: Facts) -> list[Check]:
     fl = Flavour(f.link.flavour)
     out: list[Check] = []
@@ -156,25 +157,12 @@ def param_checks(f: Facts) -> list[Check]:
             out.append(Check("param GUID_OPTIONS", Status.FAIL, f"{g:g}", "bit 3 (8) clear: "
                              "SET_ATTITUDE_TARGET thrust is a climb rate, not a throttle; "
                              f"set GUID_OPTIONS = {round(g) | 8} in the ground station", g))
-        gt = _param(f, "GUID_TIMEOUT")
-        if gt is None:
-            out.append(_missing("GUID_TIMEOUT"))
-        else:
-            ok = gt <= GUID_TIMEOUT_S + 1e-6
-            out.append(Check("param GUID_TIMEOUT", Status.PASS if ok else Status.WARN,
-                             f"{gt:g} s", f"a dead daemon's last setpoint is flown {gt:g} s"
-                             + ("" if ok else f"; the daemon sets {GUID_TIMEOUT_S:g} s "
-                                "before it engages: set it now (GUID_TIMEOUT = 0.5)"), gt))
+        out.append(_timeout(f, "GUID_TIMEOUT", GUID_TIMEOUT_S, "a dead daemon's last "
+                            "setpoint is flown this long", "the daemon sets it before it "
+                            "engages: set it now"))
     else:
-        lt = _param(f, "COM_OF_LOSS_T")
-        if lt is None:
-            out.append(_missing("COM_OF_LOSS_T"))
-        else:
-            ok = lt <= COM_OF_LOSS_T_MAX_S + 1e-6
-            out.append(Check("param COM_OF_LOSS_T", Status.PASS if ok else Status.WARN,
-                             f"{lt:g} s", "PX4 acts on lost setpoints after this" +
-                             ("" if ok else f": set COM_OF_LOSS_T = {COM_OF_LOSS_T_MAX_S:g}"),
-                             lt))
+        out.append(_timeout(f, "COM_OF_LOSS_T", COM_OF_LOSS_T_MAX_S, "PX4 acts on lost "
+                            "setpoints after this", "set it now"))
         a = _param(f, "COM_OBL_RC_ACT")
         if a is None:
             out.append(_missing("COM_OBL_RC_ACT"))
@@ -234,7 +222,7 @@ def safe_mode_check(rc: RunConfig, f: Facts) -> Check:
 def clock_check(f: Facts) -> Check:
     c = f.clock
     if c is None:
-        return _skip("clock sync", "no link")
+        return skip("clock sync", "no link")
     rtt = float(np.median(c.timesync_rtt_s)) if c.timesync_rtt_s else None
     lag = f", ATTITUDE {1e3 * c.attitude_lag_s:.1f} ms behind" \
         if c.attitude_lag_s is not None else ""
@@ -255,124 +243,6 @@ def clock_check(f: Facts) -> Check:
         return Check("clock sync", Status.WARN, value, f"{detail}: the autopilot's clock "
                      "runs at another rate than ours (a SITL speed-up?)", rtt)
     return Check("clock sync", Status.PASS, value, detail, rtt)
-
-
-# ------------------------------------------------------------------------- camera
-def camera_checks(rc: RunConfig, calib: CameraCalibration, c: CameraFacts | None
-                  ) -> list[Check]:
-    if c is None or (c.error and not c.frames):
-        why = c.error if c is not None else "not opened"
-        return [Check("camera", Status.FAIL, "no frames", f"{why}: check camera.source / "
-                      "--camera, the cable, the stream's server"),
-                _skip("camera size", "no frames"), _skip("camera timestamps", "no frames"),
-                _skip("target", "no frames")]
-    out = []
-    fps = c.fps
-    need = 2.0 / rc.daemon.machine.target_lost_max_s
-    value = _fmt(fps, "fps")
-    if c.error:
-        out.append(Check("camera", Status.FAIL, value, f"stopped: {c.error}", fps))
-    elif fps is None or fps < need:
-        out.append(Check("camera", Status.FAIL, value, f"{c.frames} frames: fewer than 2 per "
-                         f"daemon.machine.target_lost_max_s ({need:g} fps); the target would "
-                         "count as lost", fps))
-    elif fps < FPS_WARN:
-        out.append(Check("camera", Status.WARN, value, f"below {FPS_WARN:g} fps: the law "
-                         "sees the image late and seldom; raise the camera's rate", fps))
-    else:
-        proc = f", detection + bearings median {1e3 * float(np.median(c.process_s)):.1f} ms" \
-            if c.process_s else ""
-        out.append(Check("camera", Status.PASS, value, f"{c.frames} frames in "
-                         f"{c.wall_s:.1f} s from {c.source}{proc}", fps))
-    want = (calib.width_px, calib.height_px)
-    sizes = ", ".join(f"{w}x{h}" for w, h in c.sizes)
-    if set(c.sizes) == {want}:
-        out.append(Check("camera size", Status.PASS, sizes, "as the calibration"))
-    else:
-        out.append(Check("camera size", Status.FAIL, sizes or "-", f"frames are {sizes}, the "
-                         f"calibration {want[0]}x{want[1]}: the daemon refuses them; set the "
-                         "camera's resolution or calibrate at this one"))
-    out.append(_timestamps(rc, c))
-    out.append(_target(rc, c))
-    return out
-
-
-def _timestamps(rc: RunConfig, c: CameraFacts) -> Check:
-    cam = rc.camera
-    if cam.timestamps == "latency" or c.stamped == 0:
-        why = "camera.timestamps: latency" if cam.timestamps == "latency" else \
-            f"no {' / '.join(cam.timestamp_headers)} part headers"
-        return Check("camera timestamps", Status.WARN, f"assumed {1e3 * cam.latency_s:.0f} ms",
-                     f"{why}: frames are stamped receive time - camera.latency_s, assumed, "
-                     "not measured: measure it (docs/deploy.md step 6)", cam.latency_s)
-    if c.stamped < c.frames:
-        return Check("camera timestamps", Status.FAIL, f"{c.stamped} of {c.frames}",
-                     "some frames without a capture time: the stream's headers come and go")
-    if not c.latency_s:
-        return Check("camera timestamps", Status.WARN, "headers, latency -", "capture time "
-                     "in the headers; latency not measured (no autopilot clock)")
-    lat = float(np.median(c.latency_s))
-    value = f"{1e3 * lat:.1f} ms"
-    src = f"capture time from the MJPEG part headers ({' / '.join(cam.timestamp_headers)})"
-    if lat < -AHEAD_FAIL_S:
-        return Check("camera timestamps", Status.FAIL, value, f"{src} is {-1e3 * lat:.0f} ms "
-                     "after its receive: not the autopilot's time_boot (a wall clock?)", lat)
-    if lat > LATENCY_FAIL_S:
-        return Check("camera timestamps", Status.FAIL, value, f"{src}: capture -> receive "
-                     f"over {LATENCY_FAIL_S:g} s: not the autopilot's time_boot, or a "
-                     "stalled pipeline", lat)
-    if lat > LATENCY_WARN_S:
-        return Check("camera timestamps", Status.WARN, value, f"{src}: capture -> receive "
-                     f"over {1e3 * LATENCY_WARN_S:.0f} ms", lat)
-    return Check("camera timestamps", Status.PASS, value, f"{src}; capture -> receive "
-                 f"median over {len(c.latency_s)} frames", lat)
-
-
-def _target(rc: RunConfig, c: CameraFacts) -> Check:
-    n = rc.n_marks()
-    what = f"{n} marks ({rc.vision.detector})"
-    value = f"{c.seen}/{c.frames} frames"
-    why = max(c.miss_reasons.items(), key=lambda kv: kv[1])[0] if c.miss_reasons else ""
-    if c.seen == 0:
-        return Check("target", Status.FAIL, value, f"target not seen: {why or 'no frame'}; "
-                     f"show the camera the {what} (the daemon waits for it to engage)", 0.0)
-    ratio = c.seen / c.frames
-    if ratio < TARGET_MIN_RATIO:
-        return Check("target", Status.WARN, value, f"{what} in only {100 * ratio:.0f} % of "
-                     f"the frames; else: {why}", ratio)
-    return Check("target", Status.PASS, value, f"{what} found by the daemon's detector",
-                 ratio)
-
-
-# ------------------------------------------------------------------------- calibration
-def calibration_check(calib: CameraCalibration) -> Check:
-    w, h = calib.width_px, calib.height_px
-    hfov = math.degrees(2.0 * math.atan(0.5 * w / calib.fx))
-    value = f"hfov {hfov:.0f} deg"
-    name = "calibration"
-    corners = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]])
-    try:
-        xy = undistort_normalized(corners, calib)
-    except ValueError as exc:
-        return Check(name, Status.FAIL, value, f"{exc} (the image corners): calibrate again",
-                     hfov)
-    r = float(np.max(np.linalg.norm(xy, axis=1)))
-    if r >= calib.max_valid_radius:
-        return Check(name, Status.FAIL, value, f"the distortion model folds back inside the "
-                     f"image (corner radius {r:.2f} > {calib.max_valid_radius:.2f}): "
-                     "calibrate again", hfov)
-    if not 20.0 <= hfov <= 150.0:
-        return Check(name, Status.WARN, value, f"fx {calib.fx:.0f} px gives a "
-                     f"{hfov:.0f} deg field of view for {w} px: the right image size?", hfov)
-    aspect = calib.fy / calib.fx
-    off = max(abs(calib.cx - 0.5 * (w - 1)) / w, abs(calib.cy - 0.5 * (h - 1)) / h)
-    if abs(aspect - 1.0) > 0.05 or off > 0.15:
-        return Check(name, Status.WARN, value, f"fy/fx {aspect:.3f}, principal point "
-                     f"{100 * off:.0f} % of the image off centre: a calibration of another "
-                     "resolution or crop?", hfov)
-    return Check(name, Status.PASS, value, f"fx {calib.fx:.1f} fy {calib.fy:.1f} px, "
-                 f"principal point ({calib.cx:.1f}, {calib.cy:.1f}) of {w}x{h}, distortion "
-                 f"{'none' if not calib.has_distortion else 'valid to the corners'}", hfov)
 
 
 # ------------------------------------------------------------------------- host
@@ -418,21 +288,3 @@ def _disk(rc: RunConfig, hf: HostFacts) -> Check:
     return Check("disk", Status.PASS, value, f"{where}: room for the kept tlogs' cap "
                  f"({rc.daemon.tlog_keep_total_mb:g} MB) and ~{session_mb:.0f} MB an hour",
                  free)
-
-
-def all_checks(rc: RunConfig, calib: CameraCalibration, f: Facts) -> list[Check]:
-    """Every row, in the table's order."""
-    out = [link_check(f)]
-    if f.link.error:
-        out += [_skip(n, "no link") for n in ("streams", "parameters", "hover", "safe mode",
-                                              "clock sync")]
-    else:
-        out += [stream_check(rc, s) for s in f.streams]
-        out += param_checks(f)
-        out.append(hover_check(rc, f))
-        out.append(safe_mode_check(rc, f))
-        out.append(clock_check(f))
-    out += camera_checks(rc, calib, f.camera)
-    out.append(calibration_check(calib))
-    out += host_checks(rc, f.host)
-    return out

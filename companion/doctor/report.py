@@ -11,9 +11,22 @@ from collections.abc import Sequence
 from typing import Any
 
 from companion.daemon.config import RunConfig
-from companion.doctor.checks import Check, Status, all_checks
+from companion.doctor.checks import (
+    Check,
+    Status,
+    clock_check,
+    host_checks,
+    hover_check,
+    link_check,
+    param_checks,
+    safe_mode_check,
+    skip,
+    stream_check,
+)
+from companion.doctor.checks_camera import calibration_check, camera_checks
+from companion.doctor.facts import Facts
 from companion.doctor.probe import probe
-from companion.vision.calibration import load_calibration
+from companion.vision.calibration import CameraCalibration, load_calibration
 
 DEFAULT_WINDOW_S = 10.0  # --timeout: the most the measurements take (ends early when done)
 
@@ -71,6 +84,24 @@ def run_doctor(rc: RunConfig, window_s: float = DEFAULT_WINDOW_S, json_path: str
     finally:
         if fh is not None:
             fh.close()
+
+
+def all_checks(rc: RunConfig, calib: CameraCalibration, f: Facts) -> list[Check]:
+    """Every row, in the table's order."""
+    out = [link_check(f)]
+    if f.link.error:
+        out += [skip(n, "no link") for n in ("streams", "parameters", "hover", "safe mode",
+                                              "clock sync")]
+    else:
+        out += [stream_check(rc, s) for s in f.streams]
+        out += param_checks(f)
+        out.append(hover_check(rc, f))
+        out.append(safe_mode_check(rc, f))
+        out.append(clock_check(f))
+    out += camera_checks(rc, calib, f.camera)
+    out.append(calibration_check(calib))
+    out += host_checks(rc, f.host)
+    return out
 
 
 def _run(rc: RunConfig, window_s: float, fh: Any) -> int:
