@@ -63,8 +63,9 @@ def failed(doc: dict[str, Any]) -> set[str]:
 
 
 def run_against(tmp: Path, flavour: str, config: str | None = None, camera: bool = True,
-                camera_url: str = "") -> tuple[int, dict[str, Any], str]:
-    with served(tmp, flavour=flavour, camera=camera, config=config) as s:
+                camera_url: str = "", serve_args: tuple[str, ...] = ()
+                ) -> tuple[int, dict[str, Any], str]:
+    with served(tmp, *serve_args, flavour=flavour, camera=camera, config=config) as s:
         url = camera_url or s.camera_url
         return doctor(tmp, flavour, s.client_url, url)
 
@@ -134,9 +135,34 @@ def test_no_camera_fails_the_camera_row(tmp_path: Path) -> None:
     assert "camera                  FAIL    no frames" in text
 
 
+def sent_by_doctor(tlog: Path) -> dict[str, int]:
+    """What reached the emulator from our component (191): message or command -> count."""
+    from pymavlink import mavutil
+
+    m = mavutil.mavlink_connection(str(tlog), dialect="ardupilotmega")
+    out: dict[str, int] = {}
+    while (x := m.recv_match()) is not None:
+        if x.get_srcComponent() != 191:
+            continue
+        k = x.get_type()
+        if k == "COMMAND_LONG":
+            k = f"COMMAND_LONG {x.command}"
+        out[k] = out.get(k, 0) + 1
+    return out
+
+
 def test_guid_options_bit_3_clear_fails(tmp_path: Path) -> None:
-    """ArduPilot's default GUID_OPTIONS 0: the one failure, naming the value to set."""
-    code, doc, text = run_against(tmp_path, "ardupilot")
+    """ArduPilot's default GUID_OPTIONS 0: the one failure, naming the value to set.
+    Doctor is read-only: by the emulator's own tlog of what it received, no PARAM_SET,
+    no mode change, no arming, no setpoint came from it; only the daemon's stream
+    requests, parameter reads, AUTOPILOT_VERSION, TIMESYNC and HEARTBEAT."""
+    tlog = tmp_path / "emulator.tlog"
+    code, doc, text = run_against(tmp_path, "ardupilot", serve_args=("--tlog", str(tlog)))
+    sent = sent_by_doctor(tlog)
+    read_only = {"HEARTBEAT", "TIMESYNC", "PARAM_REQUEST_READ", "REQUEST_DATA_STREAM",
+                 "COMMAND_LONG 511", "COMMAND_LONG 512"}  # SET_MESSAGE_INTERVAL, REQUEST_MESSAGE
+    assert set(sent) <= read_only, sent
+    assert sent["PARAM_REQUEST_READ"] >= 3 and sent["COMMAND_LONG 511"] >= 3, sent
     assert code == 1, text
     assert failed(doc) == {"param GUID_OPTIONS"}, text
     r = rows(doc)["param GUID_OPTIONS"]
