@@ -379,7 +379,8 @@ def probe(rc: RunConfig, window_s: float, say: Say) -> Facts:
             msg = col.link.recv(0.01)
             if msg is not None:
                 col.handle(msg, time.monotonic())
-            col.timers(time.monotonic())
+            with contextlib.suppress(OSError):  # a link gone mid-window: its rows say so
+                col.timers(time.monotonic())
             if reader is not None:  # as the daemon's loop: mapped when picked up
                 cnt, m = reader.latest()
                 if cnt != picked and m is not None:

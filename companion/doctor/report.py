@@ -81,6 +81,9 @@ def run_doctor(rc: RunConfig, window_s: float = DEFAULT_WINDOW_S, json_path: str
             return 2
     try:
         return _run(rc, window_s, fh)
+    except KeyboardInterrupt:
+        print("companion: doctor interrupted: no verdict", file=sys.stderr)
+        return 1
     finally:
         if fh is not None:
             fh.close()
