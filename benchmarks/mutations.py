@@ -50,6 +50,10 @@ T_NORM = ["tests/test_normalise.py", "tests/test_scene_defaults.py"]
 T_HDG = ["tests/test_heading.py", "tests/test_scene_defaults.py"]
 SINK = "companion/daemon/sink.py"
 T_SINK = ["tests/test_sink.py"]
+HA = "companion/daemon/hover_adapt.py"
+T_HA = ["tests/test_hover_adapt.py"]
+FM_MINUS20 = "tests/test_fault_matrix.py::test_fault_matrix_row[thrust_model_minus20_not_measured_px4]"
+FM_EST_OFF = "tests/test_fault_matrix.py::test_fault_matrix_row[thrust_model_minus20_not_measured_hover_estimate_off_px4]"
 
 
 @dataclass(frozen=True)
@@ -111,7 +115,39 @@ MUTATIONS: list[Mutation] = [
        "", ["tests/test_sim_one_controller.py"]),
     _m("daemon: sink trip not passed to the machine", "companion/daemon/runner.py",
        "(self.sess.fs.tripped or self.sink.tripped)", "(self.sess.fs.tripped)",
-       ["tests/test_fault_matrix.py::test_fault_matrix_row[thrust_model_minus20_not_measured_px4]"]),
+       [FM_EST_OFF]),
+    # --- the in-flight hover estimate (companion/daemon/hover_adapt.py) and its wiring
+    _m("hover estimate: integral sign flipped", HA,
+       "h_int = min(hi, max(lo, s.h_int * (1.0 + w * w / g * e * dt)))",
+       "h_int = min(hi, max(lo, s.h_int * (1.0 - w * w / g * e * dt)))", T_HA),
+    _m("hover estimate: proportional part dropped", HA,
+       "h = min(hi, max(lo, h_int * (1.0 + k_p / g * e)))", "h = h_int", T_HA),
+    _m("hover estimate: proportional sign flipped", HA,
+       "h = min(hi, max(lo, h_int * (1.0 + k_p / g * e)))",
+       "h = min(hi, max(lo, h_int * (1.0 - k_p / g * e)))", T_HA),
+    _m("hover estimate: no boost on a thrust step", HA,
+       "t0 = t_s if abs(e) > p.boost_error_m_s else s.t0_s", "t0 = s.t0_s", T_HA),
+    _m("hover estimate: no engage schedule", HA,
+       "        * math.exp(-max(0.0, since_first_s) / p.engage_decay_s)", "        * 0.0",
+       T_HA + ["tests/test_sim_one_controller.py"]),
+    _m("hover estimate: bound not kept", HA,
+       "min(HOVER_THROTTLE_MAX, s.h_engage * (1.0 + p.max_change)))",
+       "min(HOVER_THROTTLE_MAX, s.h_engage * 9.0))", T_HA),
+    _m("sink: the estimate's own limit not used", SINK,
+       "p.estimate_deficit_m_s2 if hp.enabled", "None if hp.enabled",
+       ["tests/test_sim_one_controller.py"]),
+    _m("sink: model at the estimate, not its bound", SINK,
+       "a = model_accel_down_m_s2(throttle, hover_adapt.bound_hover_throttle(ha, hp), roll_rad,",
+       "a = model_accel_down_m_s2(throttle, ha.h, roll_rad,", T_SINK),
+    _m("simulate: estimate not used by the thrust map", "sim_bridge/simulate.py",
+       "float(lawrun.f32(ha.h)), sess is None,", "hover_thr, sess is None,",
+       ["tests/test_sim_one_controller.py"]),
+    _m("daemon: estimate not used by the thrust map", "companion/daemon/runner.py",
+       "            return float(lawrun.f32(self.hadapt.h))\n",
+       "            return self.hover_throttle or 0.0\n", [FM_MINUS20]),
+    _m("daemon: estimate not fed the vertical speed", "companion/daemon/inbound.py",
+       "        self.sink, self.hadapt = sink.sample(", "        self.sink, _ = sink.sample(",
+       [FM_MINUS20]),
     _m("lawrun: monitors not advanced", LR,
        "    return out, None, replace(s, fs=fs, heading=f.heading)\n",
        "    return out, None, replace(s, heading=f.heading)\n", T_FS),

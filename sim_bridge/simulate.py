@@ -208,6 +208,9 @@ def run(sc: Scenario, duration_s: float | None = None,
     sk, sk_p = sink.SinkState(), sc.daemon.sink
     # and its in-flight hover estimate (companion.daemon.hover_adapt), from the engage
     ha, ha_p = hover_adapt.start(hover_thr), sc.daemon.hover_adapt
+    # the vertical speed's noise from its own stream: the other sensors' noise is the
+    # same with and without it
+    rng_climb = np.random.default_rng([sim.seed, 1])
     sk_every = max(1, round(1.0 / (SINK_SAMPLE_HZ * dt_p)))
     throttle_sent: float | None = None
     fault = None
@@ -225,12 +228,9 @@ def run(sc: Scenario, duration_s: float | None = None,
             latest = (pc, Rc, tc)
         if k % sk_every == 0 and throttle_sent is not None:
             r_, p_, _ = R_WB_to_euler(R_est)
-            v_down = float(ps.v_W_m_s[2]) + sens.climb_noise_m_s * rng.standard_normal()
-            ha = hover_adapt.update(ha, ha_p, t, v_down, throttle_sent, r_, p_,
-                                    c.gravity_m_s2)
-            sk = sink.update(sk, sk_p, t, v_down, sink.model_accel_down_m_s2(
-                throttle_sent, hover_adapt.bound_hover_throttle(ha, ha_p), r_, p_,
-                c.gravity_m_s2))
+            v_down = float(ps.v_W_m_s[2]) + sens.climb_noise_m_s * rng_climb.standard_normal()
+            sk, ha = sink.sample(sk, sk_p, ha, ha_p, t, v_down, throttle_sent, r_, p_,
+                                 c.gravity_m_s2)
             if sk.tripped is not None and sim.stop_on_failsafe:
                 break
         if k % ctl_every == 0 and latest is not None:

@@ -329,6 +329,22 @@ ROWS: tuple[Row, ...] = (
         _conv(sink_m=FS_SINK_M), daemon_set=NOT_MEASURED),
     Row("thrust model -20 % (not measured)", "px4", (F("thrust_scale", 0.0, scale=0.8),),
         _conv(sink_m=FS_SINK_M), daemon_set=NOT_MEASURED, ci=True),
+    # beyond what the estimate may absorb (a thrust 40 % short needs 1.67 x the hover
+    # throttle, the estimate stops at 1.35 x): the sink monitor, against the bound's model
+    Row("thrust model -40 % (not measured)", "px4", (F("thrust_scale", 0.0, scale=0.6),),
+        _fs(SINK, None, HANDOVER_S), daemon_set=NOT_MEASURED,
+        note="the fault acts from boot: no reaction bound; hold and excursion from the "
+        "failsafe, height below the goal's"),
+    Row("thrust step -40 % (after convergence)", "px4", (F("thrust_scale", LATE, scale=0.6),),
+        _fs(SINK, R_SINK, R_SINK + HANDOVER_S), servo_s=40.0,
+        note="a loss the hover estimate cannot absorb: the sink monitor hands over"),
+    # the estimate off (daemon.hover_adapt.enabled: false): the sink monitor hands the
+    # -20 % over, as before the estimate
+    Row("thrust model -20 % (not measured, hover estimate off)", "px4",
+        (F("thrust_scale", 0.0, scale=0.8),), _fs(SINK, None, HANDOVER_S),
+        daemon_set=(*NOT_MEASURED, "daemon.hover_adapt.enabled=false"), ci=True,
+        note="the fault acts from boot: no reaction bound; hold and excursion from the "
+        "failsafe, height below the goal's"),
     # a sudden loss (battery sag, payload) after convergence: the estimate's bandwidth is
     # boosted by the prediction error; the error after the onset and the height lost are
     # bounded as a failsafe's would be (the sink monitor's deficit trips only beyond the

@@ -108,13 +108,17 @@ def test_the_hover_estimate_absorbs_a_thrust_20_percent_short():
     assert res.v_W_m_s[:, 2].max() < 0.8
 
 
-def test_the_sink_monitor_trips_on_a_deficit_beyond_the_estimate():
-    """A thrust 45 % short needs 1 / 0.55 = 1.82 x the engage hover throttle, beyond the
+@pytest.mark.parametrize("error", [-0.40, -0.45])
+def test_the_sink_monitor_trips_on_a_deficit_beyond_the_estimate(error: float):
+    """A thrust 40 / 45 % short needs 1.67 / 1.82 x the engage hover throttle, beyond the
     estimate's +35 % (``max_change``): against the bound's model the deficit is
-    g (1.82 / 1.35 - 1) = 3.4 m/s^2 > 1.5 from the first sample, so the monitor trips at
-    its first window (0.15 s) as it does without the estimate, within 5 cm of the start."""
+    g (1 - 1.35 / 1.67) = 1.9 / 2.5 m/s^2 once the estimate is at its bound, and 3.9 /
+    4.4 m/s^2 before, beyond ``estimate_deficit_m_s2`` (0.8) from the first sample, so
+    the monitor trips at its first window (0.15 s) as it does without the estimate,
+    within 5 cm of the start. (With the 1.5 m/s^2 of the estimate-off monitor, -40 %
+    tripped only at 0.3 s, sinking at 0.89 m/s.)"""
     d = realistic()
-    d["simulation"]["hover_thrust_error"] = -0.45
+    d["simulation"]["hover_thrust_error"] = error
     res = run(load_scenario(d))
     m = compute_metrics(res)
     assert m.failsafe_monitor == "sink" and "thrust below the model" in res.failsafe_cause

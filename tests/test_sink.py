@@ -171,3 +171,36 @@ def test_an_engage_waits_for_the_vertical_speed_the_monitor_needs() -> None:
     assert HandoverMixin._prereq(daemon(10.0 - P.stale_s), None, False) == (True, "")
     off = sink.SinkParams(enabled=False)
     assert HandoverMixin._prereq(daemon(None, off), None, False) == (True, "")
+
+
+def test_with_the_hover_estimate_the_limit_is_its_own_and_the_model_its_bound() -> None:
+    """A constant 1.0 m/s^2 deficit while sinking: below ``deficit_m_s2`` (1.5), the
+    monitor without the estimate goes on; above ``estimate_deficit_m_s2`` (0.8), the
+    limit a caller passes with the estimate on, it trips at the first full window and
+    the message names that key."""
+    _, trip, _ = fly(lambda t: 1.0, lambda t: 0.0, 0.6, v0=0.3)  # 0.9 m/s: no backstop
+    assert trip is None
+    lim = P.estimate_deficit_m_s2
+    s2, v, t = sink.SinkState(), 0.3, 0.0
+    while s2.tripped is None and t < 0.6:
+        s2 = sink.update(s2, P, t, v, 0.0, lim)
+        v, t = v + 1.0 * DT, round(t + DT, 9)
+    assert s2.tripped is not None and "daemon.sink.estimate_deficit_m_s2 0.8" in s2.tripped
+    assert t == pytest.approx(0.15)  # samples at 0, 0.05, 0.10: half a window
+
+
+def test_sample_moves_the_estimate_and_models_at_its_bound() -> None:
+    """sample(), as the daemon and the simulator call it: hovering exactly (throttle =
+    the engage hover, no acceleration), the model at the bound 1.35 h predicts
+    g (1 - 1 / 1.35) = 2.54 m/s^2 down, so the deficit is -2.54 (far from a trip);
+    with the estimate off the bound is the engage value and the deficit 0. The
+    estimate itself moved (its prediction started)."""
+    from companion.daemon import hover_adapt as ha
+
+    on, off = ha.HoverAdaptParams(), ha.HoverAdaptParams(enabled=False)
+    for hp, want in ((on, -G * (1.0 - 1.0 / 1.35)), (off, 0.0)):
+        sk, est = sink.SinkState(), ha.start(H)
+        for k in range(4):
+            sk, est = sink.sample(sk, P, est, hp, k * DT, 0.0, H, 0.0, 0.0, G)
+        assert sk.deficit_m_s2 == pytest.approx(want, abs=1e-9)
+        assert (est.t_s is not None) is hp.enabled

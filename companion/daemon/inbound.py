@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.daemon import hover_adapt, lawrun, logmsgs, sink
+from companion.daemon import lawrun, logmsgs, sink
 from companion.daemon.attitude import attitude_problem
 from companion.daemon.hover import HoverEstimate
 from companion.frames import euler_to_R_WB
@@ -73,14 +73,9 @@ class InboundMixin:
                 self.hadapt is None:
             return
         roll, pitch, _ = self.att_rpy
-        g, hp = self.c.gravity_m_s2, self.rc.daemon.hover_adapt
-        self.hadapt = hover_adapt.update(self.hadapt, hp, t_s, sink_m_s, self.throttle_sent,
-                                         roll, pitch, g)
-        # the monitor's model: the most sinking the hover estimate may explain
-        a = sink.model_accel_down_m_s2(self.throttle_sent,
-                                       hover_adapt.bound_hover_throttle(self.hadapt, hp),
-                                       roll, pitch, g)
-        self.sink = sink.update(self.sink, self.rc.daemon.sink, t_s, sink_m_s, a)
+        self.sink, self.hadapt = sink.sample(
+            self.sink, self.rc.daemon.sink, self.hadapt, self.rc.daemon.hover_adapt, t_s,
+            sink_m_s, self.throttle_sent, roll, pitch, self.c.gravity_m_s2)
         self.link.log_only(logmsgs.nvf(t_s, "sink_m_s", sink_m_s))
         self.link.log_only(logmsgs.nvf(t_s, "sink_def", self.sink.deficit_m_s2))
 

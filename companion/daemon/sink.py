@@ -15,12 +15,21 @@ law flies, the daemon compares it with the thrust it sends. Either condition tri
   (:class:`companion.link.autopilot.ThrustMap`, linear through the hover point):
   ``a_model = g (1 - (throttle / hover_throttle) cos(roll) cos(pitch))`` (NED, down
   positive), integrated over the window against the measured change of the sink speed.
+  With the in-flight hover estimate on (companion.daemon.hover_adapt, :func:`sample`),
+  the hover point is the estimate's upper bound (1.35 x the engage value: the most
+  sinking the estimate may explain, 2.5 m/s^2 more than normal flight shows) and the
+  limit ``estimate_deficit_m_s2`` (0.8 m/s^2, 8 % of g): what is left beyond the bound
+  is the law's to absorb, and the law alone absorbs about 10 % (the sweep of
+  configs/realistic.yaml converged from -10 % without the estimate). Measured in
+  simulation (tests/test_sim_one_controller.py): -40 % and -45 % trip at the first
+  window, 0.15 s (-40 % took 0.3 s, sinking at 0.89 m/s, with the 1.5 limit); -30 %
+  (0.55 m/s^2 beyond the bound in the linear model) trips at 0.65 s.
 - **sink speed**: faster than ``max_sink_m_s`` at ``consecutive`` samples in a row (a
   backstop that needs no model).
 
-The thresholds and what they rest on (the fault matrix's bounds were written first and
-not changed; the deficit limit was 1.0 m/s^2 in a first trial, raised to 1.5 before
-the committed runs so that a 10 % model error stays well inside it):
+The thresholds without the estimate and what they rest on (the fault matrix's bounds were
+written first and not changed; the deficit limit was 1.0 m/s^2 in a first trial, raised
+to 1.5 before the committed runs so that a 10 % model error stays well inside it):
 
 - **what it must not trip on**: the intended flights (the scene table's converging runs,
   docs/figures/bench_scenes.txt) and a thrust-model error the law still absorbs: the
@@ -51,11 +60,15 @@ import math
 from dataclasses import dataclass
 from itertools import pairwise
 
+from companion.daemon import hover_adapt
+
 
 @dataclass(frozen=True)
 class SinkParams:
     enabled: bool = True
     deficit_m_s2: float = 1.5  # measured downward acceleration beyond the thrust model's
+    # the same, with the hover estimate on, beyond the model at the estimate's bound
+    estimate_deficit_m_s2: float = 0.8
     window_s: float = 0.2
     min_sink_m_s: float = 0.2  # the deficit counts only while sinking faster than this
     max_sink_m_s: float = 1.0  # sinking faster than this trips, model or not
@@ -63,7 +76,8 @@ class SinkParams:
     stale_s: float = 1.0  # no vertical speed for this long: an engage waits
 
     def __post_init__(self) -> None:
-        for k in ("deficit_m_s2", "window_s", "min_sink_m_s", "max_sink_m_s", "stale_s"):
+        for k in ("deficit_m_s2", "estimate_deficit_m_s2", "window_s", "min_sink_m_s",
+                  "max_sink_m_s", "stale_s"):
             v = getattr(self, k)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"{k} = {v} must be > 0")
@@ -90,10 +104,12 @@ class SinkState:
 
 
 def update(s: SinkState, p: SinkParams, t_s: float, sink_m_s: float,
-           a_model_m_s2: float) -> SinkState:
-    """One vertical-speed sample (down positive) and the model's acceleration then.
-    A non-finite sample or time going back restarts the window (it is the caller's to
-    count); once tripped the state stays tripped."""
+           a_model_m_s2: float, limit_m_s2: float | None = None) -> SinkState:
+    """One vertical-speed sample (down positive) and the model's acceleration then;
+    ``limit_m_s2``: the deficit that trips (default ``p.deficit_m_s2``). A non-finite
+    sample or time going back restarts the window (it is the caller's to count); once
+    tripped the state stays tripped."""
+    lim = p.deficit_m_s2 if limit_m_s2 is None else limit_m_s2
     if s.tripped is not None or not p.enabled:
         return s
     if not (math.isfinite(t_s) and math.isfinite(sink_m_s) and math.isfinite(a_model_m_s2)):
@@ -115,10 +131,28 @@ def update(s: SinkState, p: SinkParams, t_s: float, sink_m_s: float,
         model_dv = sum(0.5 * (a0 + a1) * (t1 - t0)
                        for (t0, _, a0), (t1, _, a1) in pairwise(smp))
         deficit = (sink_m_s - smp[0][1] - model_dv) / span
-        if deficit > p.deficit_m_s2 and sink_m_s > p.min_sink_m_s:
+        if deficit > lim and sink_m_s > p.min_sink_m_s:
+            key = "deficit_m_s2" if limit_m_s2 is None else "estimate_deficit_m_s2"
             return SinkState(smp, over, (
                 f"thrust below the model: sinking at {sink_m_s:.2f} m/s, accelerating "
                 f"{deficit:.2f} m/s^2 faster than the thrust sent explains (> daemon.sink."
-                f"deficit_m_s2 {p.deficit_m_s2:g}; a hover throttle set too low, a "
-                "battery sagging or a payload?)"), deficit)
+                f"{key} {lim:g}; a hover throttle set too low, a battery sagging or a "
+                "payload?)"), deficit)
     return SinkState(smp, over, None, deficit)
+
+
+def sample(sk: SinkState, p: SinkParams, ha: hover_adapt.HoverAdaptState,
+           hp: hover_adapt.HoverAdaptParams, t_s: float, sink_m_s: float, throttle: float,
+           roll_rad: float, pitch_rad: float, gravity_m_s2: float
+           ) -> tuple[SinkState, hover_adapt.HoverAdaptState]:
+    """One vertical-speed sample for the hover estimate and then the monitor, as the
+    daemon and the simulator take it: the estimate moves first; the monitor's model is
+    the thrust map at the estimate's bound (the most sinking the estimate may explain),
+    and its limit ``estimate_deficit_m_s2`` (``deficit_m_s2`` with the estimate off, the
+    bound then being the engage value)."""
+    ha = hover_adapt.update(ha, hp, t_s, sink_m_s, throttle, roll_rad, pitch_rad,
+                            gravity_m_s2)
+    a = model_accel_down_m_s2(throttle, hover_adapt.bound_hover_throttle(ha, hp), roll_rad,
+                              pitch_rad, gravity_m_s2)
+    return update(sk, p, t_s, sink_m_s, a, p.estimate_deficit_m_s2 if hp.enabled
+                  else None), ha

@@ -9,10 +9,14 @@ and the fix in one line. The bounds, and what each rests on:
   ``attitude_rate_min_ratio`` of the requested rate a warning;
 - hover parameter (MPC_THR_HOVER / MOT_THST_HOVER) against the hover measured as the
   daemon measures it: within :data:`HOVER_WARN` (10 %) a pass, beyond
-  :data:`HOVER_FAIL` (15 %) a failure: the sweep of configs/realistic.yaml converges
-  from -10 % of hover thrust and the sink monitor hands over at -15 %
-  (docs/figures/sweep_realistic.txt), and the autopilot's own safe mode starts from the
-  parameter when the daemon hands over;
+  :data:`HOVER_FAIL` (15 %) a failure. The daemon's own thrust map does not rest on the
+  parameter (it measures the hover, and estimates it in flight within +-35 %:
+  companion/daemon/hover_adapt.py); the autopilot's does: its safe mode starts from the
+  parameter when the daemon hands over, and with ``link.hover_throttle: param`` the
+  daemon engages with it. Without the in-flight estimate the sweep of
+  configs/realistic.yaml converged from -10 % of hover thrust and the sink monitor
+  handed over at -15 % (docs/figures/sweep_realistic.txt before it): the bounds keep
+  that margin;
 - GUID_OPTIONS bit 3 clear is a failure (thrust would be a climb rate); the offboard
   time-outs and COM_OBL_RC_ACT, which the daemon sets itself before it engages, warnings;
 - camera, calibration, target: :mod:`companion.doctor.checks_camera`;
