@@ -64,7 +64,7 @@ FIGS: tuple[Figure, ...] = (
            "README.md (issue 11's scene table), docs/derivation.md section 10, "
            "companion/daemon/sink.py (the fastest intended sink)"),
     Figure("hold_floor", _py("benchmarks/hold_floor.py"),
-           "docs/reliability.md (fault-matrix row 27: the autopilot's own hold)"),
+           "docs/reliability.md (fault-matrix row 30: the autopilot's own hold)"),
     Figure("bench_onboard_logs", _py("benchmarks/bench_onboard_logs.py"),
            "docs/flight_logs.md (reading speed against DFReader)"),
     Figure("bench_quota", _py("benchmarks/bench_quota.py"),

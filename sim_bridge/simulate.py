@@ -22,6 +22,7 @@ are the daemon's own configuration keys and defaults.
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -47,7 +48,7 @@ from sim_bridge import plant
 from sim_bridge.frame_timing import FrameTiming
 from sim_bridge.sim_metrics import SimMetrics, compute_metrics, lyapunov_41
 from sim_bridge.wind import wind_at
-from sim_bridge.world_config import WORLD_SECTIONS, WorldConfig, load_world
+from sim_bridge.world_config import WORLD_SECTIONS, SensingParams, WorldConfig, load_world
 
 Array = NDArray[np.float64]
 
@@ -162,6 +163,24 @@ def sim_hover_throttle(vehicle: plant.VehicleParams) -> float:
     return float(lawrun.f32(h))
 
 
+class AttitudeError:
+    """``sensing.attitude_error_std_deg``: the attitude estimate's wandering error, per
+    axis a first-order Gauss-Markov process (exact discretisation per physics step,
+    started from its stationary distribution), from its own random stream."""
+
+    def __init__(self, sens: SensingParams, dt_s: float, seed: int) -> None:
+        self.std_rad = np.radians(np.asarray(sens.attitude_error_std_deg, dtype=float))
+        self.off = not bool(np.any(self.std_rad > 0.0))
+        self.a = math.exp(-dt_s / sens.attitude_error_tau_s)
+        self.rng = np.random.default_rng([seed, 2])
+        self.x = self.std_rad * self.rng.standard_normal(3)
+
+    def step(self) -> Array:
+        self.x = self.a * self.x + self.std_rad * math.sqrt(1.0 - self.a * self.a) \
+            * self.rng.standard_normal(3)
+        return euler_to_R_WB(*self.x)
+
+
 def _noisy(p: Array, std: float, rng: np.random.Generator) -> Array:
     if std <= 0.0:
         return p
@@ -181,6 +200,7 @@ def run(sc: Scenario, duration_s: float | None = None,
     a_true = 1.0 / (vp.mass_kg * l_true)
     sens = w.sensing
     R_bias = euler_to_R_WB(*np.radians(sens.attitude_bias_deg))
+    att_err = AttitudeError(sens, dt_s=sens.physics_dt_s, seed=sim.seed)
     p0 = np.asarray(w.initial.p_W_m if xi0_W_m is None else xi0_W_m, dtype=float)
     ps = plant.initial_state(p0, w.initial.R_WB, np.asarray(w.initial.v_W_m_s), params=vp)
 
@@ -216,7 +236,7 @@ def run(sc: Scenario, duration_s: float | None = None,
     fault = None
     for k in range(n_steps + 1):
         t = k * dt_p
-        R_est = ps.R_WB @ R_bias
+        R_est = ps.R_WB @ R_bias if att_err.off else ps.R_WB @ R_bias @ att_err.step()
         if k % cam_every == 0:
             p_cap = _noisy(bearings_from_points(marks, ps.p_W_m, ps.R_WB), sens.feature_noise_rad,
                            rng)
