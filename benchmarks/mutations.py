@@ -97,10 +97,10 @@ MUTATIONS: list[Mutation] = [
        T_FS),
     # --- the sink monitor (companion/daemon/sink.py) and where it is wired
     _m("sink: deficit trip disabled", SINK,
-       "if deficit > p.deficit_m_s2 and sink_m_s > p.min_sink_m_s:", "if False:", T_SINK),
+       "if deficit > lim and sink_m_s > p.min_sink_m_s:", "if False:", T_SINK),
     _m("sink: sinking gate dropped", SINK,
-       "if deficit > p.deficit_m_s2 and sink_m_s > p.min_sink_m_s:",
-       "if deficit > p.deficit_m_s2:", T_SINK),
+       "if deficit > lim and sink_m_s > p.min_sink_m_s:",
+       "if deficit > lim:", T_SINK),
     _m("sink: backstop disabled", SINK, "over = s.over + 1 if sink_m_s > p.max_sink_m_s else 0",
        "over = 0", T_SINK),
     _m("sink: model's thrust sign flipped", SINK, "return gravity_m_s2 * (1.0 - throttle",

@@ -60,10 +60,10 @@ CHECKS = (
            ("sensing.frame_drop_prob", 0.1))),
     Check("drag x2", (("vehicle.drag_1_s", ("x", 2.0)),)),
     Check("hover thrust +20 %", (("simulation.hover_thrust_error", 0.2),)),
-    # sinking side: the largest error the product absorbs rather than hands over by design
-    # (companion.daemon.sink; the sweep of configs/realistic.yaml: -10 % converges, -15 %
-    # sinks past the monitor's 1 m/s at 0.8 s)
-    Check("hover thrust -10 %", (("simulation.hover_thrust_error", -0.1),)),
+    # sinking side: issue 11's -20 %, which the in-flight hover estimate absorbs
+    # (companion.daemon.hover_adapt; the sweep of configs/realistic.yaml converges to -25 %,
+    # the sink monitor hands over from -30 %: docs/figures/sweep_realistic.txt)
+    Check("hover thrust -20 %", (("simulation.hover_thrust_error", -0.2),)),
     Check("noise x3 (bearings, gyro)", (("sensing.feature_noise_rad", ("x", 3.0)),
                                         ("sensing.gyro_noise_rad_s", ("x", 3.0)))),
     Check("steady wind 3 m/s across", (("wind.mean_W_m_s", "across"),)),

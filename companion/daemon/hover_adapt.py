@@ -55,7 +55,7 @@ class HoverAdaptParams:
     # relaxing to bandwidth_rad_s with time constant engage_decay_s
     bandwidth_rad_s: float = 0.5
     engage_bandwidth_rad_s: float = 6.0
-    engage_decay_s: float = 3.0
+    engage_decay_s: float = 1.0
     damping: float = 0.8  # zeta: 2 zeta omega = k_p + leak_1_s
     leak_1_s: float = 0.8  # how fast v_hat forgets a velocity the estimate did not explain
     max_change: float = 0.35  # |h / h_engage - 1| at most
