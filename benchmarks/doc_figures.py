@@ -63,6 +63,9 @@ FIGS: tuple[Figure, ...] = (
     Figure("bench_scenes", _py("benchmarks/bench_scenes.py", "--jobs", "2", "--seeds", "0,1,2"),
            "README.md (issue 11's scene table), docs/derivation.md section 10, "
            "companion/daemon/sink.py (the fastest intended sink)"),
+    Figure("bench_tilt_error", _py("benchmarks/bench_tilt_error.py"),
+           "docs/sitl.md (PX4 SIH's wander: its EKF's tilt error through the attitude "
+           "tracking)"),
     Figure("hold_floor", _py("benchmarks/hold_floor.py"),
            "docs/reliability.md (fault-matrix row 30: the autopilot's own hold)"),
     Figure("bench_onboard_logs", _py("benchmarks/bench_onboard_logs.py"),

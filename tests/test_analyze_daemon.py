@@ -46,14 +46,19 @@ def test_ibvs_section_matches_the_daemon(flight: Flight, tmp_path: Path) -> None
     assert b.latency_ms is not None and 0.0 < b.latency_ms.p50 < 200.0
     assert b.hover_throttle is not None and 0.3 < b.hover_throttle < 0.45
     # the sink monitor's samples (VFR_HUD at 20 Hz while servoing): the emulator's vertical
-    # speed is its truth and its thrust the daemon's map, so the deficit stays near 0
-    # (far below the 1.5 m/s^2 limit) and the approach sinks < 0.3 m/s (docs/figures/
-    # bench_scenes.txt: 0.18 m/s in this scene)
+    # speed is its truth and its thrust the daemon's map; against the model at the hover
+    # estimate's bound (1.35 x) the deficit is near g (1 - 1 / 1.35) = -2.5 m/s^2, far
+    # below the 0.8 limit, and the approach sinks < 0.3 m/s (docs/figures/
+    # bench_scenes.txt: 0.24 m/s in this scene). The hover estimate stays within 5 % of
+    # the measured hover (the emulator gives the thrust the map expects)
     nvf0 = a.tlog["NAMED_VALUE_FLOAT"] if a.tlog else None
     assert nvf0 is not None
     n_sink = int(np.sum(nvf0.fields["name"] == "sink_m_s"))
     assert b.sink_m_s is not None and n_sink >= 10 and 0.0 < b.sink_m_s.max < 0.3
-    assert b.sink_deficit_m_s2 is not None and abs(b.sink_deficit_m_s2.max) < 0.5
+    assert b.sink_deficit_m_s2 is not None and -4.0 < b.sink_deficit_m_s2.max < -1.0
+    he = b.hover_estimate
+    assert he is not None and b.hover_throttle is not None
+    assert b.hover_throttle * 0.95 < he.p50 <= he.max < b.hover_throttle * 1.05
     # the vector and the NAMED_VALUE_FLOATs carry the same state, tick by tick
     nvf = a.tlog["NAMED_VALUE_FLOAT"] if a.tlog else None
     assert nvf is not None

@@ -78,6 +78,7 @@ class InboundMixin:
             sink_m_s, self.throttle_sent, roll, pitch, self.c.gravity_m_s2)
         self.link.log_only(logmsgs.nvf(t_s, "sink_m_s", sink_m_s))
         self.link.log_only(logmsgs.nvf(t_s, "sink_def", self.sink.deficit_m_s2))
+        self.link.log_only(logmsgs.nvf(t_s, "hover_est", self.hadapt.h))
 
     def _handle(self: Any, msg: Any, now: float) -> None:
         typ = msg.get_type()

@@ -100,6 +100,8 @@ class IbvsSummary:
     # speed (down +, m/s) and the window's thrust deficit (m/s^2): how near it came to trip
     sink_m_s: Stats | None
     sink_deficit_m_s2: Stats | None
+    # the in-flight hover estimate (companion.daemon.hover_adapt) at each of those samples
+    hover_estimate: Stats | None
     phases: tuple[PhaseSpan, ...]
     transitions: tuple[Transition, ...]
     failsafes: tuple[Transition, ...]  # transitions into FAILSAFE, with their reasons
@@ -226,6 +228,7 @@ def summarize_ibvs(nvf: MessageColumns | None, dfa: MessageColumns | None,
         latency_ms=_stats(s.latency_ms), hover_throttle=float(hv[-1]) if len(hv) else None,
         sink_m_s=_stats(_named(nvf, "sink_m_s", t0)[1]),
         sink_deficit_m_s2=_stats(_named(nvf, "sink_def", t0)[1]),
+        hover_estimate=_stats(_named(nvf, "hover_est", t0)[1]),
         phases=phases, transitions=trans,
         failsafes=tuple(tr for tr in trans if tr.dst == Phase.FAILSAFE.name),
     ), s

@@ -171,6 +171,8 @@ def _ibvs_html(s: FlightSummary) -> str:
             ["W_hat final", ", ".join(f"{v:.3g}" for v in b.W_hat_final)],
             ["F_hat final", ", ".join(f"{v:.3g}" for v in b.F_hat_final)],
             ["hover throttle", "-" if b.hover_throttle is None else b.hover_throttle],
+            ["hover throttle in flight p50/max", "-" if b.hover_estimate is None else
+             f"{b.hover_estimate.p50:.4f} / {b.hover_estimate.max:.4f}"],
             ["vision latency [ms] mean/p50/p95/max", "-" if lat is None else
              f"{lat.mean:.1f} / {lat.p50:.1f} / {lat.p95:.1f} / {lat.max:.1f}"],
             ["sink monitor: sink [m/s] p95/max, thrust deficit [m/s^2] p95/max",

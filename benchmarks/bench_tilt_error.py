@@ -1,0 +1,61 @@
+"""The realistic scene under an attitude estimate whose roll and pitch wander as PX4 1.15
+SIH's EKF did in docs/sitl.md's flights (ATTITUDE minus truth: roll std 0.77 deg, pitch
+0.45 deg; here a first-order Gauss-Markov error, ``sensing.attitude_error_std_deg``,
+correlation time 10 s), with the daemon's attitude tracking on (the default) and off:
+the position's wander (std of x / y / z over 30-120 s), the error's p95 over the same
+span, and the error at 60 / 120 s. PX4 SIH's flights wandered by x / y / z std
+0.14 / 0.13 / 0.02 m; ArduCopter SITL's EKF (within 0.1 deg) did not.
+
+    .venv/bin/python benchmarks/bench_tilt_error.py [--seeds 0,1] [--jobs 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+from sim_bridge.scenes import Scene, scenario_dict
+from sim_bridge.simulate import load_scenario, run
+
+SIH_TILT_STD_DEG = (0.8, 0.5, 0.0)
+TAU_S = 10.0
+
+
+def one(job: tuple[bool, int, bool]) -> str:
+    tracking, seed, tilt = job
+    sc = scenario_dict(Scene("realistic"))
+    if tilt:
+        sc["sensing"].update(attitude_error_std_deg=list(SIH_TILT_STD_DEG),
+                             attitude_error_tau_s=TAU_S)
+    sc["simulation"]["seed"] = seed
+    sc.setdefault("daemon", {})["attitude_tracking"] = tracking
+    r = run(load_scenario(sc))
+    d = r.p_W_m - r.xi_star_W_m
+    m = r.t_s >= 30.0
+    e = np.linalg.norm(d, axis=1)
+    i60 = int(np.searchsorted(r.t_s, 60.0))
+    sd = d[m].std(axis=0)
+    what = "SIH-like" if tilt else "none    "
+    return (f"tilt error {what}  tracking {'on ' if tracking else 'off'}  seed {seed}:  "
+            f"x/y/z std {sd[0]:.3f} / {sd[1]:.3f} / {sd[2]:.3f} m,  "
+            f"p95 {np.percentile(e[m], 95):.3f} m,  60 s {e[i60]:.3f} m,  "
+            f"120 s {e[-1]:.3f} m,  failsafe {r.failsafe_monitor or 'none'}")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", default="0,1")
+    ap.add_argument("--jobs", type=int, default=2)
+    a = ap.parse_args()
+    seeds = [int(x) for x in a.seeds.split(",")]
+    jobs = [(tr, s, tilt) for tilt in (False, True) for tr in (True, False) for s in seeds]
+    with ProcessPoolExecutor(a.jobs) as ex:
+        for line in ex.map(one, jobs):
+            print(line, flush=True)
+
+
+if __name__ == "__main__":
+    main()
