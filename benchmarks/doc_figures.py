@@ -60,6 +60,11 @@ FIGS: tuple[Figure, ...] = (
            "the law step's time (issue 11: within today's time)"),
     Figure("mutations", _py("benchmarks/mutations.py", "--jobs", "2"),
            "README.md (mutations.py), docs/derivation.md"),
+    Figure("mutations_sink", _py("benchmarks/mutations.py", "--only", "sink", "--jobs", "2"),
+           "the sink monitor's mutations alone"),
+    Figure("mutations_estimate", _py("benchmarks/mutations.py", "--only", "estimate",
+                                     "--jobs", "2"),
+           "the hover estimate's mutations alone"),
     Figure("bench_scenes", _py("benchmarks/bench_scenes.py", "--jobs", "2", "--seeds", "0,1,2"),
            "README.md (issue 11's scene table), docs/derivation.md section 10, "
            "companion/daemon/sink.py (the fastest intended sink)"),

@@ -11,6 +11,7 @@ reason."""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -25,10 +26,12 @@ H0 = 0.40  # the hover throttle at the engage
 DT = 1.0 / SINK_SAMPLE_HZ
 
 
-def fly(h_true: float, t_end_s: float, p: ha.HoverAdaptParams, bias_m_s: float = 0.0,
-        drift_m_s2: float = 0.0, noise_m_s: float = 0.0, seed: int = 0
-        ) -> tuple[ha.HoverAdaptState, list[tuple[float, float, float]]]:
-    """(final state, [(t, h, v)]) of the point mass flown on the estimate from rest."""
+def fly(h_true: float | Callable[[float], float], t_end_s: float, p: ha.HoverAdaptParams,
+        bias_m_s: float = 0.0, drift_m_s2: float = 0.0, noise_m_s: float = 0.0,
+        seed: int = 0) -> tuple[ha.HoverAdaptState, list[tuple[float, float, float]]]:
+    """(final state, [(t, h, v)]) of the point mass flown on the estimate from rest;
+    ``h_true`` a constant or a function of time."""
+    hover = h_true if callable(h_true) else (lambda t: h_true)
     rng = np.random.default_rng(seed)
     s, v, t, out = ha.start(H0), 0.0, 0.0, []
     n_sub = 50
@@ -37,7 +40,7 @@ def fly(h_true: float, t_end_s: float, p: ha.HoverAdaptParams, bias_m_s: float =
         s = ha.update(s, p, t, meas, s.h, 0.0, 0.0, G)
         out.append((t, s.h, v))
         for _ in range(n_sub):  # the throttle is held between samples (u = h)
-            v += G * (1.0 - s.h / h_true) * DT / n_sub
+            v += G * (1.0 - s.h / hover(t)) * DT / n_sub
         t = round(t + DT, 9)
     return s, out
 
@@ -180,17 +183,9 @@ def test_a_thrust_step_mid_flight_boosts_the_bandwidth_again() -> None:
     the boost (a threshold nobody reaches) the same step is still more than 8 % off
     after 1.5 s (measured 17 %), and the sink passes the 1 m/s backstop (3.6 m/s)."""
     def step_fly(p: ha.HoverAdaptParams) -> tuple[float, float]:
-        s, v, t, vmax, h_at = ha.start(H0), 0.0, 0.0, 0.0, math.nan
-        while t <= 32.0:
-            h_true = H0 if t < 30.0 else 1.25 * H0
-            s = ha.update(s, p, t, v, s.h, 0.0, 0.0, G)
-            if abs(t - 31.5) < 1e-6:
-                h_at = s.h
-            for _ in range(50):
-                v += G * (1.0 - s.h / h_true) * DT / 50
-            vmax = max(vmax, v)
-            t = round(t + DT, 9)
-        return h_at / (1.25 * H0) - 1.0, vmax
+        _, tr = fly(lambda t: H0 if t < 30.0 else 1.25 * H0, 32.0, p)
+        h_at = next(h for t, h, _ in tr if t >= 31.5 - 1e-9)
+        return h_at / (1.25 * H0) - 1.0, max(v for t, _, v in tr if t >= 30.0)
 
     err, vmax = step_fly(ha.HoverAdaptParams())
     assert abs(err) < 0.05 and vmax < 0.3
