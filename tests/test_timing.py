@@ -12,6 +12,7 @@ import pytest
 from companion.config import load_controller
 from companion.configtools import load_yaml
 from companion.daemon import logmsgs
+from companion.daemon.hover_adapt import HoverAdaptParams
 from companion.daemon.lawrun import TickInput
 from companion.ibvs.features import (
     Features,
@@ -184,14 +185,17 @@ def _flight(latency_s: float, predict: bool, jitter_s: float = 0.0, drop: float 
             seed: int = 0) -> SimResult:
     """6 s of the realistic scenario through the daemon's tick, noise-free (the timing
     alone differs between runs), physics at 250 Hz (fast; the rate loop's 50 ms and the
-    camera's 30 fps are resolved)."""
+    camera's 30 fps are resolved). The in-flight hover estimate is off: it answers the
+    vertical path, which a delay shifts, and would move the thrust by 0.1 N between two
+    flights for a reason that is not the frames' timing (measured: 0.10 N with it)."""
     sc = load_scenario("configs/realistic.yaml",
                        {"frame_prediction_max_s": 0.5 if predict else 0.0})
     sens = replace(sc.world.sensing, feature_noise_rad=0.0, gyro_noise_rad_s=0.0,
-                   physics_rate_hz=250.0, camera_latency_s=latency_s,
+                   climb_noise_m_s=0.0, physics_rate_hz=250.0, camera_latency_s=latency_s,
                    camera_latency_jitter_s=jitter_s, frame_drop_prob=drop)
     sc = replace(sc, world=replace(sc.world, sensing=sens),
-                 simulation=replace(sc.simulation, duration_s=6.0, seed=seed))
+                 simulation=replace(sc.simulation, duration_s=6.0, seed=seed),
+                 daemon=replace(sc.daemon, hover_adapt=HoverAdaptParams(enabled=False)))
     r = run(sc)
     assert r.failsafe_cause is None and r.fault is None
     return r

@@ -48,8 +48,9 @@ to 1.5 before the committed runs so that a 10 % model error stays well inside it
   there. VFR_HUD is asked for at 20 Hz (:data:`companion.link.autopilot.SINK_SAMPLE_HZ`)
   so that a window holds 4 samples;
 - **the backstop**: ``max_sink_m_s`` 1.0 m/s is PX4's default descent limit
-  (MPC_Z_VEL_MAX_DN) and nearly twice the largest sink of any converging run of the
-  scene table (0.55 m/s, the forward 1 m target at 8 m; docs/figures/bench_scenes.txt).
+  (MPC_Z_VEL_MAX_DN) and 1.5 x the largest sink of any converging run of the scene
+  table (0.68 m/s, the forward 1 m target at 8 m, with the hover estimate; 0.55 m/s
+  before it; docs/figures/bench_scenes.txt).
 
 State in, state out: no clocks; the caller passes the autopilot time of each sample.
 """
