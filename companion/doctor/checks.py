@@ -33,7 +33,13 @@ import numpy as np
 from companion.daemon.config import RunConfig
 from companion.doctor.facts import Facts, HostFacts, StreamFacts
 from companion.link import safemode
-from companion.link.autopilot import GUID_OPTIONS_THRUST_IS_THRUST, GUID_TIMEOUT_S, Flavour
+from companion.link.autopilot import (
+    GUID_OPTIONS_THRUST_IS_THRUST,
+    GUID_TIMEOUT_S,
+    Flavour,
+    sw_version,
+    sw_version_text,
+)
 
 HOVER_WARN, HOVER_FAIL = 0.10, 0.15  # |parameter / measured - 1|
 RTT_WARN_S = 0.05
@@ -75,9 +81,7 @@ def firmware(flight_sw_version: int | None) -> str:
     """AUTOPILOT_VERSION.flight_sw_version as ``v4.5.7`` (+ the release type)."""
     if not flight_sw_version:
         return "firmware not answered"
-    v = int(flight_sw_version)
-    kind = {0: " dev", 64: " alpha", 128: " beta", 192: " rc"}.get(v & 0xFF, "")
-    return f"v{(v >> 24) & 0xFF}.{(v >> 16) & 0xFF}.{(v >> 8) & 0xFF}{kind}"
+    return sw_version_text(sw_version(flight_sw_version))
 
 
 # ------------------------------------------------------------------------- link

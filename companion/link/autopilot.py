@@ -128,6 +128,23 @@ MSG_RC_CHANNELS = 65
 MSG_VFR_HUD = 74
 #: VFR_HUD's requested rate: the sink monitor's samples (companion.daemon.sink)
 SINK_SAMPLE_HZ = 20.0
+
+#: MAVLink's FIRMWARE_VERSION_TYPE, the low byte of a packed firmware version
+#: (AUTOPILOT_VERSION.flight_sw_version, ULog's ver_sw_release): the name below each limit
+#: (dev 0, alpha 64, beta 128, rc 192); 255 is a release, named by nothing
+RELEASE_TYPES = ((64, " dev"), (128, " alpha"), (192, " beta"), (255, " rc"))
+
+
+def sw_version(packed: int) -> tuple[int, int, int, int]:
+    """(major, minor, patch, type) of a packed firmware version."""
+    v = int(packed)
+    return (v >> 24) & 0xFF, (v >> 16) & 0xFF, (v >> 8) & 0xFF, v & 0xFF
+
+
+def sw_version_text(ver: tuple[int, int, int, int]) -> str:
+    """``v1.15.2`` plus the release type (:data:`RELEASE_TYPES`), e.g. ``v1.15.0 beta``."""
+    kind = next((s for lim, s in RELEASE_TYPES if ver[3] < lim), "")
+    return f"v{ver[0]}.{ver[1]}.{ver[2]}{kind}"
 MSG_EKF_STATUS_REPORT = 193
 
 

@@ -27,6 +27,7 @@ from datetime import UTC, datetime
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.link.autopilot import sw_version, sw_version_text
 from companion.logs.analyze import (
     ArmSpan,
     Damage,
@@ -75,7 +76,6 @@ OLDEST_VERSION: Version = (1, 6)
 ARMING_STATE_ARMED = 2  # every version
 ARMING_STATE_ARMED_ERROR = 3  # armed too, up to 1.7 (1.8 on: 3 = STANDBY_ERROR)
 PX4_VEHICLE_TYPES = {0: "UNKNOWN", 1: "ROTARY_WING", 2: "FIXED_WING", 3: "ROVER", 4: "AIRSHIP"}
-_RELEASE_TYPES = ((64, " dev"), (128, " alpha"), (192, " beta"), (255, " rc"))
 MAX_PLAUSIBLE_MSG_BYTES = 10_000  # pyulog's own limit: a longer message is corruption
 _PLAUSIBLE_UTC_US = 946_684_800_000_000  # 2000-01-01: earlier GPS times are not a fix
 
@@ -107,8 +107,7 @@ def px4_version(info: Mapping[str, object]) -> tuple[int, int, int, int] | None:
     v = info.get("ver_sw_release")
     if not isinstance(v, int | np.integer):
         return None
-    v = int(v)
-    out = ((v >> 24) & 0xFF, (v >> 16) & 0xFF, (v >> 8) & 0xFF, v & 0xFF)
+    out = sw_version(int(v))
     return None if out[:2] == (0, 0) else out
 
 
@@ -118,8 +117,7 @@ def firmware_string(info: Mapping[str, object]) -> str:
     parts = [str(info.get("sys_name") or "PX4")]
     ver = px4_version(info)
     if ver is not None:
-        kind = next((s for lim, s in _RELEASE_TYPES if ver[3] < lim), "")
-        parts[0] += f" v{ver[0]}.{ver[1]}.{ver[2]}{kind}"
+        parts[0] += f" {sw_version_text(ver)}"
     sw, hw = info.get("ver_sw"), info.get("ver_hw")
     if sw:
         parts.append(f"git {str(sw)[:8]}")
