@@ -1,17 +1,24 @@
 """One control step of the IBVS law: features from bearings, then observer + law
 (`companion.ibvs.law.step`), on the realistic scenario's gains (pole-placement
-observer) and on the paper's; and the daemon's whole tick (`companion.daemon.lawrun`:
-features in the law's frame, step, command) with the compass-free heading
+observer) and on the paper's, against the naive numpy implementation of
+`benchmarks/naive_law.py` (numerical Jacobians, dense propagation, numpy features)
+measured in the same run (issue 14: step <= 50 us, features <= 30 us on this machine,
+shown as ratios); and the daemon's whole tick (`companion.daemon.lawrun`: features in
+the law's frame, step, command) with the compass-free heading
 (`controller.heading.source: target`: the image fix and its fusion) and with the
 autopilot's yaw; with a current frame and with a frame 100 ms old (the prediction over
-its age). Prints the median and 90th percentile in microseconds.
+its age). Prints medians and 90th percentiles in microseconds: first with the kernels
+compiled (numba, the `[fast]` extra), then, from a second process with
+COMPANION_JIT=0, as the slim install runs them (plain Python).
 
-    .venv/bin/python benchmarks/bench_law_step.py
+    .venv/bin/python benchmarks/bench_law_step.py [--plain]
 """
 
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -19,6 +26,10 @@ import numpy as np
 from companion.config import load_controller
 from companion.ibvs.features import bearings_from_points, compute_features
 from companion.ibvs.law import LawInput, init_state, step
+from companion.ibvs.law_kernels import compile_all
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import naive_law
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MARKS = np.array([[0.0, 0.5, -3.5], [0.0, -0.5, -3.5], [0.0, -0.5, -2.5], [0.0, 0.5, -2.5]])
@@ -26,26 +37,56 @@ ETA = np.array([1.0, 0.0, 0.0])
 
 
 def bench(config: str, n: int = 4000, age_s: float = 0.0) -> tuple[float, float, float]:
+    """(step median, step p90, features median) in us: the product's."""
     cfg = load_controller(os.path.join(REPO, "configs", config))
     lp = cfg.law_params()
     R = np.eye(3)
     rng = np.random.default_rng(0)
     xis = np.array([-4.5, -2.0, -4.0]) + 0.01 * rng.normal(size=(n, 3))
-    feats = [compute_features(bearings_from_points(MARKS, x, R), ETA) for x in xis[:50]]
+    bearings = [bearings_from_points(MARKS, x, R) for x in xis]
+    feats = [compute_features(b, ETA) for b in bearings[:50]]
     rho0, a0 = cfg.initial_estimates()
     s = init_state(LawInput(0.0, feats[0], R, np.zeros(3)), lp, cfg.hover_thrust_N, rho0, a0)
     t_law, t_feat = [], []
+    zero = np.zeros(3)
     for k in range(1, n):
+        inp = LawInput(k * 0.02, feats[k % 50], R, zero, age_s)
         t0 = time.perf_counter()
-        f = compute_features(bearings_from_points(MARKS, xis[k], R), ETA)
+        f = compute_features(bearings[k], ETA)
         t1 = time.perf_counter()
-        s = step(s, LawInput(k * 0.02, feats[k % 50], R, np.zeros(3), age_s), lp).state
+        s = step(s, inp, lp).state
         t2 = time.perf_counter()
         t_feat.append(t1 - t0)
         t_law.append(t2 - t1)
         del f
     law = np.array(t_law[100:]) * 1e6
     return float(np.median(law)), float(np.percentile(law, 90)), float(np.median(t_feat) * 1e6)
+
+
+def bench_naive(config: str, n: int = 400) -> tuple[float, float]:
+    """(step median, features median) in us: benchmarks/naive_law.py's."""
+    cfg = load_controller(os.path.join(REPO, "configs", config))
+    lp = cfg.law_params()
+    R = np.eye(3)
+    rng = np.random.default_rng(0)
+    xis = np.array([-4.5, -2.0, -4.0]) + 0.01 * rng.normal(size=(n, 3))
+    bearings = [bearings_from_points(MARKS, x, R) for x in xis]
+    rho0, a0 = cfg.initial_estimates()
+    s0 = init_state(LawInput(0.0, compute_features(bearings[0], ETA), R, np.zeros(3)), lp,
+                    cfg.hover_thrust_N, rho0, a0)
+    st = {"t": 0.0, "R": R, "x": s0.filt.x.copy(), "rho": s0.rho_hat, "a": s0.a_hat,
+          "T": s0.T_N, "q": s0.q.copy(), "Q": s0.Q.copy(), "q_star": s0.q_star.copy(),
+          "omega": np.zeros(3), "T_dot": 0.0, "rho_dot": 0.0, "a_dot": 0.0}
+    t_law, t_feat = [], []
+    for k in range(1, n):
+        t0 = time.perf_counter()
+        nf = naive_law.features(bearings[k], ETA)
+        t1 = time.perf_counter()
+        st, _ = naive_law.step(lp, st, k * 0.02, nf, R)
+        t2 = time.perf_counter()
+        t_feat.append(t1 - t0)
+        t_law.append(t2 - t1)
+    return float(np.median(t_law[20:]) * 1e6), float(np.median(t_feat) * 1e6)
 
 
 def bench_tick(source: str, n: int = 3000, age_s: float = 0.0) -> tuple[float, float]:
@@ -79,10 +120,21 @@ def bench_tick(source: str, n: int = 3000, age_s: float = 0.0) -> tuple[float, f
 
 
 def main() -> None:
+    plain = "--plain" in sys.argv[1:]
+    if plain:
+        os.environ["COMPANION_JIT"] = "0"
+    compiled = compile_all()
+    mode = ("compiled (numba)" if compiled else
+            "plain Python (the slim install)" if plain else "plain Python (numba absent)")
+    print(f"# kernels {mode}; bounds (issue 14, this machine): step <= 50 us, "
+          f"features <= 30 us")
     for cfg in ("realistic.yaml", "paper.yaml"):
         med, p90, feat = bench(cfg)
-        print(f"{cfg:16s} observer + law step: median {med:6.1f} us, p90 {p90:6.1f} us; "
-              f"features from 4 bearings: median {feat:5.1f} us (target: step <= 100 us)")
+        n_step, n_feat = bench_naive(cfg)
+        print(f"{cfg:16s} observer + law step: median {med:6.1f} us, p90 {p90:6.1f} us "
+              f"(naive {n_step:7.1f} us: {n_step / med:5.1f}x; {'PASS' if med <= 50 else 'FAIL'}"
+              f"); features from 4 bearings: median {feat:5.1f} us (naive {n_feat:5.1f} us: "
+              f"{n_feat / feat:4.1f}x; {'PASS' if feat <= 30 else 'FAIL'})")
     # a frame 100 ms old: the step predicts it over its age (docs/derivation.md section 9)
     med, p90, _ = bench("realistic.yaml", age_s=0.1)
     print(f"{'realistic.yaml':16s} the same, frame 100 ms old: median {med:6.1f} us, "
@@ -94,6 +146,9 @@ def main() -> None:
     med, p90 = bench_tick("target", age_s=0.1)
     print(f"daemon tick, heading from the target, frame 100 ms old: median {med:6.1f} us, "
           f"p90 {p90:6.1f} us")
+    if compiled and not plain:
+        sys.stdout.flush()
+        subprocess.run([sys.executable, os.path.abspath(__file__), "--plain"], check=True)
 
 
 if __name__ == "__main__":

@@ -2,13 +2,14 @@
 helpers, the right-hand side on the flat integration vector and one whole RKMK4 step.
 
 Written once, in the subset of Python that numba compiles (floats, tuples, float64
-arrays; no dataclasses, no Python lists) and marked ``@kernel``. :func:`compile_kernels`
-(called by ``plant`` on the first step, so that importing the plant stays cheap)
-replaces every kernel in this module by ``numba.njit(cache=True)`` of itself (machine
-code cached in ``__pycache__``; a cold compile takes a few seconds, a cached load about
-0.5 s per process). Without numba, or with ``SIM_BRIDGE_JIT=0`` in the environment,
-the very same functions run as plain Python (same numbers, 15-20x slower). Callers
-look kernels up on the module (``kern.step_kernel``) so they see the compiled ones.
+arrays; no dataclasses, no Python lists) and marked ``@kernel`` (``companion.jit``, the
+law's kernels' mechanism). :func:`compile_kernels` (called by ``plant`` on the first
+step, so that importing the plant stays cheap) replaces every kernel in this module by
+``numba.njit(cache=True)`` of itself (machine code cached in ``__pycache__``; a cold
+compile takes a few seconds, a cached load about 0.5 s per process). Without numba, or
+with ``SIM_BRIDGE_JIT=0`` (or ``COMPANION_JIT=0``) in the environment, the very same
+functions run as plain Python (same numbers, 15-20x slower). Callers look kernels up on
+the module (``kern.step_kernel``) so they see the compiled ones.
 
 Packed layouts (float64 vectors):
 
@@ -22,36 +23,17 @@ Packed layouts (float64 vectors):
 from __future__ import annotations
 
 import math
-import os
-from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-F = TypeVar("F", bound=Callable[..., Any])
+from companion.jit import KernelSet, jit_enabled
+
 Vec = NDArray[np.float64]
 
-_KERNELS: list[str] = []  # names of the @kernel functions, in definition order
-_state = {"tried": False, "compiled": False}
-
-
-def kernel(f: F) -> F:
-    """Mark ``f`` as a kernel: numba-compilable, compiled by :func:`compile_kernels`."""
-    _KERNELS.append(f.__name__)
-    return f
-
-
-def jit_enabled() -> bool:
-    """True when the kernels are (to be) compiled: numba importable, not disabled."""
-    if os.environ.get("SIM_BRIDGE_JIT", "1").strip() == "0":
-        return False
-    try:
-        import numba  # noqa: F401
-    except ImportError:
-        return False
-    return True
+KERNELS = KernelSet(globals())
+kernel = KERNELS.kernel
 
 
 def compile_kernels() -> bool:
@@ -62,25 +44,14 @@ def compile_kernels() -> bool:
     passes): one specialisation, compiled (or loaded) here rather than inside the first
     step, and a writable array (e.g. from an unpickled state) is converted instead of
     compiling another. The other kernels compile lazily on their first call."""
-    if _state["tried"]:
-        return _state["compiled"]
-    _state["tried"] = True
-    if not jit_enabled():
-        return False
-    from numba import njit
+    if KERNELS.tried or not jit_enabled():
+        return KERNELS.compile()
     from numba import types as nt
 
     f8 = nt.float64
     ro = nt.Array(f8, 1, "C", readonly=True)
     out = nt.Array(f8, 1, "C")
-    signatures = {"step_kernel": out(ro, ro, ro, f8, f8, f8, f8, f8)}
-    g = globals()
-    for name in _KERNELS:  # in definition order: callees first
-        sig = signatures.get(name)
-        jit = njit(cache=True) if sig is None else njit(sig, cache=True)
-        g[name] = jit(g[name])
-    _state["compiled"] = True
-    return True
+    return KERNELS.compile({"step_kernel": out(ro, ro, ro, f8, f8, f8, f8, f8)})
 
 
 S2 = math.sqrt(0.5)

@@ -270,9 +270,9 @@ def run(sc: Scenario, duration_s: float | None = None,
                 break
             if sess is None:
                 sess = lawrun.start(sp, inp, f)
-                sess = replace(sess, law=replace(sess.law,
-                                                 rho_hat=sess.law.rho_hat * sim.rho_hat0_scale,
-                                                 a_hat=sess.law.a_hat * sim.a_hat0_scale))
+                sess = replace(sess, law=sess.law.updated(
+                    rho_hat=sess.law.rho_hat * sim.rho_hat0_scale,
+                    a_hat=sess.law.a_hat * sim.a_hat0_scale))
             out, err, sess = lawrun.step(sp, sess, inp, f)
             if out is None:
                 fault = f"t={t:.2f} s: {err}"

@@ -84,8 +84,8 @@ def run_estimate_batch(sc: Scenario, a_hat0_scales: list[float],
         assert features_valid(f).all(), f"t={t:.2f} s: degenerate image"
         if sess is None:
             sess = lawrun.start(sp, inp, f)
-            sess = replace(sess, law=replace(
-                sess.law, rho_hat=sess.law.rho_hat * np.asarray(rho_hat0_scales),
+            sess = replace(sess, law=sess.law.updated(
+                rho_hat=sess.law.rho_hat * np.asarray(rho_hat0_scales),
                 a_hat=sess.law.a_hat * np.asarray(a_hat0_scales)))
         out, err, sess = lawrun.step(sp, sess, inp, f)
         assert out is not None, err

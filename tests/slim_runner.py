@@ -1,7 +1,9 @@
 """``companion ...`` as on the daemon's slim install (issue 14): the modules of the
 extras (``analysis``, ``sim``) and their native stacks are refused at import, as on a
 machine without them, and every attempt to import one is appended to the file named by
-``SLIM_ATTEMPTS`` (one module name a line), so a test can require that there were none.
+``SLIM_ATTEMPTS`` (one module name a line), so a test can require that there were none
+but numba's: the ``[fast]`` extra, which the daemon tries and goes without (its kernels
+then run as plain Python).
 
     python tests/slim_runner.py run CONFIG --engage ...
 """

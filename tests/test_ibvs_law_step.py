@@ -5,14 +5,13 @@ projection keeps rho^ and a^ in their configured intervals."""
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 
 from companion.frames import E3, euler_to_R_WB, exp_so3
 from companion.ibvs.features import image_length_scale
 from companion.ibvs.law import LawInput, init_state, step
+from companion.ibvs.observer import FilterState
 from tests.ibvs_fixtures import PAPER_MARKS_W_M, PAPER_XI0_W_M
 from tests.test_ibvs_backstepping import feats, params
 
@@ -23,7 +22,7 @@ def _state(rho_dot: float, a_dot: float):
     p = params(k=0.3)
     R = euler_to_R_WB(0.01, -0.02, 0.0)
     s = init_state(LawInput(0.0, feats(PAPER_XI0_W_M, R), R, np.zeros(3)), p, 49.05, 5.0, 0.2)
-    return p, R, replace(s, rho_dot=rho_dot, a_dot=a_dot)
+    return p, R, s.updated(rho_dot=rho_dot, a_dot=a_dot)
 
 
 @pytest.mark.parametrize("sign", [-1.0, 1.0])
@@ -103,8 +102,7 @@ def test_filter_integrates_the_applied_thrust_ramp_turning_with_the_body():
     om, T0, Tdot = np.array([0.4, -0.5, 0.2]), 49.05, 60.0
     x = s.filt.x.copy()
     x[1::2] = 0.0  # q2, W2, F2
-    s = replace(s, filt=replace(s.filt, x=x), omega_applied_B_rad_s=om, T_N=T0,
-                T_dot_N_s=Tdot)
+    s = s.updated(filt=FilterState(x), omega_applied_B_rad_s=om, T_N=T0, T_dot_N_s=Tdot)
     R_new = R @ exp_so3(om * DT)
     out = step(s, LawInput(DT, feats(PAPER_XI0_W_M, R_new), R_new, om), p)
     t = np.linspace(0.0, DT, 401)

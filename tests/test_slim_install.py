@@ -46,10 +46,14 @@ def flight(tmp_path_factory: pytest.TempPathFactory) -> tuple[Flight, Path]:
 def test_the_daemon_flies_the_emulator_without_the_extras(flight):
     """The px4 loopback of tests/test_daemon_loopback.py, the daemon on the slim set:
     it engages, streams setpoints and is within 0.10 m of the set point over its last
-    2 s of servoing, then hands back to Hold; no module of an extra was asked for."""
+    2 s of servoing, then hands back to Hold; no module of an extra was asked for but
+    numba (the optional ``[fast]`` extra), whose absence runs the kernels as plain
+    Python."""
     f, attempts = flight
     assert f.rc == 0, f.stdout
-    assert not attempts.exists(), attempts.read_text()
+    tried = set(attempts.read_text().split()) if attempts.exists() else set()
+    assert tried <= {"numba"}, tried
+    assert "law and feature kernels: plain Python (numba is not installed" in f.stdout
     ctl = in_control(f)
     assert ctl.any(), f.stdout
     t, e = f.truth["t_s"], f.err_m()

@@ -58,6 +58,7 @@ from companion.ibvs.heading import (
 )
 from companion.ibvs.law import LawError, LawInput, LawOutput, LawParams, LawState, init_state
 from companion.ibvs.law import step as law_step
+from companion.ibvs.law_kernels import compile_all as compile_law_kernels
 from companion.link.autopilot import ThrustMap
 
 Array = NDArray[np.float64]
@@ -108,6 +109,9 @@ class SessionParams:
     def from_config(controller: ControllerConfig, failsafe_p: FailsafeParams, tracking: bool,
                     tracking_gain_1_s: float, attitude_stale_s: float) -> SessionParams:
         lp = controller.law_params(T_hover_N=controller.hover_thrust_N)
+        # the law's kernels compiled (numba, when installed) or loaded from their cache
+        # now, before the first tick; a no-op after the first session of a process
+        compile_law_kernels()
         # the law may integrate over any gap the daemon tolerates without ATTITUDE (the
         # autopilot held the last setpoint meanwhile, as the law's zero-order hold assumes)
         gap = attitude_stale_s + 2.0 / controller.rate_hz

@@ -39,8 +39,10 @@ from companion.daemon.sdnotify import Notifier
 from companion.daemon.sink import SinkState
 from companion.daemon.states import Decision, Inputs, MachineState, Phase, RcSwitch, advance
 from companion.frames import camera_mount_R_BC
+from companion.ibvs import law_kernels
 from companion.ibvs.features import FeatureError, Features, derotate_bearings
 from companion.ibvs.law import LawOutput
+from companion.jit import describe as describe_kernels
 from companion.link import safemode
 from companion.link.autopilot import (
     AutopilotProfile,
@@ -70,6 +72,7 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
         self.sp = lawrun.SessionParams.from_config(
             rc.controller, d.failsafe, d.attitude_tracking, d.attitude_tracking_gain_1_s,
             rc.link.attitude_stale_s)
+        _log(f"law and feature kernels: {describe_kernels(law_kernels.KERNELS.compiled)}")
         self.sess: lawrun.Session | None = None
         self.inp: lawrun.TickInput | None = None  # the current tick's law input
         self.att_rpy = (0.0, 0.0, 0.0)  # newest ATTITUDE roll, pitch, yaw (as received)

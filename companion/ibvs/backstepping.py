@@ -25,7 +25,8 @@ Given the features, the filter states and the adaptive estimates ``rho^`` (of
   with the ERRATA's ``M3 M3^T`` damping term)
 - ``da^/dt = +kappa_a delta3^T M3 W2`` (39, ERRATA: the printed minus does not cancel).
 
-Pure numpy.
+The arithmetic is ``law_kernels.terms_k`` (one copy, compiled with numba when
+installed); :func:`law_terms` wraps it for numpy arrays. Pure: no I/O, no clocks.
 """
 
 from __future__ import annotations
@@ -35,7 +36,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.ibvs.features import M1, Features, mv
+import companion.ibvs.kernels as kn
+import companion.ibvs.law_kernels as lk
+from companion.ibvs.features import Features
 from companion.ibvs.observer import FilterState, GainCoefficients
 
 Array = NDArray[np.float64]
@@ -63,20 +66,40 @@ class ControlGains:
 
 @dataclass(frozen=True)
 class LawTerms:
-    """Every intermediate of the law at one instant (body frame)."""
+    """Every intermediate of the law at one instant (body frame), packed in the
+    kernels' layout (``companion.ibvs.kernels``, ``T_*``): ``v`` is (NT,) for one
+    vehicle, (..., NT) for a batch; the fields are views of it."""
 
-    delta1: Array
-    eps1: Array
-    eps2: Array
-    delta2: Array
-    Delta2: Array
-    F2d: Array
-    delta3: Array
-    Delta3: Array
-    M3: Array
-    u: Array  # (3,) eq. (38) [N/s]
-    rho_dot: Array | float  # eq. (29)
-    a_dot: Array | float  # eq. (39) corrected
+    v: Array
+
+    def _vec(self, i: int) -> Array:
+        return self.v[..., i:i + 3]
+
+    delta1 = property(lambda self: self._vec(kn.T_DELTA1))
+    eps1 = property(lambda self: self._vec(kn.T_EPS1))
+    eps2 = property(lambda self: self._vec(kn.T_EPS2))
+    delta2 = property(lambda self: self._vec(kn.T_DELTA2))
+    Delta2 = property(lambda self: self._vec(kn.T_BDELTA2))
+    F2d = property(lambda self: self._vec(kn.T_F2D))
+    delta3 = property(lambda self: self._vec(kn.T_DELTA3))
+    Delta3 = property(lambda self: self._vec(kn.T_BDELTA3))
+    u = property(lambda self: self._vec(kn.T_U), doc="(3,) eq. (38) [N/s]")
+
+    @property
+    def M3(self) -> Array:
+        return self.v[..., kn.T_M3:kn.T_M3 + 9].reshape(self.v.shape[:-1] + (3, 3))
+
+    @property
+    def rho_dot(self) -> Array | float:
+        """eq. (29)"""
+        r = self.v[..., kn.T_RHODOT]
+        return float(r) if r.ndim == 0 else r
+
+    @property
+    def a_dot(self) -> Array | float:
+        """eq. (39) corrected"""
+        r = self.v[..., kn.T_ADOT]
+        return float(r) if r.ndim == 0 else r
 
 
 def law_terms(
@@ -91,92 +114,55 @@ def law_terms(
     Q_inv: Array | None = None,
     q: Array | None = None,
 ) -> LawTerms:
-    """All terms of the adaptive backstepping law (see the module docstring). Vectors
-    are (..., 3), matrices (..., 3, 3) and ``rho_hat``, ``a_hat`` scalars or (...).
-    ``q``: the measurement to use instead of ``f.q`` (a delayed frame's, predicted to
-    now: companion.ibvs.law.predicted_q)."""
-    A1, A2, A3 = A
-    Q = f.Q
-    q = f.q if q is None else q
-    k1, k2, kr = g.k1, g.k2, g.kappa_rho
-    q1, q2, W1, W2, F1, F2 = st.q1, st.q2, st.W1, st.W2, st.F1, st.F2
-    rho = np.asarray(rho_hat, dtype=float)[..., None]  # broadcasts against vectors
-    b1 = k1 * c.beta1 - c.beta2  # = alpha2 of the appendix
-    B = k1 * A1 - A2
+    """All terms of the adaptive backstepping law (see the module docstring;
+    ``law_kernels.terms_k``). Vectors are (..., 3), matrices (..., 3, 3) and
+    ``rho_hat``, ``a_hat`` scalars or (...). ``q``: the measurement to use instead of
+    ``f.q`` (a delayed frame's, predicted to now: companion.ibvs.law.predicted_q)."""
+    from companion.ibvs.law import pack_measurement
 
-    e = q - q1
-    delta1 = q - q_star
-    eps1 = W1 - k1 * (q1 - q_star)  # (24)
-    eps2 = W2 - k1 * q2  # (24)
-    delta2 = eps2 + rho * eps1  # (27)
-    s = _dot(delta1, mv(Q, eps1))[..., None]
-    rho_dot = -kr * s  # (29)
-    z = rho * e - q2
-    w = rho * W1 + W2
-    Qw = mv(Q, w)
-    Delta2 = -kr * s * eps1 + mv(B, z) + k1 * Qw + rho * F1  # (54)
-    F2d = -Delta2 + mv(Q, delta1) - k2 * delta2  # (33)
-    delta3 = F2 - F2d  # (34)
-
-    # --- eq. (37): d/dt F2^d = -sk F2^d + D0 + DW W ; Delta3 = A3 q2 - D0, M3 = -DW
-    y_eps1 = mv(B, e) + F1 + k1 * mv(Q, W1)
-    y_w = rho_dot * W1 - mv(A2, z) + rho * F1 + F2
-    D0_Delta2 = (
-        -kr * _dot(delta1, mv(Q, y_eps1))[..., None] * eps1
-        - kr * s * y_eps1
-        + mv(B, rho_dot * e + mv(A1, z) + Qw)
-        + k1 * mv(Q, y_w)
-        + rho_dot * F1
-        - rho * mv(A3, e)
-    )
-    Delta3 = mv(A3, q2) + D0_Delta2 + k2 * (Delta2 + F2)
-    QQ = Q @ Q
-    cB = k1 * c.c1 - c.c2  # Q^-1 part of B (pole-placement observer gains)
-    Qi = None
-    xs = [delta1, b1 * z + k1 * w]
-    if cB != 0.0:
-        Qi = np.linalg.inv(Q) if Q_inv is None else Q_inv
-        xs.append(mv(Qi, z))
-    # one vehicle: a single M1 evaluation for the stacked vectors
-    Ms = list(M1(f, np.stack(xs))) if f.p_B.ndim == 2 else [M1(f, x) for x in xs]
-    M1_d1, M1_c = Ms[0], Ms[1]
-    row = mv(np.swapaxes(M1_d1, -1, -2), eps1) - mv(QQ, eps1)  # eps1^T (M1(d1) - Q^2)
-    M3 = (QQ - rho[..., None] * (B @ Q) + M1_c - M1_d1
-          - kr * eps1[..., :, None] * row[..., None, :])
-    if Qi is not None:
-        # d(Q^-1 z)/dt contains -Q^-1 M1(Q^-1 z) W
-        M3 = M3 - cB * (Qi @ Ms[2])
-
-    M3T_d3 = mv(np.swapaxes(M3, -1, -2), delta3)
-    u = (
-        -delta2
-        - g.k3 * delta3
-        - Delta3
-        - mv(M3, W1 + np.asarray(a_hat, dtype=float)[..., None] * W2)
-        - g.kappa0 * mv(M3, M3T_d3)
-    )  # (38)
-    a_dot = g.kappa_a * _dot(M3T_d3, W2)  # (39), sign per ERRATA
-    rd = rho_dot[..., 0]
-    if rd.ndim == 0:
-        rd, a_dot = float(rd), float(a_dot)
-    return LawTerms(
-        delta1=delta1, eps1=eps1, eps2=eps2, delta2=delta2, Delta2=Delta2, F2d=F2d,
-        delta3=delta3, Delta3=Delta3, M3=M3, u=u, rho_dot=rd, a_dot=a_dot,
-    )
-
-
-def _dot(x: Array, y: Array) -> Array:
-    return np.einsum("...i,...i->...", x, y)
+    batch = np.shape(f.q)[:-1]
+    Q = np.asarray(f.Q, dtype=float)
+    Qi = (np.linalg.inv(Q) if Q_inv is None else Q_inv) if c.uses_Q_inverse else np.zeros_like(Q)
+    prm = kn.pack_params(g, c)
+    m = pack_measurement(0.0, 0.0, np.eye(3), f, np.zeros(3))
+    m = m.reshape(-1, m.shape[-1])
+    n_marks = np.shape(f.p_B)[-2]
+    qq = np.broadcast_to(np.asarray(f.q if q is None else q, dtype=float), batch + (3,))
+    qs = np.broadcast_to(np.asarray(q_star, dtype=float), batch + (3,))
+    rho = np.broadcast_to(np.asarray(rho_hat, dtype=float), batch)
+    a = np.broadcast_to(np.asarray(a_hat, dtype=float), batch)
+    As = [np.broadcast_to(np.asarray(Ai, dtype=float), batch + (3, 3)).reshape(-1, 9)
+          for Ai in (*A, Qi)]
+    x = st.x.reshape(-1, 18)
+    out = np.empty((len(m), kn.NT))
+    for i in range(len(m)):
+        lk.terms_k(m[i], n_marks, x[i], 0, tuple(qq.reshape(-1, 3)[i]),
+                   tuple(qs.reshape(-1, 3)[i]), float(rho.flat[i]), float(a.flat[i]),
+                   tuple(As[0][i]), tuple(As[1][i]), tuple(As[2][i]), tuple(As[3][i]), prm,
+                   out[i], 0)
+    return LawTerms(out.reshape(batch + (kn.NT,)))
 
 
 def u_from_rates_thrust(omega_B_rad_s: Array, T_N: float, T_dot_N_s: float) -> Array:
     """The paper's input realised by body rates and thrust:
-    ``u = (-Omega2 T, Omega1 T, -dT/dt)`` (eq. 5)."""
+    ``u = (-Omega2 T, Omega1 T, -dT/dt)`` (eq. 5; ``kernels.u_of_rates``)."""
     om = np.asarray(omega_B_rad_s, dtype=float)
-    return np.stack([-om[..., 1] * T_N, om[..., 0] * T_N,
-                     -np.broadcast_to(T_dot_N_s, np.shape(om[..., 0]))], axis=-1)
+    b = om.shape[:-1]
+    T = np.broadcast_to(np.asarray(T_N, dtype=float), b).ravel()
+    Td = np.broadcast_to(np.asarray(T_dot_N_s, dtype=float), b).ravel()
+    o = om.reshape(-1, 3)
+    return np.array([kn.u_of_rates(float(o[i, 0]), float(o[i, 1]), float(T[i]), float(Td[i]))
+                     for i in range(len(o))], dtype=float).reshape(b + (3,))
 
 
 def rates_thrust_from_u(u: Array, T_N: Array | float) -> tuple[Array, Array, Array]:
-    """Inverse of eq. (5): ``(Omega1, Omega2, dT/dt) = (u2 / T, -u1 / T, -u3)``."""
-    return u[..., 1] / T_N, -u[..., 0] / T_N, -u[..., 2]
+    """Inverse of eq. (5): ``(Omega1, Omega2, dT/dt) = (u2 / T, -u1 / T, -u3)``
+    (``kernels.rates_of_u``)."""
+    uu = np.asarray(u, dtype=float)
+    b = uu.shape[:-1]
+    T = np.broadcast_to(np.asarray(T_N, dtype=float), b).ravel()
+    r = np.array([kn.rates_of_u(tuple(v), float(t)) for v, t in
+                  zip(uu.reshape(-1, 3), T, strict=True)], dtype=float).reshape(b + (3,))
+    if not b:
+        return float(r[0]), float(r[1]), float(r[2])  # type: ignore[return-value]
+    return r[..., 0], r[..., 1], r[..., 2]

@@ -16,7 +16,8 @@ ERRATA.md section 1:
   ``d(Qx)/dt = -sk(Omega) Q x + Q y + M1(x) W`` with
   ``M1(x) = L^2 [Q0 x n^T + sum_i a_i (a_i ((p_i^T x) I + p_i x^T) - pi_i x n^T) pi_i]``.
 
-Pure numpy: no I/O, no clocks.
+The arithmetic is in ``feature_kernels`` (and Lemma 3 in ``kernels.m1_k``): one copy,
+compiled with numba when installed. Pure: no I/O, no clocks.
 """
 
 from __future__ import annotations
@@ -26,11 +27,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+import companion.ibvs.feature_kernels as fk
+
 Array = NDArray[np.float64]
 
 #: Smallest accepted ``n^T p_i`` (cosine between a bearing and the plane normal). Below it
 #: the mark is at grazing incidence or behind the camera and the features are not defined.
-MIN_NORMAL_COSINE = 1e-3
+MIN_NORMAL_COSINE = fk.MIN_COS
 
 
 class FeatureError(ValueError):
@@ -57,50 +60,41 @@ def mv(A: Array, x: Array) -> Array:
     return (A @ x[..., None])[..., 0]
 
 
-def _polygon_area_one(pbar: Array, n: Array) -> float:
-    """:func:`_polygon_area_on_plane` for one polygon (``pbar`` (N, 3), ``n`` (3,)): the
-    same construction with a fraction of the numpy calls (the daemon's hot path)."""
-    r = pbar - pbar.mean(axis=0)
-    i_far = int(np.argmax(np.einsum("ij,ij->i", r, r)))
-    e1 = r[i_far] - n * float(n @ r[i_far])
-    ne1 = float(np.sqrt(e1 @ e1))
-    if not ne1 > 1e-12:
-        return 0.0
-    e1 = e1 / ne1
-    e2 = np.array([n[1] * e1[2] - n[2] * e1[1], n[2] * e1[0] - n[0] * e1[2],
-                   n[0] * e1[1] - n[1] * e1[0]])
-    xy = r @ np.stack([e1, e2], axis=1)  # (N, 2)
-    xy = xy[np.argsort(np.arctan2(xy[:, 1], xy[:, 0]))]
-    x, y = xy[:, 0], xy[:, 1]
-    return 0.5 * abs(float(x[:-1] @ y[1:] - y[:-1] @ x[1:]) + float(x[-1] * y[0] - y[-1] * x[0]))
+def _area(pts: Array, n: Array) -> float:
+    """Area of the convex polygon through ``pts`` (N, 3) on the plane of normal ``n``
+    (``feature_kernels.area_k``: ordered by angle, so independent of the marks'
+    order)."""
+    p = np.ascontiguousarray(pts, dtype=float).ravel()
+    return float(fk.area_k(p, np.ones(len(pts)), 0, len(pts), float(n[0]), float(n[1]),
+                           float(n[2])))
 
 
-def _polygon_area_on_plane(pbar: Array, n: Array) -> Array:
-    """Area of the convex polygon through the points ``pbar`` (..., N, 3) lying on a
-    plane of normal ``n`` (..., 3); the vertices are ordered by angle around their
-    centroid, so the result does not depend on the order of the marks."""
-    if pbar.ndim == 2:
-        return np.asarray(_polygon_area_one(pbar, n))
-    r = pbar - pbar.mean(axis=-2, keepdims=True)
-    # an orthonormal basis (e1, e2) of the plane, e1 along the farthest vertex
-    i_far = np.argmax(np.einsum("...ij,...ij->...i", r, r), axis=-1)
-    e1 = np.take_along_axis(r, i_far[..., None, None], axis=-2)[..., 0, :]
-    e1 = e1 - n * np.einsum("...i,...i->...", n, e1)[..., None]
-    ne1 = np.sqrt(np.einsum("...i,...i->...", e1, e1))
-    e1 = e1 / np.where(ne1 > 1e-12, ne1, 1.0)[..., None]
-    e2 = np.cross(n, e1)
-    x = np.einsum("...ij,...j->...i", r, e1)
-    y = np.einsum("...ij,...j->...i", r, e2)
-    order = np.argsort(np.arctan2(y, x), axis=-1)
-    x = np.take_along_axis(x, order, axis=-1)
-    y = np.take_along_axis(y, order, axis=-1)
-    area = 0.5 * np.abs(np.sum(x * np.roll(y, -1, axis=-1) - y * np.roll(x, -1, axis=-1),
-                               axis=-1))
-    return np.where(ne1 > 1e-12, area, 0.0)
+def _run_features(p: Array, n: Array) -> Array:
+    """``feature_kernels.features_k`` on one set of bearings or a batch (compiled, or
+    as plain Python on lists: the same numbers)."""
+    n_marks = p.shape[-2]
+    width = fk.NF0 + n_marks
+    if fk.KERNELS.compiled:
+        out = np.empty(p.shape[:-2] + (width,))
+        if p.ndim == 2:
+            fk.features_k(np.ascontiguousarray(p).ravel(), n, n_marks, out)
+        else:
+            fk.features_batch_k(p.reshape(-1, 3 * n_marks), n.reshape(-1, 3), n_marks,
+                                out.reshape(-1, width))
+        return out
+    if p.ndim == 2:
+        o = [0.0] * width
+        fk.features_k(p.ravel().tolist(), n.tolist(), n_marks, o)
+        return np.array(o)
+    rows = [[0.0] * width for _ in range(int(np.prod(p.shape[:-2])))]
+    fk.features_batch_k(p.reshape(-1, 3 * n_marks).tolist(), n.reshape(-1, 3).tolist(),
+                        n_marks, rows)
+    return np.array(rows).reshape(p.shape[:-2] + (width,))
 
 
 def compute_features(p_B: Array, n_B: Array, check: bool = True) -> Features:
-    """Features from the unit bearings ``p_B`` (..., N, 3) and the normal ``n_B`` (..., 3).
+    """Features from the unit bearings ``p_B`` (..., N, 3) and the normal ``n_B`` (..., 3)
+    (``feature_kernels.features_k``).
 
     With ``check`` (the default) it raises :class:`FeatureError` for fewer than 3 marks,
     non-finite input, a bearing or normal that is not unit length, a mark behind the
@@ -115,34 +109,37 @@ def compute_features(p_B: Array, n_B: Array, check: bool = True) -> Features:
         raise FeatureError(f"need at least 3 marks, got {p.shape[-2]}")
     if n.shape != p.shape[:-2] + (3,):
         raise FeatureError(f"target normal must have shape {p.shape[:-2] + (3,)}, got {n.shape}")
+    out = _run_features(p, n)
     if check:
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(n))):
-            raise FeatureError("bearings or target normal contain NaN or inf")
+        status = int(out[fk.F_STATUS]) if p.ndim == 2 else int(np.max(out[..., fk.F_STATUS]))
+        if status:
+            _raise_feature_error(status, p, n, out)
+    L, lam = out[..., fk.F_L], out[..., fk.F_LAM]
+    mat = p.shape[:-2] + (3, 3)
+    return Features(p_B=p, n_B=n, a_i=out[..., fk.F_A:], L=float(L) if p.ndim == 2 else L,
+                    q=out[..., fk.F_Q:fk.F_Q + 3],
+                    Q0=out[..., fk.F_Q0:fk.F_Q0 + 9].reshape(mat),
+                    Q=out[..., fk.F_QM:fk.F_QM + 9].reshape(mat),
+                    lambda_min_Q=float(lam) if p.ndim == 2 else lam)
+
+
+def _raise_feature_error(status: int, p: Array, n: Array, out: Array) -> None:
+    """The named reason of a failed check, in the checks' order."""
+    if status & fk.BAD_FINITE:
+        raise FeatureError("bearings or target normal contain NaN or inf")
+    if status & fk.BAD_BEARING_NORM:
         norms = np.sqrt(np.einsum("...ij,...ij->...i", p, p))
-        if np.any(np.abs(norms - 1.0) > 1e-6):
-            raise FeatureError(f"bearings must be unit vectors (norms {norms})")
-        if np.any(np.abs(np.sqrt(np.einsum("...i,...i->...", n, n)) - 1.0) > 1e-6):
-            raise FeatureError("target normal must be a unit vector")
-    a = np.einsum("...ij,...j->...i", p, n)
-    if check and np.any(a < MIN_NORMAL_COSINE):
+        raise FeatureError(f"bearings must be unit vectors (norms {norms})")
+    if status & fk.BAD_NORMAL_NORM:
+        raise FeatureError("target normal must be a unit vector")
+    a = out[..., fk.F_A:]
+    if status & fk.BAD_BEHIND:
         raise FeatureError(
             f"mark(s) {np.flatnonzero(a < MIN_NORMAL_COSINE).tolist()} behind the camera "
             f"or at grazing incidence (n^T p = {a.round(4).tolist()})"
         )
-    pbar = p / np.where(a > MIN_NORMAL_COSINE, a, MIN_NORMAL_COSINE)[..., None]
-    S = _polygon_area_on_plane(pbar, n)
-    if check and not np.all(S > 1e-12):
-        raise FeatureError(f"degenerate target image (area {S:.3g})")
-    L = np.sqrt(np.maximum(S, 1e-300))
-    q = p.sum(axis=-2) - n * np.log(L)[..., None]
-    # Q0 = sum a_i (I - p_i p_i^T) + n n^T
-    Q0 = (a.sum(axis=-1)[..., None, None] * np.eye(3)
-          - np.einsum("...i,...ij,...ik->...jk", a, p, p) + n[..., :, None] * n[..., None, :])
-    Q = L[..., None, None] * Q0
-    lam_min = np.linalg.eigvalsh(Q)[..., 0]
-    if p.ndim == 2:
-        L, lam_min = float(L), float(lam_min)
-    return Features(p_B=p, n_B=n, a_i=a, L=L, q=q, Q0=Q0, Q=Q, lambda_min_Q=lam_min)
+    S = out[..., fk.F_S]
+    raise FeatureError(f"degenerate target image (area {S:.3g})")
 
 
 def features_valid(f: Features) -> Array:
@@ -153,21 +150,19 @@ def features_valid(f: Features) -> Array:
 
 
 def M1(f: Features, x: Array) -> Array:
-    """Lemma 3 matrix ``M1(x)`` (ERRATA section 1), linear in ``x`` (batched)."""
-    p, n, a = f.p_B, f.n_B, f.a_i
-    px = np.einsum("...ij,...j->...i", p, x)  # (..., N)
-    pix = x[..., None, :] - p * px[..., None]  # pi_i x
-    pin = n[..., None, :] - p * a[..., None]  # pi_i n
-    a2 = a * a
-    # sum a_i^2 (p_i^T x) pi_i
-    T1 = (np.sum(a2 * px, axis=-1)[..., None, None] * np.eye(3)
-          - np.einsum("...i,...ij,...ik->...jk", a2 * px, p, p))
-    # sum a_i^2 p_i (pi_i x)^T   (x^T pi_i = (pi_i x)^T)
-    T2 = np.einsum("...i,...ij,...ik->...jk", a2, p, pix)
-    # sum a_i (pi_i x) (pi_i n)^T
-    T3 = np.einsum("...i,...ij,...ik->...jk", a, pix, pin)
-    L2 = (np.asarray(f.L) ** 2)[..., None, None]
-    return L2 * (mv(f.Q0, x)[..., :, None] * n[..., None, :] + T1 + T2 - T3)
+    """Lemma 3 matrix ``M1(x)`` (ERRATA section 1), linear in ``x`` (batched);
+    ``kernels.m1_k``."""
+    import companion.ibvs.kernels as kn
+    from companion.ibvs.law import pack_measurement
+
+    m = pack_measurement(0.0, 0.0, np.eye(3), f, np.zeros(3))
+    n_marks = np.shape(f.p_B)[-2]
+    xx = np.asarray(x, dtype=float)
+    batch = np.broadcast_shapes(m.shape[:-1], xx.shape[:-1])
+    m2 = np.broadcast_to(m, batch + m.shape[-1:]).reshape(-1, m.shape[-1])
+    x2 = np.broadcast_to(xx, batch + (3,)).reshape(-1, 3)
+    out = [kn.m1_k(m2[i], n_marks, tuple(x2[i])) for i in range(len(m2))]
+    return np.array(out, dtype=float).reshape(batch + (3, 3))
 
 
 def bearings_from_points(P_W_m: Array, xi_W_m: Array, R_WB: Array) -> Array:
@@ -185,7 +180,7 @@ def image_length_scale(P_W_m: Array) -> float:
     c = P.mean(axis=0)
     _u, _s, vt = np.linalg.svd(P - c)
     n = vt[2]
-    return float(np.sqrt(_polygon_area_on_plane(P, n)))
+    return float(np.sqrt(_area(P, n)))
 
 
 def derotate_bearings(p_B_capture: Array, R_WB_capture: Array, R_WB_now: Array) -> Array:

@@ -18,7 +18,7 @@ and stays inside its limits; the adaptation of ``rho^`` and ``a^`` is frozen whi
 command saturates; parameter projection keeps ``rho^`` and ``a^`` in configured positive
 intervals (``a^`` crossing zero was seen to break the law on a realistic plant).
 
-Pure numpy.
+Pure: the arithmetic is in ``law_kernels`` (compiled with numba when installed).
 """
 
 from __future__ import annotations
@@ -29,24 +29,17 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+import companion.ibvs.kernels as kn
+import companion.ibvs.law_kernels as lk
 from companion.frames import E3
-from companion.ibvs.backstepping import (
-    ControlGains,
-    LawTerms,
-    law_terms,
-    rates_thrust_from_u,
-    u_from_rates_thrust,
-)
-from companion.ibvs.features import Features, mv
+from companion.ibvs.backstepping import ControlGains, LawTerms
+from companion.ibvs.features import Features
 from companion.ibvs.observer import (
     FilterState,
     GainCoefficients,
     ObserverGains,
     gain_coefficients,
-    gain_matrices,
-    held_body_input,
     initial_filter_state,
-    propagate_filter,
 )
 
 Array = NDArray[np.float64]
@@ -93,9 +86,14 @@ class LawParams:
     max_prediction_s: float = 0.0
     nominal_dt_s: float = 0.02  # expected setpoint period (the thrust is sent mid-ramp)
     coeffs: GainCoefficients = field(init=False, repr=False)
+    packed: Array = field(init=False, repr=False)  # the kernels' P_* layout
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "coeffs", gain_coefficients(self.observer))
+        c = gain_coefficients(self.observer)
+        object.__setattr__(self, "coeffs", c)
+        object.__setattr__(self, "packed", kn.pack_params(
+            self.control, c, self.limits, self.projection, self.yaw_gain_1_s,
+            self.yaw_sp_rad, self.max_prediction_s, self.nominal_dt_s, self.b_star_W))
 
     @property
     def hover_thrust_N(self) -> float:
@@ -124,23 +122,93 @@ class RateThrustSetpoint:
 
 @dataclass(frozen=True)
 class LawState:
-    """Controller state between steps (body frame of the previous step)."""
+    """Controller state between steps (body frame of the previous step), packed in the
+    kernels' layout (``companion.ibvs.kernels``, ``S_*``): ``v`` is (NS,) for one
+    vehicle, (..., NS) for a batch. The fields are views of it."""
 
-    t_s: float
-    R_WB: Array
-    filt: FilterState
-    rho_hat: float
-    a_hat: float
-    T_N: float
-    # held over the next interval (zero-order hold)
-    q: Array
-    Q: Array
-    A: tuple[Array, Array, Array]  # observer gains (11) at Q
-    q_star: Array
-    omega_applied_B_rad_s: Array  # saturated rate command held over the next interval
-    T_dot_N_s: float
-    rho_dot: float
-    a_dot: float
+    v: Array
+
+    def _vec(self, i: int, n: int) -> Array:
+        return self.v[..., i:i + n]
+
+    def _mat(self, i: int) -> Array:
+        return self.v[..., i:i + 9].reshape(self.v.shape[:-1] + (3, 3))
+
+    @property
+    def t_s(self) -> float:
+        return float(self.v[..., kn.S_T].flat[0])
+
+    @property
+    def R_WB(self) -> Array:
+        return self._mat(kn.S_R)
+
+    @property
+    def filt(self) -> FilterState:
+        return FilterState(self.v[..., kn.S_X:kn.S_X + 18].reshape(self.v.shape[:-1] + (6, 3)))
+
+    @property
+    def rho_hat(self) -> Array | float:
+        return _scalar(self.v[..., kn.S_RHO])
+
+    @property
+    def a_hat(self) -> Array | float:
+        return _scalar(self.v[..., kn.S_A])
+
+    @property
+    def T_N(self) -> Array | float:
+        return _scalar(self.v[..., kn.S_TN])
+
+    @property
+    def q(self) -> Array:
+        """The measurement held over the next interval (zero-order hold)."""
+        return self._vec(kn.S_Q, 3)
+
+    @property
+    def Q(self) -> Array:
+        return self._mat(kn.S_QM)
+
+    @property
+    def q_star(self) -> Array:
+        return self._vec(kn.S_QSTAR, 3)
+
+    @property
+    def omega_applied_B_rad_s(self) -> Array:
+        """The saturated rate command held over the next interval."""
+        return self._vec(kn.S_OM, 3)
+
+    @property
+    def T_dot_N_s(self) -> Array | float:
+        return _scalar(self.v[..., kn.S_TDOT])
+
+    @property
+    def rho_dot(self) -> Array | float:
+        return _scalar(self.v[..., kn.S_RHODOT])
+
+    @property
+    def a_dot(self) -> Array | float:
+        return _scalar(self.v[..., kn.S_ADOT])
+
+    def updated(self, **fields: object) -> LawState:
+        """The same state with some fields replaced (``dataclasses.replace`` of the
+        unpacked fields): ``s.updated(rho_hat=1.2, filt=FilterState(x))``."""
+        v = np.array(self.v)
+        for name, value in fields.items():
+            if name not in _SLOTS:
+                raise TypeError(f"LawState has no field {name!r}")
+            i, n = _SLOTS[name]
+            a = np.asarray(value.x if isinstance(value, FilterState) else value, dtype=float)
+            if n == 1:
+                v[..., i] = a
+            else:  # a vector (..., 3), a matrix (..., 3, 3) or the filter (..., 6, 3)
+                v[..., i:i + n] = a.reshape(a.shape[:a.ndim - (1 if n == 3 else 2)] + (n,))
+        return LawState(v)
+
+
+#: the packed slots of LawState's fields: (offset, length)
+_SLOTS = {"t_s": (kn.S_T, 1), "R_WB": (kn.S_R, 9), "filt": (kn.S_X, 18), "rho_hat": (kn.S_RHO, 1),
+          "a_hat": (kn.S_A, 1), "T_N": (kn.S_TN, 1), "q": (kn.S_Q, 3), "Q": (kn.S_QM, 9),
+          "q_star": (kn.S_QSTAR, 3), "omega_applied_B_rad_s": (kn.S_OM, 3),
+          "T_dot_N_s": (kn.S_TDOT, 1), "rho_dot": (kn.S_RHODOT, 1), "a_dot": (kn.S_ADOT, 1)}
 
 
 @dataclass(frozen=True)
@@ -157,51 +225,8 @@ class LawError(ValueError):
     """The step cannot produce a valid command (the reason is named)."""
 
 
-def _T(R: Array) -> Array:
-    return np.swapaxes(R, -1, -2)
-
-
 def _scalar(x: Array) -> Array | float:
     return float(x) if np.ndim(x) == 0 else x
-
-
-def _frozen(sat: Array | bool, rate: Array | float) -> Array | float:
-    """The adaptation rate, frozen (zero) while a command saturates."""
-    if np.ndim(sat) == 0:
-        return 0.0 if sat else float(rate)
-    return np.where(sat, 0.0, rate)
-
-
-def _saturate(om1: Array, om2: Array, T_dot: Array, T: Array,
-              lim: Limits) -> tuple[Array, Array, Array, Array]:
-    """Limit the rate pair (scaled together), |dT/dt| and T at its bounds; returns the
-    limited commands and the saturation flag. Plain floats for one vehicle (fast)."""
-    if np.ndim(T) == 0:
-        o1, o2, td, t = float(om1), float(om2), float(T_dot), float(T)
-        n = math.hypot(o1, o2)
-        sat = n > lim.rate_max_rad_s
-        if sat:
-            o1, o2 = o1 * lim.rate_max_rad_s / n, o2 * lim.rate_max_rad_s / n
-        if abs(td) > lim.thrust_rate_max_N_s:
-            td, sat = math.copysign(lim.thrust_rate_max_N_s, td), True
-        if (t >= lim.thrust_max_N and td > 0.0) or (t <= lim.thrust_min_N and td < 0.0):
-            td, sat = 0.0, True
-        return o1, o2, td, sat  # type: ignore[return-value]
-    rate_norm = np.hypot(om1, om2)
-    sat_rate = rate_norm > lim.rate_max_rad_s
-    scale = np.where(sat_rate, lim.rate_max_rad_s / np.maximum(rate_norm, 1e-300), 1.0)
-    sat_trate = np.abs(T_dot) > lim.thrust_rate_max_N_s
-    T_dot = np.clip(T_dot, -lim.thrust_rate_max_N_s, lim.thrust_rate_max_N_s)
-    at_bound = ((lim.thrust_max_N <= T) & (T_dot > 0.0)) | ((lim.thrust_min_N >= T)
-                                                           & (T_dot < 0.0))
-    return (om1 * scale, om2 * scale, np.where(at_bound, 0.0, T_dot),
-            sat_rate | sat_trate | at_bound)
-
-
-def _clip(x: Array | float, lo: float, hi: float) -> Array | float:
-    if np.ndim(x) == 0:
-        return min(max(float(x), lo), hi)
-    return np.clip(x, lo, hi)
 
 
 def init_state(
@@ -211,45 +236,65 @@ def init_state(
     """Controller state at engage: small observer errors (paper section 4), thrust ``T0``
     (the measured hover thrust), and the initial adaptive estimates. Batched inputs
     (leading dimensions on the features and attitude) give a batched state."""
-    R = inp.R_WB
+    R = np.asarray(inp.R_WB, dtype=float)
     batch = R.shape[:-2]
-    f_B = -T0_N * E3 + params.mass_kg * params.gravity_m_s2 * (_T(R) @ E3)
+    RT = np.swapaxes(R, -1, -2)
+    f_B = -T0_N * E3 + params.mass_kg * params.gravity_m_s2 * (RT @ E3)
     mV = None if v_B_m_s is None else params.mass_kg * np.asarray(v_B_m_s, dtype=float)
     filt = initial_filter_state(inp.features.q, f_B, mV)
-    full = (lambda v: _scalar(np.full(batch, v, dtype=float)))  # noqa: E731
-    return LawState(
-        t_s=inp.t_s, R_WB=R.copy(), filt=filt, rho_hat=full(rho_hat0), a_hat=full(a_hat0),
-        T_N=full(T0_N), q=inp.features.q, Q=inp.features.Q,
-        A=gain_matrices(params.coeffs, inp.features.Q), q_star=_T(R) @ params.b_star_W,
-        omega_applied_B_rad_s=np.zeros(batch + (3,)), T_dot_N_s=full(0.0), rho_dot=full(0.0),
-        a_dot=full(0.0),
-    )
+    v = np.zeros(batch + (kn.NS,))
+    v[..., kn.S_T] = inp.t_s
+    v[..., kn.S_R:kn.S_R + 9] = R.reshape(batch + (9,))
+    v[..., kn.S_X:kn.S_X + 18] = filt.x.reshape(batch + (18,))
+    v[..., kn.S_RHO] = rho_hat0
+    v[..., kn.S_A] = a_hat0
+    v[..., kn.S_TN] = T0_N
+    v[..., kn.S_Q:kn.S_Q + 3] = inp.features.q
+    v[..., kn.S_QM:kn.S_QM + 9] = np.asarray(inp.features.Q).reshape(batch + (9,))
+    v[..., kn.S_QSTAR:kn.S_QSTAR + 3] = RT @ params.b_star_W
+    return LawState(v)
 
 
-def _propagate(s: LawState, dt: float, p: LawParams) -> tuple[FilterState, Array, Array, Array]:
-    """Advance the controller states over ``dt`` in the previous body frame."""
-    A = s.A
-    # the input really applied over the interval (eq. 5): held rates, thrust ramping at
-    # the held dT/dt, taken at the interval's midpoint (exact for u3, O(dt^2) for u1, u2)
-    u = u_from_rates_thrust(s.omega_applied_B_rad_s, s.T_N + 0.5 * dt * s.T_dot_N_s,
-                            s.T_dot_N_s)
-    u = held_body_input(u, s.omega_applied_B_rad_s, dt)
-    filt = propagate_filter(s.filt, s.q, s.Q, A, u, dt)
-    # rho^: Heun (trapezoid) with delta1 held, eps1 at both ends (eq. 29)
-    delta1 = s.q - s.q_star
-    eps1_end = filt.W1 - p.control.k1 * (filt.q1 - s.q_star)
-    rho_dot_end = -p.control.kappa_rho * np.einsum("...i,...i->...", delta1,
-                                                   mv(s.Q, eps1_end))
-    rho_dot_end = np.where(np.asarray(s.rho_dot) != 0.0, rho_dot_end, 0.0)  # frozen stays
-    if np.ndim(rho_dot_end) == 0:
-        rho_dot_end = float(rho_dot_end)
-    rho = s.rho_hat + 0.5 * dt * (s.rho_dot + rho_dot_end)
-    a = s.a_hat + dt * s.a_dot  # eq. (39), slow: explicit Euler
-    pr = p.projection
-    rho = _clip(rho, pr.rho_min, pr.rho_max)
-    a = _clip(a, pr.a_min, pr.a_max)
-    T = _clip(s.T_N + dt * s.T_dot_N_s, p.limits.thrust_min_N, p.limits.thrust_max_N)
-    return filt, rho, a, T
+def pack_measurement(t_s: float, age_s: float, R_WB: Array, f: Features,
+                     omega_B_rad_s: Array) -> Array:
+    """The kernels' measurement layout (``M_*``, then the bearings and ``a_i``):
+    (NM,) for one vehicle, (..., NM) for a batch."""
+    p = np.asarray(f.p_B, dtype=float)
+    batch = p.shape[:-2]
+    if not batch:
+        return np.concatenate(((t_s, age_s), np.ravel(R_WB), f.q, np.ravel(f.Q),
+                               np.ravel(f.Q0), f.n_B, (f.L,), np.ravel(omega_B_rad_s),
+                               p.ravel(), f.a_i))
+    parts = [np.full(batch + (1,), t_s), np.full(batch + (1,), age_s),
+             np.broadcast_to(R_WB, batch + (3, 3)).reshape(batch + (9,)), f.q,
+             np.asarray(f.Q).reshape(batch + (9,)), np.asarray(f.Q0).reshape(batch + (9,)),
+             f.n_B, np.asarray(f.L, dtype=float).reshape(batch + (1,)),
+             np.broadcast_to(omega_B_rad_s, batch + (3,)), p.reshape(batch + (-1,)),
+             f.a_i]
+    return np.concatenate([np.broadcast_to(x, batch + np.shape(x)[-1:]) for x in parts],
+                          axis=-1)
+
+
+def run_step_kernel(state_v: Array, m: Array, prm: Array) -> Array:
+    """:func:`companion.ibvs.law_kernels.step_k` on packed arrays (one vehicle, or a
+    batch row by row): compiled, or as plain Python on lists (same numbers)."""
+    n_marks = (m.shape[-1] - kn.NM0) // 4
+    if lk.KERNELS.compiled:
+        out = np.empty(m.shape[:-1] + (kn.NO,))
+        if m.ndim == 1:
+            lk.step_k(state_v, m, prm, n_marks, out)
+        else:
+            lk.step_batch_k(state_v.reshape(-1, kn.NS), m.reshape(-1, m.shape[-1]), prm,
+                            n_marks, out.reshape(-1, kn.NO))
+        return out
+    if m.ndim == 1:
+        o = [0.0] * kn.NO
+        lk.step_k(state_v.tolist(), m.tolist(), prm.tolist(), n_marks, o)
+        return np.array(o)
+    rows = [[0.0] * kn.NO for _ in range(int(np.prod(m.shape[:-1])))]
+    lk.step_batch_k(state_v.reshape(-1, kn.NS).tolist(), m.reshape(-1, m.shape[-1]).tolist(),
+                    prm.tolist(), n_marks, rows)
+    return np.array(rows).reshape(m.shape[:-1] + (kn.NO,))
 
 
 def prediction_horizon_s(age_s: float, p: LawParams) -> float:
@@ -261,25 +306,28 @@ def prediction_horizon_s(age_s: float, p: LawParams) -> float:
 def predicted_q(f: Features, filt: FilterState, a_hat: Array | float, tau_s: float
                 ) -> Array:
     """The measurement ``q`` of a frame captured ``tau_s`` ago, predicted to now
-    (docs/derivation.md section 9). The bearings are already in the current body frame
-    (derotated by the attitude at capture), so only the translation remains: with
-    ``dq/dt = -sk(Omega) q - Q W`` and ``dW/dt = -sk(Omega) W + F`` (section 2),
-    ``q(t) = q(t - tau) - Q (tau W(t) - tau^2/2 F(t)) + O(tau^3)``, with the observer's
-    estimates ``W^ = W1 + a^ W2``, ``F^ = F1 + a^ F2`` (eq. 8, at ``t``). ``tau_s = 0``
-    gives ``f.q`` itself (the paper's step, bit for bit)."""
-    if tau_s <= 0.0:
-        return f.q
-    c = 0.5 * tau_s * tau_s
-    if np.ndim(a_hat) == 0:  # one vehicle: the rows W1, W2, F1, F2 weighted at once
-        a = float(a_hat)
-        return f.q - f.Q @ (np.array([tau_s, tau_s * a, -c, -c * a]) @ filt.x[2:6])
-    a_v = np.asarray(a_hat, dtype=float)[..., None]
-    d = tau_s * (filt.W1 + a_v * filt.W2) - c * (filt.F1 + a_v * filt.F2)
-    return f.q - mv(f.Q, d)
+    (docs/derivation.md section 9; ``law_kernels.predict_k``). The bearings are already
+    in the current body frame (derotated by the attitude at capture), so only the
+    translation remains: with ``dq/dt = -sk(Omega) q - Q W`` and ``dW/dt = -sk(Omega) W +
+    F`` (section 2), ``q(t) = q(t - tau) - Q (tau W(t) - tau^2/2 F(t)) + O(tau^3)``, with
+    the observer's estimates ``W^ = W1 + a^ W2``, ``F^ = F1 + a^ F2`` (eq. 8, at ``t``).
+    ``tau_s = 0`` gives ``f.q`` itself (the paper's step, bit for bit)."""
+    q, Q, x = np.asarray(f.q, dtype=float), np.asarray(f.Q, dtype=float), filt.x
+    batch = q.shape[:-1]
+    a_v = np.broadcast_to(np.asarray(a_hat, dtype=float), batch)
+    q2, Q2, x2 = q.reshape(-1, 3), Q.reshape(-1, 9), x.reshape(-1, 18)
+    out = [lk.predict_k(tuple(q2[i]), tuple(Q2[i]), x2[i], 0, float(a_v.flat[i]),
+                        float(tau_s)) for i in range(len(q2))]
+    return np.array(out, dtype=float).reshape(batch + (3,))
+
+
+_STATUS = ((kn.BAD_ATTITUDE, "attitude contains NaN or inf"),
+           (kn.BAD_FEATURES, "features contain NaN or inf"))
 
 
 def step(s: LawState, inp: LawInput, p: LawParams, check: bool = True) -> LawOutput:
-    """Advance the state to ``inp.t_s`` and compute the setpoint there.
+    """Advance the state to ``inp.t_s`` and compute the setpoint there
+    (``law_kernels.step_k``; this module's docstring).
 
     Raises :class:`LawError` on a time step that is negative, non-finite or longer than
     ``max_dt_s``, on non-finite inputs, and (with ``check``) on a non-finite result: the
@@ -287,77 +335,48 @@ def step(s: LawState, inp: LawInput, p: LawParams, check: bool = True) -> LawOut
     the autopilot. Batch users pass ``check=False`` and screen non-finite entries.
     """
     dt = inp.t_s - s.t_s
-    if not np.isfinite(dt) or dt < 0.0:
+    if not math.isfinite(dt) or dt < 0.0:
         raise LawError(f"time went backwards or is not finite (dt = {dt})")
     if dt > p.max_dt_s:
         raise LawError(f"gap of {dt:.3f} s since the last step exceeds {p.max_dt_s} s")
-    R = inp.R_WB
-    if check and not np.all(np.isfinite(R)):
-        raise LawError("attitude contains NaN or inf")
     f = inp.features
+    m = pack_measurement(inp.t_s, inp.age_s, inp.R_WB, f, inp.omega_B_rad_s)
+    out = run_step_kernel(s.v, m, p.packed)
     if check:
-        if not (np.all(np.isfinite(f.q)) and np.all(np.isfinite(f.Q))):
-            raise LawError("features contain NaN or inf")
-        if not np.all(np.asarray(f.lambda_min_Q) > 0.0):
-            raise LawError(f"Q is not positive definite (lambda_min = {f.lambda_min_Q:.3g})")
-        if not np.all(np.isfinite(inp.omega_B_rad_s)):
-            raise LawError("gyro rates contain NaN or inf")
-        if not math.isfinite(inp.age_s):
-            raise LawError(f"frame age is not finite ({inp.age_s})")
-    if dt > 0.0:
-        filt, rho, a, T = _propagate(s, dt, p)
-        filt = filt.rotated(_T(R) @ s.R_WB)
-    else:
-        filt, rho, a, T = s.filt, s.rho_hat, s.a_hat, s.T_N
-
-    # a delayed frame's measurement, predicted to t (docs/derivation.md section 9): the
-    # observer's innovation and the law both use it, and the filter holds it next
-    q = predicted_q(f, filt, a, prediction_horizon_s(inp.age_s, p))
-    q_star = _T(R) @ p.b_star_W
-    Q_inv = np.linalg.inv(f.Q) if p.coeffs.uses_Q_inverse else None
-    A = gain_matrices(p.coeffs, f.Q, Q_inv)
-    terms = law_terms(f, filt, q_star, rho, a, A, p.coeffs, p.control, Q_inv, q=q)
-
-    # input mapping (eq. 5) and saturation (the rate pair is scaled together)
-    om1, om2, T_dot, sat = _saturate(*rates_thrust_from_u(terms.u, T), T, p.limits)
-    lim = p.limits
-    if p.yaw_sp_rad is not None and np.ndim(T) == 0:
-        err = (p.yaw_sp_rad - math.atan2(R[1, 0], R[0, 0]) + math.pi) % (2.0 * math.pi) - math.pi
-        om3 = min(max(p.yaw_gain_1_s * err, -lim.yaw_rate_max_rad_s), lim.yaw_rate_max_rad_s)
-    elif p.yaw_sp_rad is not None:
-        yaw = np.arctan2(R[..., 1, 0], R[..., 0, 0])
-        err = (p.yaw_sp_rad - yaw + np.pi) % (2.0 * np.pi) - np.pi
-        om3 = np.clip(p.yaw_gain_1_s * err, -lim.yaw_rate_max_rad_s, lim.yaw_rate_max_rad_s)
-    else:
-        om3 = np.zeros_like(om1)
-    if np.ndim(T) == 0:
-        omega_sp = np.array([om1, om2, om3])
-    else:
-        omega_sp = np.stack(np.broadcast_arrays(om1, om2, om3), axis=-1)
-    if check and not (np.all(np.isfinite(omega_sp)) and np.all(np.isfinite(T))
-                      and np.all(np.isfinite(terms.u))):
-        raise LawError("the law produced a non-finite command")
-
-    new_state = LawState(
-        t_s=inp.t_s, R_WB=R, filt=filt, rho_hat=_scalar(rho), a_hat=_scalar(a),
-        T_N=_scalar(T), q=q, Q=f.Q, A=A, q_star=q_star, omega_applied_B_rad_s=omega_sp,
-        T_dot_N_s=_scalar(T_dot), rho_dot=_frozen(sat, terms.rho_dot),
-        a_dot=_frozen(sat, terms.a_dot),
-    )
-    # The autopilot holds the thrust until the next setpoint while the law's T ramps at
-    # dT/dt: sending the ramp's midpoint over the coming period makes the thrust that
-    # acts match the model's on average (the filter integrates the ramp).
-    T_send = _clip(T + 0.5 * p.nominal_dt_s * T_dot, lim.thrust_min_N, lim.thrust_max_N)
-    a_v = np.asarray(a)[..., None]
+        single = out.ndim == 1
+        status = int(out[kn.O_STATUS]) if single else int(np.max(out[..., kn.O_STATUS]))
+        lam = f.lambda_min_Q
+        if status or not math.isfinite(inp.age_s) or not (
+                lam > 0.0 if single else np.all(np.asarray(lam) > 0.0)):
+            _raise_on_status(status, f, inp)
+    sat = out[..., kn.O_SAT] > 0.5
     return LawOutput(
-        setpoint=RateThrustSetpoint(t_s=inp.t_s, omega_B_rad_s=omega_sp,
-                                    thrust_N=_scalar(T_send)),
-        state=new_state,
-        terms=terms,
+        setpoint=RateThrustSetpoint(t_s=inp.t_s, omega_B_rad_s=out[..., kn.O_OMEGA:kn.O_OMEGA + 3],
+                                    thrust_N=_scalar(out[..., kn.O_TSEND])),
+        state=LawState(out[..., kn.O_STATE:kn.O_STATE + kn.NS]),
+        terms=LawTerms(out[..., kn.O_TERMS:kn.O_TERMS + kn.NT]),
         saturated=bool(sat) if np.ndim(sat) == 0 else sat,
-        W_hat=filt.W1 + a_v * filt.W2,
-        F_hat=filt.F1 + a_v * filt.F2,
+        W_hat=out[..., kn.O_WHAT:kn.O_WHAT + 3],
+        F_hat=out[..., kn.O_FHAT:kn.O_FHAT + 3],
     )
+
+
+def _raise_on_status(status: int, f: Features, inp: LawInput) -> None:
+    """The step's checks, in order: inputs first, then the result."""
+    for bit, msg in _STATUS:
+        if status & bit:
+            raise LawError(msg)
+    if not np.all(np.asarray(f.lambda_min_Q) > 0.0):
+        raise LawError(f"Q is not positive definite (lambda_min = {f.lambda_min_Q:.3g})")
+    if status & kn.BAD_GYRO:
+        raise LawError("gyro rates contain NaN or inf")
+    if not math.isfinite(inp.age_s):
+        raise LawError(f"frame age is not finite ({inp.age_s})")
+    if status & kn.BAD_STIFF:
+        raise LawError(f"the observer is too stiff to integrate over this step (more than "
+                       f"{kn.MAX_SUBSTEPS} sub-steps)")
+    if status & kn.BAD_COMMAND:
+        raise LawError("the law produced a non-finite command")
 
 
 def safe_setpoint(t_s: float, hover_thrust_N: float) -> RateThrustSetpoint:

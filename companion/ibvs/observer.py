@@ -19,7 +19,8 @@ for both filter halves. We step them with the 4th-order Taylor polynomial of
 accurate to ~1e-7 per step and unconditionally stable from 20 Hz to 500 Hz and with
 irregular ``dt``.
 
-Pure numpy.
+The arithmetic of the gains, the propagation and the held input is in
+``companion.ibvs.kernels`` (one copy; these functions wrap it for numpy arrays).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.frames import exp_so3
+import companion.ibvs.kernels as kn
 from companion.ibvs.features import mv
 
 Array = NDArray[np.float64]
@@ -105,19 +106,21 @@ def gain_coefficients(g: ObserverGains) -> GainCoefficients:
     )
 
 
-_EYE3 = np.eye(3)
-
-
 def gain_matrices(c: GainCoefficients, Q: Array,
                   Q_inv: Array | None = None) -> tuple[Array, Array, Array]:
-    """``(A1, A2, A3)`` for the current ``Q`` (``Q_inv``: its inverse, if at hand)."""
-    A1 = c.alpha1 * _EYE3 + c.beta1 * Q
-    A2 = c.alpha2 * _EYE3 + c.beta2 * Q
-    A3 = c.alpha3 * _EYE3 + c.beta3 * Q
+    """``(A1, A2, A3)`` for the current ``Q`` (``Q_inv``: its inverse, if at hand);
+    ``kernels.gain_k``."""
+    Q = np.asarray(Q, dtype=float)
+    batch = Q.shape[:-2]
+    Q2 = Q.reshape(-1, 9)
     if c.uses_Q_inverse:
-        Qi = np.linalg.inv(Q) if Q_inv is None else Q_inv
-        A1, A2, A3 = A1 + c.c1 * Qi, A2 + c.c2 * Qi, A3 + c.c3 * Qi
-    return A1, A2, A3
+        Qi = (np.linalg.inv(Q) if Q_inv is None else np.asarray(Q_inv)).reshape(-1, 9)
+    else:
+        Qi = np.zeros_like(Q2)
+    prm = kn.pack_params(None, c)
+    A = np.array([[kn.gain_k(prm, j, tuple(Q2[i]), tuple(Qi[i])) for i in range(len(Q2))]
+                  for j in range(3)], dtype=float)
+    return tuple(A[j].reshape(batch + (3, 3)) for j in range(3))  # type: ignore[return-value]
 
 
 def check_conditions_12(g: ObserverGains, sigma: float) -> list[str]:
@@ -205,55 +208,39 @@ def filter_derivative(
     return FilterState(d)
 
 
-def _system_matrix(Q: Array, A: tuple[Array, Array, Array]) -> Array:
-    A1, A2, A3 = A
-    M = np.zeros(Q.shape[:-2] + (9, 9))
-    M[..., 0:3, 0:3] = A1
-    M[..., 0:3, 3:6] = -Q
-    M[..., 3:6, 0:3] = A2
-    M[..., 3:6, 6:9] = np.eye(3)
-    M[..., 6:9, 0:3] = A3
-    return M
-
-
 def propagate_filter(
     st: FilterState, q: Array, Q: Array, A: tuple[Array, Array, Array], u: Array,
     dt_s: float,
 ) -> FilterState:
     """Advance the non-rotational part of (10a-f) by ``dt_s`` with ``q``, ``Q`` and ``u``
-    held, in a frame fixed over the step (see the module docstring)."""
-    A1, A2, A3 = A
-    M = _system_matrix(Q, A)
-    norm = float(np.abs(M).sum(axis=-1).max())
-    n_sub = max(1, int(np.ceil(norm * dt_s / 0.25)))
-    h = dt_s / n_sub
-    # Taylor-4 of expm(M h) and of int_0^h expm(M s) ds (Horner form)
-    Mh = M * h
-    eye9 = np.eye(9)
-    Phi = eye9 + Mh @ (eye9 + Mh @ (eye9 + Mh @ (eye9 + Mh / 4.0) / 3.0) / 2.0)
-    Gam = h * (eye9 + Mh @ (eye9 + Mh @ (eye9 + Mh @ (eye9 + Mh / 5.0) / 4.0) / 3.0) / 2.0)
-    # half 1 (q1, W1, F1): input -[A1; A2; A3] q ; half 2 (q2, W2, F2): input [0; 0; u]
-    b1 = -np.concatenate([mv(A1, q), mv(A2, q), mv(A3, q)], axis=-1)
-    b2 = np.concatenate([np.zeros(u.shape[:-1] + (6,)), u], axis=-1)
-    batch = st.x.shape[:-2]
-    x1 = st.x[..., 0::2, :].reshape(batch + (9,))
-    x2 = st.x[..., 1::2, :].reshape(batch + (9,))
-    X = np.stack([x1, x2], axis=-1)  # (..., 9, 2)
-    G = Gam @ np.stack([b1, b2], axis=-1)
-    for _ in range(n_sub):
-        X = Phi @ X + G
-    out = np.empty(batch + (6, 3))
-    out[..., 0::2, :] = X[..., 0].reshape(batch + (3, 3))
-    out[..., 1::2, :] = X[..., 1].reshape(batch + (3, 3))
-    return FilterState(out)
+    held, in a frame fixed over the step (see the module docstring; each vehicle of a
+    batch sub-steps by its own ``|M|``): ``kernels.propagate_k``."""
+    x = st.x
+    batch = x.shape[:-2]
+
+    def rows(a: Array, n: int) -> Array:
+        return np.broadcast_to(np.asarray(a, dtype=float),
+                               batch + ((3,) if n == 3 else (3, 3))).reshape(-1, n)
+
+    x2, q2, Q2, u2 = x.reshape(-1, 18), rows(q, 3), rows(Q, 9), rows(u, 3)
+    A2 = [rows(Ai, 9) for Ai in A]
+    out = np.empty_like(x2)
+    for i in range(len(x2)):
+        kn.propagate_k(x2[i], 0, tuple(q2[i]), tuple(Q2[i]), tuple(A2[0][i]), tuple(A2[1][i]),
+                      tuple(A2[2][i]), tuple(u2[i]), float(dt_s), out[i], 0)
+    return FilterState(out.reshape(batch + (6, 3)))
 
 
 def held_body_input(u_B: Array, omega_B_rad_s: Array, dt_s: float) -> Array:
     """The body-fixed input ``u`` (thrust along body z) held over a step, expressed in
     the frame fixed at the step's start: it turns with the body, so its average over the
     step is ``exp(sk(Omega) dt/2) u`` to O(dt^2) (holding it fixed would leave an O(dt)
-    drift in F2)."""
-    return mv(exp_so3(0.5 * dt_s * np.asarray(omega_B_rad_s, dtype=float)), u_B)
+    drift in F2); ``kernels.rodrigues_apply``."""
+    u = np.asarray(u_B, dtype=float)
+    om = np.broadcast_to(np.asarray(omega_B_rad_s, dtype=float), u.shape)
+    out = [kn.rodrigues_apply(tuple(0.5 * dt_s * w), tuple(v))
+           for w, v in zip(om.reshape(-1, 3), u.reshape(-1, 3), strict=True)]
+    return np.array(out, dtype=float).reshape(u.shape)
 
 
 def initial_filter_state(q: Array, f_B_N: Array, m_V_B: Array | None = None) -> FilterState:
