@@ -61,6 +61,7 @@ def main() -> None:
         f = render_dots(DOTS, IDEAL, R_BC_FORWARD, P, R, noise_sigma=2.0, rng=rng)
         return encode_jpeg(f.image, 85)
 
+    first = detect_dots(decoded, 4)
     rows = [
         ("render 4 dots, no noise", lambda: render_dots(DOTS, IDEAL, R_BC_FORWARD, P, R)),
         ("render 4 dots, noise 2", lambda: render_dots(DOTS, IDEAL, R_BC_FORWARD, P, R,
@@ -75,6 +76,7 @@ def main() -> None:
         ("JPEG decode", lambda: cv2.imdecode(np.frombuffer(jpeg, np.uint8),
                                              cv2.IMREAD_GRAYSCALE)),
         ("detect_dots", lambda: detect_dots(decoded, 4)),
+        ("detect_dots, tracking (window)", lambda: detect_dots(decoded, 4, previous=first)),
         ("render ArUco, noise", lambda: render_aruco(MARKER, IDEAL, R_BC_FORWARD, P, R,
                                                      noise_sigma=2.0, rng=rng)),
         ("render ArUco, noise, distorted lens",

@@ -75,8 +75,16 @@ def rot_z(a_rad: float) -> Mat3:
 
 
 def euler_to_R_WB(roll_rad: float, pitch_rad: float, yaw_rad: float) -> Mat3:
-    """ZYX Euler angles (MAVLink ATTITUDE) to ``R_WB`` (angles may be arrays of one
-    shape: then (..., 3, 3))."""
+    """ZYX Euler angles (MAVLink ATTITUDE) to ``R_WB = Rz(yaw) Ry(pitch) Rx(roll)``
+    (angles may be arrays of one shape: then (..., 3, 3))."""
+    if np.ndim(roll_rad) == 0 and np.ndim(pitch_rad) == 0 and np.ndim(yaw_rad) == 0:
+        # one attitude (each ATTITUDE message): the product written out
+        cr, sr = math.cos(roll_rad), math.sin(roll_rad)
+        cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+        cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+        return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                         [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                         [-sp, cp * sr, cp * cr]])
     return rot_z(yaw_rad) @ rot_y(pitch_rad) @ rot_x(roll_rad)
 
 
@@ -94,6 +102,17 @@ def R_WB_to_euler(R_WB: Mat3) -> tuple[float, float, float]:
 def exp_so3(phi: Vec3) -> Mat3:
     """Rodrigues: rotation matrix ``exp(sk(phi))`` (``phi`` may be (..., 3))."""
     phi = np.asarray(phi, dtype=float)
+    if phi.shape == (3,):  # one rotation: the same formula on floats
+        x, y, z = float(phi[0]), float(phi[1]), float(phi[2])
+        th2 = x * x + y * y + z * z
+        th = math.sqrt(th2)
+        if th < 1e-4:
+            a, b = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0
+        else:
+            a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
+        return np.array([[1.0 - b * (y * y + z * z), b * x * y - a * z, b * x * z + a * y],
+                         [b * x * y + a * z, 1.0 - b * (x * x + z * z), b * y * z - a * x],
+                         [b * x * z - a * y, b * y * z + a * x, 1.0 - b * (x * x + y * y)]])
     th2 = np.einsum("...i,...i->...", phi, phi)
     th = np.sqrt(th2)
     small = th < 1e-4

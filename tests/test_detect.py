@@ -10,7 +10,7 @@ import pytest
 
 from companion.frames import R_BC_FORWARD, euler_to_R_WB
 from companion.vision.calibration import load_calibration
-from companion.vision.detect import Rejection, detect_aruco, detect_dots
+from companion.vision.detect import DotParams, Rejection, detect_aruco, detect_dots
 from sim_bridge.render import (
     ArucoTarget,
     DotTarget,
@@ -221,3 +221,35 @@ def test_aruco_rejections() -> None:
         detect_aruco(f.image, "DICT_9X9_1", 0)
     with pytest.raises(ValueError, match="marker_id"):
         detect_aruco(f.image, "DICT_4X4_50", 50)
+
+
+def test_tracking_window_finds_the_same_points_as_the_whole_frame() -> None:
+    """With the previous detection, the search runs in a window around it (a fraction
+    of the frame) and finds the marks where the whole-frame search does: 0.05 px (the
+    window's own background median moves the threshold by a grey level or two)."""
+    rng = np.random.default_rng(4)
+    prev, worst, windows = None, 0.0, 0
+    for p, R in _sequence(np.linspace(0.0, 20.0, 30)):
+        f = render_dots(WALL, IDEAL, R_BC_FORWARD, p, R, noise_sigma=2.0, rng=rng)
+        img = _jpeg(f.image)
+        d = detect_dots(img, 4, previous=prev)
+        full = detect_dots(img, 4, previous=prev, params=DotParams(roi_grow=0.0))
+        assert d.ok and full.ok and full.roi_px is None
+        worst = max(worst, float(np.abs(d.points_px - full.points_px).max()))
+        if d.roi_px is not None:
+            windows += 1
+            x0, y0, x1, y1 = d.roi_px
+            assert (x1 - x0) * (y1 - y0) <= 0.7 * 640 * 480  # else the whole frame
+            assert np.all((d.points_px >= (x0, y0)) & (d.points_px < (x1, y1)))
+        prev = d
+    assert windows == 29  # every frame after the first
+    assert worst < 0.05
+
+
+def test_a_target_that_jumped_out_of_the_window_is_found_in_the_whole_frame() -> None:
+    f = render_dots(WALL, IDEAL, R_BC_FORWARD, np.zeros(3), LEVEL)
+    d = detect_dots(f.image, 4)
+    moved = np.roll(f.image, 150, axis=1)  # 150 px to the right: outside the window
+    r = detect_dots(moved, 4, previous=d)
+    assert r.ok and r.roi_px is None
+    assert np.abs(r.points_px - (d.points_px + (150.0, 0.0))).max() < 0.05

@@ -31,7 +31,8 @@ message: "target not seen", never a guess.
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 from functools import cache
 
 import cv2
@@ -64,6 +65,11 @@ class DotParams:
     min_separation_px: float = 3.0
     reference_angle_rad: float = -np.pi  # 9 o'clock: an upright square starts top-left
     max_shift_cost_ratio: float = 0.6  # best / second-best cyclic match cost
+    # with a previous detection, first search only its bounding box grown by this
+    # fraction of its size and roi_pad_px on each side (the whole frame if that fails);
+    # 0: always the whole frame
+    roi_grow: float = 0.5
+    roi_pad_px: int = 24
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,6 +83,7 @@ class DotDetection:
     areas_px: NDArray[np.int64] | None = None
     threshold: float = float("nan")
     ordered_by_previous: bool = False
+    roi_px: tuple[int, int, int, int] | None = None  # (x0, y0, x1, y1) searched, or None
 
     @property
     def ok(self) -> bool:
@@ -144,11 +151,11 @@ def _blob(gray: NDArray[np.uint8], binary: NDArray[np.uint8], contour: NDArray[n
     mu20, mu02, mu11 = m["mu20"] / area, m["mu02"] / area, m["mu11"] / area
     # pixel quantisation adds 1/12 px^2 to each variance of a filled shape
     tr, det = mu20 + mu02 + 1.0 / 6.0, (mu20 + 1 / 12) * (mu02 + 1 / 12) - mu11 * mu11
-    disc = np.sqrt(max(tr * tr / 4.0 - det, 0.0))
+    disc = math.sqrt(max(tr * tr / 4.0 - det, 0.0))
     lam1, lam2 = tr / 2.0 + disc, max(tr / 2.0 - disc, 1e-12)
-    if np.sqrt(lam2 / lam1) < params.min_axis_ratio:
+    if math.sqrt(lam2 / lam1) < params.min_axis_ratio:
         return None
-    if area / (4.0 * np.pi * np.sqrt(max(det, 1e-12))) < params.min_fill:
+    if area / (4.0 * math.pi * math.sqrt(max(det, 1e-12))) < params.min_fill:
         return None
     grow = cv2.dilate(own, np.ones((3, 3), np.uint8), iterations=pad)
     grow[fg & (own == 0)] = 0  # a neighbouring blob's pixels are not ours
@@ -171,7 +178,8 @@ def _order(points: F64, params: DotParams, previous: F64 | None
         return cyc, "", False
     if previous is not None and previous.shape == points.shape:
         rel, prel = cyc - c, previous - previous.mean(axis=0)
-        costs = np.array([np.sum((np.roll(rel, -k, axis=0) - prel) ** 2) for k in range(n)])
+        shifts = (np.arange(n)[:, None] + np.arange(n)[None, :]) % n  # row k: roll by -k
+        costs = ((rel[shifts] - prel) ** 2).sum(axis=(1, 2))
         k_best = int(np.argmin(costs))
         second = np.partition(costs, 1)[1]
         if costs[k_best] > params.max_shift_cost_ratio * second:
@@ -186,12 +194,18 @@ def _order(points: F64, params: DotParams, previous: F64 | None
 def _geometry_problem(points: F64, params: DotParams) -> str:
     n = points.shape[0]
     if n >= 2:
-        d = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=2)
-        dmin = float(d[np.triu_indices(n, 1)].min())
+        d2 = ((points[:, None, :] - points[None, :, :]) ** 2).sum(axis=2)
+        d2[np.diag_indices(n)] = np.inf
+        dmin = math.sqrt(float(d2.min()))
         if dmin < params.min_separation_px:
             return f"two marks only {dmin:.2f} px apart"
     if n >= 3:
-        lam = np.sqrt(np.clip(np.linalg.eigvalsh(np.cov(points.T, bias=True)), 0.0, None))
+        r = points - points.mean(axis=0)
+        sxx, syy, sxy = float(r[:, 0] @ r[:, 0]) / n, float(r[:, 1] @ r[:, 1]) / n, float(
+            r[:, 0] @ r[:, 1]) / n
+        half, disc = 0.5 * (sxx + syy), math.hypot(0.5 * (sxx - syy), sxy)
+        # the point set's standard deviations along its principal axes (2x2 covariance)
+        lam = (math.sqrt(max(half - disc, 0.0)), math.sqrt(max(half + disc, 0.0)))
         if lam[0] < params.min_spread_px or lam[0] < params.min_aspect * lam[1]:
             return (f"marks are collinear or too small (spread {lam[0]:.2f} x {lam[1]:.2f} px,"
                     f" need >= {params.min_spread_px} px and aspect >= {params.min_aspect})")
@@ -200,7 +214,10 @@ def _geometry_problem(points: F64, params: DotParams) -> str:
 
 def detect_dots(gray: object, n_expected: int, params: DotParams = DotParams(),
                 previous: DotDetection | F64 | None = None) -> DotDetection:
-    """Find exactly ``n_expected`` bright marks, sub-pixel, in a stable order."""
+    """Find exactly ``n_expected`` bright marks, sub-pixel, in a stable order. With a
+    ``previous`` detection the search starts in a window around it (``roi_grow``,
+    ``roi_pad_px``): the same pipeline on the window, a mark cut by its edge refused as
+    at the image's edge; on any failure there, the whole frame is searched."""
     if not isinstance(n_expected, int | np.integer) or n_expected < 1:
         raise ValueError(f"n_expected must be a positive integer, got {n_expected!r}")
     prev = previous.points_px if isinstance(previous, DotDetection) else previous
@@ -210,6 +227,33 @@ def detect_dots(gray: object, n_expected: int, params: DotParams = DotParams(),
     img, why = as_gray(gray)
     if img is None:
         return DotDetection(None, Rejection.BAD_FRAME, why)
+    if prev is not None and params.roi_grow > 0.0:
+        roi = _window(prev, img.shape, params)
+        if roi is not None:
+            x0, y0, x1, y1 = roi
+            det = _detect_in(img[y0:y1, x0:x1], n_expected, params, prev - (x0, y0))
+            if det.ok:
+                return replace(det, points_px=det.points_px + (x0, y0), roi_px=roi)
+    return _detect_in(img, n_expected, params, prev)
+
+
+def _window(prev: F64, shape: tuple[int, ...], params: DotParams
+            ) -> tuple[int, int, int, int] | None:
+    """The search window around the previous points, or None when it is (nearly) the
+    whole image."""
+    h, w = shape
+    lo, hi = prev.min(axis=0), prev.max(axis=0)
+    g = params.roi_grow * (hi - lo) + params.roi_pad_px
+    x0, y0 = max(int(lo[0] - g[0]), 0), max(int(lo[1] - g[1]), 0)
+    x1, y1 = min(int(hi[0] + g[0]) + 1, w), min(int(hi[1] + g[1]) + 1, h)
+    if (x1 - x0) * (y1 - y0) > 0.7 * w * h or min(x1 - x0, y1 - y0) < 8:
+        return None
+    return x0, y0, x1, y1
+
+
+def _detect_in(img: NDArray[np.uint8], n_expected: int, params: DotParams,
+               prev: F64 | None) -> DotDetection:
+    """The detection pipeline on one image (the frame or a window of it)."""
     bg = _median_u8(img)
     if params.threshold is None:
         _, peak, _, _ = cv2.minMaxLoc(cv2.blur(img, (3, 3)))
