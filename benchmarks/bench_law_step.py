@@ -25,7 +25,7 @@ import numpy as np
 
 from companion.config import load_controller
 from companion.ibvs.features import bearings_from_points, compute_features
-from companion.ibvs.law import LawInput, init_state, step
+from companion.ibvs.law import LawInput, LawParams, LawState, init_state, step
 from companion.ibvs.law_kernels import compile_all
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -36,17 +36,25 @@ MARKS = np.array([[0.0, 0.5, -3.5], [0.0, -0.5, -3.5], [0.0, -0.5, -2.5], [0.0, 
 ETA = np.array([1.0, 0.0, 0.0])
 
 
-def bench(config: str, n: int = 4000, age_s: float = 0.0) -> tuple[float, float, float]:
-    """(step median, step p90, features median) in us: the product's."""
+def _setup(config: str, n: int) -> tuple[LawParams, list[np.ndarray], LawState]:
+    """The law's parameters, ``n`` bearings near (-4.5, -2, -4) (level, yaw 0) and the
+    state engaged on the first."""
     cfg = load_controller(os.path.join(REPO, "configs", config))
     lp = cfg.law_params()
-    R = np.eye(3)
     rng = np.random.default_rng(0)
     xis = np.array([-4.5, -2.0, -4.0]) + 0.01 * rng.normal(size=(n, 3))
-    bearings = [bearings_from_points(MARKS, x, R) for x in xis]
-    feats = [compute_features(b, ETA) for b in bearings[:50]]
+    bearings = [bearings_from_points(MARKS, x, np.eye(3)) for x in xis]
     rho0, a0 = cfg.initial_estimates()
-    s = init_state(LawInput(0.0, feats[0], R, np.zeros(3)), lp, cfg.hover_thrust_N, rho0, a0)
+    s = init_state(LawInput(0.0, compute_features(bearings[0], ETA), np.eye(3), np.zeros(3)),
+                   lp, cfg.hover_thrust_N, rho0, a0)
+    return lp, bearings, s
+
+
+def bench(config: str, n: int = 4000, age_s: float = 0.0) -> tuple[float, float, float]:
+    """(step median, step p90, features median) in us: the product's."""
+    lp, bearings, s = _setup(config, n)
+    R = np.eye(3)
+    feats = [compute_features(b, ETA) for b in bearings[:50]]
     t_law, t_feat = [], []
     zero = np.zeros(3)
     for k in range(1, n):
@@ -65,15 +73,8 @@ def bench(config: str, n: int = 4000, age_s: float = 0.0) -> tuple[float, float,
 
 def bench_naive(config: str, n: int = 400) -> tuple[float, float]:
     """(step median, features median) in us: benchmarks/naive_law.py's."""
-    cfg = load_controller(os.path.join(REPO, "configs", config))
-    lp = cfg.law_params()
+    lp, bearings, s0 = _setup(config, n)
     R = np.eye(3)
-    rng = np.random.default_rng(0)
-    xis = np.array([-4.5, -2.0, -4.0]) + 0.01 * rng.normal(size=(n, 3))
-    bearings = [bearings_from_points(MARKS, x, R) for x in xis]
-    rho0, a0 = cfg.initial_estimates()
-    s0 = init_state(LawInput(0.0, compute_features(bearings[0], ETA), R, np.zeros(3)), lp,
-                    cfg.hover_thrust_N, rho0, a0)
     st = {"t": 0.0, "R": R, "x": s0.filt.x.copy(), "rho": s0.rho_hat, "a": s0.a_hat,
           "T": s0.T_N, "q": s0.q.copy(), "Q": s0.Q.copy(), "q_star": s0.q_star.copy(),
           "omega": np.zeros(3), "T_dot": 0.0, "rho_dot": 0.0, "a_dot": 0.0}

@@ -57,7 +57,11 @@ FIGS: tuple[Figure, ...] = (
     Figure("bench_timing", _py("benchmarks/bench_timing.py", "--seeds", "0,1,2,3,4,5"),
            "README.md (frames at their capture time), docs/derivation.md section 9"),
     Figure("bench_law_step", _py("benchmarks/bench_law_step.py"),
-           "the law step's time (issue 11: within today's time)"),
+           "README.md and docs/deploy.md (the step and the features against the naive "
+           "reference, compiled and plain; issue 14)"),
+    Figure("bench_daemon", _py("benchmarks/bench_daemon.py"),
+           "README.md and docs/deploy.md (the daemon's CPU at 30 fps, per thread, and "
+           "where the time goes; issue 14)"),
     Figure("mutations", _py("benchmarks/mutations.py", "--jobs", "2"),
            "README.md (mutations.py), docs/derivation.md"),
     Figure("mutations_sink", _py("benchmarks/mutations.py", "--only", "sink", "--jobs", "2"),

@@ -82,8 +82,8 @@ MUTATIONS: list[Mutation] = [
     _m('prediction: F term dropped', LK,
        'kn.add(kn.sc(-c, kn.get3(x, ix + 12)), kn.sc(-c * a, kn.get3(x, ix + 15)))',
        'kn.add(kn.sc(0.0, kn.get3(x, ix + 12)), kn.sc(0.0, kn.get3(x, ix + 15)))', T_TIMING),
-    _m("prediction: horizon not clipped", LAW,
-       "min(max(float(age_s), 0.0), p.max_prediction_s)", "max(float(age_s), 0.0)", T_TIMING),
+    _m("prediction: horizon not clipped", LK,
+       "tau = min(max(age, 0.0), prm[P_MAXPRED])", "tau = max(age, 0.0)", T_TIMING),
     _m("frame age not logged", LOG, "    v[57] = inp.age_s\n", "", T_TIMING),
     # --- the deletions named in issue 11
     _m('(38) delete -k3 delta3', LK,

@@ -135,10 +135,11 @@ def test_old_simulation_failsafe_key_is_refused_with_its_new_place():
 
 def test_lawrun_batch_equals_one_vehicle_ticks():
     """The batch form of the daemon's tick (basin) gives, entry by entry, the commands and
-    monitor states of the one-vehicle form (daemon, simulate). Tolerance 1e-6 relative:
-    a batch's filter sub-steps follow its stiffest entry (observer.propagate_filter),
-    which moves the result by the filter's step accuracy (~1e-7; measured 1.6e-8). Both
-    forms take the autopilot's yaw (a batch has no per-vehicle heading fix)."""
+    monitor states of the one-vehicle form (daemon, simulate). The law is the same
+    kernel per entry (law_kernels.step_batch_k loops step_k), so the tolerance, 1e-12
+    relative, is only the rounding of the rest of the tick (the attitude tracker's
+    rotations: numpy over the batch, floats for one vehicle). Both forms take the
+    autopilot's yaw (a batch has no per-vehicle heading fix)."""
     d = realistic()
     d["controller"]["heading"] = {"source": "autopilot"}
     sc = load_scenario(d)
@@ -164,8 +165,8 @@ def test_lawrun_batch_equals_one_vehicle_ticks():
             out, _, singles[i] = lawrun.step(sp, singles[i], inp, f)
             singles[i], cmd = lawrun.command(sp, singles[i], inp, out)
             np.testing.assert_allclose(bcmd.omega_sent_B_rad_s[i], cmd.omega_sent_B_rad_s,
-                                       rtol=1e-6, atol=1e-12)
-            assert bcmd.throttle[i] == pytest.approx(cmd.throttle, rel=1e-6)
+                                       rtol=1e-12, atol=1e-15)
+            assert bcmd.throttle[i] == pytest.approx(cmd.throttle, rel=1e-12)
     # the third starts 3 m from the set point (|delta1| beyond 2.5): tripped at t = 0
     assert batch.fs.code.tolist() == [0, 0, 1]
     assert [s.fs.monitor for s in singles] == [None, None, "delta1"]

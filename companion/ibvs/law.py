@@ -297,12 +297,6 @@ def run_step_kernel(state_v: Array, m: Array, prm: Array) -> Array:
     return np.array(rows).reshape(m.shape[:-1] + (kn.NO,))
 
 
-def prediction_horizon_s(age_s: float, p: LawParams) -> float:
-    """How far a measurement of age ``age_s`` is predicted: its age, clipped to
-    ``[0, max_prediction_s]`` (0 turns the prediction off)."""
-    return min(max(float(age_s), 0.0), p.max_prediction_s) if math.isfinite(age_s) else 0.0
-
-
 def predicted_q(f: Features, filt: FilterState, a_hat: Array | float, tau_s: float
                 ) -> Array:
     """The measurement ``q`` of a frame captured ``tau_s`` ago, predicted to now
