@@ -106,6 +106,9 @@ def _breakdown(tlog: Path, total_pct: float) -> None:
                 cost = _us(lambda x=msg: x.pack(enc))
             rows.append((f"MAVLink {kind} {name}", rate, cost))
             samples[name] = cost
+    n_in = sum(inbound.values())
+    rows.append((f"MAVLink receive path per message (mavutil recv_match over UDP, "
+                 f"{n_in:.0f}/s of all types)", n_in, _recv_path_us()))
     calib = load_calibration(ROOT / "configs/cameras/sim_640x480.yaml")
     dots = DotTarget.square([3.0, 0.0, 0.0], 0.5, 0.04, [-1.0, 0, 0], [0, 0, -1.0])
     img = render_dots(dots, calib, R_BC_FORWARD, np.array([0.2, 0.1, -0.1]), np.eye(3),
@@ -129,6 +132,36 @@ def _breakdown(tlog: Path, total_pct: float) -> None:
     print(f"  {'accounted':58s} {'':25s}{acc:6.2f} %; the rest ({total_pct - acc:.1f} %): "
           "the loop's own Python (dispatch, monitors, clocks, queues), socket calls, "
           "threads")
+
+
+def _recv_path_us(n: int = 2000) -> float:
+    """pymavlink's receive path per message (socket read, parse, decode, post_message):
+    ``n`` ATTITUDE messages queued on a loopback UDP socket, drained; us per message
+    (the third of three drains: the dialect's first use imports it)."""
+    import socket
+
+    from pymavlink import mavutil
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    c = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255,
+                                   source_component=191)
+    c.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    addr = c.port.getsockname()
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    us = []
+    for _ in range(3):
+        for i in range(n):
+            tx.sendto(mav.MAVLink_attitude_message(i, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0).pack(enc),
+                      addr)
+        time.sleep(0.2)
+        t0, k = time.perf_counter(), 0
+        while c.recv_match(blocking=False) is not None:
+            k += 1
+        us.append(1e6 * (time.perf_counter() - t0) / max(k, 1))
+    tx.close()
+    c.close()
+    return us[-1]
 
 
 def mavutil_messages(tlog: Path) -> dict[str, object]:
