@@ -179,3 +179,48 @@ def test_init_state_round_trips_through_the_packed_fields() -> None:
     np.testing.assert_array_equal(s2.omega_applied_B_rad_s, [0.1, 0.2, 0.3])
     with pytest.raises(TypeError, match="no field 'rho'"):
         s.updated(rho=1.0)
+
+
+def test_nothing_compiles_inside_the_daemons_ticks() -> None:
+    """After compile_all (the daemon's start), the daemon's first ticks (engage, step,
+    command, on both heading sources) call only kernels compiled already: a kernel
+    compiled lazily (or loaded from numba's cache) inside a tick stalls the loop (a cold
+    compile took 2 s and tripped "target lost" in a real-time flight)."""
+    pytest.importorskip("numba")
+    code = """
+import numpy as np
+import numba.core.dispatcher as D
+from companion.config import load_controller
+from companion.daemon import lawrun
+from companion.daemon.failsafe import FailsafeParams
+from companion.frames import euler_to_R_WB
+from companion.ibvs.features import bearings_from_points
+
+seen = []
+orig = D.Dispatcher._compile_for_args
+def spy(self, *a, **k):
+    seen.append(self.py_func.__name__)
+    return orig(self, *a, **k)
+for source in ("target", "autopilot"):
+    cfg = load_controller("configs/realistic.yaml", {"heading.source": source})
+    sp = lawrun.SessionParams.from_config(cfg, FailsafeParams(), True, 2.0, 0.2)
+    D.Dispatcher._compile_for_args = spy
+    marks = np.array(cfg.desired.marks_W_m)
+    sess = None
+    for k in range(3):
+        p = lawrun.f32(bearings_from_points(marks, np.array([-4.5, -2.0, -4.0]),
+                                            euler_to_R_WB(0.01, -0.02, 0.1)))
+        inp = lawrun.TickInput(0.02 * k, (0.01, -0.02, 0.1), (0.0, 0.0, 0.0), p, 0.5,
+                               k == 0, 0.0)
+        f = lawrun.features(inp, sp, sess)
+        sess = sess or lawrun.start(sp, inp, f)
+        out, err, sess = lawrun.step(sp, sess, inp, f)
+        assert out is not None, err
+        sess, _ = lawrun.command(sp, sess, inp, out)
+    D.Dispatcher._compile_for_args = orig
+print("LAZY", sorted(set(seen)))
+"""
+    r = subprocess.run([sys.executable, "-c", code], env=dict(os.environ, PYTHONPATH=REPO),
+                       capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert r.returncode == 0, r.stderr
+    assert "LAZY []" in r.stdout, r.stdout

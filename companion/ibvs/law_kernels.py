@@ -108,8 +108,11 @@ def compile_all() -> bool:
     from numba import types as nt
 
     v, m2, i8 = nt.float64[:], nt.float64[:, :], nt.int64
+    f8 = nt.float64
     fk.KERNELS.compile({"features_k": nt.void(v, v, i8, v),
-                        "features_batch_k": nt.void(m2, m2, i8, m2)})
+                        "features_batch_k": nt.void(m2, m2, i8, m2),
+                        # the target's size (controller config), asked at the first tick
+                        "area_k": f8(v, v, i8, i8, f8, f8, f8)})
     return KERNELS.compile({"step_k": nt.void(v, v, v, i8, v),
                             "step_batch_k": nt.void(m2, m2, v, i8, m2)})
 
