@@ -51,6 +51,16 @@ def describe(compiled: bool) -> str:
             "compiles them, about 10x faster)")
 
 
+def kernel_array(a: Any) -> Any:
+    """``a`` as the compiled kernels' signatures take it: a writable float64 array (a
+    read-only one, e.g. a view of a frozen config, is copied; numba types read-only
+    arrays apart and an explicit signature refuses them)."""
+    import numpy as np
+
+    a = np.asarray(a, dtype=np.float64)
+    return a if a.flags.writeable else a.copy()
+
+
 class KernelSet:
     """The kernels of one module and whether they are compiled."""
 

@@ -18,9 +18,9 @@ import companion.ibvs.kernels as kn
 from benchmarks import naive_law
 from companion.frames import euler_to_R_WB
 from companion.ibvs.features import _run_features, bearings_from_points
-from companion.ibvs.law import LawInput, LawParams, init_state, pack_measurement, run_step_kernel
+from companion.ibvs.law import LawInput, LawParams, init_state, run_step_kernel
 from companion.ibvs.law import step as law_step
-from companion.ibvs.law_kernels import compile_all
+from companion.ibvs.law_kernels import compile_all, pack_measurement
 from tests.ibvs_fixtures import PAPER_ETA_W, PAPER_MARKS_W_M
 from tests.test_ibvs_backstepping import closed_loop_snapshots, feats, params
 

@@ -118,13 +118,11 @@ def law_terms(
     ``law_kernels.terms_k``). Vectors are (..., 3), matrices (..., 3, 3) and
     ``rho_hat``, ``a_hat`` scalars or (...). ``q``: the measurement to use instead of
     ``f.q`` (a delayed frame's, predicted to now: companion.ibvs.law.predicted_q)."""
-    from companion.ibvs.law import pack_measurement
-
     batch = np.shape(f.q)[:-1]
     Q = np.asarray(f.Q, dtype=float)
     Qi = (np.linalg.inv(Q) if Q_inv is None else Q_inv) if c.uses_Q_inverse else np.zeros_like(Q)
     prm = kn.pack_params(g, c)
-    m = pack_measurement(0.0, 0.0, np.eye(3), f, np.zeros(3))
+    m = lk.pack_measurement(0.0, 0.0, np.eye(3), f, np.zeros(3))
     m = m.reshape(-1, m.shape[-1])
     n_marks = np.shape(f.p_B)[-2]
     qq = np.broadcast_to(np.asarray(f.q if q is None else q, dtype=float), batch + (3,))

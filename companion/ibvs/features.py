@@ -28,6 +28,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 import companion.ibvs.feature_kernels as fk
+import companion.ibvs.kernels as kn
+from companion.ibvs.law_kernels import pack_measurement
+from companion.jit import kernel_array
 
 Array = NDArray[np.float64]
 
@@ -64,7 +67,7 @@ def _area(pts: Array, n: Array) -> float:
     """Area of the convex polygon through ``pts`` (N, 3) on the plane of normal ``n``
     (``feature_kernels.area_k``: ordered by angle, so independent of the marks'
     order)."""
-    p = np.ascontiguousarray(pts, dtype=float).ravel()
+    p = kernel_array(np.ascontiguousarray(pts, dtype=float).ravel())
     return float(fk.area_k(p, np.ones(len(pts)), 0, len(pts), float(n[0]), float(n[1]),
                            float(n[2])))
 
@@ -77,10 +80,11 @@ def _run_features(p: Array, n: Array) -> Array:
     if fk.KERNELS.compiled:
         out = np.empty(p.shape[:-2] + (width,))
         if p.ndim == 2:
-            fk.features_k(np.ascontiguousarray(p).ravel(), n, n_marks, out)
+            fk.features_k(kernel_array(np.ascontiguousarray(p).ravel()), kernel_array(n),
+                          n_marks, out)
         else:
-            fk.features_batch_k(p.reshape(-1, 3 * n_marks), n.reshape(-1, 3), n_marks,
-                                out.reshape(-1, width))
+            fk.features_batch_k(kernel_array(p.reshape(-1, 3 * n_marks)),
+                                kernel_array(n.reshape(-1, 3)), n_marks, out.reshape(-1, width))
         return out
     if p.ndim == 2:
         o = [0.0] * width
@@ -152,9 +156,6 @@ def features_valid(f: Features) -> Array:
 def M1(f: Features, x: Array) -> Array:
     """Lemma 3 matrix ``M1(x)`` (ERRATA section 1), linear in ``x`` (batched);
     ``kernels.m1_k``."""
-    import companion.ibvs.kernels as kn
-    from companion.ibvs.law import pack_measurement
-
     m = pack_measurement(0.0, 0.0, np.eye(3), f, np.zeros(3))
     n_marks = np.shape(f.p_B)[-2]
     xx = np.asarray(x, dtype=float)

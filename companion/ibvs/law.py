@@ -41,6 +41,7 @@ from companion.ibvs.observer import (
     gain_coefficients,
     initial_filter_state,
 )
+from companion.jit import kernel_array
 
 Array = NDArray[np.float64]
 
@@ -255,37 +256,19 @@ def init_state(
     return LawState(v)
 
 
-def pack_measurement(t_s: float, age_s: float, R_WB: Array, f: Features,
-                     omega_B_rad_s: Array) -> Array:
-    """The kernels' measurement layout (``M_*``, then the bearings and ``a_i``):
-    (NM,) for one vehicle, (..., NM) for a batch."""
-    p = np.asarray(f.p_B, dtype=float)
-    batch = p.shape[:-2]
-    if not batch:
-        return np.concatenate(((t_s, age_s), np.ravel(R_WB), f.q, np.ravel(f.Q),
-                               np.ravel(f.Q0), f.n_B, (f.L,), np.ravel(omega_B_rad_s),
-                               p.ravel(), f.a_i))
-    parts = [np.full(batch + (1,), t_s), np.full(batch + (1,), age_s),
-             np.broadcast_to(R_WB, batch + (3, 3)).reshape(batch + (9,)), f.q,
-             np.asarray(f.Q).reshape(batch + (9,)), np.asarray(f.Q0).reshape(batch + (9,)),
-             f.n_B, np.asarray(f.L, dtype=float).reshape(batch + (1,)),
-             np.broadcast_to(omega_B_rad_s, batch + (3,)), p.reshape(batch + (-1,)),
-             f.a_i]
-    return np.concatenate([np.broadcast_to(x, batch + np.shape(x)[-1:]) for x in parts],
-                          axis=-1)
-
-
 def run_step_kernel(state_v: Array, m: Array, prm: Array) -> Array:
     """:func:`companion.ibvs.law_kernels.step_k` on packed arrays (one vehicle, or a
     batch row by row): compiled, or as plain Python on lists (same numbers)."""
     n_marks = (m.shape[-1] - kn.NM0) // 4
     if lk.KERNELS.compiled:
         out = np.empty(m.shape[:-1] + (kn.NO,))
+        st, pr = kernel_array(state_v), kernel_array(prm)
         if m.ndim == 1:
-            lk.step_k(state_v, m, prm, n_marks, out)
+            lk.step_k(st, kernel_array(m), pr, n_marks, out)
         else:
-            lk.step_batch_k(state_v.reshape(-1, kn.NS), m.reshape(-1, m.shape[-1]), prm,
-                            n_marks, out.reshape(-1, kn.NO))
+            lk.step_batch_k(kernel_array(st.reshape(-1, kn.NS)),
+                            kernel_array(m.reshape(-1, m.shape[-1])), pr, n_marks,
+                            out.reshape(-1, kn.NO))
         return out
     if m.ndim == 1:
         o = [0.0] * kn.NO
@@ -334,7 +317,7 @@ def step(s: LawState, inp: LawInput, p: LawParams, check: bool = True) -> LawOut
     if dt > p.max_dt_s:
         raise LawError(f"gap of {dt:.3f} s since the last step exceeds {p.max_dt_s} s")
     f = inp.features
-    m = pack_measurement(inp.t_s, inp.age_s, inp.R_WB, f, inp.omega_B_rad_s)
+    m = lk.pack_measurement(inp.t_s, inp.age_s, inp.R_WB, f, inp.omega_B_rad_s)
     out = run_step_kernel(s.v, m, p.packed)
     if check:
         single = out.ndim == 1

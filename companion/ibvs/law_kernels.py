@@ -13,6 +13,7 @@ Pure: no I/O, no clocks.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import companion.ibvs.kernels as kn
 from companion.ibvs.kernels import (
@@ -115,6 +116,28 @@ def compile_all() -> bool:
                         "area_k": f8(v, v, i8, i8, f8, f8, f8)})
     return KERNELS.compile({"step_k": nt.void(v, v, v, i8, v),
                             "step_batch_k": nt.void(m2, m2, v, i8, m2)})
+
+
+def pack_measurement(t_s: float, age_s: float, R_WB: Any, f: Any, omega_B_rad_s: Any) -> Any:
+    """The kernels' measurement layout (``M_*``, then the bearings and ``a_i``) of
+    ``features.Features`` ``f`` and the attitude, gyro, time and frame age: (NM,) for one
+    vehicle, (..., NM) for a batch (plain Python with numpy, not a kernel)."""
+    import numpy as np
+
+    p = np.asarray(f.p_B, dtype=float)
+    batch = p.shape[:-2]
+    if not batch:
+        return np.concatenate(((t_s, age_s), np.ravel(R_WB), f.q, np.ravel(f.Q),
+                               np.ravel(f.Q0), f.n_B, (f.L,), np.ravel(omega_B_rad_s),
+                               p.ravel(), f.a_i))
+    parts = [np.full(batch + (1,), t_s), np.full(batch + (1,), age_s),
+             np.broadcast_to(R_WB, batch + (3, 3)).reshape(batch + (9,)), f.q,
+             np.asarray(f.Q).reshape(batch + (9,)), np.asarray(f.Q0).reshape(batch + (9,)),
+             f.n_B, np.asarray(f.L, dtype=float).reshape(batch + (1,)),
+             np.broadcast_to(omega_B_rad_s, batch + (3,)), p.reshape(batch + (-1,)),
+             f.a_i]
+    return np.concatenate([np.broadcast_to(x, batch + np.shape(x)[-1:]) for x in parts],
+                          axis=-1)
 
 
 @kernel
