@@ -151,6 +151,10 @@ class DaemonConfig:
     # at most this many, and this much together (the newest first); 0 keeps none
     tlog_keep: int = 20
     tlog_keep_total_mb: float = 2000.0
+    # the current session's tlog: a part this large is moved aside like an earlier
+    # session's (companion.1.tlog ...) and the log goes on in a new part that begins with
+    # the config record (each part replays alone); ~150 kB/s here, so ~55 min a part
+    tlog_max_mb: float = 500.0
     machine: MachineParams = field(default_factory=MachineParams)
     failsafe: FailsafeParams = field(default_factory=FailsafeParams)
     hover: HoverParams = field(default_factory=HoverParams)
@@ -166,6 +170,9 @@ class DaemonConfig:
             raise ValueError("attitude_tracking_gain_1_s and max_servo_s must be >= 0")
         if self.tlog_keep < 0 or not self.tlog_keep_total_mb > 0.0:
             raise ValueError("tlog_keep must be >= 0 and tlog_keep_total_mb > 0")
+        if not 0.1 <= self.tlog_max_mb <= self.tlog_keep_total_mb:
+            raise ValueError(f"tlog_max_mb must be in [0.1, tlog_keep_total_mb "
+                             f"({self.tlog_keep_total_mb:g})], got {self.tlog_max_mb}")
 
 
 @dataclass(frozen=True)

@@ -126,8 +126,14 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
         # Opened and written on the tlog thread: a full, read-only or failing disk is a
         # warning (_tlog_problem), never a wait or an error of the control loop
         path = self._rotate_tlogs(rc.daemon.tlog)
+        d = rc.daemon
+        # the session's own tlog capped too: a full part is moved aside as the earlier
+        # sessions' are (companion.1.tlog, ...) and the next begins with the config record
         tlog = AsyncTlog.open(path, on_problem=self._tlog_problem, append=False,
-                              flush_interval_s=0.05) if path else None
+                              flush_interval_s=0.05, max_bytes=int(d.tlog_max_mb * 1e6),
+                              rollover=lambda: rotate(path, d.tlog_keep,
+                                                      int(d.tlog_keep_total_mb * 1e6))
+                              ) if path else None
         try:
             return self._run(tlog)
         finally:
@@ -175,7 +181,7 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
         if self.lockstep:
             self.ls = Lockstep(link, first_timeout_s=lk.connect_timeout_s)
         for m in logmsgs.config_messages(lawrun.params_json(self.sp, lk.attitude_stale_s)):
-            link.log_only(m)
+            link.log_only(m, header=True)
         try:
             peer = link.wait_autopilot(lk.connect_timeout_s, lk.autopilot)
         except LinkError as exc:

@@ -130,12 +130,14 @@ class MavlinkLink:
         if self.tlog is not None:
             self.tlog.write(bytes(msg.get_msgbuf()), _wall_us())
 
-    def log_only(self, msg: Any) -> None:
-        """Pack ``msg`` with our ids and write it to the tlog only (not on the link)."""
+    def log_only(self, msg: Any, header: bool = False) -> None:
+        """Pack ``msg`` with our ids and write it to the tlog only (not on the link);
+        ``header``: also first in every later part of a size-capped tlog
+        (``AsyncTlog.write_header``: the session's config record)."""
         if self.tlog is None:
             return
         buf = msg.pack(self._logger)
-        self.tlog.write(bytes(buf), _wall_us())
+        (self.tlog.write_header if header else self.tlog.write)(bytes(buf), _wall_us())
 
     # --- connect -----------------------------------------------------------------
     def wait_autopilot(self, timeout_s: float, flavour: str = "auto") -> Peer:

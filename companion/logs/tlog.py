@@ -122,6 +122,11 @@ class TlogWriter:
             self._thread.start()
 
     # ------------------------------------------------------------------ API
+    @property
+    def size_bytes(self) -> int:
+        """The file's size once what was written so far reaches it (flushed + buffered)."""
+        return self._size + len(self._buf)
+
     def write(self, packet: bytes | bytearray | memoryview,
               timestamp_us: int | None = None) -> None:
         """Append one record. ``timestamp_us`` defaults to the wall clock (UNIX µs)."""

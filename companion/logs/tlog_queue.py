@@ -20,6 +20,13 @@ only appends to a deque, so it never waits on the disk and never sees a disk err
 Bounded loss on SIGKILL: the thread drains the queue every 20 ms (at once when 64
 records wait) and the writer hands its buffer to the kernel within its
 ``flush_interval_s``.
+
+A size cap (``max_bytes``, issue 14): when the file reaches it, the thread closes it,
+calls ``rollover`` (which moves it aside: ``companion.tlog`` -> ``companion.1.tlog``,
+companion.logs.tlog_rotate), opens a new file at the same path and writes the
+**header** records into it first (:meth:`AsyncTlog.write_header`: the session's config
+record), so every part of a long session replays on its own. No record is lost or
+split; a part ends at the first record that reaches the cap.
 """
 
 from __future__ import annotations
@@ -56,7 +63,8 @@ class AsyncTlog:
                  opener: Callable[[], TlogWriter] | None = None, path: str = "",
                  on_problem: ProblemHook | None = None, retry_open_s: float = 5.0,
                  report_every_s: float = 10.0, close_timeout_s: float = 5.0,
-                 clock_s: Callable[[], float] = time.monotonic) -> None:
+                 clock_s: Callable[[], float] = time.monotonic, max_bytes: int = 0,
+                 rollover: Callable[[], list[str]] | None = None) -> None:
         if writer is None and opener is None:
             raise ValueError("AsyncTlog needs a writer or an opener")
         self.writer = writer
@@ -72,6 +80,12 @@ class AsyncTlog:
         self.n_errors = 0  # write / open errors seen
         self._opener = opener
         self._clock_s = clock_s
+        if max_bytes < 0 or (max_bytes and (opener is None or rollover is None)):
+            raise ValueError("max_bytes needs an opener and a rollover (and >= 0)")
+        self.max_bytes = max_bytes
+        self._rollover = rollover
+        self._header: list[tuple[bytes, int]] = []
+        self.rollovers = 0
         self._q: deque[tuple[bytes, int]] = deque()
         self._problems: deque[str] = deque()
         self._delivering = False
@@ -89,11 +103,15 @@ class AsyncTlog:
 
     @classmethod
     def open(cls, path: str | os.PathLike[str], *, on_problem: ProblemHook | None = None,
-             max_queued: int = 200_000, **writer_kw: Any) -> AsyncTlog:
-        """Open ``TlogWriter(path, **writer_kw)`` on the thread; never raises for the file."""
+             max_queued: int = 200_000, max_bytes: int = 0,
+             rollover: Callable[[], list[str]] | None = None,
+             **writer_kw: Any) -> AsyncTlog:
+        """Open ``TlogWriter(path, **writer_kw)`` on the thread; never raises for the file.
+        With ``max_bytes``, a full file is moved aside by ``rollover`` and a new one begun
+        (``append`` is then off for the new parts: each starts empty)."""
         p = os.fspath(path)
         return cls(opener=lambda: TlogWriter(p, **writer_kw), path=p, on_problem=on_problem,
-                   max_queued=max_queued)
+                   max_queued=max_queued, max_bytes=max_bytes, rollover=rollover)
 
     @property
     def records_lost(self) -> int:
@@ -116,6 +134,13 @@ class AsyncTlog:
                 self._wake.set()
         if self._problems and self.on_problem is not None and not self._delivering:
             self._deliver()
+
+    def write_header(self, packet: bytes, timestamp_us: int) -> None:
+        """:meth:`write` ``packet`` now, and again first in every later part of a capped
+        log (the session's config record)."""
+        self._q.append((packet, -1 - len(self._header)))  # a marker: header record k
+        self._header.append((packet, timestamp_us))
+        self._wake.set()
 
     def _deliver(self) -> None:
         assert self.on_problem is not None
@@ -183,6 +208,8 @@ class AsyncTlog:
         w = self.writer
         while self._q:
             pkt, ts = self._q.popleft()
+            if ts < 0:  # a header record (write_header): its own time stamp
+                ts = self._header[-1 - ts][1]
             if w is None:
                 self.dropped_unopened += 1
                 continue
@@ -192,11 +219,46 @@ class AsyncTlog:
                 self._failed(exc)
             except ValueError:  # a malformed packet, or the writer closed
                 self.bad_packets += 1
+            if self.max_bytes and w is not None and w.size_bytes >= self.max_bytes:
+                w = self._roll(w)
         if w is not None and self._failing is not None and w.n_records > self._fail_ok \
                 and self._clock_s() - self._last_error_s >= 1.0:
             self._post(f"tlog {self.path} writing again; {self.records_lost} records "
                        f"lost while it failed ({self._failing})")
             self._failing = None
+
+    def _roll(self, w: TlogWriter) -> TlogWriter | None:
+        """The file reached ``max_bytes``: move it aside (still open: what it buffers
+        lands in the moved file), close it, begin the next part with the header records.
+        Returns the writer to go on with (None: the new part could not be opened, retried
+        as at the start). If it cannot be moved, it grows on (said once)."""
+        assert self._rollover is not None
+        try:
+            notes = self._rollover()
+        except OSError as exc:
+            self.n_errors += 1
+            self._post(f"tlog {self.path} reached {self.max_bytes / 1e6:g} MB but cannot be "
+                       f"moved aside ({describe_os_error(exc)}): it grows on, uncapped")
+            self.max_bytes = 0
+            return w
+        try:
+            w.close()
+        except TlogWriteError as exc:
+            self._failed(exc)
+        self.writer = None
+        self.rollovers += 1
+        self._post(f"tlog {self.path} reached {self.max_bytes / 1e6:g} MB: continued in a new "
+                   f"file (part {self.rollovers + 1}; the earlier parts are numbered)")
+        for n in notes:
+            self._post(f"tlog: {n}")
+        self._try_open()
+        nw = self.writer
+        for pkt, ts in self._header if nw is not None else ():
+            try:
+                nw.write(pkt, ts)
+            except OSError as exc:
+                self._failed(exc)
+        return nw
 
     def _failed(self, exc: OSError) -> None:
         now = self._clock_s()
