@@ -59,20 +59,25 @@ def _us(fn, n: int = 2000) -> float:
     return 1e6 * statistics.median(timeit.repeat(fn, number=n, repeat=5)) / n
 
 
-def _rates(tlog: Path, own_component: int) -> tuple[dict[str, float], dict[str, float]]:
-    """Messages per second by type in the tlog: from the autopilot, and the daemon's own."""
+def _rates(tlog: Path, own_component: int
+           ) -> tuple[dict[str, float], dict[str, float], dict[str, object]]:
+    """Messages per second by type in the tlog, from the autopilot and the daemon's own,
+    and one message of each type (for the cost of its decode / pack); one pass."""
     from pymavlink import mavutil
 
     m = mavutil.mavlink_connection(str(tlog))
     inbound: Counter[str] = Counter()
     own: Counter[str] = Counter()
+    first: dict[str, object] = {}
     t0 = t1 = None
     while (x := m.recv_match()) is not None:
         t = getattr(x, "_timestamp", None)
         t0, t1 = t0 if t0 is not None else t, t
         (own if x.get_srcComponent() == own_component else inbound)[x.get_type()] += 1
+        first.setdefault(x.get_type(), x)
     dur = max((t1 or 0.0) - (t0 or 0.0), 1e-9)
-    return ({k: v / dur for k, v in inbound.items()}, {k: v / dur for k, v in own.items()})
+    return ({k: v / dur for k, v in inbound.items()}, {k: v / dur for k, v in own.items()},
+            first)
 
 
 def _breakdown(tlog: Path, total_pct: float) -> None:
@@ -88,11 +93,9 @@ def _breakdown(tlog: Path, total_pct: float) -> None:
     from sim_bridge.mjpeg import encode_jpeg
     from sim_bridge.render import DotTarget, render_dots
 
-    inbound, own = _rates(tlog, 191)
+    inbound, own, m = _rates(tlog, 191)
     enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
     dec = mav.MAVLink(None)
-    samples = {}
-    m = mavutil_messages(tlog)
     rows = []
     for kind, rates in (("decode", inbound), ("pack", own)):
         for name, rate in sorted(rates.items(), key=lambda kv: -kv[1]):
@@ -105,7 +108,6 @@ def _breakdown(tlog: Path, total_pct: float) -> None:
             else:
                 cost = _us(lambda x=msg: x.pack(enc))
             rows.append((f"MAVLink {kind} {name}", rate, cost))
-            samples[name] = cost
     n_in = sum(inbound.values())
     rows.append((f"MAVLink receive path per message (mavutil recv_match over UDP, "
                  f"{n_in:.0f}/s of all types)", n_in, _recv_path_us()))
@@ -162,17 +164,6 @@ def _recv_path_us(n: int = 2000) -> float:
     tx.close()
     c.close()
     return us[-1]
-
-
-def mavutil_messages(tlog: Path) -> dict[str, object]:
-    """One message of each type in the tlog (for the cost of its decode / pack)."""
-    from pymavlink import mavutil
-
-    m = mavutil.mavlink_connection(str(tlog))
-    out: dict[str, object] = {}
-    while (x := m.recv_match()) is not None:
-        out.setdefault(x.get_type(), x)
-    return out
 
 
 def main() -> None:

@@ -74,7 +74,7 @@ def _m(name: str, path: str, old: str, new: str, tests: list[str]) -> Mutation:
 MUTATIONS: list[Mutation] = [
     # --- the delayed frame's prediction (docs/derivation.md section 9)
     _m('prediction deleted', LK,
-       '    q = predict_k(kn.get3(m, M_Q), kn.get9(m, M_QM), out, ox, a, tau)',
+       '    q = predict_k(kn.get3(m, M_Q), Q, out, ox, a, tau)',
        '    q = kn.get3(m, M_Q)', T_TIMING),
     _m('prediction: W term flipped', LK,
        'kn.sc(tau, kn.get3(x, ix + 6)), kn.sc(tau * a, kn.get3(x, ix + 9))',

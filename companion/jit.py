@@ -28,9 +28,13 @@ F = TypeVar("F", bound=Callable[..., Any])
 DISABLE_VARS = ("COMPANION_JIT", "SIM_BRIDGE_JIT")
 
 
+def _disabled() -> bool:
+    return any(os.environ.get(v, "1").strip() == "0" for v in DISABLE_VARS)
+
+
 def jit_enabled() -> bool:
     """True when kernels are (to be) compiled: numba importable and not disabled."""
-    if any(os.environ.get(v, "1").strip() == "0" for v in DISABLE_VARS):
+    if _disabled():
         return False
     try:
         import numba  # noqa: F401
@@ -45,7 +49,7 @@ def describe(compiled: bool) -> str:
         import numba
 
         return f"compiled by numba {numba.__version__}"
-    if any(os.environ.get(v, "1").strip() == "0" for v in DISABLE_VARS):
+    if _disabled():
         return "plain Python (compilation turned off by COMPANION_JIT=0)"
     return ("plain Python (numba is not installed; `pip install 'ibvs-companion[fast]'` "
             "compiles them, about 10x faster)")

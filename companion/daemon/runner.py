@@ -131,9 +131,7 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
         # sessions' are (companion.1.tlog, ...) and the next begins with the config record
         tlog = AsyncTlog.open(path, on_problem=self._tlog_problem, append=False,
                               flush_interval_s=0.05, max_bytes=int(d.tlog_max_mb * 1e6),
-                              rollover=lambda: rotate(path, d.tlog_keep,
-                                                      int(d.tlog_keep_total_mb * 1e6))
-                              ) if path else None
+                              rollover=lambda: self._keep_tlogs(path)) if path else None
         try:
             return self._run(tlog)
         finally:
@@ -148,9 +146,8 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
         beside it (an earlier flight's log is never overwritten)."""
         if not path:
             return path
-        d = self.rc.daemon
         try:
-            for note in rotate(path, d.tlog_keep, int(d.tlog_keep_total_mb * 1e6)):
+            for note in self._keep_tlogs(path):
                 _log(f"tlog: {note}")
         except OSError as exc:
             alt = numbered(path, os.getpid())
@@ -158,6 +155,12 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
                  f"this session's tlog is {alt}")
             return alt
         return path
+
+    def _keep_tlogs(self, path: str) -> list[str]:
+        """Move ``path`` and the earlier tlogs up one, within the keep limits: before a
+        session, and when this session's part reaches ``daemon.tlog_max_mb``."""
+        d = self.rc.daemon
+        return rotate(path, d.tlog_keep, int(d.tlog_keep_total_mb * 1e6))
 
     def _tlog_problem(self, text: str) -> bool:
         """AsyncTlog's report hook (control thread): a warning on stdout and STATUSTEXT,

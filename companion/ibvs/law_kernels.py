@@ -273,9 +273,9 @@ def step_k(st: Seq, m: Seq, prm: Seq, n_marks: int, out: Seq) -> None:
     # a delayed frame's measurement, predicted to t (docs/derivation.md section 9)
     age = m[M_AGE]
     tau = min(max(age, 0.0), prm[P_MAXPRED]) if math.isfinite(age) else 0.0
-    q = predict_k(kn.get3(m, M_Q), kn.get9(m, M_QM), out, ox, a, tau)
-    q_star = kn.mtv(R, kn.get3(prm, P_BSTAR))
     Q = kn.get9(m, M_QM)
+    q = predict_k(kn.get3(m, M_Q), Q, out, ox, a, tau)
+    q_star = kn.mtv(R, kn.get3(prm, P_BSTAR))
     Qi = kn.q_inverse(prm, Q)
     terms_k(m, n_marks, out, ox, q, q_star, rho, a, kn.gain_k(prm, 0, Q, Qi),
             kn.gain_k(prm, 1, Q, Qi), kn.gain_k(prm, 2, Q, Qi), Qi, prm, out, O_TERMS)

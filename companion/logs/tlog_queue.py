@@ -138,8 +138,8 @@ class AsyncTlog:
     def write_header(self, packet: bytes, timestamp_us: int) -> None:
         """:meth:`write` ``packet`` now, and again first in every later part of a capped
         log (the session's config record)."""
-        self._q.append((packet, -1 - len(self._header)))  # a marker: header record k
         self._header.append((packet, timestamp_us))
+        self._q.append((packet, timestamp_us))
         self._wake.set()
 
     def _deliver(self) -> None:
@@ -208,8 +208,6 @@ class AsyncTlog:
         w = self.writer
         while self._q:
             pkt, ts = self._q.popleft()
-            if ts < 0:  # a header record (write_header): its own time stamp
-                ts = self._header[-1 - ts][1]
             if w is None:
                 self.dropped_unopened += 1
                 continue
@@ -252,13 +250,13 @@ class AsyncTlog:
         for n in notes:
             self._post(f"tlog: {n}")
         self._try_open()
-        nw = self.writer
-        for pkt, ts in self._header if nw is not None else ():
-            try:
-                nw.write(pkt, ts)
-            except OSError as exc:
-                self._failed(exc)
-        return nw
+        if self.writer is not None:
+            for pkt, ts in self._header:
+                try:
+                    self.writer.write(pkt, ts)
+                except OSError as exc:
+                    self._failed(exc)
+        return self.writer
 
     def _failed(self, exc: OSError) -> None:
         now = self._clock_s()
