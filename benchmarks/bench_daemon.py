@@ -109,7 +109,7 @@ def _breakdown(tlog: Path, total_pct: float) -> None:
                 cost = _us(lambda x=msg: x.pack(enc))
             rows.append((f"MAVLink {kind} {name}", rate, cost))
     n_in = sum(inbound.values())
-    rows.append((f"MAVLink receive path per message (mavutil recv_match over UDP, "
+    rows.append((f"MAVLink receive path per message (MavlinkLink.recv over UDP, "
                  f"{n_in:.0f}/s of all types)", n_in, _recv_path_us()))
     calib = load_calibration(ROOT / "configs/cameras/sim_640x480.yaml")
     dots = DotTarget.square([3.0, 0.0, 0.0], 0.5, 0.04, [-1.0, 0, 0], [0, 0, -1.0])
@@ -137,18 +137,19 @@ def _breakdown(tlog: Path, total_pct: float) -> None:
 
 
 def _recv_path_us(n: int = 2000) -> float:
-    """pymavlink's receive path per message (socket read, parse, decode, post_message):
-    ``n`` ATTITUDE messages queued on a loopback UDP socket, drained; us per message
-    (the third of three drains: the dialect's first use imports it)."""
+    """The daemon's receive path per message (``MavlinkLink.recv``: the socket read,
+    pymavlink's parse and decode, the source check; no tlog): ``n`` ATTITUDE messages
+    queued on a loopback UDP socket, drained; us per message (the third of three drains:
+    the dialect's first use imports it)."""
     import socket
 
-    from pymavlink import mavutil
     from pymavlink.dialects.v20 import ardupilotmega as mav
 
-    c = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255,
-                                   source_component=191)
-    c.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
-    addr = c.port.getsockname()
+    from companion.link.mavlink_io import MavlinkLink
+
+    link = MavlinkLink("udpin:127.0.0.1:0")
+    link.conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+    addr = link.conn.port.getsockname()
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
     us = []
@@ -158,11 +159,11 @@ def _recv_path_us(n: int = 2000) -> float:
                       addr)
         time.sleep(0.2)
         t0, k = time.perf_counter(), 0
-        while c.recv_match(blocking=False) is not None:
+        while link.recv() is not None:
             k += 1
         us.append(1e6 * (time.perf_counter() - t0) / max(k, 1))
     tx.close()
-    c.close()
+    link.close()
     return us[-1]
 
 

@@ -194,15 +194,29 @@ class MavlinkLink:
         return msg.get_type() == "COMMAND_LONG" and \
             msg.target_component == self._component_id
 
+    def _poll(self) -> Any | None:
+        """The next packet already received (None: none), without waiting: the
+        connection's own non-blocking read and pymavlink's parser, as mavutil's
+        ``recv_msg`` does, without its per-message bookkeeping (``post_message``: the
+        per-system message tables and loss counts, which nothing here reads); a third of
+        the receive path's time at the daemon's ~400 packets/s (bench_daemon)."""
+        c = self.conn
+        mv = c.mav
+        while True:
+            s = c.recv(mv.bytes_needed())
+            msg = mv.parse_char(s)
+            if msg is not None or not s:
+                return msg
+
     def recv(self, timeout_s: float = 0.0) -> Any | None:
         """The next message from the autopilot (or None after ``timeout_s``); every
         decoded packet is logged to the tlog, packets that fail the signature check or
         come from elsewhere are skipped (and counted)."""
-        deadline = time.monotonic() + timeout_s
+        deadline = time.monotonic() + timeout_s if timeout_s > 0.0 else 0.0
         for _ in range(MAX_SKIPPED_PER_RECV):
-            left = deadline - time.monotonic()
-            msg = self.conn.recv_match(blocking=left > 0.0, timeout=left if left > 0.0
-                                       else None)
+            left = deadline - time.monotonic() if deadline else 0.0
+            msg = self.conn.recv_match(blocking=True, timeout=left) if left > 0.0 else \
+                self._poll()
             if msg is None:
                 return None
             if msg.get_type() == "BAD_DATA":  # garbage, or a signature rejection (counted)
