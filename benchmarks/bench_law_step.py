@@ -120,6 +120,32 @@ def bench_tick(source: str, n: int = 3000, age_s: float = 0.0) -> tuple[float, f
     return float(np.median(us)), float(np.percentile(us, 90))
 
 
+def bench_heading_fix(n: int = 3000) -> tuple[float, float]:
+    """(kernel median, numpy reference median) in us: the compass-free heading's image
+    fix of the realistic scene's 4 marks seen from near (-4.5, -2, -4), tilted and yawed
+    (benchmarks/naive_heading.py: the numpy code the kernel replaced)."""
+    from naive_heading import naive_heading_fix
+
+    from companion.frames import euler_to_R_WB
+    from companion.ibvs.heading import heading_fix
+
+    cfg = load_controller(os.path.join(REPO, "configs", "realistic.yaml"))
+    view = cfg.desired_view()
+    rng = np.random.default_rng(0)
+    out = []
+    for fn, m in ((heading_fix, n), (naive_heading_fix, n // 10)):
+        times = []
+        for _ in range(m):
+            rpy = 0.02 * rng.normal(size=3)
+            xi = np.array([-4.5, -2.0, -4.0]) + 0.01 * rng.normal(size=3)
+            p = bearings_from_points(MARKS, xi, euler_to_R_WB(*rpy))
+            t0 = time.perf_counter()
+            fn(p, float(rpy[0]), float(rpy[1]), view, 0.0, 0.1)
+            times.append(time.perf_counter() - t0)
+        out.append(float(np.median(np.array(times[10:]) * 1e6)))
+    return out[0], out[1]
+
+
 def main() -> None:
     plain = "--plain" in sys.argv[1:]
     if plain:
@@ -136,6 +162,9 @@ def main() -> None:
               f"(naive {n_step:7.1f} us: {n_step / med:5.1f}x; {'PASS' if med <= 50 else 'FAIL'}"
               f"); features from 4 bearings: median {feat:5.1f} us (naive {n_feat:5.1f} us: "
               f"{n_feat / feat:4.1f}x; {'PASS' if feat <= 30 else 'FAIL'})")
+    hk_us, hk_naive = bench_heading_fix()
+    print(f"{'realistic.yaml':16s} heading fix (compass-free yaw) from 4 bearings: median "
+          f"{hk_us:6.1f} us (numpy reference {hk_naive:6.1f} us: {hk_naive / hk_us:5.1f}x)")
     # a frame 100 ms old: the step predicts it over its age (docs/derivation.md section 9)
     med, p90, _ = bench("realistic.yaml", age_s=0.1)
     print(f"{'realistic.yaml':16s} the same, frame 100 ms old: median {med:6.1f} us, "

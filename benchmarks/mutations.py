@@ -50,6 +50,8 @@ NORM = "companion/ibvs/normalise.py"
 HDG = "companion/ibvs/heading.py"
 T_NORM = ["tests/test_normalise.py", "tests/test_scene_defaults.py"]
 T_HDG = ["tests/test_heading.py", "tests/test_scene_defaults.py"]
+HK = "companion/ibvs/heading_kernels.py"
+T_HK = ["tests/test_heading.py", "tests/test_heading_kernels.py"]
 SINK = "companion/daemon/sink.py"
 T_SINK = ["tests/test_sink.py"]
 HA = "companion/daemon/hover_adapt.py"
@@ -175,6 +177,14 @@ MUTATIONS: list[Mutation] = [
     _m("heading start: running mean removed", HDG,
        "min(1.0, max(g.correction_gain_1_s * dt, 1.0 / n))",
        "min(1.0, g.correction_gain_1_s * dt)", T_HDG),
+    _m("heading fix: the eigenvector's sign not chosen", HK,
+       "        sign = -1.0 if tot < 0.0 else 1.0", "        sign = 1.0", T_HK),
+    _m("heading fix: the largest eigenvector instead of the smallest", HK,
+       "S00 - S11) + 0.5 * math.pi", "S00 - S11)", T_HK),
+    _m("heading fix: the misfit not size-free", HK, "        mis = rms / radius",
+       "        mis = rms", T_HK),
+    _m("heading fix: the prior ignored (the first fit)", HK,
+       "            if pick < 0 or dist < dist_best:", "            if pick < 0:", T_HK),
     # --- (38) sign flips
     _m('(38) -delta2 flipped', LK,
        '    u = kn.sub(kn.sc(-1.0, delta2), kn.sc(prm[P_K3], delta3))',
@@ -393,7 +403,7 @@ MUTATIONS: list[Mutation] = [
 
 
 def _copy_repo(dst: str) -> None:
-    for d in ("companion", "sim_bridge", "tests", "configs"):
+    for d in ("companion", "sim_bridge", "tests", "configs", "benchmarks"):
         shutil.copytree(os.path.join(REPO, d), os.path.join(dst, d),
                         ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
     for f in ("pyproject.toml", "conftest.py"):
@@ -430,6 +440,9 @@ def _run_one(m: Mutation, timeout_s: float) -> tuple[str, str, float]:
     failed = re.findall(r"^(?:FAILED|ERROR) (\S+)", r.stdout, re.M)
     if r.returncode == 0:
         return "SURVIVED", "all listed tests pass", dt
+    if "during collection" in r.stdout or r.returncode in (3, 4, 5):
+        # the mutated tree did not import, or pytest itself failed: not a catch
+        return "BROKEN", f"pytest exit {r.returncode}: {r.stdout.strip().splitlines()[-1:]}", dt
     if failed:
         return "caught", failed[0].split(" - ")[0], dt
     return "caught", f"pytest exit {r.returncode}: {r.stdout.strip().splitlines()[-1:]}", dt

@@ -260,7 +260,7 @@ def test_fix_noise_gain_is_the_monte_carlo_spread_of_the_fix(camera, size_m, dis
     """``fix_noise_gain`` against 4000 fixes of the desired image with 1e-4 rad of
     independent noise on each bearing component (small enough to stay linear): the std of
     the fix / 1e-4 within 5 % (the Monte Carlo std's own error is 1.1 %, 1 sigma)."""
-    from companion.ibvs.heading import _view_basis, fix_noise_gain
+    from companion.ibvs.heading import fix_noise_gain, view_basis
 
     view = _square_view(camera, size_m, dist_m)
     g = fix_noise_gain(view)
@@ -270,7 +270,7 @@ def test_fix_noise_gain_is_the_monte_carlo_spread_of_the_fix(camera, size_m, dis
     for _ in range(4000):
         p = view.b_W.copy()
         for i in range(view.n_marks):
-            e1, e2, _m = _view_basis(p[i:i + 1])
+            e1, e2, _m = view_basis(p[i:i + 1])
             p[i] += sig * (rng.standard_normal() * e1 + rng.standard_normal() * e2)
         psi.append(heading_fix(p, 0.0, 0.0, view, 0.0, 0.5).yaw_rad)
     assert np.std(psi) / sig == pytest.approx(g, rel=0.05)

@@ -21,6 +21,7 @@ from companion.ibvs.features import _run_features, bearings_from_points
 from companion.ibvs.law import LawInput, LawParams, init_state, run_step_kernel
 from companion.ibvs.law import step as law_step
 from companion.ibvs.law_kernels import compile_all, pack_measurement
+from companion.jit import jit_enabled
 from tests.ibvs_fixtures import PAPER_ETA_W, PAPER_MARKS_W_M
 from tests.test_ibvs_backstepping import closed_loop_snapshots, feats, params
 
@@ -70,8 +71,9 @@ def test_compiled_kernels_equal_plain_python_bit_for_bit(tmp_path, gains) -> Non
     """Every output word of a step (state, setpoint, terms, status) and of the features,
     for one vehicle and for a batch, is identical compiled and as plain Python (the
     compiled form is checked, not trusted)."""
-    pytest.importorskip("numba")
-    assert compile_all(), "numba is installed: the kernels must compile"
+    if not jit_enabled():
+        pytest.skip("numba is not installed, or COMPANION_JIT=0: nothing compiled to check")
+    assert compile_all(), "numba is installed and not disabled: the kernels must compile"
     p = params(**gains)
     pairs = _cases(p, 8)
     states = np.array([s for s, _ in pairs])

@@ -5,7 +5,8 @@
 :func:`terms_k` is ``backstepping.law_terms`` (section 3, eqs. 24-40 and the appendix's
 54-56 as re-derived in docs/derivation.md, ERRATA section 3); :func:`step_k` is
 ``law.step`` (its module docstring: zero-order hold, frame change, prediction,
-saturation). :func:`compile_all` compiles both kernel modules (numba, when installed).
+saturation). :func:`compile_all` compiles the kernel modules: these, the features' and the
+heading fix's (numba, when installed).
 
 Pure: no I/O, no clocks.
 """
@@ -103,6 +104,7 @@ def compile_all() -> bool:
     compiled here and never inside a step; call it before the first time-critical step
     (``lawrun.SessionParams.from_config`` does)."""
     from companion.ibvs import feature_kernels as fk
+    from companion.ibvs import heading_kernels as hk
 
     if not kn.KERNELS.compile():
         return False
@@ -114,6 +116,7 @@ def compile_all() -> bool:
                         "features_batch_k": nt.void(m2, m2, i8, m2),
                         # the target's size (controller config), asked at the first tick
                         "area_k": f8(v, v, i8, i8, f8, f8, f8)})
+    hk.KERNELS.compile({"heading_fix_k": nt.void(v, i8, f8, f8, v, v, f8, f8, v)})
     return KERNELS.compile({"step_k": nt.void(v, v, v, i8, v),
                             "step_batch_k": nt.void(m2, m2, v, i8, m2)})
 
