@@ -25,6 +25,12 @@ from companion.daemon.lockstep import Lockstep
 from companion.daemon.states import Phase
 from companion.link.autopilot import ModeKind
 
+#: the longest wait of the loop with nothing arriving: its timers (heartbeat 1 s,
+#: TIMESYNC, re-checks 2 s, the attitude-stale tick 0.2 s, the watchdog) are at most this
+#: late; every packet and camera result wakes it at once
+IDLE_WAKE_S = 0.01
+MAX_DRAIN = 500  # packets handled per pass before the pass runs (then the rest)
+
 
 class LoopMixin:
     """The loop of the daemon (see the module docstring)."""
@@ -32,6 +38,7 @@ class LoopMixin:
     ls: Lockstep | None
     _t_prev_it: float
     loop_max_gap_s: float
+    _link_backlog: bool = False
 
     def _now(self) -> float:
         """The daemon's clock: monotonic wall time, or simulated time in lockstep."""
@@ -61,13 +68,14 @@ class LoopMixin:
                 if t_it - self._t_prev_it > self.loop_max_gap_s and self._t_prev_it > 0.0:
                     self.loop_max_gap_s = t_it - self._t_prev_it
                 self._t_prev_it = t_it
-                self._wait(0.002)
-                msg = self.link.recv()
+                link_ready = self._wait(IDLE_WAKE_S) or self._link_backlog
+                msg = self.link.recv() if link_ready else None
                 n = 0
                 while msg is not None:  # drain the backlog, then tick once on the newest data
                     self._handle(msg, self._now())
                     n += 1
-                    msg = self.link.recv() if n < 500 else None
+                    msg = self.link.recv() if n < MAX_DRAIN else None
+                self._link_backlog = n >= MAX_DRAIN  # more may wait in the parser's buffer
                 self.max_drain = max(self.max_drain, n)
             code = self._pass(self._now())
             if self.ls is not None:
@@ -132,19 +140,22 @@ class LoopMixin:
             return 4
         return None
 
-    def _wait(self: Any, timeout_s: float) -> None:
-        """Until a MAVLink packet or a camera result is ready, or ``timeout_s``."""
+    def _wait(self: Any, timeout_s: float) -> bool:
+        """Until a MAVLink packet or a camera result is ready, or ``timeout_s``; True
+        when the link may have packets to read (its descriptor is readable, or it has
+        none to wait on)."""
         fd = getattr(self.link.conn, "fd", None)
         if fd is None:  # no selectable link (e.g. some serial ports): poll the link
             msg = self.link.recv(timeout_s=timeout_s)
             if msg is not None:
                 self._handle(msg, self._now())
-            return
+            return True
         ready: list[int] = []
         with contextlib.suppress(OSError, ValueError):
             ready = select.select([fd, self.cam.wake_fd], [], [], timeout_s)[0]
         if self.cam.wake_fd in ready:  # no recv syscall on the loop's other wake-ups
             self.cam.clear_wake()
+        return fd in ready
 
     def _pull_tick(self: Any) -> None:
         """A new frame ticks at once on the newest attitude instead of waiting for the
