@@ -222,14 +222,23 @@ def wrap_pi(a_rad: float) -> float:
 
 
 def is_rotation(R: Mat3, tol: float = 1e-6) -> bool:
-    """True when ``R`` is finite, orthonormal and right-handed (to ``tol``)."""
+    """True when ``R`` is finite, orthonormal and right-handed (to ``tol``):
+    ``|R^T R - I| <= tol + 1e-5 I`` entrywise (``np.allclose``'s test against ``I``) and
+    ``|det R - 1| < tol``; scalar arithmetic (it runs on every camera frame)."""
     R = np.asarray(R, dtype=float)
-    return bool(
-        R.shape == (3, 3)
-        and np.all(np.isfinite(R))
-        and np.allclose(R.T @ R, np.eye(3), atol=tol)
-        and abs(np.linalg.det(R) - 1.0) < tol
-    )
+    if R.shape != (3, 3):
+        return False
+    (a, b, c), (d, e, f), (g, h, i) = R.tolist()
+    if not all(math.isfinite(x) for x in (a, b, c, d, e, f, g, h, i)):
+        return False
+    cols = ((a, d, g), (b, e, h), (c, f, i))
+    for j in range(3):
+        for k in range(j, 3):
+            dot = cols[j][0] * cols[k][0] + cols[j][1] * cols[k][1] + cols[j][2] * cols[k][2]
+            if abs(dot - (1.0 if j == k else 0.0)) > tol + (1e-5 if j == k else 0.0):
+                return False
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    return abs(det - 1.0) < tol
 
 
 # --- camera mounting -------------------------------------------------------------

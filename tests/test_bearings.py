@@ -8,7 +8,13 @@ import cv2
 import numpy as np
 import pytest
 
-from companion.frames import R_BC_DOWNWARD, R_BC_FORWARD, camera_mount_R_BC
+from companion.frames import (
+    R_BC_DOWNWARD,
+    R_BC_FORWARD,
+    camera_mount_R_BC,
+    euler_to_R_WB,
+    is_rotation,
+)
 from companion.vision.bearings import bearings_B_to_pixels, pixels_to_bearings_B
 from companion.vision.calibration import CameraCalibration, load_calibration
 
@@ -126,3 +132,20 @@ def test_bad_inputs_raise_clear_errors() -> None:
     assert pixels_to_bearings_B(np.zeros((0, 2)), LENS, R_BC_FORWARD).shape == (0, 3)
     z = bearings_B_to_pixels(np.zeros((1, 3)), IDEAL, R_BC_FORWARD)  # no direction
     assert not z.in_front_mask.any() and np.isnan(z.pixels_px).all()
+
+
+@pytest.mark.parametrize("R, ok", [
+    (euler_to_R_WB(0.1, -0.2, 2.5), True),
+    (np.eye(3) + 5e-7 * np.array([[0, 1, 0], [-1, 0, 0], [0, 0, 0]]), True),  # 5e-7 skew
+    (1.001 * np.eye(3), False),  # scaled: |R^T R - I| = 2e-3
+    (np.diag([1.0, 1.0, -1.0]), False),  # a reflection: det -1
+    (np.array([[1.0, 0, 0], [0, 1, 0], [0, 0, np.nan]]), False),
+    (np.eye(2), False),
+])
+def test_a_camera_mount_must_be_a_rotation(R, ok) -> None:
+    """Known answers of ``is_rotation`` (orthonormal to 1e-6, right-handed, finite), and
+    the bearings refuse a mount that is not one, by name."""
+    assert is_rotation(R) is ok
+    if not ok and np.shape(R) == (3, 3):
+        with pytest.raises(ValueError, match="R_BC is not a rotation"):
+            pixels_to_bearings_B(np.array([[320.0, 240.0]]), IDEAL, R)
