@@ -296,3 +296,23 @@ def test_a_distortion_that_folds_inside_the_image_fails() -> None:
     assert good.status.value == "PASS" and good.number == pytest.approx(65.2, abs=0.1)
     bad = calibration_check(CameraCalibration(640, 480, K, [-1.0, 0.0, 0.0, 0.0, 0.0]))
     assert bad.status.value == "FAIL" and "calibrate again" in bad.detail, bad
+
+
+def test_v4l2_driver_timestamps_are_judged_per_frame() -> None:
+    """Every frame with a plausible driver stamp: PASS with the median capture ->
+    receive; some without: FAIL (the daemon stamps those receive - latency); slow: WARN."""
+    from companion.daemon.config import load_run_config
+    from companion.doctor.checks_camera import _timestamps
+    from companion.doctor.facts import CameraFacts
+
+    rc = load_run_config(CONFIG["px4"], overrides={"camera.source": "/dev/video0"})
+    ok = _timestamps(rc, CameraFacts("/dev/video0", frames=30,
+                                     driver_latency_s=(0.012,) * 29 + (0.020,)))
+    assert ok.status.value == "PASS" and ok.number == pytest.approx(0.012)
+    assert "V4L2 driver's buffer timestamps" in ok.detail
+    some = _timestamps(rc, CameraFacts("/dev/video0", frames=30, driver_latency_s=(0.01,) * 20))
+    assert some.status.value == "FAIL" and some.value == "20 of 30"
+    slow = _timestamps(rc, CameraFacts("/dev/video0", frames=30, driver_latency_s=(0.2,) * 30))
+    assert slow.status.value == "WARN"
+    none = _timestamps(rc, CameraFacts("/dev/video0", frames=30))
+    assert none.status.value == "WARN" and "assumed" in none.value

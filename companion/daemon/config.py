@@ -24,6 +24,7 @@ from companion.daemon.hover_adapt import HoverAdaptParams
 from companion.daemon.sink import SinkParams
 from companion.daemon.states import MachineParams
 from companion.link.signing import load_key
+from companion.vision.capture import CaptureSettings, gstreamer_problem, source_kind
 
 MAV_CMD_USER_1 = 31010
 
@@ -98,22 +99,27 @@ def _check_timestamp_headers(names: tuple[str, ...]) -> None:
 
 @dataclass(frozen=True)
 class CameraConfig:
-    source: str = "0"  # device index, path, file or URL (http MJPEG, rtsp)
+    # a V4L2 device (/dev/videoN, index), gst:PIPELINE, an MJPEG http:// or rtsp:// URL,
+    # a file (companion.vision.capture)
+    source: str = "0"
     calibration: str = ""  # OpenCV YAML or ROS camera_info (relative to the config)
     mount: str = "forward"  # forward | downward
     mount_rpy_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     timestamps: str = "auto"  # auto (MJPEG headers when present) | latency
     # MJPEG part headers carrying the capture time (autopilot time_boot, us); first wins
     timestamp_headers: tuple[str, ...] = ("X-Timestamp-Us", "X-Time-Boot-Us")
-    latency_s: float = 0.03  # capture -> receive, when there are no timestamps
+    latency_s: float = 0.03  # capture -> receive, for a source without timestamps
     open_timeout_s: float = 5.0
     read_timeout_s: float = 2.0
+    # what to ask a V4L2 device for (format, size, fps) and RTSP's transport
+    capture: CaptureSettings = field(default_factory=CaptureSettings)
 
     def __post_init__(self) -> None:
         if self.mount not in ("forward", "downward"):
             raise ValueError(f"mount must be forward or downward, got {self.mount!r}")
         if self.timestamps not in ("auto", "latency"):
-            raise ValueError("timestamps must be auto or latency")
+            raise ValueError("timestamps must be auto (the source's: MJPEG headers, V4L2 "
+                             "driver stamps) or latency")
         if not 0.0 <= self.latency_s < 1.0:
             raise ValueError("latency_s must be in [0, 1)")
         _check_timestamp_headers(self.timestamp_headers)
@@ -222,6 +228,8 @@ def check_sources(rc: RunConfig, mavlink: bool = False, camera: bool = False) ->
     if why:
         raise ConfigError(src, "--mavlink" if mavlink else "link.url", why)
     why = camera_source_problem(cam.source)
+    if why is None and source_kind(cam.source) == "gstreamer":
+        why = gstreamer_problem(cam.source)
     if why:
         raise ConfigError(src, "--camera" if camera else "camera.source", why)
     if not os.path.isfile(cam.calibration):
@@ -229,9 +237,14 @@ def check_sources(rc: RunConfig, mavlink: bool = False, camera: bool = False) ->
     from companion.vision.calibration import CalibrationError, load_calibration
 
     try:
-        load_calibration(cam.calibration)
+        k = load_calibration(cam.calibration)
     except (CalibrationError, OSError) as exc:
         raise ConfigError(src, "camera.calibration", f"unusable: {exc}") from None
+    c = cam.capture
+    if c.width_px and (k.width_px, k.height_px) != (c.width_px, c.height_px):
+        raise ConfigError(src, "camera.capture.width_px", f"{c.width_px}x{c.height_px} is "
+                          f"not the calibration's {k.width_px}x{k.height_px} "
+                          f"({cam.calibration})")
 
 
 def load_run_config(path: str | os.PathLike[str], *, mavlink: str | None = None,

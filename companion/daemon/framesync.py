@@ -1,10 +1,11 @@
 """Frames in the autopilot's clock (pure: no clocks read, the caller passes them in).
 
 A measurement's capture time is the stream's ``X-Timestamp-Us`` (autopilot clock) when
-present, else its local receive time mapped through the clock map minus the configured
-latency. The attitude at capture comes from the attitude history by slerp; a frame newer
-than the newest attitude waits in a queue (the MAVLink stream may lag the camera) for at
-most ``max_wait_s``.
+present, else the driver's capture time (V4L2, local monotonic clock) mapped through the
+clock map, else its local receive time mapped minus the configured latency
+(``use_headers`` False: always the last). The attitude at capture comes from the
+attitude history by slerp; a frame newer than the newest attitude waits in a queue (the
+MAVLink stream may lag the camera) for at most ``max_wait_s``.
 """
 
 from __future__ import annotations
@@ -62,6 +63,8 @@ class FrameSync:
             return None
         if m.capture_time_boot_us is not None and self.use_headers:
             t_cap = m.capture_time_boot_us * 1e-6
+        elif m.capture_monotonic_s is not None and self.use_headers:
+            t_cap = clock.boot_at(m.capture_monotonic_s)  # the driver's stamp (V4L2)
         else:
             t_cap = clock.boot_at(m.rx_monotonic_s) - self.latency_s
         if self._pending and t_cap <= self._pending[-1][0]:

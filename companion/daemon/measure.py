@@ -30,6 +30,8 @@ class Measurement:
     bearings_B: NDArray[np.float64] | None  # (N, 3) in the body frame at capture
     reason: str  # why not seen ("" when seen)
     process_s: float  # detection + bearings time
+    # the driver's capture time, local monotonic clock (V4L2), else None
+    capture_monotonic_s: float | None = None
 
 
 class FrameProcessor:
@@ -67,8 +69,8 @@ class FrameProcessor:
         except ValueError as exc:
             return self._miss(frame, t0, str(exc))
         return Measurement(frame.seq, frame.capture_time_boot_us, frame.rx_monotonic_s, b, "",
-                           time.perf_counter() - t0)
+                           time.perf_counter() - t0, frame.capture_monotonic_s)
 
     def _miss(self, frame: CameraFrame, t0: float, why: str) -> Measurement:
         return Measurement(frame.seq, frame.capture_time_boot_us, frame.rx_monotonic_s, None,
-                           why, time.perf_counter() - t0)
+                           why, time.perf_counter() - t0, frame.capture_monotonic_s)

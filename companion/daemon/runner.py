@@ -217,12 +217,15 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
             self.cam: CameraReader[Measurement] = open_camera(
                 cam.source, proc, cam.open_timeout_s,
                 LOCKSTEP_CAMERA_READ_TIMEOUT_S if self.lockstep else cam.read_timeout_s,
-                cam.timestamp_headers)
+                cam.timestamp_headers, cam.capture)
             self.cam.wait_first(cam.open_timeout_s)
         except CameraError as exc:
             _log(f"error: {exc}")
             link.close()
             return 4
+        _log(f"camera {cam.source}: {self.cam.describe()}" + (
+            "" if cam.timestamps == "auto" else
+            f"; camera.timestamps latency: stamped receive - {1e3 * cam.latency_s:.0f} ms"))
         self.streams = self.prof.streams(lk.attitude_rate_hz)
         link.request_streams(self.prof, self.streams)
         link.param_request(self.prof.hover_param)

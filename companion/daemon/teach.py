@@ -71,7 +71,7 @@ def teach(rc: RunConfig, out_path: str, n_frames: int = 30, timeout_s: float = 3
     try:
         reader: CameraReader[Measurement] = open_camera(cam.source, proc, cam.open_timeout_s,
                                                         cam.read_timeout_s,
-                                                        cam.timestamp_headers)
+                                                        cam.timestamp_headers, cam.capture)
     except CameraError as exc:
         print(f"companion: error: {exc}")
         return 4

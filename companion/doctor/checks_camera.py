@@ -65,6 +65,8 @@ def camera_checks(rc: RunConfig, calib: CameraCalibration, c: CameraFacts | None
 
 def _timestamps(rc: RunConfig, c: CameraFacts) -> Check:
     cam = rc.camera
+    if cam.timestamps == "auto" and c.stamped == 0 and c.driver_latency_s:
+        return _driver_stamps(c)
     if cam.timestamps == "latency" or c.stamped == 0:
         why = "camera.timestamps: latency" if cam.timestamps == "latency" else \
             f"no {' / '.join(cam.timestamp_headers)} part headers"
@@ -92,6 +94,25 @@ def _timestamps(rc: RunConfig, c: CameraFacts) -> Check:
                      f"over {1e3 * LATENCY_WARN_S:.0f} ms", lat)
     return Check("camera timestamps", Status.PASS, value, f"{src}; capture -> receive "
                  f"median over {len(c.latency_s)} frames", lat)
+
+
+def _driver_stamps(c: CameraFacts) -> Check:
+    """A V4L2 device's buffer timestamps (local monotonic clock): on every frame, and
+    capture -> receive within the bounds of the header stamps."""
+    n = len(c.driver_latency_s)
+    src = "capture time from the V4L2 driver's buffer timestamps"
+    if n < c.frames:
+        return Check("camera timestamps", Status.FAIL, f"{n} of {c.frames}",
+                     f"{src} on some frames only: the others are implausible (another "
+                     "clock, or none): the daemon stamps those receive time - "
+                     "camera.latency_s")
+    lat = float(np.median(c.driver_latency_s))
+    value = f"{1e3 * lat:.1f} ms"
+    if lat > LATENCY_WARN_S:
+        return Check("camera timestamps", Status.WARN, value, f"{src}: capture -> receive "
+                     f"over {1e3 * LATENCY_WARN_S:.0f} ms", lat)
+    return Check("camera timestamps", Status.PASS, value, f"{src}; capture -> receive "
+                 f"median over {n} frames", lat)
 
 
 def _target(rc: RunConfig, c: CameraFacts) -> Check:

@@ -66,6 +66,8 @@ class CameraFacts:
     seen: int = 0  # frames in which the whole target was found
     miss_reasons: Mapping[str, int] = field(default_factory=dict)
     process_s: tuple[float, ...] = ()  # detection + bearings per frame
+    # receive - the driver's capture time (V4L2 buffer timestamps, local clock), per frame
+    driver_latency_s: tuple[float, ...] = ()
 
     @property
     def fps(self) -> float | None:

@@ -73,6 +73,7 @@ class _FrameRow:
     seen: bool
     reason: str
     process_s: float
+    cap_mono_s: float | None = None  # the driver's capture time (V4L2)
 
 
 class _Recorder:
@@ -89,7 +90,8 @@ class _Recorder:
         size = (int(img.shape[1]), int(img.shape[0])) if isinstance(img, np.ndarray) and \
             img.ndim in (2, 3) and img.size else None
         self.rows.append(_FrameRow(frame.seq, frame.rx_monotonic_s, frame.capture_time_boot_us,
-                                   size, m.bearings_B is not None, m.reason, m.process_s))
+                                   size, m.bearings_B is not None, m.reason, m.process_s,
+                                   frame.capture_monotonic_s))
         return m
 
 
@@ -286,7 +288,8 @@ def _camera_facts(src: str, rows: list[_FrameRow], error: str, latency_s: list[f
                        sum(r.t_cap_us is not None for r in rows), tuple(latency_s),
                        sum(r.seen for r in rows),
                        dict(Counter(r.reason for r in rows if not r.seen)),
-                       tuple(r.process_s for r in rows))
+                       tuple(r.process_s for r in rows),
+                       tuple(r.rx_s - r.cap_mono_s for r in rows if r.cap_mono_s is not None))
 
 
 def _host(rc: RunConfig, cpu0: tuple[float, float] | None, bytes_per_s: float | None
@@ -346,7 +349,7 @@ def probe(rc: RunConfig, window_s: float, say: Say) -> Facts:
     cam_error = ""
     try:
         reader = open_camera(cam.source, rec, cam.open_timeout_s, cam.read_timeout_s,
-                             cam.timestamp_headers)
+                             cam.timestamp_headers, cam.capture)
         reader.wait_first(cam.open_timeout_s)
     except CameraError as exc:
         cam_error = str(exc)

@@ -10,8 +10,9 @@ Sources (:func:`open_camera`):
 - ``http://...`` MJPEG: :class:`companion.vision.mjpeg_client.MjpegClient`, which keeps
   the per-part ``X-Frame-Seq`` / timestamp headers (``timestamp_headers``) (capture time in the
   autopilot's ``time_boot`` clock); only the newest buffered part is decoded.
-- a device index (``"0"``), a device path (``/dev/video0``), a video file or any other
-  URL (``rtsp://...``): ``cv2.VideoCapture`` with open/read time-outs.
+- a V4L2 device (``/dev/video0`` or an index), a GStreamer pipeline (``gst:...``), an
+  RTSP stream or a video file: :mod:`companion.vision.capture` (OpenCV, with open/read
+  time-outs; a V4L2 frame carries the driver's capture time).
 
 A missing camera or a wrong URL is a :class:`CameraError` within ``open_timeout_s``; a
 source that stops delivering sets :attr:`CameraReader.error` after ``read_timeout_s``.
@@ -31,12 +32,13 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Generic, TypeVar
+from typing import Generic, TypeVar
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.vision.capture import CaptureError, CaptureSettings, CvCapture, source_kind
 from companion.vision.mjpeg_client import (
     DEFAULT_TIMESTAMP_HEADERS,
     MjpegClient,
@@ -60,10 +62,15 @@ class CameraFrame:
     capture_time_boot_us: int | None  # from the stream's headers, if any
     rx_monotonic_s: float  # local receive time
     problem: str = ""  # why this frame is unusable (then ``image`` is empty); "" = fine
+    # the driver's capture time on the local monotonic clock (V4L2), if plausible
+    capture_monotonic_s: float | None = None
 
 
 class _Source:
     def read(self) -> CameraFrame:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def describe(self) -> str:  # pragma: no cover - interface
         raise NotImplementedError
 
     def close(self) -> None:  # pragma: no cover - interface
@@ -83,6 +90,12 @@ class _MjpegSource(_Source):
         self._c._sock.settimeout(read_timeout_s)
         self._n = 0
         self.url = url
+        self.timestamp_headers = timestamp_headers
+
+    def describe(self) -> str:
+        return (f"MJPEG over HTTP; capture time from the part headers "
+                f"({' / '.join(self.timestamp_headers)}) when present, else receive - "
+                "camera.latency_s")
 
     def read(self) -> CameraFrame:
         c = self._c
@@ -114,41 +127,35 @@ class _MjpegSource(_Source):
 
 
 class _CvSource(_Source):
-    def __init__(self, source: str, open_timeout_s: float, read_timeout_s: float) -> None:
-        src: int | str = int(source) if source.isdigit() else source
-        params = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, int(open_timeout_s * 1000),
-                  cv2.CAP_PROP_READ_TIMEOUT_MSEC, int(read_timeout_s * 1000)]
-        box: dict[str, Any] = {}
+    """A V4L2 device, a GStreamer pipeline, an RTSP stream or a file
+    (:mod:`companion.vision.capture`)."""
 
-        def _open() -> None:
-            try:
-                box["cap"] = cv2.VideoCapture(src, cv2.CAP_ANY, params)
-            except cv2.error as exc:
-                box["err"] = str(exc)
-
-        th = threading.Thread(target=_open, daemon=True)
-        th.start()
-        th.join(open_timeout_s)
-        if th.is_alive():
-            raise CameraError(f"camera {source!r}: open timed out after {open_timeout_s} s")
-        cap = box.get("cap")
-        if cap is None or not cap.isOpened():
-            raise CameraError(f"cannot open camera {source!r}"
-                              + (f": {box['err']}" if "err" in box else ""))
-        self._cap = cap
+    def __init__(self, source: str, open_timeout_s: float, read_timeout_s: float,
+                 settings: CaptureSettings | None = None) -> None:
+        try:
+            self.cap = CvCapture(source, open_timeout_s, read_timeout_s, settings)
+        except CaptureError as exc:
+            raise CameraError(str(exc)) from None
         self._n = 0
-        self.source = source
+
+    def describe(self) -> str:
+        c = self.cap
+        if c.kind == "v4l2":
+            return (f"V4L2 {c.note}; capture time from the driver's buffer timestamps "
+                    "where plausible, else receive - camera.latency_s")
+        what = "GStreamer pipeline" if c.kind == "gstreamer" else "FFmpeg (stream or file)"
+        return f"{what}; no capture time: stamped receive - camera.latency_s (measure it)"
 
     def read(self) -> CameraFrame:
-        ok, img = self._cap.read()
-        if not ok or img is None:
-            raise CameraError(f"camera {self.source!r}: read failed (end of stream or "
-                              "device gone)")
+        try:
+            img, rx, cap_s = self.cap.read()
+        except CaptureError as exc:
+            raise CameraError(str(exc)) from None
         self._n += 1
-        return CameraFrame(self._n, img, None, time.monotonic())
+        return CameraFrame(self._n, img, None, rx, capture_monotonic_s=cap_s)
 
     def close(self) -> None:
-        self._cap.release()
+        self.cap.close()
 
 
 class CameraReader(Generic[R]):
@@ -208,6 +215,10 @@ class CameraReader(Generic[R]):
         with self._lock:
             return self._count, self._latest
 
+    def describe(self) -> str:
+        """The source and how its frames are stamped (one line for the log)."""
+        return self._src.describe()
+
     def wait_first(self, timeout_s: float) -> R:
         with self._cond:
             self._cond.wait_for(lambda: self._latest is not None or self.error is not None,
@@ -225,17 +236,19 @@ class CameraReader(Generic[R]):
 
 
 def open_source(source: str, open_timeout_s: float = 5.0, read_timeout_s: float = 2.0,
-                timestamp_headers: tuple[str, ...] = DEFAULT_TIMESTAMP_HEADERS) -> _Source:
-    if source.startswith("http://"):
+                timestamp_headers: tuple[str, ...] = DEFAULT_TIMESTAMP_HEADERS,
+                settings: CaptureSettings | None = None) -> _Source:
+    if source_kind(source) == "mjpeg":
         return _MjpegSource(source, open_timeout_s, read_timeout_s, timestamp_headers)
-    return _CvSource(source, open_timeout_s, read_timeout_s)
+    return _CvSource(source, open_timeout_s, read_timeout_s, settings)
 
 
 def open_camera(source: str, process: Callable[[CameraFrame], R], open_timeout_s: float = 5.0,
                 read_timeout_s: float = 2.0,
-                timestamp_headers: tuple[str, ...] = DEFAULT_TIMESTAMP_HEADERS
-                ) -> CameraReader[R]:
+                timestamp_headers: tuple[str, ...] = DEFAULT_TIMESTAMP_HEADERS,
+                settings: CaptureSettings | None = None) -> CameraReader[R]:
     """Open ``source`` and start its reader thread; ``timestamp_headers`` name the MJPEG
-    part headers read as the capture time (first present wins)."""
+    part headers read as the capture time (first present wins); ``settings``: what to ask
+    a V4L2 device for, and RTSP's transport."""
     return CameraReader(open_source(source, open_timeout_s, read_timeout_s,
-                                    timestamp_headers), process, read_timeout_s)
+                                    timestamp_headers, settings), process, read_timeout_s)
