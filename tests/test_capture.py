@@ -1,16 +1,22 @@
 """Camera sources other than MJPEG over HTTP (issue 14): V4L2 devices, GStreamer
 pipelines, RTSP and files (companion.vision.capture), and the driver's capture time.
 
-What runs here and what does not: this machine has no V4L2 device (no /dev/video*, no
-v4l2loopback module) and PyPI's OpenCV has no GStreamer. So the V4L2 backend is opened
-for real only to be refused by name; the V4L2 settings' read-back logic is tested on a
-stand-in for a device; the GStreamer pipeline runs for real only where OpenCV has
-GStreamer (skipped here); files run through the real FFmpeg backend
-(tests/test_camera_reader.py)."""
+What runs for real and what does not: this machine has no V4L2 device (no /dev/video*,
+no v4l2loopback module), so the V4L2 backend is opened only to be refused by name and the
+settings' read-back is tested on a stand-in for a device. PyPI's OpenCV has no
+GStreamer: the product refuses a ``gst:`` source by name there, and runs it for real
+under the system Python where Debian's OpenCV (built with GStreamer) is installed. RTSP
+runs against a real gst-rtsp-server (tests/rtsp_server.py, the system Python's
+PyGObject); files through the real FFmpeg backend (tests/test_camera_reader.py). The
+tests that need the system packages skip without them."""
 
 from __future__ import annotations
 
 import math
+import os
+import socket
+import subprocess
+import time
 from pathlib import Path
 
 import cv2
@@ -160,3 +166,79 @@ def test_a_gstreamer_pipeline_needs_an_opencv_built_with_it() -> None:
         assert f.image.shape[:2] == (480, 640) and f.capture_monotonic_s is None
     finally:
         cam.close()
+
+
+SYSTEM_PYTHON = "/usr/bin/python3"
+
+
+def _system_python_has(code: str) -> bool:
+    """Whether the system Python (outside the venv) runs ``code``: its OpenCV (Debian's
+    python3-opencv is built with GStreamer) or PyGObject's GstRtspServer."""
+    if not Path(SYSTEM_PYTHON).exists():
+        return False
+    r = subprocess.run([SYSTEM_PYTHON, "-c", code], capture_output=True, timeout=60)
+    return r.returncode == 0
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def rtsp_url():
+    """A real RTSP server (tests/rtsp_server.py, gst-rtsp-server) on a free port."""
+    if not _system_python_has("import gi; gi.require_version('GstRtspServer', '1.0'); "
+                              "from gi.repository import GstRtspServer"):
+        pytest.skip("no gst-rtsp-server for the system python3 (Debian: python3-gi, "
+                    "gir1.2-gst-rtsp-server-1.0, gstreamer1.0-plugins-good)")
+    port = _free_port()
+    srv = subprocess.Popen([SYSTEM_PYTHON, str(ROOT / "tests" / "rtsp_server.py"), str(port)],
+                           stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        assert srv.stdout is not None and srv.stdout.readline().strip() == "ready"
+        yield f"rtsp://127.0.0.1:{port}/cam"
+    finally:
+        srv.kill()
+        srv.wait(10)
+
+
+def test_an_rtsp_stream_is_read_through_ffmpeg(rtsp_url) -> None:
+    """The product's reader (PyPI's OpenCV, FFmpeg over TCP) on a real RTSP server's
+    RTP/JPEG 640x480 at 30 fps: frames arrive (at least 1 s of them in 3 s, a bound with
+    room for a busy machine) and carry no capture time (stamped receive - latency)."""
+    cam = open_camera(rtsp_url, lambda f: f, 10.0, 2.0)
+    try:
+        f = cam.wait_first(10.0)
+        assert f.image.shape[:2] == (480, 640) and f.capture_monotonic_s is None
+        assert "no capture time" in cam.describe()
+        n0 = cam.frames
+        time.sleep(3.0)
+        assert cam.frames - n0 >= 30 and cam.error is None
+    finally:
+        cam.close()
+
+
+def test_a_gstreamer_pipeline_runs_where_opencv_has_gstreamer() -> None:
+    """The product's ``gst:`` source under the system Python, whose OpenCV (Debian's) has
+    GStreamer: a 640x480 test pattern through the pipeline the product builds."""
+    if not _system_python_has("import cv2, sys; sys.exit('GStreamer:                   YES' "
+                              "not in cv2.getBuildInformation())"):
+        pytest.skip("no OpenCV with GStreamer for the system python3 (Debian: python3-opencv)")
+    code = (
+        "import sys, time\n"
+        "from companion.vision.camera import open_camera\n"
+        "cam = open_camera('gst:videotestsrc is-live=true ! video/x-raw,width=640,"
+        "height=480,framerate=30/1', lambda f: f, 10.0, 2.0)\n"
+        "f = cam.wait_first(10.0)\n"
+        "n0 = cam.frames; time.sleep(2.0)\n"
+        "print(f.image.shape[1], f.image.shape[0], cam.frames - n0, f.capture_monotonic_s)\n"
+        "print(cam.describe())\n"
+        "cam.close()\n")
+    r = subprocess.run([SYSTEM_PYTHON, "-c", code], capture_output=True, text=True,
+                       timeout=60, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert r.returncode == 0, r.stderr[-2000:]
+    w, h, n, stamp = r.stdout.splitlines()[0].split()
+    assert (w, h, stamp) == ("640", "480", "None") and int(n) >= 20
+    assert r.stdout.splitlines()[1].startswith("GStreamer pipeline; no capture time")

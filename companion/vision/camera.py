@@ -67,6 +67,8 @@ class CameraFrame:
 
 
 class _Source:
+    close_while_reading = True  # close() may run while read() blocks in another thread
+
     def read(self) -> CameraFrame:  # pragma: no cover - interface
         raise NotImplementedError
 
@@ -129,6 +131,8 @@ class _MjpegSource(_Source):
 class _CvSource(_Source):
     """A V4L2 device, a GStreamer pipeline, an RTSP stream or a file
     (:mod:`companion.vision.capture`)."""
+
+    close_while_reading = False  # cv2.VideoCapture.release under a read: a segfault
 
     def __init__(self, source: str, open_timeout_s: float, read_timeout_s: float,
                  settings: CaptureSettings | None = None) -> None:
@@ -228,9 +232,18 @@ class CameraReader(Generic[R]):
             raise CameraError(self.error or f"no frame within {timeout_s:.1f} s")
 
     def close(self) -> None:
+        """Stop the reader and release the source. An MJPEG socket is closed first (that
+        ends a blocked read at once); an OpenCV capture only after its reader stopped
+        (releasing it under a running ``read`` is a use-after-free: a segfault), within
+        the read timeout, else left to the process's exit."""
         self._stop.set()
-        self._src.close()
-        self._th.join(2.0)
+        if self._src.close_while_reading:
+            self._src.close()
+            self._th.join(2.0)
+        else:
+            self._th.join(self.read_timeout_s + 2.0)
+            if not self._th.is_alive():
+                self._src.close()
         self._wake_r.close()
         self._wake_w.close()
 
