@@ -1,5 +1,5 @@
-"""`companion run | teach | doctor | tune | analyze | replay | keygen`: parse the command line and
-call one library function."""
+"""`companion run | teach | doctor | latency | tune | analyze | replay | keygen`: parse
+the command line and call one library function."""
 
 from __future__ import annotations
 
@@ -86,6 +86,16 @@ def _parser() -> argparse.ArgumentParser:
                    "measured facts as JSON")
     d.add_argument("--out", metavar="DIR", help="the DIR companion run --out is given (where a "
                    "relative daemon.tlog goes, for the disk check); not created")
+    la = sub.add_parser("latency", help="measure the camera's latency on the bench: turn "
+                        "the vehicle by hand (props off) with the target in view; prints "
+                        "camera.latency_s (read-only)")
+    la.add_argument("config", help="the daemon's YAML (as for companion run)")
+    la.add_argument("--mavlink", metavar="URL", help="override link.url")
+    la.add_argument("--camera", metavar="SOURCE", help="override camera.source")
+    la.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a config key, as for companion run")
+    la.add_argument("--duration", type=float, default=20.0, metavar="S",
+                    help="seconds recorded (default 20)")
     k = sub.add_parser("keygen", help="create a MAVLink 2 signing key file (32 random "
                        "bytes as hex, mode 0600) for link.signing_key_file / --signing-key")
     k.add_argument("file")
@@ -137,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     from companion.daemon.config import check_sources, load_run_config
 
     try:
-        ov = _overrides(args.set) if args.cmd in ("run", "doctor") else {}
+        ov = _overrides(args.set) if args.cmd in ("run", "doctor", "latency") else {}
         if args.cmd == "run" and args.desired:
             from companion.daemon.teach import load_desired
 
@@ -157,6 +167,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.cmd == "doctor" and not (0.0 < args.timeout <= 3600.0):
             raise ConfigError(args.config, "--timeout", f"must be in (0, 3600] s, got "
                               f"{args.timeout:g}")
+        if args.cmd == "latency" and not (5.0 <= args.duration <= 600.0):
+            raise ConfigError(args.config, "--duration", f"must be in [5, 600] s, got "
+                              f"{args.duration:g}")
     except ConfigError as exc:
         print(f"companion: error: {exc}", file=sys.stderr)
         return 2
@@ -171,6 +184,10 @@ def main(argv: list[str] | None = None) -> int:
         from companion.doctor.report import run_doctor
 
         return run_doctor(rc, args.timeout, args.json)
+    if args.cmd == "latency":
+        from companion.daemon.latency_run import run_latency
+
+        return run_latency(rc, args.duration)
     from companion.daemon.teach import teach
 
     return teach(rc, args.out, args.frames)

@@ -16,7 +16,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.frames import R_to_quat_wxyz, R_WB_to_euler, euler_to_R_WB, rot_x, rot_y, rot_z
+from companion.frames import (
+    R_to_quat_wxyz,
+    R_WB_to_euler,
+    euler_to_R_WB,
+    exp_so3,
+    log_so3,
+    rot_x,
+    rot_y,
+    rot_z,
+)
 from sim_bridge import plant
 from sim_bridge.emulator_config import EmulatorConfig
 from sim_bridge.faults import NO_FAULTS, ActiveFaults
@@ -121,6 +130,7 @@ class Emulator:
         self._frame_anchor = (0.0, 0, self.camera_period_s)
         self._last_publish_s = -math.inf
         self.steps = 0
+        self._held: tuple[float, np.ndarray, np.ndarray] | None = None  # hand_held
 
     # --- views ---------------------------------------------------------------------
 
@@ -247,9 +257,13 @@ class Emulator:
         if p.demand_changed or t + 1e-9 >= self.next_control_s:
             self._control()
             self.next_control_s = t + 1.0 / CONTROL_RATE_HZ
-        s = plant.step(self.state, self.cmd, self.dt_s, self.vparams, self.wind_W_m_s)
-        if s.p_W_m[2] > GROUND_Z_W_M:
-            s = _ground_contact(s, self.personality.armed)
+        if self.faults.hand_held_deg > 0.0:
+            s = self._hand_held(t + self.dt_s)
+        else:
+            self._held = None
+            s = plant.step(self.state, self.cmd, self.dt_s, self.vparams, self.wind_W_m_s)
+            if s.p_W_m[2] > GROUND_Z_W_M:
+                s = _ground_contact(s, self.personality.armed)
         self.state = s
         self._view = None
         self.steps += 1
@@ -257,6 +271,28 @@ class Emulator:
             self._update_faults()  # faults of the new instant (frames, next step)
         while self._pilot_switches and self._pilot_switches[0][0] <= s.t_s + 1e-12:
             self.personality.pilot_switch(self._pilot_switches.pop(0)[1], self.view())
+
+    def _hand_held(self, t_s: float) -> plant.PlantState:
+        """The state at ``t_s`` held by hand (the ``hand_held`` fault): where it was when
+        the hold began, turned by ``R0 exp(theta(t))``, ``theta`` sums of sines of 0.7,
+        0.9 and 0.45 Hz with the fault's amplitude (yaw half of it); the body rates are
+        those of that motion over the step (no physics, no thrust)."""
+        if self._held is None:
+            self._held = (self.state.t_s, self.state.p_W_m.copy(), self.state.R_WB.copy())
+        t0, p0, R0 = self._held
+        a = math.radians(self.faults.hand_held_deg)
+
+        def R_at(t: float) -> np.ndarray:
+            u = t - t0
+            th = a * np.array([math.sin(2.0 * math.pi * 0.7 * u),
+                               math.sin(2.0 * math.pi * 0.9 * u + 1.0),
+                               0.5 * math.sin(2.0 * math.pi * 0.45 * u + 2.0)])
+            return R0 @ exp_so3(th)
+
+        R, R_next = R_at(t_s), R_at(t_s + self.dt_s)
+        w = log_so3(R.T @ R_next) / self.dt_s
+        return dataclasses.replace(self.state, t_s=t_s, p_W_m=p0.copy(),
+                                   v_W_m_s=np.zeros(3), R_WB=R, omega_B_rad_s=w)
 
     def frame_due(self) -> FrameJob | None:
         """A capture at this step's time, if one is due (call once per step)."""

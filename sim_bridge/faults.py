@@ -27,6 +27,11 @@ kind               parameters                                  effect
 ``gyro_noise``     ``std_rad_s``                               white noise on reported gyro
 ``thrust_scale``   ``scale``                                   true thrust x scale
 ``wind_gust``      ``W_m_s`` (3), ``ramp_s``                   extra wind, ramped in/out
+``hand_held``      ``amplitude_deg``                           the vehicle held by hand
+                                                               where it is and turned about
+                                                               all axes (sums of sines, no
+                                                               physics): a bench run for
+                                                               ``companion latency``
 =================  ==========================================  ============================
 
 ``direction`` is ``both`` (default), ``up`` (client to vehicle) or ``down`` (vehicle to
@@ -68,6 +73,7 @@ FAULT_PARAMS: dict[str, tuple[str, ...]] = {
     "wind_gust": ("W_m_s", "ramp_s"),
     # the pilot flips the flight-mode switch at start_s (one-shot): e.g. POSCTL / LOITER
     "pilot_mode": ("mode",),
+    "hand_held": ("amplitude_deg",),
 }
 DIRECTIONS = ("both", "up", "down")
 FREEZE_STAMPS = ("new", "repeat")
@@ -93,6 +99,7 @@ class FaultEvent:
     stamps: str = "new"  # camera_freeze: "new" or "repeat" (see FAULT_PARAMS)
     jitter_s: float = 0.0  # camera_jitter: the largest extra latency
     rate_scale: float = 1.0  # camera_rate: frame-rate factor in (0, 1]
+    amplitude_deg: float = 10.0  # hand_held: the roll / pitch swing (yaw half of it)
 
     def __post_init__(self) -> None:
         if self.kind not in FAULT_PARAMS:
@@ -119,6 +126,9 @@ class FaultEvent:
             raise ValueError(f"{self.kind}: jitter_s {self.jitter_s!r} must be in [0, 1] s")
         if not (math.isfinite(self.rate_scale) and 0.0 < self.rate_scale <= 1.0):
             raise ValueError(f"{self.kind}: rate_scale {self.rate_scale!r} not in (0, 1]")
+        if not (math.isfinite(self.amplitude_deg) and 0.0 < self.amplitude_deg <= 30.0):
+            raise ValueError(f"{self.kind}: amplitude_deg {self.amplitude_deg!r} not in "
+                             "(0, 30]")
         if self.stamps not in FREEZE_STAMPS:
             raise ValueError(f"{self.kind}: stamps {self.stamps!r} not in {FREEZE_STAMPS}")
         if self.kind == "pilot_mode" and not self.mode:
@@ -166,6 +176,7 @@ class ActiveFaults:
     gyro_noise_std_rad_s: float = 0.0
     thrust_scale: float = 1.0
     gust_W_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    hand_held_deg: float = 0.0  # > 0: held by hand and turned (hand_held)
 
     @property
     def any_link_fault(self) -> bool:
@@ -242,6 +253,7 @@ class FaultSchedule:
             gyro_noise_std_rad_s=math.sqrt(noise_var),
             thrust_scale=scale,
             gust_W_m_s=(float(gust[0]), float(gust[1]), float(gust[2])),
+            hand_held_deg=sum(e.amplitude_deg for e in act if e.kind == "hand_held"),
         )
 
     def change_times(self) -> tuple[float, ...]:

@@ -72,7 +72,8 @@ def _timestamps(rc: RunConfig, c: CameraFacts) -> Check:
             f"no {' / '.join(cam.timestamp_headers)} part headers"
         return Check("camera timestamps", Status.WARN, f"assumed {1e3 * cam.latency_s:.0f} ms",
                      f"{why}: frames are stamped receive time - camera.latency_s, assumed, "
-                     "not measured: measure it (docs/deploy.md step 6)", cam.latency_s)
+                     "not measured: measure it with companion latency CONFIG (docs/deploy.md "
+                     "step 6)", cam.latency_s)
     if c.stamped < c.frames:
         return Check("camera timestamps", Status.FAIL, f"{c.stamped} of {c.frames}",
                      "some frames without a capture time: the stream's headers come and go")
