@@ -79,6 +79,8 @@ FIGS: tuple[Figure, ...] = (
            "docs/reliability.md (fault-matrix row 30: the autopilot's own hold)"),
     Figure("bench_onboard_logs", _py("benchmarks/bench_onboard_logs.py"),
            "docs/flight_logs.md (reading speed against DFReader)"),
+    Figure("bench_latency", _py("benchmarks/bench_latency.py"),
+           "docs/deploy.md step 6 (companion latency against the emulator held by hand)"),
     Figure("bench_quota", _py("benchmarks/bench_quota.py"),
            "README.md (the daemon on a quarter core), docs/daemon.md (as a service)"),
     Figure("bench_campaign", _py("benchmarks/bench_campaign.py", "--reps", "3"),
