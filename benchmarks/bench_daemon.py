@@ -198,7 +198,7 @@ def main() -> None:
         out = d.communicate()[0]
     finally:
         serve.stop(10.0)
-    print(next((x for x in out.splitlines() if "latency" in x), out[-2000:]))
+    print(next((x for x in out.splitlines() if "latency frame received" in x), out[-2000:]))
     total = 100.0 * (c1 - c0) / (t1 - t0)
     print(f"daemon CPU {total:.1f} % of one core over {t1 - t0:.1f} s (servoing, 30 fps "
           f"640x480, 50 Hz setpoints; bound <= 10 %: {'PASS' if total <= 10.0 else 'FAIL'});"
