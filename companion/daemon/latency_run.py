@@ -16,26 +16,21 @@ import time
 import numpy as np
 
 from companion.daemon.config import RunConfig
+from companion.daemon.edges import make_frame_processor, make_link
 from companion.daemon.inbound import say
-from companion.daemon.measure import FrameProcessor, Measurement
-from companion.frames import camera_mount_R_BC, euler_to_R_WB
+from companion.daemon.measure import Measurement
+from companion.frames import euler_to_R_WB
 from companion.link.autopilot import AutopilotProfile
 from companion.link.clock import ClockMap
 from companion.link.mavlink_io import LinkError, MavlinkLink
-from companion.vision.calibration import load_calibration
 from companion.vision.camera import CameraError, CameraReader, open_camera
 from companion.vision.latency_fit import LatencyFit, fit_latency
 
 
 def _open_link(rc: RunConfig) -> MavlinkLink:
-    lk = rc.link
-    link = MavlinkLink(lk.url, baud=lk.baud, system_id=lk.system_id,
-                       component_id=lk.component_id, signing_key_file=lk.signing_key_file,
-                       signing_link_id=lk.signing_link_id,
-                       autopilot_system_id=lk.autopilot_system_id,
-                       autopilot_component_id=lk.autopilot_component_id)
+    link = make_link(rc)
     try:
-        link.wait_autopilot(lk.connect_timeout_s, lk.autopilot)
+        link.wait_autopilot(rc.link.connect_timeout_s, rc.link.autopilot)
     except LinkError:
         link.close()
         raise
@@ -50,9 +45,7 @@ def record_and_fit(rc: RunConfig, duration_s: float) -> LatencyFit:
     prof = AutopilotProfile(link.peer.flavour, rc.link.safe_mode)
     link.request_streams(prof, prof.streams(rc.link.attitude_rate_hz))
     cam = rc.camera
-    proc = FrameProcessor(load_calibration(cam.calibration),
-                          camera_mount_R_BC(cam.mount, *cam.mount_rpy_deg), rc.vision.detector,
-                          rc.n_marks(), rc.vision.aruco_dictionary, rc.vision.aruco_id)
+    proc = make_frame_processor(rc)
     try:
         reader: CameraReader[Measurement] = open_camera(
             cam.source, proc, cam.open_timeout_s, cam.read_timeout_s, cam.timestamp_headers,

@@ -25,6 +25,7 @@ import numpy as np
 from companion.daemon import hover_adapt, lawrun, logmsgs, session_marker
 from companion.daemon.attitude import AttitudeHistory
 from companion.daemon.config import RunConfig
+from companion.daemon.edges import make_frame_processor, make_link
 from companion.daemon.framesync import FrameSync
 from companion.daemon.handover import HandoverMixin, safety_params
 from companion.daemon.hover import HoverEstimate
@@ -34,11 +35,10 @@ from companion.daemon.inbound import say as _log
 from companion.daemon.latency import LatencyStats
 from companion.daemon.lockstep import LOCKSTEP_CAMERA_READ_TIMEOUT_S, Lockstep, LockstepError
 from companion.daemon.loop import LoopMixin
-from companion.daemon.measure import FrameProcessor, Measurement
+from companion.daemon.measure import Measurement
 from companion.daemon.sdnotify import Notifier
 from companion.daemon.sink import SinkState
 from companion.daemon.states import Decision, Inputs, MachineState, Phase, RcSwitch, advance
-from companion.frames import camera_mount_R_BC
 from companion.ibvs import law_kernels
 from companion.ibvs.features import FeatureError, Features, derotate_bearings
 from companion.ibvs.law import LawOutput
@@ -49,7 +49,7 @@ from companion.link.autopilot import (
     ModeKind,
 )
 from companion.link.clock import ClockMap
-from companion.link.mavlink_io import AsyncTlog, LinkError, MavlinkLink
+from companion.link.mavlink_io import AsyncTlog, LinkError
 from companion.logs.tlog_rotate import numbered, rotate
 from companion.vision.calibration import load_calibration
 from companion.vision.camera import CameraError, CameraReader, open_camera
@@ -174,12 +174,7 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
     def _run(self, tlog: AsyncTlog | None) -> int:
         rc = self.rc
         lk = rc.link
-        link = MavlinkLink(lk.url, baud=lk.baud, system_id=lk.system_id,
-                           component_id=lk.component_id, tlog=tlog,
-                           signing_key_file=lk.signing_key_file,
-                           signing_link_id=lk.signing_link_id,
-                           autopilot_system_id=lk.autopilot_system_id,
-                           autopilot_component_id=lk.autopilot_component_id)
+        link = make_link(rc, tlog)
         self.link = link
         if self.lockstep:
             self.ls = Lockstep(link, first_timeout_s=lk.connect_timeout_s)
@@ -207,9 +202,7 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
                          + "; ".join(self.c.unproven), 4)
         cam = rc.camera
         calib = load_calibration(cam.calibration)
-        proc = FrameProcessor(calib, camera_mount_R_BC(cam.mount, *cam.mount_rpy_deg),
-                              rc.vision.detector, rc.n_marks(), rc.vision.aruco_dictionary,
-                              rc.vision.aruco_id)
+        proc = make_frame_processor(rc, calib)
         try:
             # lockstep: the simulator may take longer than camera.read_timeout_s of wall
             # time for 33 ms of its own on a loaded machine; a stalled stream is the

@@ -19,12 +19,12 @@ import yaml
 from companion.configtools import ConfigError, load_yaml
 from companion.daemon.attitude import AttitudeHistory
 from companion.daemon.config import RunConfig
-from companion.daemon.measure import FrameProcessor, Measurement
-from companion.frames import camera_mount_R_BC, euler_to_R_WB
+from companion.daemon.edges import make_frame_processor, make_link
+from companion.daemon.measure import Measurement
+from companion.frames import euler_to_R_WB
 from companion.ibvs.features import FeatureError, compute_features
 from companion.link.clock import ClockMap
-from companion.link.mavlink_io import LinkError, MavlinkLink
-from companion.vision.calibration import load_calibration
+from companion.link.mavlink_io import LinkError
 from companion.vision.camera import CameraError, CameraReader, open_camera
 
 
@@ -55,19 +55,13 @@ def _matched(first: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def teach(rc: RunConfig, out_path: str, n_frames: int = 30, timeout_s: float = 30.0) -> int:
     lk, cam = rc.link, rc.camera
-    link = MavlinkLink(lk.url, baud=lk.baud, system_id=lk.system_id,
-                       component_id=lk.component_id, signing_key_file=lk.signing_key_file,
-                       signing_link_id=lk.signing_link_id,
-                       autopilot_system_id=lk.autopilot_system_id,
-                       autopilot_component_id=lk.autopilot_component_id)
+    link = make_link(rc)
     try:
         link.wait_autopilot(lk.connect_timeout_s, lk.autopilot)
     except LinkError as exc:
         print(f"companion: error: {exc}")
         return 3
-    proc = FrameProcessor(load_calibration(cam.calibration),
-                          camera_mount_R_BC(cam.mount, *cam.mount_rpy_deg), rc.vision.detector,
-                          rc.n_marks(), rc.vision.aruco_dictionary, rc.vision.aruco_id)
+    proc = make_frame_processor(rc)
     try:
         reader: CameraReader[Measurement] = open_camera(cam.source, proc, cam.open_timeout_s,
                                                         cam.read_timeout_s,

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from companion.daemon.config import RunConfig
+from companion.daemon.edges import make_frame_processor, make_link
 from companion.daemon.handover import EKF_POS_FLAGS, safety_params
 from companion.daemon.hover import HoverEstimate
 from companion.daemon.inbound import param_value, rc_value
@@ -42,7 +43,6 @@ from companion.doctor.facts import (
     LinkFacts,
     StreamFacts,
 )
-from companion.frames import camera_mount_R_BC
 from companion.link.autopilot import AutopilotProfile, Flavour, ModeKind
 from companion.link.clock import ClockMap
 from companion.link.mavlink_io import LinkError, MavlinkLink
@@ -329,11 +329,7 @@ def probe(rc: RunConfig, window_s: float, say: Say) -> Facts:
     link: MavlinkLink | None = None
     col: _Collect | None = None
     try:
-        link = _quiet(lambda: MavlinkLink(
-            lk.url, baud=lk.baud, system_id=lk.system_id, component_id=lk.component_id,
-            signing_key_file=lk.signing_key_file, signing_link_id=lk.signing_link_id,
-            autopilot_system_id=lk.autopilot_system_id,
-            autopilot_component_id=lk.autopilot_component_id))
+        link = _quiet(lambda: make_link(rc))
         link.wait_autopilot(lk.connect_timeout_s, lk.autopilot)
     except LinkError as exc:
         link_facts = LinkFacts(lk.url, str(exc))
@@ -341,9 +337,7 @@ def probe(rc: RunConfig, window_s: float, say: Say) -> Facts:
             _quiet(link.close)
             link = None
     calib = load_calibration(cam.calibration)
-    rec = _Recorder(FrameProcessor(calib, camera_mount_R_BC(cam.mount, *cam.mount_rpy_deg),
-                                   rc.vision.detector, rc.n_marks(), rc.vision.aruco_dictionary,
-                                   rc.vision.aruco_id))
+    rec = _Recorder(make_frame_processor(rc, calib))
     say(f"opening the camera {cam.source} (camera.open_timeout_s {cam.open_timeout_s:g} s)")
     reader: CameraReader[Measurement] | None = None
     cam_error = ""
