@@ -182,8 +182,6 @@ class CvCapture:
         params = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, int(open_timeout_s * 1000),
                   cv2.CAP_PROP_READ_TIMEOUT_MSEC, int(read_timeout_s * 1000)]
         self.note = ""
-        self.driver_stamped = 0
-        self.driver_refused = 0
         if self.kind == "gstreamer":
             why = gstreamer_problem(source)
             if why:
@@ -210,12 +208,8 @@ class CvCapture:
             raise CaptureError(f"camera {self.source!r}: read failed (end of stream or "
                                "device gone)")
         cap_s = None
-        if self.kind == "v4l2":
+        if self.kind == "v4l2":  # an implausible stamp: receive - latency (doctor fails it)
             cap_s = driver_capture_s(float(self._cap.get(cv2.CAP_PROP_POS_MSEC)), rx)
-            if cap_s is None:
-                self.driver_refused += 1
-            else:
-                self.driver_stamped += 1
         return img, rx, cap_s
 
     def close(self) -> None:
