@@ -4,7 +4,11 @@ and its error from the set point, the image error |delta1| and delta1, the law's
 the throttle sent, the compass-free heading's offset from the autopilot's yaw, and the
 autopilot's attitude estimate minus the truth (roll, pitch). A wander the law sees in the
 image (|delta1| following the truth's error) is a force pushing the vehicle; one it does
-not see is a frame error (the goal moved).
+not see is a frame error (the goal moved). Then the rate loop: the truth's body rates
+against the rates the daemon sent (SET_ATTITUDE_TARGET) and the autopilot's own
+(ATTITUDE), their low-frequency (1 s mean) difference, and the attitude the truth gains
+over the commanded one in 5 and 10 s (the integral of true - sent): a tilt the law did
+not ask for, pushing the vehicle with ``g sin(tilt)``.
 
     .venv/bin/python benchmarks/sitl_wander.py OUT_DIR [--goal N,E,D] [--every S]
 """
@@ -13,10 +17,21 @@ from __future__ import annotations
 
 import argparse
 import collections
+import csv
 import os
 
 import numpy as np
 from pymavlink import mavutil
+
+TRUTH_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "p_rad_s", "q_rad_s",
+                 "r_rad_s")
+
+
+def _truth(path: str) -> dict[str, np.ndarray]:
+    """The truth columns this needs, as floats (the bridge's CSV has text columns too)."""
+    with open(path, newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    return {c: np.array([float(r[c]) for r in rows]) for c in TRUTH_COLUMNS}
 
 
 def main() -> None:
@@ -29,17 +44,21 @@ def main() -> None:
     m = mavutil.mavlink_connection(os.path.join(a.out, "companion.tlog"),
                                    dialect="ardupilotmega")
     nvf: dict[str, list[tuple[float, float]]] = collections.defaultdict(list)
-    att, d1 = [], []
-    while (x := m.recv_match(type=["NAMED_VALUE_FLOAT", "ATTITUDE", "DEBUG_FLOAT_ARRAY"])):
-        if x.get_type() == "ATTITUDE":
-            att.append((x.time_boot_ms * 1e-3, x.roll, x.pitch))
+    att, d1, sent = [], [], []
+    while (x := m.recv_match(type=["NAMED_VALUE_FLOAT", "ATTITUDE", "DEBUG_FLOAT_ARRAY",
+                                   "SET_ATTITUDE_TARGET"])):
+        if x.get_type() == "SET_ATTITUDE_TARGET":
+            sent.append((x.time_boot_ms * 1e-3, x.body_roll_rate, x.body_pitch_rate,
+                         x.body_yaw_rate))
+        elif x.get_type() == "ATTITUDE":
+            att.append((x.time_boot_ms * 1e-3, x.roll, x.pitch, x.rollspeed, x.pitchspeed,
+                        x.yawspeed))
         elif x.get_type() == "DEBUG_FLOAT_ARRAY":
             if x.array_id == 1:  # "ibvs": delta1 at 6..8
                 d1.append((x.time_usec * 1e-6, *x.data[6:9]))
         else:
             nvf[x.name].append((x.time_boot_ms * 1e-3, x.value))
-    T = np.genfromtxt(os.path.join(a.out, "truth.csv"), delimiter=",", names=True,
-                      dtype=None, encoding=None)
+    T = _truth(os.path.join(a.out, "truth.csv"))
     t = T["t_s"]
     ie = np.array(nvf["img_err"])
     ts = np.arange(ie[0, 0] + a.every, ie[-1, 0], a.every)
@@ -62,6 +81,32 @@ def main() -> None:
     c = np.corrcoef(e, col["img_err"])[0, 1]
     print(f"\ncorrelation of the truth's error with abs(delta1): {c:.2f}; truth std x, y, z "
           f"{', '.join(f'{v:.3f}' for v in pos.std(axis=0))} m")
+    _rate_loop(np.array(sent), A, T, ie[0, 0] + 5.0, ie[-1, 0])
+
+
+def _rate_loop(S: np.ndarray, A: np.ndarray, T: dict[str, np.ndarray], t0: float, t1: float
+               ) -> None:
+    """The rate loop's low-frequency tracking, roll / pitch / yaw (50 Hz grid)."""
+    g = np.arange(t0, t1, 0.02)
+    sent = np.stack([np.interp(g, S[:, 0], S[:, k]) for k in (1, 2, 3)], 1)
+    est = np.stack([np.interp(g, A[:, 0], A[:, k]) for k in (3, 4, 5)], 1)
+    true = np.stack([np.interp(g, T["t_s"], T[c]) for c in ("p_rad_s", "q_rad_s", "r_rad_s")],
+                    1)
+
+    def lowpass_std(x: np.ndarray) -> str:
+        k = np.ones(50) / 50.0  # 1 s mean
+        y = np.stack([np.convolve(x[:, i], k, "same") for i in range(3)], 1)[50:-50]
+        return ", ".join(f"{v:.4f}" for v in y.std(axis=0))
+
+    print("\nrate loop (roll, pitch, yaw; rad/s, the std of 1 s means): true - sent "
+          f"{lowpass_std(true - sent)}; autopilot's - sent {lowpass_std(est - sent)}; true - "
+          f"autopilot's {lowpass_std(true - est)}; sent itself {lowpass_std(sent)}")
+    c = np.cumsum(true - sent, axis=0) * 0.02
+    for w in (5.0, 10.0):
+        n = int(w / 0.02)
+        d = np.degrees((c[n:] - c[:-n]).std(axis=0))
+        print(f"tilt gained over the sent rates in {w:.0f} s (std, deg): "
+              f"{', '.join(f'{v:.2f}' for v in d)}")
 
 
 if __name__ == "__main__":
