@@ -74,7 +74,7 @@ FIGS: tuple[Figure, ...] = (
            "companion/daemon/sink.py (the fastest intended sink)"),
     Figure("bench_tilt_error", _py("benchmarks/bench_tilt_error.py"),
            "docs/sitl.md (PX4 SIH's wander: its EKF's tilt error through the attitude "
-           "tracking)"),
+           "tracking, and its rate error)"),
     Figure("hold_floor", _py("benchmarks/hold_floor.py"),
            "docs/reliability.md (fault-matrix row 30: the autopilot's own hold)"),
     Figure("bench_onboard_logs", _py("benchmarks/bench_onboard_logs.py"),

@@ -163,22 +163,34 @@ def sim_hover_throttle(vehicle: plant.VehicleParams) -> float:
     return float(lawrun.f32(h))
 
 
-class AttitudeError:
-    """``sensing.attitude_error_std_deg``: the attitude estimate's wandering error, per
-    axis a first-order Gauss-Markov process (exact discretisation per physics step,
-    started from its stationary distribution), from its own random stream."""
+class GaussMarkov:
+    """Per axis a first-order Gauss-Markov process of std ``std`` (3) and correlation
+    time ``tau_s`` (exact discretisation per step of ``dt_s``, started from its stationary
+    distribution), from its own random stream ``stream`` of the seed."""
 
-    def __init__(self, sens: SensingParams, dt_s: float, seed: int) -> None:
-        self.std_rad = np.radians(np.asarray(sens.attitude_error_std_deg, dtype=float))
-        self.off = not bool(np.any(self.std_rad > 0.0))
-        self.a = math.exp(-dt_s / sens.attitude_error_tau_s)
-        self.rng = np.random.default_rng([seed, 2])
-        self.x = self.std_rad * self.rng.standard_normal(3)
+    def __init__(self, std: Array, tau_s: float, dt_s: float, seed: int, stream: int
+                 ) -> None:
+        self.std = np.asarray(std, dtype=float)
+        self.off = not bool(np.any(self.std > 0.0))
+        self.a = math.exp(-dt_s / tau_s)
+        self.rng = np.random.default_rng([seed, stream])
+        self.x = self.std * self.rng.standard_normal(3)
 
     def step(self) -> Array:
-        self.x = self.a * self.x + self.std_rad * math.sqrt(1.0 - self.a * self.a) \
+        self.x = self.a * self.x + self.std * math.sqrt(1.0 - self.a * self.a) \
             * self.rng.standard_normal(3)
-        return euler_to_R_WB(*self.x)
+        return self.x
+
+
+class AttitudeError(GaussMarkov):
+    """``sensing.attitude_error_std_deg``: the attitude estimate's wandering error."""
+
+    def __init__(self, sens: SensingParams, dt_s: float, seed: int) -> None:
+        super().__init__(np.radians(np.asarray(sens.attitude_error_std_deg, dtype=float)),
+                         sens.attitude_error_tau_s, dt_s, seed, 2)
+
+    def step(self) -> Array:  # type: ignore[override]
+        return euler_to_R_WB(*super().step())
 
 
 def _noisy(p: Array, std: float, rng: np.random.Generator) -> Array:
@@ -201,6 +213,10 @@ def run(sc: Scenario, duration_s: float | None = None,
     sens = w.sensing
     R_bias = euler_to_R_WB(*np.radians(sens.attitude_bias_deg))
     att_err = AttitudeError(sens, dt_s=sens.physics_dt_s, seed=sim.seed)
+    # the autopilot's rate estimate's error: reported = true + e, flown = commanded - e
+    rate_err = GaussMarkov(np.asarray(sens.rate_error_std_rad_s), sens.rate_error_tau_s,
+                           sens.physics_dt_s, sim.seed, 3)
+    e_rate = np.zeros(3)
     p0 = np.asarray(w.initial.p_W_m if xi0_W_m is None else xi0_W_m, dtype=float)
     ps = plant.initial_state(p0, w.initial.R_WB, np.asarray(w.initial.v_W_m_s), params=vp)
 
@@ -237,6 +253,8 @@ def run(sc: Scenario, duration_s: float | None = None,
     for k in range(n_steps + 1):
         t = k * dt_p
         R_est = ps.R_WB @ R_bias if att_err.off else ps.R_WB @ R_bias @ att_err.step()
+        if not rate_err.off:
+            e_rate = rate_err.step()
         if k % cam_every == 0:
             p_cap = _noisy(bearings_from_points(marks, ps.p_W_m, ps.R_WB), sens.feature_noise_rad,
                            rng)
@@ -254,7 +272,7 @@ def run(sc: Scenario, duration_s: float | None = None,
             if sk.tripped is not None and sim.stop_on_failsafe:
                 break
         if k % ctl_every == 0 and latest is not None:
-            gyro = (ps.omega_B_rad_s + np.asarray(sens.gyro_bias_rad_s)
+            gyro = (ps.omega_B_rad_s + np.asarray(sens.gyro_bias_rad_s) + e_rate
                     + sens.gyro_noise_rad_s * rng.standard_normal(3))
             rpy = tuple(lawrun.f32(R_WB_to_euler(R_est)).tolist())
             R_now = euler_to_R_WB(*rpy)
@@ -289,7 +307,9 @@ def run(sc: Scenario, duration_s: float | None = None,
             if sess.fs.tripped is not None and sim.stop_on_failsafe:
                 break
         if k < n_steps:
-            ps = plant.step(ps, cmd, dt_p, vp, wind_at(t, w.wind))
+            flown = cmd if rate_err.off else replace(cmd, omega_sp_B_rad_s=cmd.omega_sp_B_rad_s
+                                                      - e_rate)
+            ps = plant.step(ps, flown, dt_p, vp, wind_at(t, w.wind))
     arrays = {k: np.asarray(v, dtype=float) for k, v in rec.items() if v}
     fs = sess.fs if sess is not None else None
     assert fs is None or isinstance(fs, FailsafeState)

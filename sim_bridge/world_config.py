@@ -149,6 +149,12 @@ class SensingParams:
     # 1.15 SIH's EKF: roll / pitch error std 0.77 / 0.45 deg, docs/sitl.md)
     attitude_error_std_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     attitude_error_tau_s: float = 10.0
+    # a slowly wandering error of the autopilot's body-rate estimate (roll, pitch, yaw),
+    # which its rate loop flies by: reported = true + e, flown = commanded - e; per axis a
+    # first-order Gauss-Markov process (PX4 1.15 SIH: the std of 1 s means of true -
+    # ATTITUDE's rate 0.011 / 0.005 / 0.003 rad/s, docs/sitl.md)
+    rate_error_std_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rate_error_tau_s: float = 5.0
     # white noise (std) on the autopilot's vertical speed (VFR_HUD.climb) per sample
     climb_noise_m_s: float = 0.0
     physics_rate_hz: float = 1000.0
@@ -160,6 +166,7 @@ class SensingParams:
                              ("feature_noise_rad", 0.0, 0.1), ("gyro_noise_rad_s", 0.0, 1.0),
                              ("climb_noise_m_s", 0.0, 1.0),
                              ("attitude_error_tau_s", 0.01, 1e4),
+                             ("rate_error_tau_s", 0.01, 1e4),
                              ("physics_rate_hz", 200.0, 100000.0)):
             x = float(getattr(self, name))
             if not (math.isfinite(x) and lo <= x <= hi):
@@ -170,11 +177,15 @@ class SensingParams:
         if self.camera_rate_hz > self.physics_rate_hz:
             raise ValueError(f"camera_rate_hz ({self.camera_rate_hz}) must not exceed "
                              f"physics_rate_hz ({self.physics_rate_hz})")
-        for name in ("gyro_bias_rad_s", "attitude_bias_deg", "attitude_error_std_deg"):
+        for name in ("gyro_bias_rad_s", "attitude_bias_deg", "attitude_error_std_deg",
+                     "rate_error_std_rad_s"):
             object.__setattr__(self, name, tuple(_arr(name, getattr(self, name), (3,)).tolist()))
         if max(abs(x) for x in self.gyro_bias_rad_s) > 1.0:
             raise ValueError(f"gyro_bias_rad_s must be within +-1 rad/s, got "
                              f"{self.gyro_bias_rad_s}")
+        if not all(0.0 <= x <= 0.5 for x in self.rate_error_std_rad_s):
+            raise ValueError(f"rate_error_std_rad_s must be within 0..0.5 rad/s, got "
+                             f"{self.rate_error_std_rad_s}")
         if not all(0.0 <= x <= 10.0 for x in self.attitude_error_std_deg):
             raise ValueError(f"attitude_error_std_deg must be within 0..10 deg, got "
                              f"{self.attitude_error_std_deg}")

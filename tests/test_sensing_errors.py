@@ -37,3 +37,33 @@ def test_no_error_is_off_and_bad_values_are_refused() -> None:
                 {"attitude_error_tau_s": 0.0}):
         with pytest.raises(ValueError, match="attitude_error"):
             SensingParams(**bad)
+
+
+def test_the_rate_loop_flies_by_the_erred_rate() -> None:
+    """``sensing.rate_error_std_rad_s`` with a correlation time of 1e4 s (constant over the
+    20 s run, its first draw e0, rebuilt from the same seed and stream; seed 0: e0 =
+    (-0.0056, 0.0103, 0.0123) rad/s): the law's gyro reads true + e0 and the vehicle flies
+    the sent rate - e0, so the mean of true - sent over the run is -e0, to 1e-3 rad/s
+    (the rate loop's lag on the changing commands: 2.2e-4 without the error)."""
+    from dataclasses import replace
+
+    from sim_bridge.scenes import Scene, scenario_dict
+    from sim_bridge.simulate import GaussMarkov, load_scenario, run
+
+    std = (0.02, 0.02, 0.02)
+    sc = scenario_dict(Scene("realistic"))
+    sc["sensing"].update(rate_error_std_rad_s=list(std), rate_error_tau_s=1e4)
+    sc.setdefault("daemon", {})["attitude_tracking"] = False
+    sc["simulation"]["seed"] = 0
+    s = load_scenario(sc)
+    e0 = GaussMarkov(np.array(std), 1e4, s.world.sensing.physics_dt_s, 0, 3).x
+    r = run(s, duration_s=20.0)
+    d = (r.omega_B_rad_s - r.omega_sp_B_rad_s)[50:].mean(axis=0)
+    assert np.min(np.abs(e0)) > 5e-3  # a draw that tells the sign apart
+    assert np.all(np.abs(d + e0) < 1e-3), (d, e0)
+    clean = run(replace(s, world=replace(s.world, sensing=replace(
+        s.world.sensing, rate_error_std_rad_s=(0.0, 0.0, 0.0)))), duration_s=20.0)
+    dc = (clean.omega_B_rad_s - clean.omega_sp_B_rad_s)[50:].mean(axis=0)
+    assert np.all(np.abs(dc) < 5e-4)  # the lag alone (measured 2.2e-4)
+    with pytest.raises(ValueError, match="rate_error_std_rad_s"):
+        SensingParams(rate_error_std_rad_s=(0.6, 0.0, 0.0))
