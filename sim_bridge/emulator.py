@@ -30,6 +30,7 @@ from sim_bridge import plant
 from sim_bridge.emulator_config import EmulatorConfig
 from sim_bridge.faults import NO_FAULTS, ActiveFaults
 from sim_bridge.frame_timing import FrameTiming
+from sim_bridge.gauss_markov import GaussMarkov
 from sim_bridge.personality.ardupilot import ArduCopterPersonality
 from sim_bridge.personality.base import M, Personality, is_landed
 from sim_bridge.personality.common import IDLE, ControlDemand, Msg, VehicleView
@@ -103,6 +104,11 @@ class Emulator:
         self._fault_ramps = cfg.faults.has_ramps
         self.wind_W_m_s = self._wind(0.0)
         self.rc_throttle_us = cfg.rc_throttle_us  # None: no RC receiver
+        # sensing.rate_error_*: the autopilot's rate estimate wanders (its own stream)
+        self._rate_err = GaussMarkov(np.asarray(world.sensing.rate_error_std_rad_s),
+                                     world.sensing.rate_error_tau_s, self.dt_s,
+                                     cfg.faults.seed, 4)
+        self._e_rate = self._rate_err.x.copy()
         self._sensor_errors()
         self.throttle = plant.thrust_to_throttle(plant.hover_thrust_N(self.vparams),
                                                  self.vparams)
@@ -150,7 +156,7 @@ class Emulator:
         s = self.state
         R = s.R_WB
         R_est = self._R_yaw_off @ R @ self._R_rp_off if self._att_biased else R
-        gyro = s.omega_B_rad_s + self._gyro_bias
+        gyro = s.omega_B_rad_s + self._gyro_bias + self._e_rate
         if self._gyro_noise > 0.0:
             gyro = gyro + self.rng.normal(0.0, self._gyro_noise, 3)
         vp = self.vparams
@@ -206,8 +212,9 @@ class Emulator:
         p.controlled(self.t_s, self.demand, w, thr, self.loops.last_att_sp)
         self.throttle = thr
         self.omega_sp = w
-        # the rate loop regulates the *measured* rate: a gyro bias shifts the true rate
-        self.cmd = plant.PlantCommand(w - self._gyro_bias,
+        # the rate loop regulates the *measured* rate: a gyro bias (and the rate
+        # estimate's wandering error) shifts the true rate
+        self.cmd = plant.PlantCommand(w - self._gyro_bias - self._e_rate,
                                       plant.throttle_to_thrust_N(thr, self.vparams))
         self.wind_W_m_s = self._wind(self.t_s)
 
@@ -267,6 +274,8 @@ class Emulator:
         self.state = s
         self._view = None
         self.steps += 1
+        if not self._rate_err.off:
+            self._e_rate = self._rate_err.step()
         if self._fault_changes or self._fault_ramps:
             self._update_faults()  # faults of the new instant (frames, next step)
         while self._pilot_switches and self._pilot_switches[0][0] <= s.t_s + 1e-12:

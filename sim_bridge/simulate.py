@@ -22,7 +22,6 @@ are the daemon's own configuration keys and defaults.
 from __future__ import annotations
 
 import json
-import math
 import os
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -46,6 +45,7 @@ from companion.ibvs.law import LawParams
 from companion.link.autopilot import SINK_SAMPLE_HZ
 from sim_bridge import plant
 from sim_bridge.frame_timing import FrameTiming
+from sim_bridge.gauss_markov import GaussMarkov
 from sim_bridge.sim_metrics import SimMetrics, compute_metrics, lyapunov_41
 from sim_bridge.wind import wind_at
 from sim_bridge.world_config import WORLD_SECTIONS, SensingParams, WorldConfig, load_world
@@ -161,25 +161,6 @@ def sim_hover_throttle(vehicle: plant.VehicleParams) -> float:
     the scenario's hover-thrust error), float32 as the daemon keeps it."""
     h = plant.thrust_to_throttle(plant.hover_thrust_N(vehicle), vehicle)
     return float(lawrun.f32(h))
-
-
-class GaussMarkov:
-    """Per axis a first-order Gauss-Markov process of std ``std`` (3) and correlation
-    time ``tau_s`` (exact discretisation per step of ``dt_s``, started from its stationary
-    distribution), from its own random stream ``stream`` of the seed."""
-
-    def __init__(self, std: Array, tau_s: float, dt_s: float, seed: int, stream: int
-                 ) -> None:
-        self.std = np.asarray(std, dtype=float)
-        self.off = not bool(np.any(self.std > 0.0))
-        self.a = math.exp(-dt_s / tau_s)
-        self.rng = np.random.default_rng([seed, stream])
-        self.x = self.std * self.rng.standard_normal(3)
-
-    def step(self) -> Array:
-        self.x = self.a * self.x + self.std * math.sqrt(1.0 - self.a * self.a) \
-            * self.rng.standard_normal(3)
-        return self.x
 
 
 class AttitudeError(GaussMarkov):

@@ -67,3 +67,35 @@ def test_the_rate_loop_flies_by_the_erred_rate() -> None:
     assert np.all(np.abs(dc) < 5e-4)  # the lag alone (measured 2.2e-4)
     with pytest.raises(ValueError, match="rate_error_std_rad_s"):
         SensingParams(rate_error_std_rad_s=(0.6, 0.0, 0.0))
+
+
+def test_the_emulator_reports_and_flies_the_erred_rate() -> None:
+    """The emulator (PX4 flavour, hovering) with a constant rate error e0 (correlation
+    time 1e4 s, its first draw): ATTITUDE's rates read the truth + e0 exactly (no gyro
+    noise configured), and the rate loop is commanded the outer loop's rate - e0."""
+    from dataclasses import replace
+
+    from sim_bridge.emulator import Emulator
+    from sim_bridge.emulator_config import load_emulator
+    from sim_bridge.gauss_markov import GaussMarkov
+    from sim_bridge.world_config import load_world
+
+    cfg, doc = load_emulator(None, "px4")
+    w = load_world(doc, source=cfg.source)
+    std = np.array([0.02, 0.01, 0.005])
+    w = replace(w, sensing=replace(w.sensing, rate_error_std_rad_s=tuple(std),
+                                   rate_error_tau_s=1e4, gyro_noise_rad_s=0.0,
+                                   gyro_bias_rad_s=(0.0, 0.0, 0.0)))
+    e = Emulator(w, cfg)
+    e0 = GaussMarkov(std, 1e4, w.sensing.physics_dt_s, cfg.faults.seed, 4).x
+    for _ in range(500):  # 0.5 s
+        e.step()
+    v = e.view()
+    # 500 steps of a 1e4 s process: the first draw moved by about 0.02 sqrt(2 dt / tau
+    # x 500) = 2e-4 at most on roll
+    assert np.abs(e._e_rate - e0).max() < 1e-3
+    assert np.allclose(v.gyro_B_rad_s - e.state.omega_B_rad_s, e._e_rate, atol=1e-12)
+    # the rate loop's command is set at the outer loop's last tick, e moved by ~1e-5 since
+    assert np.allclose(e.cmd.omega_sp_B_rad_s, e.omega_sp - e._e_rate, atol=1e-4)
+    assert not np.allclose(e.cmd.omega_sp_B_rad_s, e.omega_sp, atol=1e-3)  # e0 is in it
+    assert np.min(np.abs(e0)) > 1e-3
