@@ -29,6 +29,16 @@ def _overrides(pairs: list[str]) -> dict[str, Any]:
     return out
 
 
+def _config_args(p: argparse.ArgumentParser) -> None:
+    """The daemon's config and its overrides, for the commands that read it as
+    `companion run` does (doctor, latency)."""
+    p.add_argument("config", help="the daemon's YAML (as for companion run)")
+    p.add_argument("--mavlink", metavar="URL", help="override link.url")
+    p.add_argument("--camera", metavar="SOURCE", help="override camera.source")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key, as for companion run")
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="companion", description="Vision-based IBVS offboard "
                                  "controller for PX4 / ArduPilot companion computers.")
@@ -74,11 +84,7 @@ def _parser() -> argparse.ArgumentParser:
     d = sub.add_parser("doctor", help="read-only preflight: link, streams, parameters, "
                        "hover, camera, calibration, target, clock, CPU, disk; a PASS / WARN "
                        "/ FAIL table, exit 1 on a FAIL")
-    d.add_argument("config", help="the daemon's YAML (as for companion run)")
-    d.add_argument("--mavlink", metavar="URL", help="override link.url")
-    d.add_argument("--camera", metavar="SOURCE", help="override camera.source")
-    d.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config key, as for companion run")
+    _config_args(d)
     d.add_argument("--timeout", type=float, default=10.0, metavar="S",
                    help="the most the measurements take, after the link and the camera "
                    "are open (default 10; it ends early once every check has its answer)")
@@ -89,11 +95,7 @@ def _parser() -> argparse.ArgumentParser:
     la = sub.add_parser("latency", help="measure the camera's latency on the bench: turn "
                         "the vehicle by hand (props off) with the target in view; prints "
                         "camera.latency_s (read-only)")
-    la.add_argument("config", help="the daemon's YAML (as for companion run)")
-    la.add_argument("--mavlink", metavar="URL", help="override link.url")
-    la.add_argument("--camera", metavar="SOURCE", help="override camera.source")
-    la.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override a config key, as for companion run")
+    _config_args(la)
     la.add_argument("--duration", type=float, default=20.0, metavar="S",
                     help="seconds recorded (default 20)")
     k = sub.add_parser("keygen", help="create a MAVLink 2 signing key file (32 random "

@@ -163,15 +163,18 @@ def sim_hover_throttle(vehicle: plant.VehicleParams) -> float:
     return float(lawrun.f32(h))
 
 
-class AttitudeError(GaussMarkov):
-    """``sensing.attitude_error_std_deg``: the attitude estimate's wandering error."""
+class AttitudeError:
+    """``sensing.attitude_error_std_deg``: the attitude estimate's wandering error, a
+    Gauss-Markov process per Euler angle (its own random stream), as a rotation."""
 
     def __init__(self, sens: SensingParams, dt_s: float, seed: int) -> None:
-        super().__init__(np.radians(np.asarray(sens.attitude_error_std_deg, dtype=float)),
-                         sens.attitude_error_tau_s, dt_s, seed, 2)
+        self._gm = GaussMarkov(np.radians(np.asarray(sens.attitude_error_std_deg,
+                                                     dtype=float)),
+                               sens.attitude_error_tau_s, dt_s, seed, 2)
+        self.off = self._gm.off
 
-    def step(self) -> Array:  # type: ignore[override]
-        return euler_to_R_WB(*super().step())
+    def step(self) -> Array:
+        return euler_to_R_WB(*self._gm.step())
 
 
 def _noisy(p: Array, std: float, rng: np.random.Generator) -> Array:

@@ -31,6 +31,7 @@ from companion.daemon.measure import Measurement
 from companion.link.clock import ClockMap
 from companion.vision import capture as cp
 from companion.vision.camera import CameraError, open_camera
+from sim_bridge.serve_process import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 CFG = ROOT / "configs" / "daemon" / "emulator_px4.yaml"
@@ -64,7 +65,7 @@ def test_a_driver_timestamp_is_used_only_when_it_can_be_the_capture_time(
 def test_a_frame_is_stamped_with_the_driver_time_mapped_to_the_autopilot_clock() -> None:
     """The autopilot clock runs 1000 s ahead of the local one: a frame whose driver
     stamp is 42 ms before its receive is captured at boot(rx) - 0.042, not at
-    boot(rx) - camera.latency_s; with ``timestamps: latency`` (use_headers False) the
+    boot(rx) - camera.latency_s; with ``timestamps: latency`` (use_source_stamps False) the
     driver's stamp is ignored."""
     clock = ClockMap().add(50.0, 1050.0).add(51.0, 1051.0)
     hist = AttitudeHistory()
@@ -180,12 +181,6 @@ def _system_python_has(code: str) -> bool:
     return r.returncode == 0
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @pytest.fixture
 def rtsp_url():
     """A real RTSP server (tests/rtsp_server.py, gst-rtsp-server) on a free port."""
@@ -193,7 +188,7 @@ def rtsp_url():
                               "from gi.repository import GstRtspServer"):
         pytest.skip("no gst-rtsp-server for the system python3 (Debian: python3-gi, "
                     "gir1.2-gst-rtsp-server-1.0, gstreamer1.0-plugins-good)")
-    port = _free_port()
+    port = free_port(socket.SOCK_STREAM)
     srv = subprocess.Popen([SYSTEM_PYTHON, str(ROOT / "tests" / "rtsp_server.py"), str(port)],
                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:

@@ -347,7 +347,7 @@ def test_frame_waits_for_the_attitude_that_covers_its_capture_time() -> None:
     for k in range(50):  # attitude up to t = 0.49 s
         hist.add(0.01 * k, euler_to_R_WB(0.0, 0.0, 0.1 * k * 0.01))
     clock = ClockMap().add(100.0, 0.49)
-    sync = FrameSync(hist, use_headers=True, latency_s=0.03)
+    sync = FrameSync(hist, use_source_stamps=True, latency_s=0.03)
     p = np.tile([1.0, 0.0, 0.0], (4, 1))
     sync.add(Measurement(7, 520_000, 100.0, p, "", 0.001), clock)  # captured at 0.52 s
     assert sync.latest is None  # newer than the attitude: waits
@@ -358,7 +358,7 @@ def test_frame_waits_for_the_attitude_that_covers_its_capture_time() -> None:
     assert f is not None and f.t_cap_s == pytest.approx(0.52) and sync.fresh
     assert np.arctan2(f.R_WB_cap[1, 0], f.R_WB_cap[0, 0]) == pytest.approx(0.052, abs=1e-9)
     # no header: receive time through the clock map, minus the configured latency
-    sync2 = FrameSync(hist, use_headers=True, latency_s=0.03)
+    sync2 = FrameSync(hist, use_source_stamps=True, latency_s=0.03)
     sync2.add(Measurement(8, None, 100.0, p, "", 0.001), clock)
     assert sync2.latest is not None and sync2.latest.t_cap_s == pytest.approx(0.46)
     # a frame without the whole target is "not seen", never a guess
@@ -378,7 +378,7 @@ def test_frames_pair_with_the_attitude_whatever_its_lag(lag_s: float) -> None:
     from companion.link.clock import ClockMap
 
     hist = AttitudeHistory()
-    sync = FrameSync(hist, use_headers=True, latency_s=0.03)
+    sync = FrameSync(hist, use_source_stamps=True, latency_s=0.03)
     clock = ClockMap().add(100.0, 0.0)
     p = np.tile([1.0, 0.0, 0.0], (4, 1))
     paired, n_frames = [], 0

@@ -3,7 +3,7 @@
 A measurement's capture time is the stream's ``X-Timestamp-Us`` (autopilot clock) when
 present, else the driver's capture time (V4L2, local monotonic clock) mapped through the
 clock map, else its local receive time mapped minus the configured latency
-(``use_headers`` False: always the last). The attitude at capture comes from the
+(``use_source_stamps`` False: always the last). The attitude at capture comes from the
 attitude history by slerp; a frame newer than the newest attitude waits in a queue (the
 MAVLink stream may lag the camera) for at most ``max_wait_s``.
 """
@@ -41,10 +41,10 @@ class FrameSync:
     drops the older ones (superseded).
     """
 
-    def __init__(self, hist: AttitudeHistory, use_headers: bool, latency_s: float,
+    def __init__(self, hist: AttitudeHistory, use_source_stamps: bool, latency_s: float,
                  max_wait_s: float = 0.5, max_queued: int = 32) -> None:
         self.hist = hist
-        self.use_headers = use_headers
+        self.use_source_stamps = use_source_stamps
         self.latency_s = latency_s
         self.max_wait_s = max_wait_s
         self.latest: SyncedFrame | None = None
@@ -61,9 +61,9 @@ class FrameSync:
         self.miss = ""
         if not clock.synced:
             return None
-        if m.capture_time_boot_us is not None and self.use_headers:
+        if m.capture_time_boot_us is not None and self.use_source_stamps:
             t_cap = m.capture_time_boot_us * 1e-6
-        elif m.capture_monotonic_s is not None and self.use_headers:
+        elif m.capture_monotonic_s is not None and self.use_source_stamps:
             t_cap = clock.boot_at(m.capture_monotonic_s)  # the driver's stamp (V4L2)
         else:
             t_cap = clock.boot_at(m.rx_monotonic_s) - self.latency_s

@@ -15,6 +15,7 @@ import time
 
 import numpy as np
 
+from companion.daemon.attitude import attitude_problem
 from companion.daemon.config import RunConfig
 from companion.daemon.edges import make_frame_processor, make_link
 from companion.daemon.inbound import say
@@ -70,7 +71,9 @@ def record_and_fit(rc: RunConfig, duration_s: float) -> LatencyFit:
                 t_hb = now
                 link.heartbeat()
             msg = link.recv(0.005)
-            if msg is not None and msg.get_type() == "ATTITUDE":
+            if msg is not None and msg.get_type() == "ATTITUDE" and not attitude_problem(
+                    msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed,
+                    msg.yawspeed):  # the daemon's own screen (non-finite, out of range)
                 t = msg.time_boot_ms * 1e-3
                 clock, ok = clock.add_checked(time.monotonic(), t)
                 if ok and (not att_t or t > att_t[-1]):

@@ -128,7 +128,7 @@ class DesiredView:
     def kernel_args(self) -> tuple[Array, Array]:
         """``b_W`` flat and ``eta_W``, as :func:`heading_kernels.heading_fix_k` takes
         them (once per view)."""
-        return (kernel_array(self.b_W.reshape(-1)).copy(), kernel_array(self.eta_W).copy())
+        return kernel_array(self.b_W.reshape(-1)), kernel_array(self.eta_W)
 
     @staticmethod
     def of(b_W: Array, eta_W: Array) -> DesiredView:
@@ -186,7 +186,7 @@ def heading_fix(p_B: Array, roll_rad: float, pitch_rad: float, view: DesiredView
                           f"marks seen, the desired image has {n}")
     b, eta = view.kernel_args
     out = np.empty(hk.NH)
-    hk.heading_fix_k(np.ascontiguousarray(p).reshape(-1).copy(), n, float(roll_rad),
+    hk.heading_fix_k(kernel_array(np.ascontiguousarray(p).reshape(-1)), n, float(roll_rad),
                      float(pitch_rad), b, eta, float(prior_yaw_rad),
                      float(max_misfit), out)
     if out[hk.H_NFITS] == 0.0:

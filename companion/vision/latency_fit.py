@@ -49,7 +49,9 @@ class LatencyFit:
 
 
 class _AttitudeTrack:
-    """Attitude at any instant of the samples' span: geodesic between neighbours."""
+    """Attitude at any instant of the samples' span: geodesic between neighbours
+    (``companion.frames.slerp_R`` for arrays of instants, each interval's log computed
+    once: the fit asks for every frame at some 300 latencies)."""
 
     def __init__(self, t_s: Array, R_WB: Array) -> None:
         order = np.argsort(t_s, kind="stable")
