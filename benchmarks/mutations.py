@@ -51,6 +51,8 @@ HDG = "companion/ibvs/heading.py"
 T_NORM = ["tests/test_normalise.py", "tests/test_scene_defaults.py"]
 T_HDG = ["tests/test_heading.py", "tests/test_scene_defaults.py"]
 HK = "companion/ibvs/heading_kernels.py"
+TILT = "companion/ibvs/tilt.py"
+T_TILT = ["tests/test_tilt.py"]
 T_HK = ["tests/test_heading.py", "tests/test_heading_kernels.py"]
 SINK = "companion/daemon/sink.py"
 T_SINK = ["tests/test_sink.py"]
@@ -135,6 +137,9 @@ MUTATIONS: list[Mutation] = [
     _m("hover estimate: proportional sign flipped", HA,
        "h = min(hi, max(lo, h_int * (1.0 + k_p / g * e)))",
        "h = min(hi, max(lo, h_int * (1.0 - k_p / g * e)))", T_HA),
+    _m("hover estimate: the boost threshold not raised by the noise", HA,
+       "    thr = max(p.boost_error_m_s, p.boost_over_rms * math.sqrt(s.e_var_m2_s2))",
+       "    thr = p.boost_error_m_s", T_HA),
     _m("hover estimate: no boost on a thrust step", HA,
        "t0 = t_s if abs(e) > p.boost_error_m_s else s.t0_s", "t0 = s.t0_s", T_HA),
     _m("hover estimate: no engage schedule", HA,
@@ -185,6 +190,26 @@ MUTATIONS: list[Mutation] = [
        "        mis = rms", T_HK),
     _m("heading fix: the prior ignored (the first fit)", HK,
        "            if pick < 0 or dist < dist_best:", "            if pick < 0:", T_HK),
+    # --- the frame's roll and pitch from the target (companion.ibvs.tilt)
+    _m("tilt: the offsets not used by the frame", HDG,
+       "        return euler_to_R_WB(roll_rad + o[0], pitch_rad + o[1], self.yaw_rad)",
+       "        return euler_to_R_WB(roll_rad, pitch_rad, self.yaw_rad)", T_TILT),
+    _m("tilt: the offset's sign flipped", TILT,
+       "    e = (_wrap(fix.roll_rad - roll_rad), _wrap(fix.pitch_rad - pitch_rad))",
+       "    e = (_wrap(roll_rad - fix.roll_rad), _wrap(pitch_rad - fix.pitch_rad))", T_TILT),
+    _m("tilt: the homography's sign not chosen", TILT,
+       "        H = -H\n", "        H = H\n", T_TILT),
+    _m("tilt: the estimated noise not used (the prior kept)", TILT,
+       "        v = self.noise_var_rad2 if self.n_diffs >= MIN_DIFFS else p.prior_var_rad2",
+       "        v = p.prior_var_rad2", T_TILT),
+    _m("tilt: the gain not lowered by the noise", TILT,
+       "        return (p.gain_max_1_s * min(1.0, r2 / max(v[0], 1e-300)),",
+       "        return (p.gain_max_1_s,", T_TILT),
+    _m("tilt: the limit on the offset removed", TILT,
+       "    if max(abs(e[0]), abs(e[1])) > max_offset_rad:",
+       "    if False:", T_TILT),
+    _m("tilt: the match ignored (marks in the image's order)", LR,
+       "np.asarray(inp.p_B)[list(fix.match)]", "np.asarray(inp.p_B)", T_TILT),
     # --- (38) sign flips
     _m('(38) -delta2 flipped', LK,
        '    u = kn.sub(kn.sc(-1.0, delta2), kn.sc(prm[P_K3], delta3))',

@@ -49,6 +49,9 @@ from companion.ibvs.normalise import (
     observer_bandwidth_rad_s,
 )
 from companion.ibvs.observer import ObserverGains, check_conditions_12, gain_coefficients
+from companion.ibvs.tilt import MIN_MARKS as TILT_MIN_MARKS
+from companion.ibvs.tilt import TiltParams
+from companion.ibvs.tilt import fix_noise_gains as tilt_fix_noise_gains
 
 
 def _positive(**kv: float) -> None:
@@ -170,7 +173,16 @@ class HeadingConfig:
     carries the heading). Both gains are for a fix whose noise gain
     (``companion.ibvs.heading.fix_noise_gain``) is at most ``fix_noise_gain_ref`` (a
     1 m square 3 m in front of a forward camera: 18.7); a noisier desired image (a smaller
-    or farther target) scales them down (``HeadingGains.for_fix_noise``)."""
+    or farther target) scales them down (``HeadingGains.for_fix_noise``).
+
+    With ``source: target`` and 4 or more marks the frame's roll and pitch come from the
+    target too, at low frequency (companion.ibvs.tilt): the offsets of the image's tilt
+    from the autopilot's follow a first-order filter per axis, gain
+    ``tilt_gain_1_s min(1, (tilt_noise_ref_deg / sigma)^2)`` for the axis' per-fix noise
+    ``sigma``, estimated in flight over ``tilt_noise_window_s`` (before that: the view's
+    noise gain, ``companion.ibvs.tilt.fix_noise_gains``, times
+    ``tilt_prior_bearing_noise_rad``); 0 keeps the autopilot's roll and pitch. A fix more
+    than ``max_tilt_offset_deg`` off the autopilot's tilt is not used."""
 
     source: str = "target"
     correction_gain_1_s: float = 0.2
@@ -178,6 +190,11 @@ class HeadingConfig:
     max_misfit: float = 0.1
     fix_noise_gain_ref: float = 20.0
     fix_noise_exponent: float = 0.5  # gains x (ref / noise gain) ** this, beyond ref
+    tilt_gain_1_s: float = 3.0
+    tilt_noise_ref_deg: float = 0.09
+    tilt_noise_window_s: float = 5.0
+    tilt_prior_bearing_noise_rad: float = 1e-3
+    max_tilt_offset_deg: float = 10.0
 
     def __post_init__(self) -> None:
         if self.source not in HEADING_SOURCES:
@@ -194,12 +211,30 @@ class HeadingConfig:
             raise ValueError("fix_noise_gain_ref must be finite and > 0")
         if not 0.0 <= self.fix_noise_exponent <= 1.0:
             raise ValueError("fix_noise_exponent must be in [0, 1]")
+        if not 0.0 <= self.tilt_gain_1_s <= 10.0:
+            raise ValueError("tilt_gain_1_s must be in [0, 10] (0: the autopilot's roll "
+                             "and pitch)")
+        if not 0.0 < self.tilt_noise_ref_deg <= 5.0:
+            raise ValueError("tilt_noise_ref_deg must be in (0, 5]")
+        if not 0.1 <= self.tilt_noise_window_s <= 120.0:
+            raise ValueError("tilt_noise_window_s must be in [0.1, 120]")
+        if not 0.0 < self.tilt_prior_bearing_noise_rad <= 0.1:
+            raise ValueError("tilt_prior_bearing_noise_rad must be in (0, 0.1]")
+        if not 0.0 < self.max_tilt_offset_deg <= 30.0:
+            raise ValueError("max_tilt_offset_deg must be in (0, 30]")
 
     def gains(self, view: DesiredView) -> HeadingGains:
         """The filter's gains for the desired image ``view``."""
         g = HeadingGains(self.correction_gain_1_s, self.bias_gain_1_s2, self.max_misfit)
-        return g.for_fix_noise(fix_noise_gain(view), self.fix_noise_gain_ref,
-                               self.fix_noise_exponent)
+        g = g.for_fix_noise(fix_noise_gain(view), self.fix_noise_gain_ref,
+                            self.fix_noise_exponent)
+        if self.tilt_gain_1_s == 0.0 or view.n_marks < TILT_MIN_MARKS:
+            return g
+        gr, gp = tilt_fix_noise_gains(view)
+        sb = self.tilt_prior_bearing_noise_rad
+        return replace(g, tilt=TiltParams(
+            self.tilt_gain_1_s, math.radians(self.tilt_noise_ref_deg), self.tilt_noise_window_s,
+            math.radians(self.max_tilt_offset_deg), ((sb * gr) ** 2, (sb * gp) ** 2)))
 
 
 @dataclass(frozen=True)

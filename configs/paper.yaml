@@ -36,6 +36,10 @@ controller:
     normal_W: [1.0, 0.0, 0.0]
     marks_W_m: [[0.0, 0.5, -3.5], [0.0, -0.5, -3.5], [0.0, -0.5, -2.5], [0.0, 0.5, -2.5]]
     xi_star_W_m: [-3.0, 0.0, -3.0]
+  # the paper's frame tilt: the autopilot's (exact here); the offsets from the target
+  # would follow the float32 rounding of the attitude and the bearings (1e-7 rad), which
+  # moves (41) by 1e-9 per tick (docs/derivation.md section 8)
+  heading: {tilt_gain_1_s: 0.0}
 
 simulation:
   duration_s: 150.0

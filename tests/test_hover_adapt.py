@@ -191,3 +191,49 @@ def test_a_thrust_step_mid_flight_boosts_the_bandwidth_again() -> None:
     assert abs(err) < 0.05 and vmax < 0.3
     err0, vmax0 = step_fly(ha.HoverAdaptParams(boost_error_m_s=10.0))
     assert abs(err0) > 0.08 and vmax0 > 1.0
+
+
+def _rough_fly(p: ha.HoverAdaptParams, step_at_s: float | None, seed: int = 0
+               ) -> tuple[list[float], list[tuple[float, float]]]:
+    """The point mass at hover, its measured vertical speed off by an EKF-like error (a
+    first-order Gauss-Markov process, 0.1 m/s std, 2 s correlation: the prediction
+    error it leaves, 0.06-0.07 m/s rms with 0.17-0.22 m/s peaks, is PX4 SIH's, 0.062 and
+    0.197 m/s in docs/sitl.md's flight), 60 s;
+    the true hover 1.25 x from ``step_at_s`` on. Returns the times the bandwidth was
+    boosted (the schedule restarted after the first sample) and ``(t, h)``."""
+    rng = np.random.default_rng(seed)
+    s, v, t, err = ha.start(H0), 0.0, 0.0, 0.0
+    boosts, tr = [], []
+    a = math.exp(-DT / 2.0)
+    while t <= 60.0 + 1e-9:
+        err = a * err + 0.1 * math.sqrt(1.0 - a * a) * rng.standard_normal()
+        prev_t0 = s.t0_s
+        s = ha.update(s, p, t, v + err, s.h, 0.0, 0.0, G)
+        if prev_t0 is not None and s.t0_s != prev_t0:
+            boosts.append(t)
+        tr.append((t, s.h))
+        hover = 1.25 * H0 if step_at_s is not None and t >= step_at_s else H0
+        for _ in range(50):
+            v += G * (1.0 - s.h / hover) * DT / 50
+        t = round(t + DT, 9)
+    return boosts, tr
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_a_rough_vertical_speed_does_not_boost_the_bandwidth(seed: int) -> None:
+    """PX4 SIH's EKF: its vertical speed's errors passed the fixed 0.15 m/s three times
+    in a minute of a SITL flight, and each boost dipped the throttle by 4 % (a 0.15 m
+    drop; docs/sitl.md). With the threshold at 5 x the error's rms, the same rough
+    speed boosts nothing after the first 10 s (the window filling; the bound written
+    first: no boost), while the fixed threshold alone boosts on it (the test's check
+    that its noise reaches it; 2 or more times a minute here). A real 20 % thrust loss on top is still caught:
+    boosted within 0.5 s of the step, and the estimate within 5 % of the new hover 3 s
+    after it."""
+    boosts, _ = _rough_fly(ha.HoverAdaptParams(), None, seed)
+    assert [t for t in boosts if t > 10.0] == []
+    fixed, _ = _rough_fly(ha.HoverAdaptParams(boost_over_rms=1e-6), None, seed)
+    assert len([t for t in fixed if t > 10.0]) >= 1
+    boosts, tr = _rough_fly(ha.HoverAdaptParams(), 30.0, seed)
+    assert any(30.0 <= t <= 30.5 for t in boosts)
+    h_at = next(h for t, h in tr if t >= 33.0)
+    assert abs(h_at / (1.25 * H0) - 1.0) < 0.05

@@ -187,9 +187,14 @@ def _flight(latency_s: float, predict: bool, jitter_s: float = 0.0, drop: float 
     alone differs between runs), physics at 250 Hz (fast; the rate loop's 50 ms and the
     camera's 30 fps are resolved). The in-flight hover estimate is off: it answers the
     vertical path, which a delay shifts, and would move the thrust by 0.1 N between two
-    flights for a reason that is not the frames' timing (measured: 0.10 N with it)."""
+    flights for a reason that is not the frames' timing (measured: 0.10 N with it). The
+    frame's roll and pitch from the target are off too: in these 6 s their filter
+    converges on the scene's 0.15 deg attitude bias with gains that rise as it counts
+    new frames, whose ticks a delay shifts (measured: a^ 0.0022 apart with it, 0.0018
+    without; the fix of a delayed frame is itself exact, companion.ibvs.tilt)."""
     sc = load_scenario("configs/realistic.yaml",
-                       {"frame_prediction_max_s": 0.5 if predict else 0.0})
+                       {"frame_prediction_max_s": 0.5 if predict else 0.0,
+                        "heading.tilt_gain_1_s": 0.0})
     sens = replace(sc.world.sensing, feature_noise_rad=0.0, gyro_noise_rad_s=0.0,
                    climb_noise_m_s=0.0, physics_rate_hz=250.0, camera_latency_s=latency_s,
                    camera_latency_jitter_s=jitter_s, frame_drop_prob=drop)

@@ -29,7 +29,11 @@ that starts to sink is stopped, not only kept from sinking faster. The bandwidth
 ``engage_bandwidth_rad_s`` at the first sample and relaxes to ``bandwidth_rad_s``
 (:func:`bandwidth_rad_s`): at the shipped 0.5 rad/s ``k_p`` is 0 and the estimate is a
 slow integral of the error, little moved by the estimator's noise. A prediction error
-beyond ``boost_error_m_s`` (a thrust step mid-flight) starts the schedule again. A
+beyond the boost threshold (a thrust step mid-flight) starts the schedule again; the
+threshold is ``boost_error_m_s`` or ``boost_over_rms`` times the prediction error's rms
+over ``noise_window_s``, whichever is larger (each sample counted at most at the
+threshold), so an estimator whose vertical speed is rough (PX4 SIH's EKF: 0.06 m/s rms,
+0.2 m/s peaks of the prediction error) does not boost the bandwidth on its own noise. A
 constant bias of the estimator's vertical speed is absorbed by ``v_hat`` (it starts at
 the first sample) and does not move ``h``; a drift of ``b`` m/s^2 moves ``h`` by ``b / g``
 of itself. ``h`` stays within ``max_change`` of the hover throttle at the engage (and
@@ -63,13 +67,17 @@ class HoverAdaptParams:
     # a prediction error beyond this restarts the engage bandwidth's schedule (a thrust
     # step mid-flight: a battery sagging at once, a payload); 5 x the 0.03 m/s of noise
     boost_error_m_s: float = 0.15
+    # ... or this many times the prediction error's rms over noise_window_s, if larger
+    boost_over_rms: float = 5.0
+    noise_window_s: float = 10.0
 
     def __post_init__(self) -> None:
         for k, lo, hi in (("bandwidth_rad_s", 0.0, 20.0), ("engage_bandwidth_rad_s", 0.0, 20.0),
                           ("engage_decay_s", 0.0, 600.0), ("damping", 0.0, 5.0),
                           ("leak_1_s", 0.0, 10.0),
                           ("max_change", 0.0, 0.9), ("max_gap_s", 0.0, 5.0),
-                          ("boost_error_m_s", 0.0, 10.0)):
+                          ("boost_error_m_s", 0.0, 10.0), ("boost_over_rms", 0.0, 100.0),
+                          ("noise_window_s", 0.0, 600.0)):
             v = getattr(self, k)
             if not (math.isfinite(v) and lo < v <= hi):
                 raise ValueError(f"{k} = {v} must be in ({lo}, {hi}]")
@@ -84,6 +92,8 @@ class HoverAdaptState:
     t0_s: float | None = None  # the bandwidth schedule's start: the first sample, or a boost
     v_hat_m_s: float = 0.0  # predicted sink speed (down positive)
     u_prev: float = math.nan  # the last sample's throttle cos(roll) cos(pitch)
+    e_var_m2_s2: float = 0.0  # the prediction error's mean square (each sample capped)
+    n_e: int = 0  # prediction errors in it so far
 
 
 def start(h_engage: float) -> HoverAdaptState:
@@ -123,7 +133,11 @@ def update(s: HoverAdaptState, p: HoverAdaptParams, t_s: float, sink_m_s: float,
     u_mean = 0.5 * (s.u_prev + u)  # the throttle between the two samples
     v_pred = s.v_hat_m_s + gravity_m_s2 * (1.0 - u_mean / s.h) * dt
     e = sink_m_s - v_pred
-    t0 = t_s if abs(e) > p.boost_error_m_s else s.t0_s
+    thr = max(p.boost_error_m_s, p.boost_over_rms * math.sqrt(s.e_var_m2_s2))
+    t0 = t_s if abs(e) > thr else s.t0_s
+    n_e = s.n_e + 1  # a running mean, then an average over the window
+    w_e = min(1.0, max(dt / p.noise_window_s, 1.0 / n_e))
+    e_var = s.e_var_m2_s2 + w_e * (min(e * e, thr * thr) - s.e_var_m2_s2)
     w = bandwidth_rad_s(p, t_s - t0)
     v_hat = v_pred + min(1.0, p.leak_1_s * dt) * e
     lo, hi = limits(s, p)
@@ -131,7 +145,7 @@ def update(s: HoverAdaptState, p: HoverAdaptParams, t_s: float, sink_m_s: float,
     h_int = min(hi, max(lo, s.h_int * (1.0 + w * w / g * e * dt)))
     k_p = max(0.0, 2.0 * p.damping * w - p.leak_1_s)
     h = min(hi, max(lo, h_int * (1.0 + k_p / g * e)))
-    return HoverAdaptState(s.h_engage, h, h_int, t_s, t0, v_hat, u)
+    return HoverAdaptState(s.h_engage, h, h_int, t_s, t0, v_hat, u, e_var, n_e)
 
 
 def bandwidth_rad_s(p: HoverAdaptParams, since_first_s: float) -> float:

@@ -34,6 +34,7 @@ and the failsafe state is a :class:`~companion.daemon.failsafe.FailsafeBatch`.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, fields, replace
 from functools import cached_property
 from typing import Any
@@ -59,6 +60,7 @@ from companion.ibvs.heading import (
 from companion.ibvs.law import LawError, LawInput, LawOutput, LawParams, LawState, init_state
 from companion.ibvs.law import step as law_step
 from companion.ibvs.law_kernels import compile_all as compile_law_kernels
+from companion.ibvs.tilt import AttitudeFix, TiltState, attitude_fix, tilt_update
 from companion.link.autopilot import ThrustMap
 
 Array = NDArray[np.float64]
@@ -180,14 +182,24 @@ def frame(inp: TickInput, sp: SessionParams, prev: HeadingState | None
     roll, pitch, yaw_ap = inp.rpy_rad
     g = sp.heading_gains
     assert g is not None  # a desired view has its gains
-    fix = heading_fix(inp.p_B, roll, pitch, view, yaw_ap if prev is None else prev.yaw_rad,
-                      g.max_misfit)
+    off = (0.0, 0.0) if prev is None else prev.tilt_offset_rad
+    # the heading is fixed and propagated in the frame's tilt: the autopilot's plus the
+    # offsets estimated from the target so far (companion.ibvs.tilt)
+    roll_f, pitch_f = roll + off[0], pitch + off[1]
+    fix = heading_fix(inp.p_B, roll_f, pitch_f, view,
+                      yaw_ap if prev is None else prev.yaw_rad, g.max_misfit)
     if prev is None:
         if not fix.ok:
             raise FeatureError(f"no heading relative to the target: {fix.reason}")
-        h = heading_start(inp.t_s, roll, pitch, inp.omega_B_rad_s, fix)
+        h = heading_start(inp.t_s, roll_f, pitch_f, inp.omega_B_rad_s, fix)
     else:
-        h = heading_update(prev, inp.t_s, roll, pitch, inp.omega_B_rad_s, fix, g)
+        h = heading_update(prev, inp.t_s, roll_f, pitch_f, inp.omega_B_rad_s, fix, g)
+    if g.tilt is not None:
+        af = attitude_fix(np.asarray(inp.p_B)[list(fix.match)], view.b_W, view.eta_W) \
+            if fix.ok else AttitudeFix(math.nan, math.nan, math.nan, fix.reason)
+        ts = TiltState.start(g.tilt) if prev is None or prev.tilt is None else prev.tilt
+        dt = 0.0 if prev is None else inp.t_s - prev.t_s
+        h = replace(h, tilt=tilt_update(ts, dt, af, roll, pitch, g.tilt))
     return h.R_WB(roll, pitch), h
 
 
@@ -311,8 +323,11 @@ def params_from_json(text: str, src: str, overrides: dict[str, Any] | None = Non
     # null: the gains the log did not use (raw gains, or the normalised design)
     ctl_raw = {k: v for k, v in d["controller"].items() if v is not None or k not in
                ("gains", "tuning")}
-    # a log from before the compass-free heading flew with the autopilot's yaw
-    ctl_raw.setdefault("heading", {"source": "autopilot"})
+    # a log from before the compass-free heading flew with the autopilot's yaw, and one
+    # from before the frame's roll and pitch from the target with the autopilot's tilt
+    hd = dict(ctl_raw.setdefault("heading", {"source": "autopilot"}))
+    hd.setdefault("tilt_gain_1_s", 0.0)
+    ctl_raw["heading"] = hd
     ctl = load_controller({"controller": ctl_raw}, ov)
     fsp = build(FailsafeParams, fs_raw, src, "failsafe")
     return SessionParams.from_config(ctl, fsp, bool(top["attitude_tracking"]),

@@ -5,7 +5,8 @@ two in step.
 - NAMED_VALUE_FLOAT (time_boot_ms = autopilot clock): ``state`` every tick; while the
   law runs also ``img_err`` (|delta1|), ``lminQ``, ``a_hat``, ``rho_hat``, ``T_N``,
   ``thr`` (throttle sent), ``lat_ms`` (vision latency: tick time - capture time),
-  ``hdg_off`` (compass-free heading - the autopilot's yaw, deg);
+  ``hdg_off`` (compass-free heading - the autopilot's yaw, deg), ``roll_off`` and
+  ``pitch_off`` (the frame's roll and pitch from the target - the autopilot's, deg);
   ``hover_thr`` once, when the hover throttle is known.
 - DEBUG_FLOAT_ARRAY ``ibvs`` (array_id 1, time_usec = autopilot clock): every law tick,
   the full vector of :data:`IBVS_LAYOUT`.
@@ -82,6 +83,13 @@ def _heading_offset(r: TickRecord) -> float:
     return f.heading_offset_rad if isinstance(f, TickFeatures) else 0.0
 
 
+def _tilt_offset(r: TickRecord) -> tuple[float, float]:
+    """The frame's roll and pitch minus the autopilot's (rad; 0 with the autopilot's)."""
+    f = r.features
+    h = f.heading if isinstance(f, TickFeatures) else None
+    return (0.0, 0.0) if h is None else h.tilt_offset_rad
+
+
 def ibvs_vector(r: TickRecord) -> list[float]:
     o, f = r.out, r.features
     st = o.state
@@ -109,6 +117,8 @@ def tick_messages(r: TickRecord) -> list[object]:
         nvf(t, "thr", r.throttle),
         nvf(t, "lat_ms", 1000.0 * r.latency_s),
         nvf(t, "hdg_off", math.degrees(_heading_offset(r))),
+        nvf(t, "roll_off", math.degrees(_tilt_offset(r)[0])),
+        nvf(t, "pitch_off", math.degrees(_tilt_offset(r)[1])),
     ]
 
 

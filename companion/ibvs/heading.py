@@ -66,6 +66,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -73,6 +74,9 @@ from numpy.typing import NDArray
 from companion.frames import euler_to_R_WB
 from companion.ibvs import heading_kernels as hk
 from companion.jit import kernel_array
+
+if TYPE_CHECKING:  # companion.ibvs.tilt builds on this module
+    from companion.ibvs.tilt import TiltParams, TiltState
 
 Array = NDArray[np.float64]
 
@@ -164,6 +168,8 @@ class HeadingFix:
     residual_rad: float  # rms angular residual of the best match
     n_fits: int  # matches as good as the best (> 1: a symmetric target, the prior chose)
     reason: str = ""  # why not usable ("" when usable)
+    # match[j]: the index into p_B of the mark matched to desired mark j (view.b_W[j])
+    match: tuple[int, ...] = ()
 
     @property
     def ok(self) -> bool:
@@ -185,7 +191,7 @@ def heading_fix(p_B: Array, roll_rad: float, pitch_rad: float, view: DesiredView
         return HeadingFix(math.nan, math.nan, 0, f"{p.shape[0] if p.ndim == 2 else p.shape} "
                           f"marks seen, the desired image has {n}")
     b, eta = view.kernel_args
-    out = np.empty(hk.NH)
+    out = np.empty(hk.NH + n)
     hk.heading_fix_k(kernel_array(np.ascontiguousarray(p).reshape(-1)), n, float(roll_rad),
                      float(pitch_rad), b, eta, float(prior_yaw_rad),
                      float(max_misfit), out)
@@ -194,7 +200,8 @@ def heading_fix(p_B: Array, roll_rad: float, pitch_rad: float, view: DesiredView
         return HeadingFix(math.nan, math.nan, 0,
                           f"the image does not match the desired one (misfit {best:.3g} of "
                           f"the image's radius > {max_misfit:g})")
-    return HeadingFix(float(out[hk.H_YAW]), float(out[hk.H_RMS]), int(out[hk.H_NFITS]))
+    return HeadingFix(float(out[hk.H_YAW]), float(out[hk.H_RMS]), int(out[hk.H_NFITS]),
+                      match=tuple(int(j) for j in out[hk.NH:].tolist()))
 
 
 def fix_noise_gain(view: DesiredView, eps_rad: float = 1e-6) -> float:
@@ -229,6 +236,9 @@ class HeadingGains:
     bias_gain_1_s2: float
     max_misfit: float  # rms residual / the image's angular radius of a usable fix
     max_bias_rad_s: float = 0.05  # projection of the bias estimate
+    # the roll and pitch from the target (companion.ibvs.tilt): the offset filter's
+    # parameters (None: the autopilot's roll and pitch)
+    tilt: TiltParams | None = None
 
     def for_fix_noise(self, noise_gain: float, noise_gain_ref: float,
                       exponent: float) -> HeadingGains:
@@ -253,10 +263,19 @@ class HeadingState:
     yaw_rate_rad_s: float  # the gyro's Euler yaw rate at t_s (start of the next trapezoid)
     fix: HeadingFix  # this tick's image fix
     n_fixes: int = 1  # usable fixes fused so far (the start's running mean)
+    # the roll and pitch from the target (companion.ibvs.tilt; None: the autopilot's)
+    tilt: TiltState | None = None
+
+    @property
+    def tilt_offset_rad(self) -> tuple[float, float]:
+        """The frame's roll and pitch minus the autopilot's (image - autopilot, rad)."""
+        return (0.0, 0.0) if self.tilt is None else self.tilt.offset_rad
 
     def R_WB(self, roll_rad: float, pitch_rad: float) -> Array:
-        """The features' inertial frame: roll and pitch as given, yaw from the estimate."""
-        return euler_to_R_WB(roll_rad, pitch_rad, self.yaw_rad)
+        """The features' inertial frame: the autopilot's roll and pitch plus the
+        estimated tilt offsets, yaw from the estimate."""
+        o = self.tilt_offset_rad
+        return euler_to_R_WB(roll_rad + o[0], pitch_rad + o[1], self.yaw_rad)
 
 
 def euler_yaw_rate(roll_rad: float, pitch_rad: float, omega_B_rad_s: Array) -> float:

@@ -8,7 +8,9 @@ fits as good as the best the one nearest the prior.
 
 Packed output (``H_*``): the heading, the rms angular residual, the number of fits as
 good as the best (0: none fits), and the smallest misfit of all shifts (for the
-caller's reason when none fits; NaN when no shift has a finite one).
+caller's reason when none fits; NaN when no shift has a finite one); then, at
+``out[NH + j]``, the index into ``p`` of the mark matched to desired mark ``j`` (the
+chosen fit's correspondence; companion.ibvs.tilt's attitude fix uses it).
 
 Pure: no I/O, no clocks; compiled with numba when installed (``companion.jit``).
 """
@@ -65,7 +67,7 @@ def heading_fix_k(p: Seq, n: int, roll: float, pitch: float, b: Seq, eta: Seq,
                   prior: float, max_misfit: float, out: Seq) -> None:
     """The fix of ``n`` body bearings ``p`` (3 n flat) at ``roll``, ``pitch`` against
     the desired view's sorted bearings ``b`` (``DesiredView.b_W``, 3 n flat) and target
-    normal ``eta``; ``out`` (NH) as the module docstring. Shift ``k`` matches mark ``i``
+    normal ``eta``; ``out`` (NH + n) as the module docstring. Shift ``k`` matches mark ``i``
     to desired mark ``(i + k) % n``, whose ``v_i = C_ki y`` has the sparse coefficients
     ``C = [[bx, by, a, 0, 0, 0], [by, -bx, 0, a, 0, 0], [0, 0, 0, 0, a, bz]]``,
     ``a = eta^T b`` (the module docstring of ``heading.py``: ``u``, ``w``, ``a sv``,
@@ -221,3 +223,5 @@ def heading_fix_k(p: Seq, n: int, roll: float, pitch: float, b: Seq, eta: Seq,
     out[H_YAW] = (psi_k[pick] + math.pi) % (2.0 * math.pi) - math.pi
     out[H_RMS] = rms_k[pick]
     out[H_NFITS] = float(n_fits)
+    for i in range(n):  # sorted mark i is matched to desired mark (i + pick) % n
+        out[NH + (i + pick) % n] = float(order[i])

@@ -1,0 +1,232 @@
+"""The features' roll and pitch from the target: the image's view of gravity, fused with
+the autopilot's attitude (a departure from the paper: docs/derivation.md section 8).
+
+The features' frame takes its heading from the target (companion.ibvs.heading) and, so
+far, roll and pitch from the autopilot. An estimator whose tilt is off the truth (PX4
+SIH's EKF: 1-2 deg, wandering over 5-10 s; a level offset of 0.15 deg in
+``configs/realistic.yaml``) then turns gravity in the law's frame: the vehicle is flown
+tilted by the error, a sideways force ``g sin(err)`` that the image sees only through
+the outer loop, and the goal moves by ``d* err``.
+
+**Image fix** (:func:`attitude_fix`). With the marks matched to the desired image (the
+heading fix's match), the desired world-frame bearings ``b_i`` from ``xi*`` and the body
+bearings ``p_i`` are related by the plane's homography (heading.py's docstring):
+``R_WB p_i ~ (I + tau eta^T) b_i``, i.e. ``p_i ~ H b_i`` with
+
+    H = s R_WB^T (I + tau eta^T)                                  (s > 0: marks in front)
+
+``H`` (8 unknowns up to scale) is the direct linear fit of ``p_i x H b_i = 0`` (two
+equations per mark, N >= 4 marks), in coordinates centred on each image's mean bearing
+and scaled by its angular radius (Hartley's normalisation: the fit's conditioning does
+not depend on the target's angular size). For any ``v`` across the known normal
+``eta``, ``H v = s R_WB^T v``: the rotation is the orthogonal fit (Kabsch) of
+``(H v1, H v2)`` to ``(v1, v2)``, exact for coplanar marks at any pose in front of the
+target; the target's size, the distance and ``tau`` cancel. Roll and pitch are that
+rotation's (ZYX); its yaw is the heading fix's business.
+
+**Precision** is the camera's rotation about its optical axis (a forward camera's roll:
+well seen, the image's rotation) against the rotations across it (a forward camera's
+pitch, a downward camera's roll and pitch: a rotation and a translation differ only by
+the keystone, noisier by about ``(d / l)^2``): :func:`fix_noise_gains`.
+
+**Fusion** (:func:`tilt_update`). The estimated offsets ``o = (roll, pitch)_image -
+(roll, pitch)_autopilot`` start at 0 (the autopilot's tilt is the prior) and follow each
+usable fix through a first-order filter per axis, ``do/dt = k_axis (o_fix - o)``. The
+gain follows the axis' per-fix noise, estimated in flight from consecutive fixes
+(``k_axis = k_max min(1, noise_ref^2 / var)``; before the estimate, the view's noise gain
+times an assumed bearing noise): the weak axis of a view (a forward camera's pitch) is
+trusted less, and a sharp camera is trusted on every axis. The autopilot's attitude
+carries the fast part (its gyro), the image the slow part: a complementary filter, as
+the heading's. The error of a constant offset decays as ``exp(-k t)``, independent of
+the vehicle's translation, the observer and the law.
+
+Pure numpy: no I/O, no clocks.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.frames import R_WB_to_euler
+from companion.ibvs.heading import DesiredView, view_basis
+
+Array = NDArray[np.float64]
+
+#: the prior noise variance's weight, in consecutive-fix differences
+PRIOR_DIFFS = 3
+#: a fix this close to the last one is the same frame again (a tick faster than the
+#: camera re-expresses the frame's bearings by the autopilot's attitude change, which
+#: leaves the image-minus-autopilot offset unchanged to float32): no noise sample
+SAME_FRAME_RAD = 1e-6
+#: fewest marks of an attitude fix (a homography: 8 unknowns, 2 equations per mark)
+MIN_MARKS = 4
+
+
+@dataclass(frozen=True)
+class AttitudeFix:
+    """One image's attitude relative to the desired image's world frame (NaN when not
+    usable)."""
+
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    reason: str = ""  # why not usable ("" when usable)
+
+    @property
+    def ok(self) -> bool:
+        return not self.reason
+
+
+def _normaliser(v: Array) -> Array:
+    """``T`` (3x3) mapping the unit vectors ``v`` (N, 3) to coordinates centred on their
+    mean direction with tangent parts of unit rms (Hartley's normalisation, on the
+    sphere)."""
+    e1, e2, m = view_basis(v)
+    E = np.stack([e1, e2, m])
+    x = v @ E.T
+    r = math.sqrt(float(np.mean(x[:, 0] ** 2 + x[:, 1] ** 2)) / 2.0)
+    r = max(r, 1e-12)
+    return np.diag([1.0 / r, 1.0 / r, 1.0]) @ E
+
+
+def attitude_fix(p_B: Array, b_W: Array, eta_W: Array) -> AttitudeFix:
+    """``R_WB``'s roll, pitch and yaw from the body bearings ``p_B`` (N, 3) matched row
+    by row to the desired world-frame bearings ``b_W`` (N, 3) of marks on the plane of
+    normal ``eta_W`` (module docstring)."""
+    p = np.asarray(p_B, dtype=float)
+    b = np.asarray(b_W, dtype=float)
+    n = p.shape[0]
+    if n < MIN_MARKS:
+        return AttitudeFix(math.nan, math.nan, math.nan,
+                           f"{n} marks: an attitude fix needs {MIN_MARKS}")
+    Tp, Tb = _normaliser(p), _normaliser(b)
+    x, y = p @ Tp.T, b @ Tb.T
+    A = np.zeros((2 * n, 9))
+    # p x (H y) = 0, rows 1 and 2 of the cross product: [0, -w y, v y; w y, 0, -u y]
+    A[:n, 3:6] = -x[:, 2:3] * y
+    A[:n, 6:9] = x[:, 1:2] * y
+    A[n:, 0:3] = x[:, 2:3] * y
+    A[n:, 6:9] = -x[:, 0:1] * y
+    _u, sv, vt = np.linalg.svd(A)  # vt: 9 x 9 (4 marks: 8 equations)
+    if sv[7] <= 1e-9 * sv[0]:
+        return AttitudeFix(math.nan, math.nan, math.nan,
+                           "degenerate image: the marks do not fix a homography")
+    H = np.linalg.solve(Tp, vt[8].reshape(3, 3)) @ Tb
+    if float(np.einsum("ij,ij->", p, b @ H.T)) < 0.0:
+        H = -H
+    eta = np.asarray(eta_W, dtype=float)
+    v1, v2, _m = view_basis(eta[None, :])
+    U = np.stack([H @ v1, H @ v2], axis=1)  # ~ s R^T [v1 v2]
+    V = np.stack([v1, v2], axis=1)
+    W, _s, Zt = np.linalg.svd(U @ V.T)
+    D = np.diag([1.0, 1.0, float(np.linalg.det(W @ Zt))])
+    R_BW = W @ D @ Zt
+    roll, pitch, yaw = R_WB_to_euler(R_BW.T)
+    return AttitudeFix(float(roll), float(pitch), float(yaw))
+
+
+def fix_noise_gains(view: DesiredView, eps_rad: float = 1e-6) -> tuple[float, float]:
+    """The attitude fix's roll and pitch noise per rad of bearing noise at the desired
+    image (level, yaw 0: the body bearings are ``view.b_W``): the rms of ``d roll / d
+    n_j`` and ``d pitch / d n_j`` over the two tangent components of every mark, by
+    central differences (as ``heading.fix_noise_gain``)."""
+    b = view.b_W
+    sq = np.zeros(2)
+    for i in range(view.n_marks):
+        e1, e2, _m = view_basis(b[i:i + 1])
+        for e in (e1, e2):
+            rp = []
+            for sgn in (1.0, -1.0):
+                p = b.copy()
+                p[i] = p[i] + sgn * eps_rad * e
+                p[i] /= np.linalg.norm(p[i])
+                f = attitude_fix(p, b, view.eta_W)
+                rp.append(np.array([f.roll_rad, f.pitch_rad]))
+            sq += ((rp[0] - rp[1]) / (2.0 * eps_rad)) ** 2
+    return float(math.sqrt(sq[0])), float(math.sqrt(sq[1]))
+
+
+@dataclass(frozen=True)
+class TiltParams:
+    """The offset filter's parameters (``HeadingConfig.gains`` builds them): the largest
+    gain, the per-fix noise at which an axis gets it, the noise estimate's time
+    constant, the largest usable offset, and the prior of each axis' per-fix noise
+    variance (the view's noise gain times the assumed bearing noise, squared)."""
+
+    gain_max_1_s: float
+    noise_ref_rad: float
+    noise_window_s: float
+    max_offset_rad: float
+    prior_var_rad2: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class TiltState:
+    """The estimated offsets ``(roll, pitch)_image - (roll, pitch)_autopilot`` (rad), each
+    axis' per-fix noise variance (rad^2: the prior, then estimated), the last used fix's
+    offsets (None before one), and why this tick's fix was not used ("" when it was)."""
+
+    offset_rad: tuple[float, float]
+    noise_var_rad2: tuple[float, float]
+    last_fix_rad: tuple[float, float] | None = None
+    reason: str = ""
+    n_diffs: int = 0  # consecutive-fix differences in the noise estimate so far
+
+    @staticmethod
+    def start(p: TiltParams) -> TiltState:
+        return TiltState((0.0, 0.0), p.prior_var_rad2)
+
+    def gains_1_s(self, p: TiltParams) -> tuple[float, float]:
+        """Per axis ``k_max min(1, noise_ref^2 / var)``: the filtered offset's noise is
+        then at most ``noise_ref sqrt(k_max / (2 f))`` whatever the view and the
+        camera, and an axis the image sees well (a forward camera's roll, any axis of
+        a sharp camera) is corrected at ``k_max``."""
+        r2 = p.noise_ref_rad ** 2
+        v = self.noise_var_rad2
+        return (p.gain_max_1_s * min(1.0, r2 / max(v[0], 1e-300)),
+                p.gain_max_1_s * min(1.0, r2 / max(v[1], 1e-300)))
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def tilt_update(s: TiltState, dt_s: float, fix: AttitudeFix, roll_rad: float,
+                pitch_rad: float, p: TiltParams) -> TiltState:
+    """The state after a tick of ``dt_s`` with the image fix ``fix`` against the
+    autopilot's ``roll_rad``, ``pitch_rad`` (module docstring). Each axis' noise
+    variance follows half the squared difference of consecutive fixes (an EWMA of time
+    constant ``noise_window_s``, started as their running mean with the prior worth
+    ``PRIOR_DIFFS`` differences; the offset itself moves far slower than a frame). An
+    unusable fix, or one whose offset exceeds ``max_offset_rad`` on either axis (a
+    mismatch, not an estimator error), leaves the offsets as they are, with the reason.
+    A fix within ``SAME_FRAME_RAD`` of the last is the same frame seen again: it is
+    fused, but gives no noise sample."""
+    if not fix.ok:
+        return replace(s, reason=fix.reason)
+    e = (_wrap(fix.roll_rad - roll_rad), _wrap(fix.pitch_rad - pitch_rad))
+    if max(abs(e[0]), abs(e[1])) > p.max_offset_rad:
+        return replace(s, reason=(
+            f"the image's tilt is {math.degrees(e[0]):.1f} / {math.degrees(e[1]):.1f} deg "
+            f"(roll / pitch) off the autopilot's, beyond "
+            f"{math.degrees(p.max_offset_rad):.1f} deg"))
+    dt = max(0.0, dt_s)
+    var, n = s.noise_var_rad2, s.n_diffs
+    last = s.last_fix_rad
+    if last is not None and max(abs(e[0] - last[0]), abs(e[1] - last[1])) > SAME_FRAME_RAD:
+        # the start: the running mean of the differences with the prior worth
+        # PRIOR_DIFFS of them (the gains rise smoothly as the fixes show their
+        # scatter), until the window's own weight is the larger
+        n += 1
+        w = min(1.0, max(dt / p.noise_window_s, 1.0 / (n + PRIOR_DIFFS)))
+        var = (var[0] + w * (0.5 * (e[0] - s.last_fix_rad[0]) ** 2 - var[0]),
+               var[1] + w * (0.5 * (e[1] - s.last_fix_rad[1]) ** 2 - var[1]))
+    s = TiltState(s.offset_rad, var, e, "", n)
+    k = s.gains_1_s(p)
+    o = s.offset_rad
+    return replace(s, offset_rad=(o[0] + min(1.0, k[0] * dt) * (e[0] - o[0]),
+                                  o[1] + min(1.0, k[1] * dt) * (e[1] - o[1])))
