@@ -226,9 +226,9 @@ def test_a_rough_vertical_speed_does_not_boost_the_bandwidth(seed: int) -> None:
     drop; docs/sitl.md). With the threshold at 5 x the error's rms, the same rough
     speed boosts nothing after the first 10 s (the window filling; the bound written
     first: no boost), while the fixed threshold alone boosts on it (the test's check
-    that its noise reaches it; 2 or more times a minute here). A real 20 % thrust loss on top is still caught:
-    boosted within 0.5 s of the step, and the estimate within 5 % of the new hover 3 s
-    after it."""
+    that its noise reaches it; 2 or more times a minute here). A real 20 % thrust loss
+    on top is still caught: boosted within 0.5 s of the step, and the estimate within
+    5 % of the new hover 3 s after it."""
     boosts, _ = _rough_fly(ha.HoverAdaptParams(), None, seed)
     assert [t for t in boosts if t > 10.0] == []
     fixed, _ = _rough_fly(ha.HoverAdaptParams(boost_over_rms=1e-6), None, seed)
