@@ -8,7 +8,10 @@ not see is a frame error (the goal moved). Then the rate loop: the truth's body 
 against the rates the daemon sent (SET_ATTITUDE_TARGET) and the autopilot's own
 (ATTITUDE), their low-frequency (1 s mean) difference, and the attitude the truth gains
 over the commanded one in 5 and 10 s (the integral of true - sent): a tilt the law did
-not ask for, pushing the vehicle with ``g sin(tilt)``.
+not ask for, pushing the vehicle with ``g sin(tilt)``. Last, the features' frame against
+the truth from 20 s of servoing on (roll and pitch: the autopilot's plus the logged
+``roll_off`` / ``pitch_off``; yaw: the autopilot's plus ``hdg_off``), beside the
+autopilot's own estimate, and the truth's error and position std over the same span.
 
     .venv/bin/python benchmarks/sitl_wander.py OUT_DIR [--goal N,E,D] [--every S]
 """
@@ -23,8 +26,8 @@ import os
 import numpy as np
 from pymavlink import mavutil
 
-TRUTH_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "p_rad_s", "q_rad_s",
-                 "r_rad_s")
+TRUTH_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad", "p_rad_s",
+                 "q_rad_s", "r_rad_s")
 
 
 def _truth(path: str) -> dict[str, np.ndarray]:
@@ -52,7 +55,7 @@ def main() -> None:
                          x.body_yaw_rate))
         elif x.get_type() == "ATTITUDE":
             att.append((x.time_boot_ms * 1e-3, x.roll, x.pitch, x.rollspeed, x.pitchspeed,
-                        x.yawspeed))
+                        x.yawspeed, x.yaw))
         elif x.get_type() == "DEBUG_FLOAT_ARRAY":
             if x.array_id == 1:  # "ibvs": delta1 at 6..8
                 d1.append((x.time_usec * 1e-6, *x.data[6:9]))
@@ -82,6 +85,37 @@ def main() -> None:
     print(f"\ncorrelation of the truth's error with abs(delta1): {c:.2f}; truth std x, y, z "
           f"{', '.join(f'{v:.3f}' for v in pos.std(axis=0))} m")
     _rate_loop(np.array(sent), A, T, ie[0, 0] + 5.0, ie[-1, 0])
+    _frame(nvf, A, T, ie[0, 0] + 20.0, ie[-1, 0], goal)
+
+
+def _frame(nvf: dict[str, list[tuple[float, float]]], A: np.ndarray,
+           T: dict[str, np.ndarray], t0: float, t1: float, goal: np.ndarray) -> None:
+    """The features' frame and the autopilot's estimate against the truth (10 Hz grid)."""
+    g = np.arange(t0, t1, 0.1)
+
+    def at(name: str) -> np.ndarray:
+        v = np.array(nvf.get(name, [(t0, 0.0), (t1, 0.0)]))
+        return np.interp(g, v[:, 0], v[:, 1])
+
+    def wrap_deg(x: np.ndarray) -> np.ndarray:
+        return (x + 180.0) % 360.0 - 180.0
+
+    ap = {k: np.degrees(np.interp(g, A[:, 0], np.unwrap(A[:, i]) if k == "yaw" else A[:, i]))
+          for k, i in (("roll", 1), ("pitch", 2), ("yaw", 6))}
+    tr = {k: np.degrees(np.interp(g, T["t_s"], np.unwrap(T[f"{k}_rad"]) if k == "yaw"
+                                  else T[f"{k}_rad"])) for k in ("roll", "pitch", "yaw")}
+    off = {"roll": at("roll_off"), "pitch": at("pitch_off"), "yaw": at("hdg_off")}
+    print("\nfrom 20 s of servoing on: the features' frame - truth / "
+          "the autopilot's estimate - truth (deg, rms and max abs)")
+    for k in ("roll", "pitch", "yaw"):
+        fe, ae = wrap_deg(ap[k] + off[k] - tr[k]), wrap_deg(ap[k] - tr[k])
+        print(f"  {k:5s} frame {np.sqrt(np.mean(fe ** 2)):.2f} / {np.abs(fe).max():.2f}   "
+              f"autopilot {np.sqrt(np.mean(ae ** 2)):.2f} / {np.abs(ae).max():.2f}")
+    pos = np.stack([np.interp(g, T["t_s"], T[c]) for c in ("x_m", "y_m", "z_m")], 1)
+    e = np.linalg.norm(pos - goal, axis=1)
+    print(f"truth error over the span: median {np.median(e):.3f} m, p95 "
+          f"{np.percentile(e, 95):.3f} m; x, y, z std "
+          f"{', '.join(f'{v:.3f}' for v in pos.std(axis=0))} m")
 
 
 def _rate_loop(S: np.ndarray, A: np.ndarray, T: dict[str, np.ndarray], t0: float, t1: float

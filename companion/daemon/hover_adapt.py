@@ -27,7 +27,7 @@ thrust change. The proportional part also takes back the sink speed the error bu
 meanwhile (``v`` returns to the law's ``v_hat``, which forgets at ``l``), so a vehicle
 that starts to sink is stopped, not only kept from sinking faster. The bandwidth is
 ``engage_bandwidth_rad_s`` at the first sample and relaxes to ``bandwidth_rad_s``
-(:func:`bandwidth_rad_s`): at the shipped 0.5 rad/s ``k_p`` is 0 and the estimate is a
+(:func:`bandwidth_rad_s`): at the shipped 0.2 rad/s ``k_p`` is 0 and the estimate is a
 slow integral of the error, little moved by the estimator's noise. A prediction error
 beyond the boost threshold (a thrust step mid-flight) starts the schedule again; the
 threshold is ``boost_error_m_s`` or ``boost_over_rms`` times the prediction error's rms
@@ -57,7 +57,7 @@ class HoverAdaptParams:
     enabled: bool = True
     # omega of the estimate's error dynamics: engage_bandwidth_rad_s at the first sample,
     # relaxing to bandwidth_rad_s with time constant engage_decay_s
-    bandwidth_rad_s: float = 0.5
+    bandwidth_rad_s: float = 0.2
     engage_bandwidth_rad_s: float = 6.0
     engage_decay_s: float = 1.0
     damping: float = 0.8  # zeta: 2 zeta omega = k_p + leak_1_s
@@ -153,7 +153,8 @@ def bandwidth_rad_s(p: HoverAdaptParams, since_first_s: float) -> float:
     hover error is largest (a hover throttle set 20 % off, sinking at once), and slow
     after, where the estimator's noise would move the thrust map (docs/derivation.md
     section 11: with 0.03 m/s of vertical-speed noise the height's std over 40-120 s
-    was 5.5 mm at 1 rad/s with a 0.3 1/s leak, 1.7 mm at the shipped 0.5 rad/s and
-    0.8 1/s, 0.4 mm with the estimate off)."""
+    was 5.5 mm at 1 rad/s with a 0.3 1/s leak, 1.7 mm at 0.5 rad/s and 0.8 1/s, 0.4 mm
+    with the estimate off; PX4 SIH's EKF, whose vertical speed is 0.3 m/s off for
+    seconds, wandered the height by 3-6 cm at 0.5 rad/s, 1.1-1.2 cm at the shipped 0.2)."""
     return p.bandwidth_rad_s + (p.engage_bandwidth_rad_s - p.bandwidth_rad_s) \
         * math.exp(-max(0.0, since_first_s) / p.engage_decay_s)
