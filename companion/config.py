@@ -175,14 +175,19 @@ class HeadingConfig:
     1 m square 3 m in front of a forward camera: 18.7); a noisier desired image (a smaller
     or farther target) scales them down (``HeadingGains.for_fix_noise``).
 
+    With ``fix_noise_adaptive`` (the default) the scaling follows the fix's noise as
+    estimated in flight instead (companion.ibvs.fix_noise; the prior is the view's noise
+    gain times ``prior_bearing_noise_rad``, which gives the scaling above), up to
+    ``correction_gain_max_1_s``: a sharper camera than assumed gets a faster heading.
+
     With ``source: target`` and 4 or more marks the frame's roll and pitch come from the
     target too, at low frequency (companion.ibvs.tilt): the offsets of the image's tilt
     from the autopilot's follow a first-order filter per axis, gain
     ``tilt_gain_1_s min(1, (tilt_noise_ref_deg / sigma)^2)`` for the axis' per-fix noise
-    ``sigma``, estimated in flight over ``tilt_noise_window_s`` (before that: the view's
-    noise gain, ``companion.ibvs.tilt.fix_noise_gains``, times
-    ``tilt_prior_bearing_noise_rad``); 0 keeps the autopilot's roll and pitch. A fix more
-    than ``max_tilt_offset_deg`` off the autopilot's tilt is not used."""
+    ``sigma``, estimated in flight over ``noise_window_s`` (the prior: the view's noise
+    gain, ``companion.ibvs.tilt.fix_noise_gains``, times ``prior_bearing_noise_rad``); 0
+    keeps the autopilot's roll and pitch. A fix more than ``max_tilt_offset_deg`` off
+    the autopilot's tilt is not used."""
 
     source: str = "target"
     correction_gain_1_s: float = 0.2
@@ -190,10 +195,13 @@ class HeadingConfig:
     max_misfit: float = 0.1
     fix_noise_gain_ref: float = 20.0
     fix_noise_exponent: float = 0.5  # gains x (ref / noise gain) ** this, beyond ref
+    # the gains follow the fixes' noise, estimated in flight (companion.ibvs.fix_noise)
+    fix_noise_adaptive: bool = True
+    correction_gain_max_1_s: float = 1.0
+    noise_window_s: float = 5.0
+    prior_bearing_noise_rad: float = 1e-3  # the noise priors: the views' gains x this
     tilt_gain_1_s: float = 3.0
     tilt_noise_ref_deg: float = 0.09
-    tilt_noise_window_s: float = 5.0
-    tilt_prior_bearing_noise_rad: float = 1e-3
     max_tilt_offset_deg: float = 10.0
 
     def __post_init__(self) -> None:
@@ -216,24 +224,35 @@ class HeadingConfig:
                              "and pitch)")
         if not 0.0 < self.tilt_noise_ref_deg <= 5.0:
             raise ValueError("tilt_noise_ref_deg must be in (0, 5]")
-        if not 0.1 <= self.tilt_noise_window_s <= 120.0:
-            raise ValueError("tilt_noise_window_s must be in [0.1, 120]")
-        if not 0.0 < self.tilt_prior_bearing_noise_rad <= 0.1:
-            raise ValueError("tilt_prior_bearing_noise_rad must be in (0, 0.1]")
+        if not 0.1 <= self.noise_window_s <= 120.0:
+            raise ValueError("noise_window_s must be in [0.1, 120]")
+        if not 0.0 < self.prior_bearing_noise_rad <= 0.1:
+            raise ValueError("prior_bearing_noise_rad must be in (0, 0.1]")
+        if not self.correction_gain_1_s <= self.correction_gain_max_1_s <= 10.0:
+            raise ValueError("correction_gain_max_1_s must be in [correction_gain_1_s, 10]")
         if not 0.0 < self.max_tilt_offset_deg <= 30.0:
             raise ValueError("max_tilt_offset_deg must be in (0, 30]")
 
     def gains(self, view: DesiredView) -> HeadingGains:
         """The filter's gains for the desired image ``view``."""
         g = HeadingGains(self.correction_gain_1_s, self.bias_gain_1_s2, self.max_misfit)
-        g = g.for_fix_noise(fix_noise_gain(view), self.fix_noise_gain_ref,
-                            self.fix_noise_exponent)
+        sb = self.prior_bearing_noise_rad
+        gh = fix_noise_gain(view)
+        if self.fix_noise_adaptive:
+            # k_p x min(max / k_p, (ref x sb / sigma) ** exponent), sigma estimated in
+            # flight from the prior (gh x sb): the prior gives for_fix_noise's gains
+            # wherever gh >= ref
+            g = replace(g, noise_ref_rad=self.fix_noise_gain_ref * sb,
+                        noise_exponent=self.fix_noise_exponent,
+                        max_scale=self.correction_gain_max_1_s / self.correction_gain_1_s,
+                        noise_window_s=self.noise_window_s, prior_var_rad2=(gh * sb) ** 2)
+        else:
+            g = g.for_fix_noise(gh, self.fix_noise_gain_ref, self.fix_noise_exponent)
         if self.tilt_gain_1_s == 0.0 or view.n_marks < TILT_MIN_MARKS:
             return g
         gr, gp = tilt_fix_noise_gains(view)
-        sb = self.tilt_prior_bearing_noise_rad
         return replace(g, tilt=TiltParams(
-            self.tilt_gain_1_s, math.radians(self.tilt_noise_ref_deg), self.tilt_noise_window_s,
+            self.tilt_gain_1_s, math.radians(self.tilt_noise_ref_deg), self.noise_window_s,
             math.radians(self.max_tilt_offset_deg), ((sb * gr) ** 2, (sb * gp) ** 2)))
 
 

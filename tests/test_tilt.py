@@ -14,9 +14,9 @@ import pytest
 from companion.daemon import lawrun
 from companion.daemon.failsafe import FailsafeParams
 from companion.frames import R_WB_to_euler, euler_to_R_WB
+from companion.ibvs.fix_noise import PRIOR_DIFFS
 from companion.ibvs.heading import DesiredView, desired_bearings_W
 from companion.ibvs.tilt import (
-    PRIOR_DIFFS,
     AttitudeFix,
     TiltParams,
     TiltState,
@@ -120,14 +120,14 @@ def test_gains_follow_the_noise_and_the_filter_is_first_order() -> None:
         o_r += min(1.0, k[0] * 0.02) * (er - o_r)
         o_p += min(1.0, k[1] * 0.02) * (ep - o_p)
         s = tilt_update(s, 0.02, AttitudeFix(er + 0.1, ep + 0.2, 0.0), 0.1, 0.2, P)
-        assert s.reason == "" and s.n_diffs == i
-        assert s.noise_var_rad2 == pytest.approx(var, rel=1e-9)
+        assert s.reason == "" and s.noise.n == i
+        assert s.noise.var_rad2 == pytest.approx(var, rel=1e-9)
         assert s.offset_rad == pytest.approx((o_r, o_p), rel=1e-9, abs=1e-15)
     assert var[1] == pytest.approx(4e-4 * PRIOR_DIFFS / (29 + PRIOR_DIFFS), rel=0.01)
     assert s.gains_1_s(P)[0] == 1.0
     # the same frame again (the offset unchanged): fused, but no noise sample
-    same = tilt_update(s, 0.02, AttitudeFix(er + 0.1, ep + 0.2, 0.0), 0.1, 0.2, P)
-    assert same.n_diffs == s.n_diffs and same.noise_var_rad2 == s.noise_var_rad2
+    same = tilt_update(s, 0.02, AttitudeFix(er + 0.1, ep + 0.2, 0.0), 0.1, 0.2, P, False)
+    assert same.noise.n == s.noise.n and same.noise.var_rad2 == s.noise.var_rad2
     far = AttitudeFix(0.1 + 0.2, 0.2, 0.0)
     s2 = tilt_update(s, 0.02, far, 0.1, 0.2, P)
     assert s2.offset_rad == s.offset_rad and "beyond 10.0 deg" in s2.reason
@@ -147,8 +147,8 @@ def test_the_noise_estimate_finds_the_fixes_scatter() -> None:
     for _ in range(1500):
         e = rng.normal(0.0, (0.01, 0.001))
         s = tilt_update(s, 0.02, AttitudeFix(float(e[0]), float(e[1]), 0.0), 0.0, 0.0, P)
-    assert s.noise_var_rad2[0] == pytest.approx(1e-4, rel=0.25)
-    assert s.noise_var_rad2[1] == pytest.approx(1e-6, rel=0.25)
+    assert s.noise.var_rad2[0] == pytest.approx(1e-4, rel=0.25)
+    assert s.noise.var_rad2[1] == pytest.approx(1e-6, rel=0.25)
     k = s.gains_1_s(P)
     assert k[0] == pytest.approx(math.radians(0.15) ** 2 / 1e-4, rel=0.3) and k[1] == 1.0
 
@@ -202,6 +202,11 @@ def test_the_frames_tilt_follows_the_target_not_a_biased_autopilot() -> None:
             sess, _cmd = lawrun.command(sp, sess, inp, out)
         assert f.heading is not None
         results[gain] = (R_WB_to_euler(f.R_WB), f.heading.tilt_offset_rad)
+        # the heading's gain follows its fixes' noise too (0.1 deg per fix here, 10
+        # times sharper than the prior's: k_p 0.2 (20 x 1e-3 / 1.9e-3)^0.5 = 0.65)
+        hn = f.heading.noise
+        assert hn is not None and hn.n > 300
+        assert g.scaled(hn)[0] == pytest.approx(0.65, rel=0.15)
     (r1, p1, _), _off = results[None]
     assert abs(math.degrees(r1 - roll)) < 0.03 and abs(math.degrees(p1 - pitch)) < 0.03
     (r0, p0, _), off0 = results[0.0]
@@ -212,8 +217,9 @@ def test_the_frames_tilt_follows_the_target_not_a_biased_autopilot() -> None:
 def test_tilt_configuration_is_validated() -> None:
     from companion.config import HeadingConfig
     for bad in ({"tilt_gain_1_s": -1.0}, {"tilt_gain_1_s": 11.0},
-                {"tilt_noise_ref_deg": 0.0}, {"tilt_noise_window_s": 0.0},
-                {"tilt_prior_bearing_noise_rad": 0.0}, {"max_tilt_offset_deg": 0.0},
+                {"tilt_noise_ref_deg": 0.0}, {"noise_window_s": 0.0},
+                {"prior_bearing_noise_rad": 0.0}, {"max_tilt_offset_deg": 0.0},
+                {"correction_gain_max_1_s": 0.1},
                 {"max_tilt_offset_deg": 45.0}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             HeadingConfig(**bad)
@@ -242,3 +248,33 @@ def test_a_log_from_before_the_tilt_replays_with_the_autopilots_tilt() -> None:
     old = lawrun.params_from_json(json.dumps(d), "x")
     assert old.controller.heading.source == "target"
     assert old.heading_gains is not None and old.heading_gains.tilt is None
+
+
+def test_a_frame_seen_again_gives_no_noise_sample() -> None:
+    """Ticks at 50 Hz over a 25 Hz camera: every other tick sees the last frame again
+    (its capture time unchanged: the age grown by the tick). The noise estimates of the
+    heading and of the tilt count each new frame once (a repeated frame's offset and
+    innovation hardly change, and counted it would halve the estimated noise)."""
+    sp = _params(None)
+    c = sp.controller
+    marks = np.asarray(c.desired.marks_W_m, dtype=float)
+    d = marks - np.asarray(c.desired.xi_star_W_m, dtype=float)
+    rng = np.random.default_rng(4)
+    sess, f = None, None
+    b = None
+    for i in range(101):
+        if i % 2 == 0:  # a new frame, captured at this tick
+            b = d / np.linalg.norm(d, axis=1, keepdims=True) + rng.normal(0.0, 1e-3, d.shape)
+            b = b / np.linalg.norm(b, axis=1, keepdims=True)
+        inp = lawrun.TickInput(lawrun.tick_time_s(2.0 + 0.02 * i), (0.0, 0.0, 0.0),
+                               (0.0, 0.0, 0.0), lawrun.f32(b), 0.36, i == 0,
+                               0.0 if i % 2 == 0 else 0.02)
+        f = lawrun.features(inp, sp, sess)
+        if sess is None:
+            sess = lawrun.start(sp, inp, f)
+        out, fault, sess = lawrun.step(sp, sess, inp, f)
+        assert out is not None, fault
+        sess, _cmd = lawrun.command(sp, sess, inp, out)
+    assert f is not None and f.heading is not None and f.heading.tilt is not None
+    assert f.heading.noise is not None and f.heading.noise.n == 50 - 1  # 51 frames
+    assert f.heading.tilt.noise.n == 50

@@ -65,6 +65,9 @@ from companion.link.autopilot import ThrustMap
 
 Array = NDArray[np.float64]
 
+#: capture times this close are the same frame (the logged age is float32: 2e-9 s)
+SAME_CAPTURE_S = 1e-4
+
 
 def f32(x: object) -> Array:
     """Round to float32 and back (the precision the tlog keeps)."""
@@ -186,20 +189,24 @@ def frame(inp: TickInput, sp: SessionParams, prev: HeadingState | None
     # the heading is fixed and propagated in the frame's tilt: the autopilot's plus the
     # offsets estimated from the target so far (companion.ibvs.tilt)
     roll_f, pitch_f = roll + off[0], pitch + off[1]
+    # a new frame (another capture time than the last fused): the fix noise's sample
+    t_cap = inp.t_s - inp.age_s
+    new = prev is None or not abs(t_cap - prev.t_cap_s) < SAME_CAPTURE_S
     fix = heading_fix(inp.p_B, roll_f, pitch_f, view,
                       yaw_ap if prev is None else prev.yaw_rad, g.max_misfit)
     if prev is None:
         if not fix.ok:
             raise FeatureError(f"no heading relative to the target: {fix.reason}")
-        h = heading_start(inp.t_s, roll_f, pitch_f, inp.omega_B_rad_s, fix)
+        h = heading_start(inp.t_s, roll_f, pitch_f, inp.omega_B_rad_s, fix, g)
     else:
-        h = heading_update(prev, inp.t_s, roll_f, pitch_f, inp.omega_B_rad_s, fix, g)
+        h = heading_update(prev, inp.t_s, roll_f, pitch_f, inp.omega_B_rad_s, fix, g, new)
     if g.tilt is not None:
         af = attitude_fix(np.asarray(inp.p_B)[list(fix.match)], view.b_W, view.eta_W) \
             if fix.ok else AttitudeFix(math.nan, math.nan, math.nan, fix.reason)
         ts = TiltState.start(g.tilt) if prev is None or prev.tilt is None else prev.tilt
         dt = 0.0 if prev is None else inp.t_s - prev.t_s
-        h = replace(h, tilt=tilt_update(ts, dt, af, roll, pitch, g.tilt))
+        h = replace(h, tilt=tilt_update(ts, dt, af, roll, pitch, g.tilt, new))
+    h = replace(h, t_cap_s=t_cap)
     return h.R_WB(roll, pitch), h
 
 

@@ -73,6 +73,7 @@ from numpy.typing import NDArray
 
 from companion.frames import euler_to_R_WB
 from companion.ibvs import heading_kernels as hk
+from companion.ibvs.fix_noise import FixNoise
 from companion.jit import kernel_array
 
 if TYPE_CHECKING:  # companion.ibvs.tilt builds on this module
@@ -239,6 +240,22 @@ class HeadingGains:
     # the roll and pitch from the target (companion.ibvs.tilt): the offset filter's
     # parameters (None: the autopilot's roll and pitch)
     tilt: TiltParams | None = None
+    # the gains follow the fix's noise, estimated in flight (companion.ibvs.fix_noise):
+    # k_p x s and k_i x s^2, s = min(max_scale, (noise_ref / sigma) ** noise_exponent);
+    # noise_ref_rad 0: the gains as given
+    noise_ref_rad: float = 0.0
+    noise_exponent: float = 0.5
+    max_scale: float = 1.0
+    noise_window_s: float = 5.0
+    prior_var_rad2: float = 0.0
+
+    def scaled(self, noise: FixNoise | None) -> tuple[float, float]:
+        """``(k_p, k_i)`` for the estimated fix noise (as given without an estimate)."""
+        if noise is None or self.noise_ref_rad <= 0.0:
+            return self.correction_gain_1_s, self.bias_gain_1_s2
+        sigma = math.sqrt(max(noise.var_rad2[0], 1e-300))
+        s = min(self.max_scale, (self.noise_ref_rad / sigma) ** self.noise_exponent)
+        return self.correction_gain_1_s * s, self.bias_gain_1_s2 * s * s
 
     def for_fix_noise(self, noise_gain: float, noise_gain_ref: float,
                       exponent: float) -> HeadingGains:
@@ -265,6 +282,10 @@ class HeadingState:
     n_fixes: int = 1  # usable fixes fused so far (the start's running mean)
     # the roll and pitch from the target (companion.ibvs.tilt; None: the autopilot's)
     tilt: TiltState | None = None
+    # the heading fix's noise (from its innovations; None: fixed gains), and the capture
+    # time of the frame last fused (a tick that sees it again gives no noise sample)
+    noise: FixNoise | None = None
+    t_cap_s: float = math.nan
 
     @property
     def tilt_offset_rad(self) -> tuple[float, float]:
@@ -286,28 +307,41 @@ def euler_yaw_rate(roll_rad: float, pitch_rad: float, omega_B_rad_s: Array) -> f
 
 
 def heading_start(t_s: float, roll_rad: float, pitch_rad: float, omega_B_rad_s: Array,
-                  fix: HeadingFix) -> HeadingState:
-    """The estimate at the first usable fix (ValueError without one)."""
+                  fix: HeadingFix, g: HeadingGains | None = None) -> HeadingState:
+    """The estimate at the first usable fix (ValueError without one); with gains that
+    follow the fix's noise, the noise estimate starts at its prior."""
     if not fix.ok:
         raise ValueError(f"no heading relative to the target: {fix.reason}")
+    noise = None
+    if g is not None and g.noise_ref_rad > 0.0:
+        noise = FixNoise((g.prior_var_rad2,))
     return HeadingState(t_s, fix.yaw_rad, 0.0, euler_yaw_rate(roll_rad, pitch_rad,
-                                                               omega_B_rad_s), fix)
+                                                               omega_B_rad_s), fix,
+                        noise=noise)
 
 
 def heading_update(s: HeadingState, t_s: float, roll_rad: float, pitch_rad: float,
-                   omega_B_rad_s: Array, fix: HeadingFix, g: HeadingGains) -> HeadingState:
+                   omega_B_rad_s: Array, fix: HeadingFix, g: HeadingGains,
+                   new_frame: bool = True) -> HeadingState:
     """Predict with the gyro over ``[s.t_s, t_s]`` (trapezoid), then correct with ``fix``
-    when it is usable. A negative interval predicts nothing (the law refuses that tick)."""
+    when it is usable. A negative interval predicts nothing (the law refuses that tick).
+    With gains that follow the fix's noise, the innovation of a new frame updates the
+    noise estimate first (companion.ibvs.fix_noise)."""
     dt = max(0.0, t_s - s.t_s)
     rate = euler_yaw_rate(roll_rad, pitch_rad, omega_B_rad_s)
     yaw = s.yaw_rad + dt * (0.5 * (s.yaw_rate_rad_s + rate) - s.gyro_bias_rad_s)
     bias = s.gyro_bias_rad_s
     n = s.n_fixes
+    noise = s.noise
     if fix.ok:
         e = _wrap(fix.yaw_rad - yaw)
+        if noise is not None:
+            noise = noise.update((e,), dt, g.noise_window_s, new_frame)
+        k_p, k_i = g.scaled(noise)
         n += 1
         # the start: the running mean of the fixes (gyro-propagated), until the filter's
         # own gain is the larger (a Kalman gain from an uninformed prior falls as 1 / n)
-        yaw += min(1.0, max(g.correction_gain_1_s * dt, 1.0 / n)) * e
-        bias = min(max(bias - g.bias_gain_1_s2 * dt * e, -g.max_bias_rad_s), g.max_bias_rad_s)
-    return HeadingState(t_s, _wrap(yaw), bias, rate, fix, n)
+        yaw += min(1.0, max(k_p * dt, 1.0 / n)) * e
+        bias = min(max(bias - k_i * dt * e, -g.max_bias_rad_s), g.max_bias_rad_s)
+    return HeadingState(t_s, _wrap(yaw), bias, rate, fix, n, noise=noise,
+                        t_cap_s=s.t_cap_s)

@@ -52,16 +52,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.frames import R_WB_to_euler
+from companion.ibvs.fix_noise import FixNoise, wrap
 from companion.ibvs.heading import DesiredView, view_basis
 
 Array = NDArray[np.float64]
 
-#: the prior noise variance's weight, in consecutive-fix differences
-PRIOR_DIFFS = 3
-#: a fix this close to the last one is the same frame again (a tick faster than the
-#: camera re-expresses the frame's bearings by the autopilot's attitude change, which
-#: leaves the image-minus-autopilot offset unchanged to float32): no noise sample
-SAME_FRAME_RAD = 1e-6
 #: fewest marks of an attitude fix (a homography: 8 unknowns, 2 equations per mark)
 MIN_MARKS = 4
 
@@ -167,18 +162,16 @@ class TiltParams:
 @dataclass(frozen=True)
 class TiltState:
     """The estimated offsets ``(roll, pitch)_image - (roll, pitch)_autopilot`` (rad), each
-    axis' per-fix noise variance (rad^2: the prior, then estimated), the last used fix's
-    offsets (None before one), and why this tick's fix was not used ("" when it was)."""
+    axis' per-fix noise (companion.ibvs.fix_noise: the prior, then estimated), and why
+    this tick's fix was not used ("" when it was)."""
 
     offset_rad: tuple[float, float]
-    noise_var_rad2: tuple[float, float]
-    last_fix_rad: tuple[float, float] | None = None
+    noise: FixNoise
     reason: str = ""
-    n_diffs: int = 0  # consecutive-fix differences in the noise estimate so far
 
     @staticmethod
     def start(p: TiltParams) -> TiltState:
-        return TiltState((0.0, 0.0), p.prior_var_rad2)
+        return TiltState((0.0, 0.0), FixNoise(p.prior_var_rad2))
 
     def gains_1_s(self, p: TiltParams) -> tuple[float, float]:
         """Per axis ``k_max min(1, noise_ref^2 / var)``: the filtered offset's noise is
@@ -186,46 +179,29 @@ class TiltState:
         camera, and an axis the image sees well (a forward camera's roll, any axis of
         a sharp camera) is corrected at ``k_max``."""
         r2 = p.noise_ref_rad ** 2
-        v = self.noise_var_rad2
+        v = self.noise.var_rad2
         return (p.gain_max_1_s * min(1.0, r2 / max(v[0], 1e-300)),
                 p.gain_max_1_s * min(1.0, r2 / max(v[1], 1e-300)))
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def tilt_update(s: TiltState, dt_s: float, fix: AttitudeFix, roll_rad: float,
-                pitch_rad: float, p: TiltParams) -> TiltState:
+                pitch_rad: float, p: TiltParams, new_frame: bool = True) -> TiltState:
     """The state after a tick of ``dt_s`` with the image fix ``fix`` against the
-    autopilot's ``roll_rad``, ``pitch_rad`` (module docstring). Each axis' noise
-    variance follows half the squared difference of consecutive fixes (an EWMA of time
-    constant ``noise_window_s``, started as their running mean with the prior worth
-    ``PRIOR_DIFFS`` differences; the offset itself moves far slower than a frame). An
-    unusable fix, or one whose offset exceeds ``max_offset_rad`` on either axis (a
-    mismatch, not an estimator error), leaves the offsets as they are, with the reason.
-    A fix within ``SAME_FRAME_RAD`` of the last is the same frame seen again: it is
-    fused, but gives no noise sample."""
+    autopilot's ``roll_rad``, ``pitch_rad`` (module docstring). The noise estimate
+    takes this fix's offsets first when the frame is new (companion.ibvs.fix_noise, time
+    constant ``noise_window_s``). An unusable fix, or one whose offset exceeds ``max_offset_rad``
+    on either axis (a mismatch, not an estimator error), leaves the offsets as they
+    are, with the reason."""
     if not fix.ok:
         return replace(s, reason=fix.reason)
-    e = (_wrap(fix.roll_rad - roll_rad), _wrap(fix.pitch_rad - pitch_rad))
+    e = (wrap(fix.roll_rad - roll_rad), wrap(fix.pitch_rad - pitch_rad))
     if max(abs(e[0]), abs(e[1])) > p.max_offset_rad:
         return replace(s, reason=(
             f"the image's tilt is {math.degrees(e[0]):.1f} / {math.degrees(e[1]):.1f} deg "
             f"(roll / pitch) off the autopilot's, beyond "
             f"{math.degrees(p.max_offset_rad):.1f} deg"))
     dt = max(0.0, dt_s)
-    var, n = s.noise_var_rad2, s.n_diffs
-    last = s.last_fix_rad
-    if last is not None and max(abs(e[0] - last[0]), abs(e[1] - last[1])) > SAME_FRAME_RAD:
-        # the start: the running mean of the differences with the prior worth
-        # PRIOR_DIFFS of them (the gains rise smoothly as the fixes show their
-        # scatter), until the window's own weight is the larger
-        n += 1
-        w = min(1.0, max(dt / p.noise_window_s, 1.0 / (n + PRIOR_DIFFS)))
-        var = (var[0] + w * (0.5 * (e[0] - s.last_fix_rad[0]) ** 2 - var[0]),
-               var[1] + w * (0.5 * (e[1] - s.last_fix_rad[1]) ** 2 - var[1]))
-    s = TiltState(s.offset_rad, var, e, "", n)
+    s = TiltState(s.offset_rad, s.noise.update(e, dt, p.noise_window_s, new_frame))
     k = s.gains_1_s(p)
     o = s.offset_rad
     return replace(s, offset_rad=(o[0] + min(1.0, k[0] * dt) * (e[0] - o[0]),
