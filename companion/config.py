@@ -200,8 +200,8 @@ class HeadingConfig:
     correction_gain_max_1_s: float = 1.0
     noise_window_s: float = 5.0
     prior_bearing_noise_rad: float = 1e-3  # the noise priors: the views' gains x this
-    tilt_gain_1_s: float = 3.0
-    tilt_noise_ref_deg: float = 0.09
+    tilt_gain_1_s: float = 10.0
+    tilt_noise_ref_deg: float = 0.05
     max_tilt_offset_deg: float = 10.0
 
     def __post_init__(self) -> None:

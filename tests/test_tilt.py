@@ -163,10 +163,10 @@ def test_the_frames_tilt_follows_the_target_not_a_biased_autopilot() -> None:
     """The realistic scene's view, a still vehicle at the set point whose autopilot
     reports roll 1 deg and pitch 0.5 deg off the truth, the marks out of the view's
     order: the frame's offsets follow each axis' first-order filter from 0, at the
-    shipped defaults. The gains start at the prior's (roll ``3 (0.09 deg / (2.18 x 1e-3
+    shipped defaults. The gains start at the prior's (roll ``10 (0.05 deg / (2.18 x 1e-3
     rad))^2`` = 1.6 1/s, pitch 0.02 1/s) and rise as the fixes show their scatter (1e-4
     rad of bearing noise: 0.013 / 0.11 deg per fix; the prior's weight falls as
-    ``3 / (n + 3)``, so roll is at k_max 3 1/s within a second and pitch passes 1 1/s
+    ``3 / (n + 3)``, so roll is at k_max 10 1/s within a second and pitch passes 1 1/s
     after about 5 s): after 8 s the frame's roll and pitch are within 0.03 deg of the
     truth (the filter's remainder is below 0.01 deg, the rest is margin for the bearing
     noise). With ``tilt_gain_1_s: 0`` they stay the autopilot's."""
@@ -178,10 +178,10 @@ def test_the_frames_tilt_follows_the_target_not_a_biased_autopilot() -> None:
         g = sp.heading_gains
         assert g is not None and (g.tilt is None) == (gain == 0.0)
         if g.tilt is not None:
-            assert g.tilt.gain_max_1_s == 3.0
+            assert g.tilt.gain_max_1_s == 10.0
             assert TiltState.start(g.tilt).gains_1_s(g.tilt) == pytest.approx(
-                (3.0 * (math.radians(0.09) / 2.18e-3) ** 2,
-                 3.0 * (math.radians(0.09) / 18.7e-3) ** 2), rel=0.02)
+                (10.0 * (math.radians(0.05) / 2.18e-3) ** 2,
+                 10.0 * (math.radians(0.05) / 18.7e-3) ** 2), rel=0.02)
         marks = np.asarray(c.desired.marks_W_m, dtype=float)
         xs = np.asarray(c.desired.xi_star_W_m, dtype=float)
         roll, pitch, yaw = 0.01, -0.02, 0.05

@@ -148,7 +148,7 @@ class DaemonConfig:
     engage_rc_channel: int = 0  # 1..18 with engage: rc
     engage_rc_threshold_us: int = 1700
     attitude_tracking: bool = True
-    attitude_tracking_gain_1_s: float = 2.0
+    attitude_tracking_gain_1_s: float = 5.0
     max_servo_s: float = 0.0  # > 0: DONE after this long servoing (autopilot clock)
     takeover: bool = False  # an engage may take over a control mode another controller holds
     tlog: str = "companion.tlog"  # "" = no tlog (relative to --out DIR, else the config's dir)

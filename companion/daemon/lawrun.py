@@ -13,11 +13,12 @@ code on the same numbers:
   :func:`companion.daemon.logmsgs.input_message`), so a replay reproduces the commands bit
   for bit: the float32 rounding is far below the sensors' noise (1e-7 rad of bearing).
 - :func:`features` computes a tick's features in the features' inertial frame: roll and
-  pitch from the autopilot, yaw from the target (``controller.heading.source: target``,
-  the default: the compass-free heading of companion.ibvs.heading, fused with the gyro
-  over the session; docs/derivation.md section 8), or the autopilot's yaw
-  (``autopilot``). The heading estimate is a function of the session's logged inputs, so
-  replay reproduces it; the autopilot's yaw is used only to pick among the symmetric
+  pitch from the autopilot, corrected at low frequency by the target's view of them (4
+  or more marks: companion.ibvs.tilt), yaw from the target (``controller.heading.source:
+  target``, the default: the compass-free heading of companion.ibvs.heading, fused with
+  the gyro over the session; docs/derivation.md section 8), or the autopilot's attitude
+  (``autopilot``). These estimates are functions of the session's logged inputs, so
+  replay reproduces them; the autopilot's yaw is used only to pick among the symmetric
   matches of a symmetric target at the session's first tick.
 - :func:`start`, :func:`step` and :func:`command` are the paper's law (companion.ibvs)
   plus the daemon's additions: the failsafe monitors, the attitude-tracking correction
@@ -284,7 +285,7 @@ def command(sp: SessionParams, s: Session, inp: TickInput, out: LawOutput
     corr = np.zeros_like(omega_law)
     tr = s.tracker
     if tr is not None:
-        R = out.state.R_WB  # the step's frame (its roll and pitch are the autopilot's)
+        R = out.state.R_WB  # the step's frame (the autopilot's tilt, corrected by the target)
         tr = tr.advance(inp.t_s, s.omega_law_prev_B_rad_s, R)
         corr = tr.correction(R)
     tm = ThrustMap(inp.hover_throttle, sp.controller.hover_thrust_N)
