@@ -46,9 +46,13 @@ def _view(l_m: float, d_m: float, downward: bool) -> DesiredView:
 @pytest.mark.parametrize("seed", range(4))
 def test_the_fix_gives_the_exact_attitude_at_any_pose(seed: int) -> None:
     """Forward and downward, 4-8 marks on a convex polygon of random size, the vehicle
-    anywhere in front (0.6 m std off the set point), any roll, pitch and yaw: the
-    homography is exact, so the fix is to rounding (1e-9 rad: the normalised fit of
-    unit vectors loses a few digits to the image's small angular size, measured 4e-14)."""
+    anywhere in front (0.6 m std off the set point), any roll, pitch and yaw, the start
+    up to 3 deg off on every axis (the daemon starts from the frame's tilt, which follows
+    the truth to tenths of a degree, and this image's heading fix): the homography is
+    exact and the Gauss-Newton steps converge quadratically, so the fix is to rounding
+    (1e-9 rad: the weak axis of a far view loses digits to its conditioning). From 8 deg
+    off, 2 of these 200 cases (a 1.8 m target 6.9 m away, a 0.37 m pad 7.8 m below: the
+    weakest views) end in another solution."""
     rng = np.random.default_rng(seed)
     for k in range(50):
         n = int(rng.integers(4, 9))
@@ -65,7 +69,8 @@ def test_the_fix_gives_the_exact_attitude_at_any_pose(seed: int) -> None:
         r, p, y = rng.uniform(-0.4, 0.4, 3)
         pb = (marks - xi) @ euler_to_R_WB(r, p, y)
         pb /= np.linalg.norm(pb, axis=1, keepdims=True)
-        f = attitude_fix(pb, b, eta)
+        start = tuple(np.array([r, p, y]) + rng.uniform(-0.0524, 0.0524, 3))
+        f = attitude_fix(pb, b, eta, start)
         assert f.ok
         assert max(abs(f.roll_rad - r), abs(f.pitch_rad - p), abs(f.yaw_rad - y)) < 1e-9
 
@@ -73,10 +78,10 @@ def test_the_fix_gives_the_exact_attitude_at_any_pose(seed: int) -> None:
 def test_too_few_or_collinear_marks_give_no_fix() -> None:
     marks, eta = _square(1.0, False)
     b = desired_bearings_W(marks, -3.0 * eta)
-    assert "needs 4" in attitude_fix(b[:3], b[:3], eta).reason
+    assert "needs 4" in attitude_fix(b[:3], b[:3], eta, (0.0, 0.0, 0.0)).reason
     line = np.c_[np.zeros(5), np.linspace(-0.5, 0.5, 5), np.zeros(5)]
     bl = desired_bearings_W(line, -3.0 * eta)
-    assert "degenerate" in attitude_fix(bl, bl, eta).reason
+    assert "degenerate" in attitude_fix(bl, bl, eta, (0.0, 0.0, 0.0)).reason
 
 
 def test_noise_gains_are_the_views_known_answers() -> None:

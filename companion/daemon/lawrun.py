@@ -202,12 +202,14 @@ def frame(inp: TickInput, sp: SessionParams, prev: HeadingState | None
     else:
         h = heading_update(prev, inp.t_s, roll_f, pitch_f, inp.omega_B_rad_s, fix, g, new)
     if g.tilt is not None:
-        af = attitude_fix(np.asarray(inp.p_B)[list(fix.match)], view.b_W, view.eta_W) \
+        af = attitude_fix(np.asarray(inp.p_B)[list(fix.match)], view.b_W, view.eta_W,
+                          (roll_f, pitch_f, fix.yaw_rad)) \
             if fix.ok else AttitudeFix(math.nan, math.nan, math.nan, fix.reason)
         ts = TiltState.start(g.tilt) if prev is None or prev.tilt is None else prev.tilt
         dt = 0.0 if prev is None else inp.t_s - prev.t_s
-        h = replace(h, tilt=tilt_update(ts, dt, af, roll, pitch, g.tilt, new))
-    h = replace(h, t_cap_s=t_cap)
+        h = replace(h, tilt=tilt_update(ts, dt, af, roll, pitch, g.tilt, new), t_cap_s=t_cap)
+    else:
+        h = replace(h, t_cap_s=t_cap)
     return h.R_WB(roll, pitch), h
 
 

@@ -105,6 +105,7 @@ def compile_all() -> bool:
     (``lawrun.SessionParams.from_config`` does)."""
     from companion.ibvs import feature_kernels as fk
     from companion.ibvs import heading_kernels as hk
+    from companion.ibvs import tilt_kernels as tk
 
     if not kn.KERNELS.compile():
         return False
@@ -117,6 +118,7 @@ def compile_all() -> bool:
                         # the target's size (controller config), asked at the first tick
                         "area_k": f8(v, v, i8, i8, f8, f8, f8)})
     hk.KERNELS.compile({"heading_fix_k": nt.void(v, i8, f8, f8, v, v, f8, f8, v)})
+    tk.KERNELS.compile({"attitude_fix_k": nt.void(v, i8, v, v, f8, f8, f8, v)})
     return KERNELS.compile({"step_k": nt.void(v, v, v, i8, v),
                             "step_batch_k": nt.void(m2, m2, v, i8, m2)})
 

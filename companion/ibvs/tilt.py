@@ -11,18 +11,14 @@ the outer loop, and the goal moves by ``d* err``.
 **Image fix** (:func:`attitude_fix`). With the marks matched to the desired image (the
 heading fix's match), the desired world-frame bearings ``b_i`` from ``xi*`` and the body
 bearings ``p_i`` are related by the plane's homography (heading.py's docstring):
-``R_WB p_i ~ (I + tau eta^T) b_i``, i.e. ``p_i ~ H b_i`` with
-
-    H = s R_WB^T (I + tau eta^T)                                  (s > 0: marks in front)
-
-``H`` (8 unknowns up to scale) is the direct linear fit of ``p_i x H b_i = 0`` (two
-equations per mark, N >= 4 marks), in coordinates centred on each image's mean bearing
-and scaled by its angular radius (Hartley's normalisation: the fit's conditioning does
-not depend on the target's angular size). For any ``v`` across the known normal
-``eta``, ``H v = s R_WB^T v``: the rotation is the orthogonal fit (Kabsch) of
-``(H v1, H v2)`` to ``(v1, v2)``, exact for coplanar marks at any pose in front of the
-target; the target's size, the distance and ``tau`` cancel. Roll and pitch are that
-rotation's (ZYX); its yaw is the heading fix's business.
+``p_i ~ R_WB^T (b_i + (eta^T b_i) tau)``, ``tau = (xi* - xi) / d*``. The residuals
+``p_i x R_WB^T (b_i + (eta^T b_i) tau)`` vanish at the true rotation and ``tau``
+whatever the target's size; a Gauss-Newton solve of the 6 unknowns (the rotation's
+increment and ``tau``'s, two equations per mark, N >= 4 marks) from the frame's own
+attitude with this image's heading converges to rounding in a few steps
+(:mod:`companion.ibvs.tilt_kernels`, a scalar kernel: deterministic, so that replay
+reproduces it bit for bit). It is exact for coplanar marks at any pose in front of the
+target. Roll and pitch are the rotation's (ZYX); its yaw is the heading fix's business.
 
 **Precision** is the camera's rotation about its optical axis (a forward camera's roll:
 well seen, the image's rotation) against the rotations across it (a forward camera's
@@ -52,8 +48,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.frames import R_WB_to_euler
+from companion.ibvs import tilt_kernels as tk
 from companion.ibvs.fix_noise import FixNoise, wrap
 from companion.ibvs.heading import DesiredView, view_basis
+from companion.jit import kernel_array
 
 Array = NDArray[np.float64]
 
@@ -76,51 +74,26 @@ class AttitudeFix:
         return not self.reason
 
 
-def _normaliser(v: Array) -> Array:
-    """``T`` (3x3) mapping the unit vectors ``v`` (N, 3) to coordinates centred on their
-    mean direction with tangent parts of unit rms (Hartley's normalisation, on the
-    sphere)."""
-    e1, e2, m = view_basis(v)
-    E = np.stack([e1, e2, m])
-    x = v @ E.T
-    r = math.sqrt(float(np.mean(x[:, 0] ** 2 + x[:, 1] ** 2)) / 2.0)
-    r = max(r, 1e-12)
-    return np.diag([1.0 / r, 1.0 / r, 1.0]) @ E
-
-
-def attitude_fix(p_B: Array, b_W: Array, eta_W: Array) -> AttitudeFix:
+def attitude_fix(p_B: Array, b_W: Array, eta_W: Array,
+                 start_rpy_rad: tuple[float, float, float]) -> AttitudeFix:
     """``R_WB``'s roll, pitch and yaw from the body bearings ``p_B`` (N, 3) matched row
     by row to the desired world-frame bearings ``b_W`` (N, 3) of marks on the plane of
-    normal ``eta_W`` (module docstring)."""
+    normal ``eta_W``, refined from the start ``start_rpy_rad`` (ZYX; module docstring;
+    the arithmetic: :func:`companion.ibvs.tilt_kernels.attitude_fix_k`)."""
     p = np.asarray(p_B, dtype=float)
-    b = np.asarray(b_W, dtype=float)
     n = p.shape[0]
     if n < MIN_MARKS:
         return AttitudeFix(math.nan, math.nan, math.nan,
                            f"{n} marks: an attitude fix needs {MIN_MARKS}")
-    Tp, Tb = _normaliser(p), _normaliser(b)
-    x, y = p @ Tp.T, b @ Tb.T
-    A = np.zeros((2 * n, 9))
-    # p x (H y) = 0, rows 1 and 2 of the cross product: [0, -w y, v y; w y, 0, -u y]
-    A[:n, 3:6] = -x[:, 2:3] * y
-    A[:n, 6:9] = x[:, 1:2] * y
-    A[n:, 0:3] = x[:, 2:3] * y
-    A[n:, 6:9] = -x[:, 0:1] * y
-    _u, sv, vt = np.linalg.svd(A)  # vt: 9 x 9 (4 marks: 8 equations)
-    if sv[7] <= 1e-9 * sv[0]:
+    out = np.empty(tk.NA)
+    tk.attitude_fix_k(kernel_array(np.ascontiguousarray(p).reshape(-1)), n,
+                      kernel_array(np.ascontiguousarray(b_W, dtype=float).reshape(-1)),
+                      kernel_array(eta_W), float(start_rpy_rad[0]), float(start_rpy_rad[1]),
+                      float(start_rpy_rad[2]), out)
+    if out[tk.A_OK] != 1.0:
         return AttitudeFix(math.nan, math.nan, math.nan,
-                           "degenerate image: the marks do not fix a homography")
-    H = np.linalg.solve(Tp, vt[8].reshape(3, 3)) @ Tb
-    if float(np.einsum("ij,ij->", p, b @ H.T)) < 0.0:
-        H = -H
-    eta = np.asarray(eta_W, dtype=float)
-    v1, v2, _m = view_basis(eta[None, :])
-    U = np.stack([H @ v1, H @ v2], axis=1)  # ~ s R^T [v1 v2]
-    V = np.stack([v1, v2], axis=1)
-    W, _s, Zt = np.linalg.svd(U @ V.T)
-    D = np.diag([1.0, 1.0, float(np.linalg.det(W @ Zt))])
-    R_BW = W @ D @ Zt
-    roll, pitch, yaw = R_WB_to_euler(R_BW.T)
+                           "degenerate image: the marks do not fix an attitude")
+    roll, pitch, yaw = R_WB_to_euler(out[tk.A_R:tk.A_R + 9].reshape(3, 3))
     return AttitudeFix(float(roll), float(pitch), float(yaw))
 
 
@@ -139,7 +112,7 @@ def fix_noise_gains(view: DesiredView, eps_rad: float = 1e-6) -> tuple[float, fl
                 p = b.copy()
                 p[i] = p[i] + sgn * eps_rad * e
                 p[i] /= np.linalg.norm(p[i])
-                f = attitude_fix(p, b, view.eta_W)
+                f = attitude_fix(p, b, view.eta_W, (0.0, 0.0, 0.0))
                 rp.append(np.array([f.roll_rad, f.pitch_rad]))
             sq += ((rp[0] - rp[1]) / (2.0 * eps_rad)) ** 2
     return float(math.sqrt(sq[0])), float(math.sqrt(sq[1]))
@@ -201,8 +174,8 @@ def tilt_update(s: TiltState, dt_s: float, fix: AttitudeFix, roll_rad: float,
             f"(roll / pitch) off the autopilot's, beyond "
             f"{math.degrees(p.max_offset_rad):.1f} deg"))
     dt = max(0.0, dt_s)
-    s = TiltState(s.offset_rad, s.noise.update(e, dt, p.noise_window_s, new_frame))
-    k = s.gains_1_s(p)
+    noise = s.noise.update(e, dt, p.noise_window_s, new_frame)
+    k = TiltState(s.offset_rad, noise).gains_1_s(p)
     o = s.offset_rad
-    return replace(s, offset_rad=(o[0] + min(1.0, k[0] * dt) * (e[0] - o[0]),
-                                  o[1] + min(1.0, k[1] * dt) * (e[1] - o[1])))
+    return TiltState((o[0] + min(1.0, k[0] * dt) * (e[0] - o[0]),
+                      o[1] + min(1.0, k[1] * dt) * (e[1] - o[1])), noise)
