@@ -158,6 +158,18 @@ def test_the_noise_estimate_finds_the_fixes_scatter() -> None:
     assert k[0] == pytest.approx(math.radians(0.15) ** 2 / 1e-4, rel=0.3) and k[1] == 1.0
 
 
+def _tick(sp: lawrun.SessionParams, sess: lawrun.Session | None, inp: lawrun.TickInput
+          ) -> tuple[lawrun.TickFeatures, lawrun.Session]:
+    """One daemon tick: features, engage at the first, step, command."""
+    f = lawrun.features(inp, sp, sess)
+    if sess is None:
+        sess = lawrun.start(sp, inp, f)
+    out, fault, sess = lawrun.step(sp, sess, inp, f)
+    assert out is not None, fault
+    sess, _cmd = lawrun.command(sp, sess, inp, out)
+    return f, sess
+
+
 def _params(tilt_gain: float | None) -> lawrun.SessionParams:
     sc = load_scenario(REALISTIC, {} if tilt_gain is None else
                        {"heading.tilt_gain_1_s": tilt_gain})
@@ -199,12 +211,7 @@ def test_the_frames_tilt_follows_the_target_not_a_biased_autopilot() -> None:
             rpy = (roll + math.radians(1.0), pitch + math.radians(0.5), yaw)
             inp = lawrun.TickInput(lawrun.tick_time_s(2.0 + 0.02 * i), rpy, (0.0, 0.0, 0.0),
                                    lawrun.f32(b), 0.36, i == 0)
-            f = lawrun.features(inp, sp, sess)
-            if sess is None:
-                sess = lawrun.start(sp, inp, f)
-            out, fault, sess = lawrun.step(sp, sess, inp, f)
-            assert out is not None, fault
-            sess, _cmd = lawrun.command(sp, sess, inp, out)
+            f, sess = _tick(sp, sess, inp)
         assert f.heading is not None
         results[gain] = (R_WB_to_euler(f.R_WB), f.heading.tilt_offset_rad)
         # the heading's gain follows its fixes' noise too (0.1 deg per fix here, 10
@@ -274,12 +281,7 @@ def test_a_frame_seen_again_gives_no_noise_sample() -> None:
         inp = lawrun.TickInput(lawrun.tick_time_s(2.0 + 0.02 * i), (0.0, 0.0, 0.0),
                                (0.0, 0.0, 0.0), lawrun.f32(b), 0.36, i == 0,
                                0.0 if i % 2 == 0 else 0.02)
-        f = lawrun.features(inp, sp, sess)
-        if sess is None:
-            sess = lawrun.start(sp, inp, f)
-        out, fault, sess = lawrun.step(sp, sess, inp, f)
-        assert out is not None, fault
-        sess, _cmd = lawrun.command(sp, sess, inp, out)
+        f, sess = _tick(sp, sess, inp)
     assert f is not None and f.heading is not None and f.heading.tilt is not None
     assert f.heading.noise is not None and f.heading.noise.n == 50 - 1  # 51 frames
     assert f.heading.tilt.noise.n == 50

@@ -64,6 +64,7 @@ Pure numpy: no I/O, no clocks.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from functools import cached_property
 from typing import TYPE_CHECKING
@@ -205,26 +206,36 @@ def heading_fix(p_B: Array, roll_rad: float, pitch_rad: float, view: DesiredView
                       match=tuple(int(j) for j in out[hk.NH:].tolist()))
 
 
-def fix_noise_gain(view: DesiredView, eps_rad: float = 1e-6) -> float:
-    """The image fix's heading noise per rad of bearing noise at the desired image: the
-    rms of ``d psi / d n_j`` over the two tangent components of every mark (independent
-    noise of equal size), by central differences at the desired pose (level, yaw 0: the
-    body bearings are ``view.b_W``). 18.7 for a 1 m square seen from 3 m by a forward
-    camera, 129 from 8 m (the keystone weakens about as ``(l / d)^2``), 1.5 for a 1 m pad
-    2 m under a downward camera (the image's rotation: ``1 / (sin(theta) sqrt(N))``)."""
+def central_noise_gains(view: DesiredView, angles: Callable[[Array], Sequence[float]],
+                        eps_rad: float = 1e-6) -> list[float]:
+    """Per angle of ``angles(p)`` (a fix of body bearings ``p``), its noise per rad of
+    bearing noise at the desired image (level, yaw 0: the body bearings are
+    ``view.b_W``): the rms of ``d angle / d n_j`` over the two tangent components of
+    every mark (independent noise of equal size), by central differences."""
     b = view.b_W
-    sq = 0.0
+    sq: Array | None = None
     for i in range(view.n_marks):
         e1, e2, _m = view_basis(b[i:i + 1])
         for e in (e1, e2):
-            psi = []
+            vals = []
             for sgn in (1.0, -1.0):
                 p = b.copy()
                 p[i] = p[i] + sgn * eps_rad * e
                 p[i] /= np.linalg.norm(p[i])
-                psi.append(heading_fix(p, 0.0, 0.0, view, 0.0, 0.5).yaw_rad)
-            sq += ((psi[0] - psi[1]) / (2.0 * eps_rad)) ** 2
-    return math.sqrt(sq)
+                vals.append(np.asarray(angles(p), dtype=float))
+            d = ((vals[0] - vals[1]) / (2.0 * eps_rad)) ** 2
+            sq = d if sq is None else sq + d
+    assert sq is not None
+    return [math.sqrt(float(v)) for v in sq]
+
+
+def fix_noise_gain(view: DesiredView, eps_rad: float = 1e-6) -> float:
+    """The image fix's heading noise per rad of bearing noise at the desired image
+    (:func:`central_noise_gains`). 18.7 for a 1 m square seen from 3 m by a forward
+    camera, 129 from 8 m (the keystone weakens about as ``(l / d)^2``), 1.5 for a 1 m pad
+    2 m under a downward camera (the image's rotation: ``1 / (sin(theta) sqrt(N))``)."""
+    return central_noise_gains(
+        view, lambda p: (heading_fix(p, 0.0, 0.0, view, 0.0, 0.5).yaw_rad,), eps_rad)[0]
 
 
 # ------------------------------------------------------------------ fusion with the gyro

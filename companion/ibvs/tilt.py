@@ -50,7 +50,7 @@ from numpy.typing import NDArray
 from companion.frames import R_WB_to_euler
 from companion.ibvs import tilt_kernels as tk
 from companion.ibvs.fix_noise import FixNoise, wrap
-from companion.ibvs.heading import DesiredView, view_basis
+from companion.ibvs.heading import DesiredView, central_noise_gains
 from companion.jit import kernel_array
 
 Array = NDArray[np.float64]
@@ -99,23 +99,13 @@ def attitude_fix(p_B: Array, b_W: Array, eta_W: Array,
 
 def fix_noise_gains(view: DesiredView, eps_rad: float = 1e-6) -> tuple[float, float]:
     """The attitude fix's roll and pitch noise per rad of bearing noise at the desired
-    image (level, yaw 0: the body bearings are ``view.b_W``): the rms of ``d roll / d
-    n_j`` and ``d pitch / d n_j`` over the two tangent components of every mark, by
-    central differences (as ``heading.fix_noise_gain``)."""
-    b = view.b_W
-    sq = np.zeros(2)
-    for i in range(view.n_marks):
-        e1, e2, _m = view_basis(b[i:i + 1])
-        for e in (e1, e2):
-            rp = []
-            for sgn in (1.0, -1.0):
-                p = b.copy()
-                p[i] = p[i] + sgn * eps_rad * e
-                p[i] /= np.linalg.norm(p[i])
-                f = attitude_fix(p, b, view.eta_W, (0.0, 0.0, 0.0))
-                rp.append(np.array([f.roll_rad, f.pitch_rad]))
-            sq += ((rp[0] - rp[1]) / (2.0 * eps_rad)) ** 2
-    return float(math.sqrt(sq[0])), float(math.sqrt(sq[1]))
+    image (``heading.central_noise_gains``, as ``heading.fix_noise_gain``)."""
+    def rp(p: Array) -> tuple[float, float]:
+        f = attitude_fix(p, view.b_W, view.eta_W, (0.0, 0.0, 0.0))
+        return f.roll_rad, f.pitch_rad
+
+    g = central_noise_gains(view, rp, eps_rad)
+    return g[0], g[1]
 
 
 @dataclass(frozen=True)
