@@ -15,15 +15,12 @@ exponential average over ``window_s``.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+
+from companion.frames import wrap_pi as wrap
 
 #: the prior variance's weight, in samples
 PRIOR_DIFFS = 3
-
-
-def wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,7 @@ the autopilot's attitude (a departure from the paper: docs/derivation.md section
 
 The features' frame takes its heading from the target (companion.ibvs.heading) and, so
 far, roll and pitch from the autopilot. An estimator whose tilt is off the truth (PX4
-SIH's EKF: 1-2 deg, wandering over 5-10 s; a level offset of 0.15 deg in
+SIH's EKF: 1-4 deg, wandering over seconds; a level offset of 0.15 deg in
 ``configs/realistic.yaml``) then turns gravity in the law's frame: the vehicle is flown
 tilted by the error, a sideways force ``g sin(err)`` that the image sees only through
 the outer loop, and the goal moves by ``d* err``.
@@ -36,7 +36,7 @@ carries the fast part (its gyro), the image the slow part: a complementary filte
 the heading's. The error of a constant offset decays as ``exp(-k t)``, independent of
 the vehicle's translation, the observer and the law.
 
-Pure numpy: no I/O, no clocks.
+Pure: no I/O, no clocks.
 """
 
 from __future__ import annotations
@@ -55,7 +55,8 @@ from companion.jit import kernel_array
 
 Array = NDArray[np.float64]
 
-#: fewest marks of an attitude fix (a homography: 8 unknowns, 2 equations per mark)
+#: fewest marks of an attitude fix (6 unknowns, the rotation and tau, 2 equations per
+#: mark: 3 marks fix them exactly with nothing left to check the match)
 MIN_MARKS = 4
 
 
