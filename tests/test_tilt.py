@@ -285,3 +285,53 @@ def test_a_frame_seen_again_gives_no_noise_sample() -> None:
     assert f is not None and f.heading is not None and f.heading.tilt is not None
     assert f.heading.noise is not None and f.heading.noise.n == 50 - 1  # 51 frames
     assert f.heading.tilt.noise.n == 50
+
+
+def test_the_compiled_fix_equals_plain_python_bit_for_bit(tmp_path) -> None:
+    """The attitude fix's kernel compiled by numba and run as plain Python (COMPANION_JIT=0,
+    a subprocess) give the same bits on noisy scenes (2e-3 rad of bearing noise, starts 3
+    deg off): a log replays the same on either install."""
+    import os
+    import subprocess
+    import sys
+
+    from companion.ibvs.law_kernels import compile_all
+    from companion.jit import jit_enabled
+
+    if not jit_enabled():
+        pytest.skip("numba is not installed, or COMPANION_JIT=0: nothing compiled to check")
+    assert compile_all()
+    rng = np.random.default_rng(7)
+    cases = []
+    for _ in range(40):
+        marks, eta = _square(rng.uniform(0.4, 2.0), bool(rng.integers(2)))
+        xs = -rng.uniform(2.0, 6.0) * eta
+        b = desired_bearings_W(marks, xs)
+        rpy = rng.uniform(-0.3, 0.3, 3)
+        pb = (marks - (xs + rng.normal(0.0, 0.3, 3))) @ euler_to_R_WB(*rpy)
+        pb = pb / np.linalg.norm(pb, axis=1, keepdims=True) + rng.normal(0.0, 2e-3, pb.shape)
+        pb = pb / np.linalg.norm(pb, axis=1, keepdims=True)
+        cases.append((pb, b, eta, rpy + rng.uniform(-0.05, 0.05, 3)))
+    compiled = np.array([[f.roll_rad, f.pitch_rad, f.yaw_rad] for f in
+                         (attitude_fix(p, b, e, tuple(s)) for p, b, e, s in cases)])
+    np.savez(tmp_path / "in.npz", p=np.array([c[0] for c in cases]),
+             b=np.array([c[1] for c in cases]), eta=np.array([c[2] for c in cases]),
+             s=np.array([c[3] for c in cases]))
+    code = (
+        "import numpy as np, sys\n"
+        "from companion.ibvs.law_kernels import compile_all\n"
+        "from companion.ibvs.tilt import attitude_fix\n"
+        "assert not compile_all()\n"
+        "d = np.load(sys.argv[1])\n"
+        "out = [[f.roll_rad, f.pitch_rad, f.yaw_rad] for f in (attitude_fix(p, b, e, tuple(s))\n"
+        "       for p, b, e, s in zip(d['p'], d['b'], d['eta'], d['s']))]\n"
+        "np.save(sys.argv[2], np.array(out))\n")
+    root = str(ROOT)
+    r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "in.npz"),
+                        str(tmp_path / "out.npy")],
+                       env=dict(os.environ, COMPANION_JIT="0", PYTHONPATH=root),
+                       capture_output=True, text=True, timeout=120, cwd=root)
+    assert r.returncode == 0, r.stderr
+    plain = np.load(tmp_path / "out.npy")
+    assert np.isfinite(compiled).all()
+    assert np.array_equal(compiled, plain)
