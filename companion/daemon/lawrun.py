@@ -202,7 +202,8 @@ def frame(inp: TickInput, sp: SessionParams, prev: HeadingState | None
     else:
         h = heading_update(prev, inp.t_s, roll_f, pitch_f, inp.omega_B_rad_s, fix, g, new)
     if g.tilt is not None:
-        af = attitude_fix(np.asarray(inp.p_B)[list(fix.match)], view.b_W, view.eta_W,
+        b_k, eta_k = view.kernel_args  # the view's arrays as the kernels take them, once
+        af = attitude_fix(np.asarray(inp.p_B)[list(fix.match)], b_k, eta_k,
                           (roll_f, pitch_f, fix.yaw_rad)) \
             if fix.ok else AttitudeFix(math.nan, math.nan, math.nan, fix.reason)
         ts = TiltState.start(g.tilt) if prev is None or prev.tilt is None else prev.tilt

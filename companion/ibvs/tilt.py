@@ -78,7 +78,8 @@ class AttitudeFix:
 def attitude_fix(p_B: Array, b_W: Array, eta_W: Array,
                  start_rpy_rad: tuple[float, float, float]) -> AttitudeFix:
     """``R_WB``'s roll, pitch and yaw from the body bearings ``p_B`` (N, 3) matched row
-    by row to the desired world-frame bearings ``b_W`` (N, 3) of marks on the plane of
+    by row to the desired world-frame bearings ``b_W`` (N, 3, or flat as
+    ``DesiredView.kernel_args`` holds them: no copy per call) of marks on the plane of
     normal ``eta_W``, refined from the start ``start_rpy_rad`` (ZYX; module docstring;
     the arithmetic: :func:`companion.ibvs.tilt_kernels.attitude_fix_k`)."""
     p = np.asarray(p_B, dtype=float)
