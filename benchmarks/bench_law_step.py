@@ -98,7 +98,7 @@ def bench_tick(source: str, n: int = 3000, age_s: float = 0.0) -> tuple[float, f
 
     cfg = load_controller(os.path.join(REPO, "configs", "realistic.yaml"),
                           {"heading.source": source})
-    sp = lawrun.SessionParams.from_config(cfg, FailsafeParams(), True, 2.0, 0.2)
+    sp = lawrun.SessionParams.from_config(cfg, FailsafeParams(), True, 2.0, 0.0, 0.2)
     rng = np.random.default_rng(0)
     sess = None
     times = []

@@ -52,6 +52,7 @@ from companion.ibvs.observer import ObserverGains, check_conditions_12, gain_coe
 from companion.ibvs.tilt import MIN_MARKS as TILT_MIN_MARKS
 from companion.ibvs.tilt import TiltParams
 from companion.ibvs.tilt import fix_noise_gains as tilt_fix_noise_gains
+from companion.ibvs.wander import WanderParams
 
 
 def _positive(**kv: float) -> None:
@@ -181,12 +182,16 @@ class HeadingConfig:
     ``correction_gain_max_1_s``: a sharper camera than assumed gets a faster heading.
 
     With ``source: target`` and 4 or more marks the frame's roll and pitch come from the
-    target too, at low frequency (companion.ibvs.tilt): the offsets of the image's tilt
-    from the autopilot's follow a first-order filter per axis, gain
-    ``tilt_gain_1_s min(1, (tilt_noise_ref_deg / sigma)^2)`` for the axis' per-fix noise
-    ``sigma``, estimated in flight over ``noise_window_s`` (the prior: the view's noise
-    gain, ``companion.ibvs.tilt.fix_noise_gains``, times ``prior_bearing_noise_rad``); 0
-    keeps the autopilot's roll and pitch. A fix more than ``max_tilt_offset_deg`` off
+    target too (companion.ibvs.tilt): the offsets of the image's tilt from the
+    autopilot's follow a first-order filter per axis, gain ``tilt_gain_1_s min(1,
+    (tilt_noise_ref_deg / sigma)^2)``, raised to ``sqrt(q / (sigma^2 dt_frame))`` where
+    the autopilot's tilt error wanders (``q``: companion.ibvs.wander, from
+    ``tilt_wander_prior_deg2_s``), up to ``tilt_wander_gain_max_1_s min(1,
+    (tilt_wander_noise_ref_deg / sigma)^2)``, for the axis' per-fix noise ``sigma``,
+    estimated in flight over ``noise_window_s`` (the
+    prior: the view's noise gain, ``companion.ibvs.tilt.fix_noise_gains``, times
+    ``prior_bearing_noise_rad``); ``tilt_gain_1_s: 0`` keeps the autopilot's roll and
+    pitch. A fix more than ``max_tilt_offset_deg`` off
     the autopilot's tilt is not used."""
 
     source: str = "target"
@@ -200,8 +205,19 @@ class HeadingConfig:
     correction_gain_max_1_s: float = 1.0
     noise_window_s: float = 5.0
     prior_bearing_noise_rad: float = 1e-3  # the noise priors: the views' gains x this
+    # roll and pitch from the target: per axis the noise rule tilt_gain_1_s min(1,
+    # (tilt_noise_ref_deg / sigma)^2), raised where the autopilot's tilt error wanders
+    # (companion.ibvs.wander: sqrt(q / (sigma^2 dt_frame)); PX4 SIH's EKF 20-40 1/s) up to
+    # tilt_wander_gain_max_1_s min(1, (tilt_wander_noise_ref_deg / sigma)^2);
+    # tilt_wander_adaptive false: the noise rule alone (session 26)
     tilt_gain_1_s: float = 10.0
     tilt_noise_ref_deg: float = 0.05
+    tilt_wander_adaptive: bool = True
+    tilt_wander_gain_max_1_s: float = 40.0
+    tilt_wander_noise_ref_deg: float = 0.1
+    tilt_wander_block_s: float = 1.0
+    tilt_wander_window_s: float = 20.0
+    tilt_wander_prior_deg2_s: float = 0.01
     max_tilt_offset_deg: float = 10.0
 
     def __post_init__(self) -> None:
@@ -222,8 +238,19 @@ class HeadingConfig:
         if not 0.0 <= self.tilt_gain_1_s <= 10.0:
             raise ValueError("tilt_gain_1_s must be in [0, 10] (0: the autopilot's roll "
                              "and pitch)")
+        if not 0.0 <= self.tilt_wander_gain_max_1_s <= 50.0:
+            raise ValueError("tilt_wander_gain_max_1_s must be in [0, 50] (50: each fix "
+                             "taken whole at 50 Hz)")
+        if not 0.0 < self.tilt_wander_noise_ref_deg <= 5.0:
+            raise ValueError("tilt_wander_noise_ref_deg must be in (0, 5]")
         if not 0.0 < self.tilt_noise_ref_deg <= 5.0:
             raise ValueError("tilt_noise_ref_deg must be in (0, 5]")
+        if not 0.1 <= self.tilt_wander_block_s <= 10.0:
+            raise ValueError("tilt_wander_block_s must be in [0.1, 10]")
+        if not self.tilt_wander_block_s <= self.tilt_wander_window_s <= 600.0:
+            raise ValueError("tilt_wander_window_s must be in [tilt_wander_block_s, 600]")
+        if not 0.0 <= self.tilt_wander_prior_deg2_s <= 100.0:
+            raise ValueError("tilt_wander_prior_deg2_s must be in [0, 100]")
         if not 0.1 <= self.noise_window_s <= 120.0:
             raise ValueError("noise_window_s must be in [0.1, 120]")
         if not 0.0 < self.prior_bearing_noise_rad <= 0.1:
@@ -251,9 +278,15 @@ class HeadingConfig:
         if self.tilt_gain_1_s == 0.0 or view.n_marks < TILT_MIN_MARKS:
             return g
         gr, gp = tilt_fix_noise_gains(view)
+        wander = WanderParams(self.tilt_wander_block_s, self.tilt_wander_window_s,
+                              self.tilt_wander_prior_deg2_s * math.radians(1.0) ** 2,
+                              self.tilt_wander_gain_max_1_s,
+                              math.radians(self.tilt_wander_noise_ref_deg)) \
+            if self.tilt_wander_adaptive else None
         return replace(g, tilt=TiltParams(
             self.tilt_gain_1_s, math.radians(self.tilt_noise_ref_deg), self.noise_window_s,
-            math.radians(self.max_tilt_offset_deg), ((sb * gr) ** 2, (sb * gp) ** 2)))
+            math.radians(self.max_tilt_offset_deg), ((sb * gr) ** 2, (sb * gp) ** 2),
+            wander))
 
 
 @dataclass(frozen=True)

@@ -89,10 +89,8 @@ class Scenario:
 
     def session_params(self) -> lawrun.SessionParams:
         """The daemon's session parameters for this scenario (as ``companion run``)."""
-        d = self.daemon
-        return lawrun.SessionParams.from_config(
-            self.controller, d.failsafe, d.attitude_tracking, d.attitude_tracking_gain_1_s,
-            self.link.attitude_stale_s)
+        return lawrun.SessionParams.from_daemon(self.controller, self.daemon,
+                                                self.link.attitude_stale_s)
 
 
 def load_scenario(path_or_dict: str | os.PathLike[str] | dict[str, Any],

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import time
 from dataclasses import dataclass
@@ -66,6 +67,12 @@ PX4_NAMES = {(2, 0): "ALTCTL", (3, 0): "POSCTL", (4, 3): "HOLD", (4, 6): "LAND",
 OURS = ("OFFBOARD", "GUIDED", "GUIDED_NOGPS")  # modes loopback's metrics count as commanded
 START_TOL_M = 0.15  # the start pose by truth
 START_MAX_M = 1.0  # beyond this after the wait: abort
+# the hand-over waits (at most STEADY_WAIT_S) for the vehicle within START_TOL_M of the
+# start and slower than this, by truth: PX4's position hold wanders by 0.1-0.5 m and at
+# up to 0.3 m/s (SIH's estimator), which at the scenario's start (its outer mark 29 deg
+# off the axis, the image's edge at 32.6) rolled the target out of view on engage
+STEADY_MAX_M_S = 0.1
+STEADY_WAIT_S = 30.0
 
 
 #: how the vehicle is held when the daemon is started with --engage:
@@ -117,6 +124,7 @@ class Flight:
         self.mode = ""
         self.armed = False
         self.est_p: np.ndarray | None = None  # the autopilot's local NED estimate
+        self.est_v: np.ndarray | None = None  # and its velocity
         self.est_yaw = 0.0
         self.target_W: np.ndarray | None = None  # position hold by truth (world frame)
         self.hold = "position"  # how target_W is held: position | attitude (GUIDED_NOGPS)
@@ -159,6 +167,7 @@ class Flight:
                 self.mode = AP_NAMES.get(m.custom_mode, str(m.custom_mode))
         elif k == "LOCAL_POSITION_NED":
             self.est_p = np.array([m.x, m.y, m.z])
+            self.est_v = np.array([m.vx, m.vy, m.vz])
         elif k == "ATTITUDE":
             self.est_yaw = float(m.yaw)
         elif k == "ATTITUDE_TARGET":
@@ -208,7 +217,11 @@ class Flight:
 
     def _setpoint(self) -> None:
         """Position (and yaw 0 by truth) in the estimator's frame: estimate + truth
-        error, the correction clipped to 1 m (a slow, bounded approach)."""
+        error, the correction clipped to 1 m (a slow, bounded approach), with the
+        estimator's velocity error as feed-forward (estimate - truth): the autopilot's
+        velocity loop then acts on ``k_p err - v_truth``, so its estimator's velocity
+        error does not move the hold (PX4 SIH's wandered by +-0.7 m without it; PX4
+        only: ArduCopter's hold was fine with none and is flown as before)."""
         pose = self.cam.pose
         if pose is None or self.est_p is None or self.target_W is None:
             return
@@ -217,11 +230,13 @@ class Flight:
         if nrm > 1.0:
             err *= 1.0 / nrm
         sp = self.est_p + err
+        ff = self.est_v - pose.v_W_m_s if self.est_v is not None and self.ap == "px4" \
+            else np.zeros(3)  # ArduCopter SITL's estimator holds within 0.1 m without
         yaw_truth = R_WB_to_euler(pose.R_WB)[2]
         yaw = self.est_yaw - yaw_truth  # truth yaw 0: the target straight ahead
         self.link.mav.set_position_target_local_ned_send(
-            0, self.sysid, 1, 1, 0b100111111000, float(sp[0]), float(sp[1]), float(sp[2]),
-            0, 0, 0, 0, 0, 0, float(yaw), 0)
+            0, self.sysid, 1, 1, 0b100111000000, float(sp[0]), float(sp[1]), float(sp[2]),
+            float(ff[0]), float(ff[1]), float(ff[2]), 0, 0, 0, float(yaw), 0)
 
     def _attitude(self, dt: float) -> None:
         """GUIDED_NOGPS: attitude (heading 0 by truth) + throttle from the truth
@@ -313,6 +328,7 @@ def fly(o: FlyOptions, scenario: str | None = None) -> dict[str, Any]:
         f.phase = "settle"
         f.say(f"at the start, error {truth_err(f, start_W):.3f} m; settling {o.settle_s:g} s")
         f.pump(o.settle_s)
+        _steady_at(f, start_W)
         if o.handover == "safe":
             if not f.set_mode(SAFE[o.autopilot]):
                 raise FlightError(f"{SAFE[o.autopilot]} refused")
@@ -357,6 +373,20 @@ def _takeoff(f: Flight, start_W: np.ndarray, o: FlyOptions) -> None:
             raise
         f.say(f"start pose not within {START_TOL_M} m in 60 s (error "
               f"{truth_err(f, start_W):.2f} m): going on")
+
+
+def _steady_at(f: Flight, start_W: np.ndarray) -> None:
+    """Wait until the vehicle is within START_TOL_M of the start and slower than
+    STEADY_MAX_M_S (truth), at most STEADY_WAIT_S; say how it is handed over."""
+    def speed() -> float:
+        return float(np.linalg.norm(f.cam.pose.v_W_m_s)) if f.cam.pose else math.inf
+
+    try:
+        f.wait("the vehicle steady at the start", lambda: truth_err(f, start_W) <
+               START_TOL_M and speed() < STEADY_MAX_M_S, STEADY_WAIT_S)
+    except FlightError:
+        f.say(f"not steady at the start within {STEADY_WAIT_S:g} s: going on")
+    f.say(f"hand-over at {truth_err(f, start_W):.3f} m from the start, {speed():.3f} m/s")
 
 
 def _land(f: Flight, o: FlyOptions) -> None:

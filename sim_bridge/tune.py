@@ -152,7 +152,7 @@ def tune(config: str, duration_s: float = 120.0, jobs: int = 1,
     d.setdefault("simulation", {})["duration_s"] = duration_s
     ctl = load_controller(d)
     sp = SessionParams.from_config(ctl, FailsafeParams(**(d.get("daemon") or {}).get(
-        "failsafe", {})), True, 2.0, 0.2)
+        "failsafe", {})), True, 2.0, 0.0, 0.2)
     fs, hg = sp.failsafe, sp.heading_gains
     heading = "the autopilot's" if hg is None else \
         f"k_p = {hg.correction_gain_1_s:.4g} 1/s, k_i = {hg.bias_gain_1_s2:.4g} 1/s^2"

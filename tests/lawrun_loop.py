@@ -60,7 +60,7 @@ def fly(sc: Scenario, duration_s: float, yaw_bias_deg: float = 0.0,
     b = np.radians(sens.attitude_bias_deg)
     R_yaw = rot_z(np.radians(yaw_bias_deg))
     R_rp = rot_y(float(b[1])) @ rot_x(float(b[0]))
-    sp = lawrun.SessionParams.from_config(c, FailsafeParams(), True, 2.0, 0.2)
+    sp = lawrun.SessionParams.from_config(c, FailsafeParams(), True, 2.0, 0.0, 0.2)
     marks = w.target.marks_W_m
     ps = plant.initial_state(np.asarray(w.initial.p_W_m, dtype=float), w.initial.R_WB,
                              np.asarray(w.initial.v_W_m_s), params=vp)

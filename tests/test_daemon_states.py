@@ -315,7 +315,7 @@ def test_attitude_tracking_removes_drift_from_the_integral() -> None:
     tr = AttitudeTracker.start(np.eye(3), 0.0, k)
     for i in range(1, 251):
         tr = tr.advance(i * dt, w, R)
-        omega = w + tr.correction(R)
+        omega = w + tr.correction()
         R = R @ exp_so3(0.9 * omega * dt)
         R_open = R_open @ exp_so3(0.9 * w * dt)
     R_int = exp_so3(w * 5.0)
@@ -323,6 +323,38 @@ def test_attitude_tracking_removes_drift_from_the_integral() -> None:
     e_fb = np.linalg.norm(log_so3(R.T @ R_int))
     assert e_open == pytest.approx(0.05, rel=0.01)
     assert e_fb < 0.1 * e_open
+
+
+def _fly_rate_bias(k: float, ki: float, bias_B_rad_s: np.ndarray, t_end_s: float,
+                   dt: float = 0.02) -> float:
+    """Hover (zero rate command) on a rate loop that flies ``bias`` off the rates sent;
+    the roll/pitch error of the truth from the integral (here: level) at ``t_end_s``."""
+    R = np.eye(3)
+    tr = AttitudeTracker.start(np.eye(3), 0.0, k, ki)
+    for i in range(1, round(t_end_s / dt) + 1):
+        tr = tr.advance(i * dt, np.zeros(3), R)
+        R = R @ exp_so3((tr.correction() + bias_B_rad_s) * dt)
+    return float(np.linalg.norm(log_so3(R)[:2]))
+
+
+@pytest.mark.parametrize("bias", [(0.02, 0.0, 0.0), (0.0, -0.015, 0.0), (0.01, 0.01, 0.0)])
+def test_tracking_integral_removes_the_rate_loops_steady_tilt(bias) -> None:
+    # SIH's rate loop flies ~0.01-0.02 rad/s off the rates sent (docs/sitl.md): the
+    # proportional term alone leaves the tilt |b| / k (to 1 %: the loop has settled after
+    # 10 s, 50 time constants); with the integral (k_i = 5 1/s^2, slowest pole 1.38 1/s)
+    # it decays as exp(-1.38 t), below 1e-6 rad after 10 s (1e-4 of |b| / k)
+    b = np.array(bias)
+    e_p = _fly_rate_bias(5.0, 0.0, b, 10.0)
+    assert e_p == pytest.approx(np.linalg.norm(b) / 5.0, rel=0.01)
+    assert _fly_rate_bias(5.0, 5.0, b, 10.0) < 1e-6
+
+
+def test_tracking_integral_is_bounded() -> None:
+    # a bias beyond the integral's limit (0.05 rad/s): the integral saturates and the
+    # proportional term takes the rest, (0.2 - 0.05) / 5 = 0.03 rad (to 1 %: settled);
+    # unbounded, the integral would take it all (error ~0)
+    e = _fly_rate_bias(5.0, 5.0, np.array([0.2, 0.0, 0.0]), 20.0)
+    assert e == pytest.approx(0.03, rel=0.01)
 
 
 def test_rc_switch_engages_only_on_an_edge_after_start() -> None:

@@ -205,7 +205,7 @@ def spy(self, *a, **k):
     return orig(self, *a, **k)
 for source in ("target", "autopilot"):
     cfg = load_controller("configs/realistic.yaml", {"heading.source": source})
-    sp = lawrun.SessionParams.from_config(cfg, FailsafeParams(), True, 2.0, 0.2)
+    sp = lawrun.SessionParams.from_config(cfg, FailsafeParams(), True, 2.0, 0.0, 0.2)
     D.Dispatcher._compile_for_args = spy
     marks = np.array(cfg.desired.marks_W_m)
     sess = None

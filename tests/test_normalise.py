@@ -140,15 +140,15 @@ def test_monitor_thresholds_follow_the_desired_image_and_raw_gains_keep_raw_ones
     got = {}
     for name, sc in (("realistic", SCENES["realistic.yaml as shipped (1 m, 3 m, hover +1 %)"]),
                      ("far", FAR)):
-        f = SessionParams.from_config(_controller(sc), fp, True, 2.0, 0.2).failsafe
+        f = SessionParams.from_config(_controller(sc), fp, True, 2.0, 0.0, 0.2).failsafe
         got[name] = (f.delta1_max, f.sigma_min, f.sigma_min_floor)
     assert got["realistic"] == pytest.approx((2.5020, 0.14861, 0.080327), abs=1e-4)
     assert got["far"] == pytest.approx((2.6196, 0.047679, 0.025772), abs=1e-4)
-    raw = SessionParams.from_config(_controller(FAR, raw=True), fp, True, 2.0, 0.2).failsafe
+    raw = SessionParams.from_config(_controller(FAR, raw=True), fp, True, 2.0, 0.0, 0.2).failsafe
     assert (raw.sigma_min, raw.delta1_max, raw.sigma_min_floor) == (0.15, 2.5, None)
     assert raw.for_session(0.01) == raw
     fixed = SessionParams.from_config(_controller(FAR), FailsafeParams(sigma_min=0.05), True,
-                                      2.0, 0.2).failsafe
+                                      2.0, 0.0, 0.2).failsafe
     assert fixed.for_session(0.01).sigma_min == 0.05
 
 
@@ -158,7 +158,7 @@ def test_the_q_bound_of_a_session_follows_its_engage_image() -> None:
     engaged 5.8 m behind (0.117) it is 0.093; at the set point the cap 0.149; a start
     whose image is below the floor 0.080 is below its own bound (refused at engage)."""
     c = _controller(SCENES["realistic.yaml as shipped (1 m, 3 m, hover +1 %)"])
-    fp = SessionParams.from_config(c, FailsafeParams(), True, 2.0, 0.2).failsafe
+    fp = SessionParams.from_config(c, FailsafeParams(), True, 2.0, 0.0, 0.2).failsafe
     assert fp.for_session(0.184).sigma_min == pytest.approx(0.1472)
     assert fp.for_session(0.117).sigma_min == pytest.approx(0.0936)
     assert fp.for_session(0.4016).sigma_min == pytest.approx(0.14861, abs=1e-5)

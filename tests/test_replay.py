@@ -24,10 +24,7 @@ DT_S = 0.02
 
 def _params() -> lawrun.SessionParams:
     rc = load_run_config(CFG)
-    d = rc.daemon
-    return lawrun.SessionParams.from_config(rc.controller, d.failsafe, d.attitude_tracking,
-                                            d.attitude_tracking_gain_1_s,
-                                            rc.link.attitude_stale_s)
+    return lawrun.SessionParams.from_daemon(rc.controller, rc.daemon, rc.link.attitude_stale_s)
 
 
 def _bearings(p_W: np.ndarray, R_WB: np.ndarray, marks_W: np.ndarray) -> np.ndarray:

@@ -173,7 +173,7 @@ def _tick(sp: lawrun.SessionParams, sess: lawrun.Session | None, inp: lawrun.Tic
 def _params(tilt_gain: float | None) -> lawrun.SessionParams:
     sc = load_scenario(REALISTIC, {} if tilt_gain is None else
                        {"heading.tilt_gain_1_s": tilt_gain})
-    return lawrun.SessionParams.from_config(sc.controller, FailsafeParams(), True, 2.0, 0.2)
+    return lawrun.SessionParams.from_config(sc.controller, FailsafeParams(), True, 2.0, 0.0, 0.2)
 
 
 def test_the_frames_tilt_follows_the_target_not_a_biased_autopilot() -> None:

@@ -42,8 +42,8 @@ def test_tune_writes_the_checked_design_explicitly(tmp_path) -> None:
     import yaml
 
     fs = yaml.safe_load(text)["daemon"]["failsafe"]
-    sp = SessionParams.from_config(tuned, FailsafeParams(**fs), True, 2.0, 0.2)
-    ref = SessionParams.from_config(designed, FailsafeParams(), True, 2.0, 0.2)
+    sp = SessionParams.from_config(tuned, FailsafeParams(**fs), True, 2.0, 0.0, 0.2)
+    ref = SessionParams.from_config(designed, FailsafeParams(), True, 2.0, 0.0, 0.2)
     for lam in (0.07, 0.117, 0.184, 0.4):  # the same per-session Q bound
         assert sp.failsafe.for_session(lam).sigma_min == pytest.approx(
             ref.failsafe.for_session(lam).sigma_min)

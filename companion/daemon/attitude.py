@@ -7,16 +7,23 @@
   extrapolation of at most ``max_extrapolation_s`` past the newest sample).
 - :class:`AttitudeTracker`: the autopilot holds each rate setpoint until the next
   arrives, so delivery jitter makes the attitude drift from the integral of the
-  commanded rates that the law's model assumes. The tracker integrates the law's rate
-  commands from the engage attitude and feeds back the roll/pitch part of the body-frame
-  error ``log(R_est^T R_int)`` with a gain ``k_1_s`` (about 2 1/s).
+  commanded rates that the law's model assumes, and its rate loop flies a slowly
+  wandering few 0.01 rad/s off the rates sent (PX4 SIH: docs/sitl.md). The tracker
+  integrates the law's rate commands from the engage attitude and feeds back the
+  roll/pitch part of the body-frame error ``e = log(R_est^T R_int)``, proportional and
+  integral (docs/derivation.md section 12)::
+
+      corr = k e + i,    i' = k_i e  (|i| <= max_integral_rad_s)
+
+  The integral takes over the rate loop's steady error, which the proportional term
+  alone leaves as a tilt ``d / k`` that pushes the vehicle with ``g sin(d / k)``.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -102,27 +109,46 @@ class AttitudeTracker:
     R_int: Array
     t_s: float
     k_1_s: float = 2.0
+    ki_1_s2: float = 0.0
     max_correction_rad_s: float = 0.3
+    max_integral_rad_s: float = 0.05
+    # at t_s: the roll/pitch error e (yaw 0) and the integral term i, body frame
+    e_B_rad: Array = field(default_factory=lambda: np.zeros(3))
+    i_B_rad_s: Array = field(default_factory=lambda: np.zeros(3))
 
     @staticmethod
-    def start(R_WB: Array, t_s: float, k_1_s: float = 2.0) -> AttitudeTracker:
-        return AttitudeTracker(np.asarray(R_WB, dtype=float).copy(), t_s, k_1_s)
+    def start(R_WB: Array, t_s: float, k_1_s: float = 2.0, ki_1_s2: float = 0.0
+              ) -> AttitudeTracker:
+        R = np.asarray(R_WB, dtype=float).copy()
+        z = np.zeros(R.shape[:-2] + (3,))
+        return AttitudeTracker(R, t_s, k_1_s, ki_1_s2, e_B_rad=z, i_B_rad_s=z)
 
-    def correction(self, R_est: Array) -> Array:
-        """Body-rate correction (rad/s) driving the roll/pitch of ``R_est`` to the
-        integral; yaw is left to the law's yaw loop. A batch of trackers (``R_int``
+    def correction(self) -> Array:
+        """Body-rate correction (rad/s) at ``t_s`` driving the roll/pitch of the estimate
+        to the integral; yaw is left to the law's yaw loop. A batch of trackers (``R_int``
         (..., 3, 3)) gives (..., 3)."""
-        e = log_so3(np.swapaxes(np.asarray(R_est), -1, -2) @ self.R_int)
-        c = self.k_1_s * e * np.array([1.0, 1.0, 0.0])
-        n = np.linalg.norm(c, axis=-1, keepdims=True)
-        return c * np.minimum(1.0, self.max_correction_rad_s / np.maximum(n, 1e-300))
+        c = self.k_1_s * self.e_B_rad + self.i_B_rad_s
+        return _clip_norm(c, self.max_correction_rad_s)
 
     def advance(self, t_s: float, omega_law_B_rad_s: Array, R_est: Array) -> AttitudeTracker:
-        """Integrate the law's held command over ``[self.t_s, t_s]``; the integral's yaw is
-        re-aligned to the estimate (only roll/pitch are tracked)."""
+        """Integrate the law's held command over ``[self.t_s, t_s]`` (the integral's yaw
+        re-aligned to the estimate: only roll/pitch are tracked), then the error against
+        ``R_est`` and the integral term over the same interval (rectangle rule on the
+        new error)."""
         dt = max(0.0, t_s - self.t_s)
         R = self.R_int @ exp_so3(np.asarray(omega_law_B_rad_s, dtype=float) * dt)
         yaw_int = np.arctan2(R[..., 1, 0], R[..., 0, 0])
         yaw_est = np.arctan2(R_est[..., 1, 0], R_est[..., 0, 0])
-        return AttitudeTracker(rot_z(yaw_est - yaw_int) @ R, t_s, self.k_1_s,
-                               self.max_correction_rad_s)
+        R = rot_z(yaw_est - yaw_int) @ R
+        e = log_so3(np.swapaxes(np.asarray(R_est), -1, -2) @ R) * _ROLL_PITCH
+        i = _clip_norm(self.i_B_rad_s + self.ki_1_s2 * dt * e, self.max_integral_rad_s)
+        return replace(self, R_int=R, t_s=t_s, e_B_rad=e, i_B_rad_s=i)
+
+
+_ROLL_PITCH = np.array([1.0, 1.0, 0.0])
+
+
+def _clip_norm(v: Array, max_norm: float) -> Array:
+    """``v`` (..., 3) scaled down where its norm exceeds ``max_norm``."""
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v * np.minimum(1.0, max_norm / np.maximum(n, 1e-300))

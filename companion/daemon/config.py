@@ -148,7 +148,10 @@ class DaemonConfig:
     engage_rc_channel: int = 0  # 1..18 with engage: rc
     engage_rc_threshold_us: int = 1700
     attitude_tracking: bool = True
-    attitude_tracking_gain_1_s: float = 5.0
+    # the tracking's proportional and integral gains (companion.daemon.attitude): the
+    # error's poles at -5, -5 1/s (critically damped), 0 for proportional only
+    attitude_tracking_gain_1_s: float = 10.0
+    attitude_tracking_integral_1_s2: float = 25.0
     max_servo_s: float = 0.0  # > 0: DONE after this long servoing (autopilot clock)
     takeover: bool = False  # an engage may take over a control mode another controller holds
     tlog: str = "companion.tlog"  # "" = no tlog (relative to --out DIR, else the config's dir)
@@ -172,8 +175,10 @@ class DaemonConfig:
             raise ValueError(f"engage must be flag, command or rc, got {self.engage!r}")
         if self.engage == "rc" and not 1 <= self.engage_rc_channel <= 18:
             raise ValueError("engage: rc needs engage_rc_channel in 1..18")
-        if self.attitude_tracking_gain_1_s < 0.0 or self.max_servo_s < 0.0:
-            raise ValueError("attitude_tracking_gain_1_s and max_servo_s must be >= 0")
+        if min(self.attitude_tracking_gain_1_s, self.attitude_tracking_integral_1_s2,
+               self.max_servo_s) < 0.0:
+            raise ValueError("attitude_tracking_gain_1_s, attitude_tracking_integral_1_s2 "
+                             "and max_servo_s must be >= 0")
         if self.tlog_keep < 0 or not self.tlog_keep_total_mb > 0.0:
             raise ValueError("tlog_keep must be >= 0 and tlog_keep_total_mb > 0")
         if not 0.1 <= self.tlog_max_mb <= self.tlog_keep_total_mb:

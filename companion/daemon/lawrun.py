@@ -38,7 +38,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, fields, replace
 from functools import cached_property
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -63,6 +63,9 @@ from companion.ibvs.law import step as law_step
 from companion.ibvs.law_kernels import compile_all as compile_law_kernels
 from companion.ibvs.tilt import AttitudeFix, TiltState, attitude_fix, tilt_update
 from companion.link.autopilot import ThrustMap
+
+if TYPE_CHECKING:
+    from companion.daemon.config import DaemonConfig
 
 Array = NDArray[np.float64]
 
@@ -110,10 +113,21 @@ class SessionParams:
     failsafe: FailsafeParams
     tracking: bool
     tracking_gain_1_s: float
+    tracking_integral_1_s2: float
+
+    @staticmethod
+    def from_daemon(controller: ControllerConfig, d: DaemonConfig, attitude_stale_s: float
+                    ) -> SessionParams:
+        """The session parameters of a run: its controller, the daemon's failsafe and
+        tracking keys, and the link's ``attitude_stale_s``."""
+        return SessionParams.from_config(controller, d.failsafe, d.attitude_tracking,
+                                         d.attitude_tracking_gain_1_s,
+                                         d.attitude_tracking_integral_1_s2, attitude_stale_s)
 
     @staticmethod
     def from_config(controller: ControllerConfig, failsafe_p: FailsafeParams, tracking: bool,
-                    tracking_gain_1_s: float, attitude_stale_s: float) -> SessionParams:
+                    tracking_gain_1_s: float, tracking_integral_1_s2: float,
+                    attitude_stale_s: float) -> SessionParams:
         lp = controller.law_params(T_hover_N=controller.hover_thrust_N)
         # the law's kernels compiled (numba, when installed) or loaded from their cache
         # now, before the first tick; a no-op after the first session of a process
@@ -126,7 +140,8 @@ class SessionParams:
         sc = controller.desired_scales if controller.normalised else None
         fs = failsafe_p.resolved(sc.lambda_min_Q if sc else None,
                                  sc.lambda_max_Q0 if sc else None)
-        return SessionParams(lp, controller, fs, tracking, tracking_gain_1_s)
+        return SessionParams(lp, controller, fs, tracking, tracking_gain_1_s,
+                             tracking_integral_1_s2)
 
     @cached_property
     def desired_view(self) -> DesiredView | None:  # None: the autopilot's yaw
@@ -251,7 +266,8 @@ def start(sp: SessionParams, inp: TickInput, feats: Features) -> Session:
     R = f.R_WB
     law = init_state(LawInput(inp.t_s, f, R, np.asarray(inp.omega_B_rad_s)), sp.law,
                      c.hover_thrust_N, rho0, a0)
-    tr = AttitudeTracker.start(R, inp.t_s, sp.tracking_gain_1_s) if sp.tracking else None
+    tr = AttitudeTracker.start(R, inp.t_s, sp.tracking_gain_1_s, sp.tracking_integral_1_s2) \
+        if sp.tracking else None
     fs = FailsafeBatch.start(R.shape[:-2]) if inp.batched else FailsafeState()
     return Session(law, fs, tr, np.zeros(R.shape[:-2] + (3,)), inp.t_s, f.heading,
                    sp.failsafe.for_session(f.lambda_min_Q))
@@ -290,7 +306,7 @@ def command(sp: SessionParams, s: Session, inp: TickInput, out: LawOutput
     if tr is not None:
         R = out.state.R_WB  # the step's frame (the autopilot's tilt, corrected by the target)
         tr = tr.advance(inp.t_s, s.omega_law_prev_B_rad_s, R)
-        corr = tr.correction(R)
+        corr = tr.correction()
     tm = ThrustMap(inp.hover_throttle, sp.controller.hover_thrust_N)
     thr = tm.throttle(out.setpoint.thrust_N)
     cmd = Command(out, omega_law, omega_law + corr, corr, thr)
@@ -305,6 +321,7 @@ def params_json(sp: SessionParams, attitude_stale_s: float) -> str:
     return json.dumps({"format": 1, "controller": ctl, "failsafe": asdict(sp.failsafe),
                        "attitude_tracking": sp.tracking,
                        "attitude_tracking_gain_1_s": sp.tracking_gain_1_s,
+                       "attitude_tracking_integral_1_s2": sp.tracking_integral_1_s2,
                        "attitude_stale_s": attitude_stale_s}, sort_keys=True)
 
 
@@ -312,7 +329,8 @@ def params_from_json(text: str, src: str, overrides: dict[str, Any] | None = Non
                      ) -> SessionParams:
     """Inverse of :func:`params_json`; ``overrides`` maps dotted keys to values as
     ``--set`` does (``gains.k1``, ``observer.bandwidth_rad_s`` ... for the controller;
-    ``failsafe.*``, ``attitude_tracking``, ``attitude_tracking_gain_1_s``)."""
+    ``failsafe.*``, ``attitude_tracking``, ``attitude_tracking_gain_1_s``,
+    ``attitude_tracking_integral_1_s2``)."""
     try:
         d = json.loads(text)
     except ValueError as exc:
@@ -323,6 +341,8 @@ def params_from_json(text: str, src: str, overrides: dict[str, Any] | None = Non
     fs_raw = dict(d["failsafe"])
     top = {k: d[k] for k in ("attitude_tracking", "attitude_tracking_gain_1_s",
                              "attitude_stale_s")}
+    # a log from before the tracking's integral term flew with none
+    top["attitude_tracking_integral_1_s2"] = d.get("attitude_tracking_integral_1_s2", 0.0)
     for key in list(ov):
         head, _, rest = key.partition(".")
         if head == "failsafe" and rest:
@@ -338,9 +358,12 @@ def params_from_json(text: str, src: str, overrides: dict[str, Any] | None = Non
     # from before the frame's roll and pitch from the target with the autopilot's tilt
     hd = dict(ctl_raw.setdefault("heading", {"source": "autopilot"}))
     hd.setdefault("tilt_gain_1_s", 0.0)
+    # and one from before the tilt's gain from the estimator's wander with the noise rule
+    hd.setdefault("tilt_wander_adaptive", False)
     ctl_raw["heading"] = hd
     ctl = load_controller({"controller": ctl_raw}, ov)
     fsp = build(FailsafeParams, fs_raw, src, "failsafe")
     return SessionParams.from_config(ctl, fsp, bool(top["attitude_tracking"]),
                                      float(top["attitude_tracking_gain_1_s"]),
+                                     float(top["attitude_tracking_integral_1_s2"]),
                                      float(top["attitude_stale_s"]))

@@ -68,10 +68,8 @@ class Daemon(HandoverMixin, InboundMixin, LoopMixin):
         self.ms = MachineState()
         # systemd's Type=notify and watchdog (a no-op outside systemd)
         self.notify = Notifier.from_env(os.environ, lambda t: _log(f"warning: {t}"))
-        d = rc.daemon
-        self.sp = lawrun.SessionParams.from_config(
-            rc.controller, d.failsafe, d.attitude_tracking, d.attitude_tracking_gain_1_s,
-            rc.link.attitude_stale_s)
+        self.sp = lawrun.SessionParams.from_daemon(rc.controller, rc.daemon,
+                                                   rc.link.attitude_stale_s)
         _log(f"law and feature kernels: {describe_kernels(law_kernels.KERNELS.compiled)}")
         self.sess: lawrun.Session | None = None
         self.inp: lawrun.TickInput | None = None  # the current tick's law input

@@ -51,6 +51,7 @@ from companion.frames import R_WB_to_euler
 from companion.ibvs import tilt_kernels as tk
 from companion.ibvs.fix_noise import FixNoise, wrap
 from companion.ibvs.heading import DesiredView, central_noise_gains
+from companion.ibvs.wander import Wander, WanderParams
 from companion.jit import kernel_array
 
 Array = NDArray[np.float64]
@@ -122,6 +123,9 @@ class TiltParams:
     noise_window_s: float
     max_offset_rad: float
     prior_var_rad2: tuple[float, float]
+    # the gains from the estimator's measured wander (companion.ibvs.wander); None: the
+    # noise rule ``gain_max min(1, noise_ref^2 / var)`` (logs from before session 27)
+    wander: WanderParams | None = None
 
 
 @dataclass(frozen=True)
@@ -133,20 +137,37 @@ class TiltState:
     offset_rad: tuple[float, float]
     noise: FixNoise
     reason: str = ""
+    wander: Wander | None = None  # with TiltParams.wander
 
     @staticmethod
     def start(p: TiltParams) -> TiltState:
-        return TiltState((0.0, 0.0), FixNoise(p.prior_var_rad2))
+        return TiltState((0.0, 0.0), FixNoise(p.prior_var_rad2), "",
+                         None if p.wander is None else Wander.start(p.wander))
 
     def gains_1_s(self, p: TiltParams) -> tuple[float, float]:
         """Per axis ``k_max min(1, noise_ref^2 / var)``: the filtered offset's noise is
         then at most ``noise_ref sqrt(k_max / (2 f))`` whatever the view and the
         camera, and an axis the image sees well (a forward camera's roll, any axis of
-        a sharp camera) is corrected at ``k_max``."""
-        r2 = p.noise_ref_rad ** 2
+        a sharp camera) is corrected at ``k_max``. With ``p.wander``, the gain the
+        estimator's measured wander asks for (companion.ibvs.wander) where it is
+        larger, up to the wander's own ``k_max min(1, noise_ref^2 / var)``."""
         v = self.noise.var_rad2
-        return (p.gain_max_1_s * min(1.0, r2 / max(v[0], 1e-300)),
-                p.gain_max_1_s * min(1.0, r2 / max(v[1], 1e-300)))
+        k = (noise_rule(p.gain_max_1_s, p.noise_ref_rad, v[0]),
+             noise_rule(p.gain_max_1_s, p.noise_ref_rad, v[1]))
+        w = p.wander
+        if w is None or self.wander is None:
+            return k
+        # the estimator's measured wander raises the gain, up to the wander's own noise
+        # rule (a noisy axis' fix errors follow the pose and pass for wander:
+        # companion.ibvs.wander)
+        kw = self.wander.gains_1_s(w, v)
+        return (max(k[0], min(kw[0], noise_rule(w.gain_max_1_s, w.noise_ref_rad, v[0]))),
+                max(k[1], min(kw[1], noise_rule(w.gain_max_1_s, w.noise_ref_rad, v[1]))))
+
+
+def noise_rule(k_max_1_s: float, noise_ref_rad: float, var_rad2: float) -> float:
+    """``k_max min(1, noise_ref^2 / var)``: the gain for a per-fix noise variance."""
+    return k_max_1_s * min(1.0, noise_ref_rad ** 2 / max(var_rad2, 1e-300))
 
 
 def tilt_update(s: TiltState, dt_s: float, fix: AttitudeFix, roll_rad: float,
@@ -157,17 +178,21 @@ def tilt_update(s: TiltState, dt_s: float, fix: AttitudeFix, roll_rad: float,
     constant ``noise_window_s``). An unusable fix, or one whose offset exceeds ``max_offset_rad``
     on either axis (a mismatch, not an estimator error), leaves the offsets as they
     are, with the reason."""
+    wd = None if s.wander is None else s.wander.tick(dt_s)
     if not fix.ok:
-        return replace(s, reason=fix.reason)
+        return replace(s, reason=fix.reason, wander=wd)
     e = (wrap(fix.roll_rad - roll_rad), wrap(fix.pitch_rad - pitch_rad))
     if max(abs(e[0]), abs(e[1])) > p.max_offset_rad:
-        return replace(s, reason=(
+        return replace(s, wander=wd, reason=(
             f"the image's tilt is {math.degrees(e[0]):.1f} / {math.degrees(e[1]):.1f} deg "
             f"(roll / pitch) off the autopilot's, beyond "
             f"{math.degrees(p.max_offset_rad):.1f} deg"))
     dt = max(0.0, dt_s)
     noise = s.noise.update(e, dt, p.noise_window_s, new_frame)
-    k = TiltState(s.offset_rad, noise).gains_1_s(p)
+    wd = s.wander
+    if p.wander is not None and wd is not None:
+        wd = wd.update(dt, e, new_frame, noise.var_rad2, p.wander)
+    k = TiltState(s.offset_rad, noise, "", wd).gains_1_s(p)
     o = s.offset_rad
     return TiltState((o[0] + min(1.0, k[0] * dt) * (e[0] - o[0]),
-                      o[1] + min(1.0, k[1] * dt) * (e[1] - o[1])), noise)
+                      o[1] + min(1.0, k[1] * dt) * (e[1] - o[1])), noise, "", wd)

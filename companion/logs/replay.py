@@ -153,9 +153,7 @@ def replay(path: str | os.PathLike[str], overrides: dict[str, Any] | None = None
         from companion.daemon.config import load_run_config
 
         rc = load_run_config(config_yaml, overrides=ov)
-        d = rc.daemon
-        sp = lawrun.SessionParams.from_config(rc.controller, d.failsafe, d.attitude_tracking,
-                                              d.attitude_tracking_gain_1_s,
+        sp = lawrun.SessionParams.from_daemon(rc.controller, rc.daemon,
                                               rc.link.attitude_stale_s)
         src = config_yaml
     elif lg.config_text is not None:
