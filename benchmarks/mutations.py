@@ -53,6 +53,9 @@ T_HDG = ["tests/test_heading.py", "tests/test_scene_defaults.py"]
 HK = "companion/ibvs/heading_kernels.py"
 TILT = "companion/ibvs/tilt.py"
 T_TILT = ["tests/test_tilt.py"]
+WANDER = "companion/ibvs/wander.py"
+T_WANDER = ["tests/test_wander.py"]
+T_TRACK = ["tests/test_daemon_states.py"]
 T_HK = ["tests/test_heading.py", "tests/test_heading_kernels.py"]
 SINK = "companion/daemon/sink.py"
 T_SINK = ["tests/test_sink.py"]
@@ -204,8 +207,32 @@ MUTATIONS: list[Mutation] = [
        "        K = (0.0, -d2, d1, d2, 0.0, -d0, -d1, d0, 0.0)",
        "        K = (0.0, d2, -d1, -d2, 0.0, d0, d1, -d0, 0.0)", T_TILT),
     _m("tilt: the gain not lowered by the noise", TILT,
-       "        return (p.gain_max_1_s * min(1.0, r2 / max(v[0], 1e-300)),",
-       "        return (p.gain_max_1_s,", T_TILT),
+       "    return k_max_1_s * min(1.0, noise_ref_rad ** 2 / max(var_rad2, 1e-300))",
+       "    return k_max_1_s", T_TILT + T_WANDER),
+    # --- the tilt gain raised by the autopilot's measured wander (companion.ibvs.wander)
+    _m("wander: the gain not raised", TILT,
+       "        return (max(k[0], min(kw[0],", "        return (max(k[0], 0.0 * min(kw[0],",
+       T_WANDER),
+    _m("wander: the fixes' noise not removed from a sample", WANDER,
+       "(((m - lm) ** 2 - r * inv_n) / sep - qa)", "(((m - lm) ** 2) / sep - qa)", T_WANDER),
+    _m("wander: the block's separation not corrected for the averaging", WANDER,
+       "            sep = centre - self.last_centre_s - (t_s - self.t0_s) / 3.0",
+       "            sep = centre - self.last_centre_s", T_WANDER),
+    _m("wander: no guard for the average's own noise", WANDER,
+       "max(q - SD_GUARD * sd, 0.0)", "max(q, 0.0)", T_WANDER),
+    _m("wander: a repeated frame counted", WANDER,
+       "        if not new_frame:\n            return self.tick(dt_s)\n",
+       "        if False:\n            return self.tick(dt_s)\n", T_WANDER),
+    # --- the attitude tracking's integral (docs/derivation.md section 12)
+    _m("tracking: the integral not applied", "companion/daemon/attitude.py",
+       "        c = self.k_1_s * self.e_B_rad + self.i_B_rad_s",
+       "        c = self.k_1_s * self.e_B_rad", T_TRACK),
+    _m("tracking: the integral's sign flipped", "companion/daemon/attitude.py",
+       "self.i_B_rad_s + self.ki_1_s2 * dt * e", "self.i_B_rad_s - self.ki_1_s2 * dt * e",
+       T_TRACK),
+    _m("tracking: the integral unbounded", "companion/daemon/attitude.py",
+       "        i = _clip_norm(self.i_B_rad_s + self.ki_1_s2 * dt * e, self.max_integral_rad_s)",
+       "        i = self.i_B_rad_s + self.ki_1_s2 * dt * e", T_TRACK),
     _m("tilt: the limit on the offset removed", TILT,
        "    if max(abs(e[0]), abs(e[1])) > p.max_offset_rad:",
        "    if False:", T_TILT),

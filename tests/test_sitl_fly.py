@@ -20,11 +20,9 @@ from tests import sitl_harness as sh
 
 
 @pytest.mark.parametrize("autopilot", [
-    # a known shortfall (docs/sitl.md): on PX4 SIH the law stays 0.16-0.32 m off at 60 s
-    # (SIH's 2 deg tilt-estimate error and an unexplained 13 s sideways oscillation)
-    pytest.param("px4", marks=pytest.mark.xfail(strict=True, reason="PX4 SIH: 0.16-0.32 m "
-                                                 "at 60 s, docs/sitl.md (issue 10 open)")),
-    "ardupilot"])
+    # PX4 SIH: 0.008-0.028 m at 60 s in the session-27 flights of this same command
+    # (docs/sitl.md); ArduCopter 0.002-0.003 m
+    "px4", "ardupilot"])
 def test_sitl_fly_engages_converges_and_lands(tmp_path: Path, autopilot: str) -> None:
     start = sh.px4_sih if autopilot == "px4" else sh.arducopter
     if autopilot == "px4":

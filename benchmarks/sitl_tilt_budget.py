@@ -1,0 +1,128 @@
+"""Where a SITL flight's unasked tilt comes from (`sim-bridge sitl-fly` output: the
+daemon's tlog and the bridge's truth.csv), from 20 s of servoing on.
+
+The daemon's ticks are replayed from the tlog (companion.logs.replay: the same code on
+the same numbers) to recover the attitude tracking's integral ``R_int`` (the attitude the
+law asked for) and the features' frame ``R^``; the truth's attitude is interpolated at
+each tick. Printed per axis (roll, pitch; deg: rms, std of 1 s means, max abs):
+
+- truth - asked (``log(R_int^T R_true)``): the tilt that pushes the vehicle,
+- truth - frame: the frame's error (the EKF's, less the target's correction),
+- frame - asked: what the tracking has not yet removed (the rate loop's error);
+
+and the autopilot's tilt error as a random walk: ``q`` (rad^2/s) from the means of
+ATTITUDE minus truth over blocks of 0.5, 1 and 2 s (``var(diff of block means) /
+block``; the same for every block length if it is a random walk), with the tilt gain
+``sqrt(q / (r dt))`` it asks for at 0.1 deg fixes at 30 Hz (companion.ibvs.wander).
+
+    .venv/bin/python benchmarks/sitl_tilt_budget.py OUT_DIR
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+
+import numpy as np
+
+from companion.daemon import lawrun
+from companion.frames import log_so3, quat_wxyz_to_R
+from companion.ibvs.features import FeatureError
+from companion.logs import replay as rp
+
+
+def _replayed(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Tick times, ``R_int`` and the frame ``R^`` of each servoing tick."""
+    lg = rp._load(path)
+    if lg.config_text is None:
+        raise SystemExit(f"{path}: no embedded configuration record")
+    sp = lawrun.params_from_json(lg.config_text, path)
+    sess = None
+    t, r_int, r_frame = [], [], []
+    for inp in lg.inputs:
+        try:
+            feats = lawrun.features(inp, sp, None if inp.init else sess)
+        except FeatureError:
+            continue
+        if inp.init:
+            sess = lawrun.start(sp, inp, feats)
+        if sess is None:
+            continue
+        out, _, sess = lawrun.step(sp, sess, inp, feats)
+        if out is None:
+            continue
+        sess, _ = lawrun.command(sp, sess, inp, out)
+        if sess.tracker is None:
+            raise SystemExit(f"{path}: flown without attitude tracking")
+        t.append(inp.t_s)
+        r_int.append(sess.tracker.R_int.copy())
+        r_frame.append(out.state.R_WB.copy())
+    return np.array(t), np.array(r_int), np.array(r_frame)
+
+
+def _rp_deg(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Roll/pitch part of ``log(A^T B)`` per row, deg."""
+    return np.degrees(np.array([log_so3(a.T @ b)[:2] for a, b in zip(A, B, strict=True)]))
+
+
+def _one_s_std(x: np.ndarray, per_s: int) -> np.ndarray:
+    k = np.ones(per_s) / per_s
+    y = np.stack([np.convolve(x[:, i], k, "valid") for i in range(x.shape[1])], 1)
+    return y.std(axis=0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("out")
+    a = ap.parse_args()
+    with open(os.path.join(a.out, "truth.csv"), newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    tt = np.array([float(r["t_s"]) for r in rows])
+    q = np.array([[float(r[c]) for c in ("qw", "qx", "qy", "qz")] for r in rows])
+    t, r_int, r_frame = _replayed(os.path.join(a.out, "companion.tlog"))
+    idx = np.clip(np.searchsorted(tt, t), 0, len(tt) - 1)
+    r_true = np.array([quat_wxyz_to_R(q[i]) for i in idx])
+    m = t > t[0] + 20.0
+    per_s = max(1, round(1.0 / float(np.median(np.diff(t)))))
+    print(f"{a.out}: {int(m.sum())} ticks from 20 s of servoing on (roll, pitch; deg)")
+    for name, x in (("truth - asked", _rp_deg(r_int, r_true)),
+                    ("truth - frame", _rp_deg(r_frame, r_true)),
+                    ("frame - asked", _rp_deg(r_int, r_frame))):
+        x = x[m]
+        print(f"  {name:14s} rms {_fmt(np.sqrt((x ** 2).mean(axis=0)))}   1 s means std "
+              f"{_fmt(_one_s_std(x, per_s))}   max {_fmt(np.abs(x).max(axis=0))}")
+    _wander(a.out, tt, rows)
+
+
+def _fmt(v: np.ndarray) -> str:
+    return " / ".join(f"{x:.3f}" for x in v)
+
+
+def _wander(out: str, tt: np.ndarray, rows: list[dict[str, str]]) -> None:
+    """The autopilot's tilt error's random-walk intensity, from ATTITUDE minus truth."""
+    from pymavlink import mavutil
+
+    m = mavutil.mavlink_connection(os.path.join(out, "companion.tlog"), dialect="ardupilotmega")
+    att = []
+    while (x := m.recv_match(type="ATTITUDE")):
+        att.append((x.time_boot_ms * 1e-3, x.roll, x.pitch))
+    A = np.array(att)
+    _, first = np.unique(A[:, 0], return_index=True)
+    A = A[first]
+    g = np.arange(A[0, 0] + 5.0, A[-1, 0] - 5.0, 1.0 / 30.0)
+    err = np.stack([np.interp(g, A[:, 0], A[:, k]) - np.interp(
+        g, tt, [float(r[c]) for r in rows]) for k, c in ((1, "roll_rad"), (2, "pitch_rad"))], 1)
+    for block in (0.5, 1.0, 2.0):
+        n = round(block * 30)
+        k = len(g) // n
+        means = err[:k * n].reshape(k, n, 2).mean(axis=1)
+        qs = np.mean(np.diff(means, axis=0) ** 2, axis=0) / block
+        gains = [math.sqrt(x * 30.0) / math.radians(0.1) for x in qs]
+        print(f"  autopilot's tilt error, {block:g} s blocks: q {qs[0]:.2e} / {qs[1]:.2e} "
+              f"rad^2/s -> gain at 0.1 deg fixes, 30 Hz: {gains[0]:.0f} / {gains[1]:.0f} 1/s")
+
+
+if __name__ == "__main__":
+    main()
