@@ -69,8 +69,8 @@ def fly(sc: Scenario, duration_s: float, yaw_bias_deg: float = 0.0,
     cam_every = max(1, round(physics_rate_hz / sens.camera_rate_hz))
     ctl_every = max(1, round(physics_rate_hz / c.rate_hz))
     lat = round(sens.camera_latency_s / dt)
-    frames: list[tuple[int, Array, Array]] = []
-    latest: tuple[Array, Array] | None = None
+    frames: list[tuple[int, int, Array, Array]] = []  # (release, capture) step, p, R_est
+    latest: tuple[int, Array, Array] | None = None
     sess: lawrun.Session | None = None
     cmd = plant.PlantCommand(np.zeros(3), c.hover_thrust_N)
     ts, ps_, he = [], [], []
@@ -81,18 +81,22 @@ def fly(sc: Scenario, duration_s: float, yaw_bias_deg: float = 0.0,
         if k % cam_every == 0:
             p_cap = _noisy(bearings_from_points(marks, ps.p_W_m, ps.R_WB),
                            sens.feature_noise_rad, rng)
-            frames.append((k + lat, p_cap, R_est))
+            frames.append((k + lat, k, p_cap, R_est))
         while frames and frames[0][0] <= k:
-            _, pc, Rc = frames.pop(0)
-            latest = (pc, Rc)
+            _, kc, pc, Rc = frames.pop(0)
+            latest = (kc, pc, Rc)
         if k % ctl_every == 0 and latest is not None:
             gyro = (ps.omega_B_rad_s + np.asarray(sens.gyro_bias_rad_s)
                     + sens.gyro_noise_rad_s * rng.standard_normal(3))
             rpy = tuple(float(np.float32(v)) for v in R_WB_to_euler(R_est))
             om = tuple(float(np.float32(v)) for v in gyro)
-            inp = lawrun.TickInput(lawrun.tick_time_s(t), rpy, om,  # type: ignore[arg-type]
-                                   lawrun.f32(derotate_bearings(latest[0], latest[1], R_est)),
-                                   0.5, sess is None)
+            # the frame's age as the daemon gives it (a frame seen again keeps its
+            # capture time: one noise sample per frame, companion.ibvs.fix_noise)
+            t_s = lawrun.tick_time_s(t)
+            age = float(lawrun.f32(t_s - latest[0] * dt))
+            inp = lawrun.TickInput(t_s, rpy, om,  # type: ignore[arg-type]
+                                   lawrun.f32(derotate_bearings(latest[1], latest[2], R_est)),
+                                   0.5, sess is None, age)
             try:
                 feats = lawrun.features(inp, sp, sess)
             except ValueError as exc:
