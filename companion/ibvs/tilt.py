@@ -31,7 +31,10 @@ usable fix through a first-order filter per axis, ``do/dt = k_axis (o_fix - o)``
 gain follows the axis' per-fix noise, estimated in flight from consecutive fixes
 (``k_axis = k_max min(1, noise_ref^2 / var)``; before the estimate, the view's noise gain
 times an assumed bearing noise): the weak axis of a view (a forward camera's pitch) is
-trusted less, and a sharp camera is trusted on every axis. The autopilot's attitude
+trusted less, and a sharp camera is trusted on every axis. Where the autopilot's tilt
+error is seen to wander (companion.ibvs.wander: its random-walk intensity measured from
+the offsets, the Kalman gain ``sqrt(q / (var dt_frame))``) the gain is raised, up to a
+second noise rule: PX4 SIH's EKF moves by a degree within seconds. The autopilot's attitude
 carries the fast part (its gyro), the image the slow part: a complementary filter, as
 the heading's. The error of a constant offset decays as ``exp(-k t)``, independent of
 the vehicle's translation, the observer and the law.
