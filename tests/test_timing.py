@@ -191,7 +191,9 @@ def _flight(latency_s: float, predict: bool, jitter_s: float = 0.0, drop: float 
     frame's roll and pitch from the target are off too: in these 6 s their filter
     converges on the scene's 0.15 deg attitude bias with gains that rise as it counts
     new frames, whose ticks a delay shifts (measured: a^ 0.0022 apart with it, 0.0018
-    without; the fix of a delayed frame is itself exact, companion.ibvs.tilt)."""
+    without; the fix of a delayed frame is itself exact, companion.ibvs.tilt). So is the
+    attitude tracking's integral: it takes up the 50 ms rate loop's lag over the
+    manoeuvre, which the delay shifts (measured: a^ 0.00204 apart with it)."""
     sc = load_scenario("configs/realistic.yaml",
                        {"frame_prediction_max_s": 0.5 if predict else 0.0,
                         "heading.tilt_gain_1_s": 0.0})
@@ -200,7 +202,8 @@ def _flight(latency_s: float, predict: bool, jitter_s: float = 0.0, drop: float 
                    camera_latency_jitter_s=jitter_s, frame_drop_prob=drop)
     sc = replace(sc, world=replace(sc.world, sensing=sens),
                  simulation=replace(sc.simulation, duration_s=6.0, seed=seed),
-                 daemon=replace(sc.daemon, hover_adapt=HoverAdaptParams(enabled=False)))
+                 daemon=replace(sc.daemon, hover_adapt=HoverAdaptParams(enabled=False),
+                                attitude_tracking_integral_1_s2=0.0))
     r = run(sc)
     assert r.failsafe_cause is None and r.fault is None
     return r
