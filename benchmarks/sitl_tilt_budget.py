@@ -21,44 +21,30 @@ block``; the same for every block length if it is a random walk), with the tilt 
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 import os
+import sys
 
 import numpy as np
 
-from companion.daemon import lawrun
 from companion.frames import log_so3, quat_wxyz_to_R
-from companion.ibvs.features import FeatureError
 from companion.logs import replay as rp
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from sitl_wander import _truth  # the truth.csv reader beside
 
 
 def _replayed(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Tick times, ``R_int`` and the frame ``R^`` of each servoing tick."""
-    lg = rp._load(path)
-    if lg.config_text is None:
-        raise SystemExit(f"{path}: no embedded configuration record")
-    sp = lawrun.params_from_json(lg.config_text, path)
-    sess = None
     t, r_int, r_frame = [], [], []
-    for inp in lg.inputs:
-        try:
-            feats = lawrun.features(inp, sp, None if inp.init else sess)
-        except FeatureError:
+    for k in rp.ticks(path):
+        if k.out is None or k.sess is None:
             continue
-        if inp.init:
-            sess = lawrun.start(sp, inp, feats)
-        if sess is None:
-            continue
-        out, _, sess = lawrun.step(sp, sess, inp, feats)
-        if out is None:
-            continue
-        sess, _ = lawrun.command(sp, sess, inp, out)
-        if sess.tracker is None:
+        if k.sess.tracker is None:
             raise SystemExit(f"{path}: flown without attitude tracking")
-        t.append(inp.t_s)
-        r_int.append(sess.tracker.R_int.copy())
-        r_frame.append(out.state.R_WB.copy())
+        t.append(k.inp.t_s)
+        r_int.append(k.sess.tracker.R_int.copy())
+        r_frame.append(k.out.state.R_WB.copy())
     return np.array(t), np.array(r_int), np.array(r_frame)
 
 
@@ -77,10 +63,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out")
     a = ap.parse_args()
-    with open(os.path.join(a.out, "truth.csv"), newline="", encoding="utf-8") as fh:
-        rows = list(csv.DictReader(fh))
-    tt = np.array([float(r["t_s"]) for r in rows])
-    q = np.array([[float(r[c]) for c in ("qw", "qx", "qy", "qz")] for r in rows])
+    T = _truth(os.path.join(a.out, "truth.csv"),
+               ("t_s", "qw", "qx", "qy", "qz", "roll_rad", "pitch_rad"))
+    tt = T["t_s"]
+    q = np.stack([T[c] for c in ("qw", "qx", "qy", "qz")], 1)
     t, r_int, r_frame = _replayed(os.path.join(a.out, "companion.tlog"))
     idx = np.clip(np.searchsorted(tt, t), 0, len(tt) - 1)
     r_true = np.array([quat_wxyz_to_R(q[i]) for i in idx])
@@ -93,14 +79,14 @@ def main() -> None:
         x = x[m]
         print(f"  {name:14s} rms {_fmt(np.sqrt((x ** 2).mean(axis=0)))}   1 s means std "
               f"{_fmt(_one_s_std(x, per_s))}   max {_fmt(np.abs(x).max(axis=0))}")
-    _wander(a.out, tt, rows)
+    _wander(a.out, T)
 
 
 def _fmt(v: np.ndarray) -> str:
     return " / ".join(f"{x:.3f}" for x in v)
 
 
-def _wander(out: str, tt: np.ndarray, rows: list[dict[str, str]]) -> None:
+def _wander(out: str, T: dict[str, np.ndarray]) -> None:
     """The autopilot's tilt error's random-walk intensity, from ATTITUDE minus truth."""
     from pymavlink import mavutil
 
@@ -113,7 +99,7 @@ def _wander(out: str, tt: np.ndarray, rows: list[dict[str, str]]) -> None:
     A = A[first]
     g = np.arange(A[0, 0] + 5.0, A[-1, 0] - 5.0, 1.0 / 30.0)
     err = np.stack([np.interp(g, A[:, 0], A[:, k]) - np.interp(
-        g, tt, [float(r[c]) for r in rows]) for k, c in ((1, "roll_rad"), (2, "pitch_rad"))], 1)
+        g, T["t_s"], T[c]) for k, c in ((1, "roll_rad"), (2, "pitch_rad"))], 1)
     for block in (0.5, 1.0, 2.0):
         n = round(block * 30)
         k = len(g) // n

@@ -30,11 +30,11 @@ TRUTH_COLUMNS = ("t_s", "x_m", "y_m", "z_m", "roll_rad", "pitch_rad", "yaw_rad",
                  "q_rad_s", "r_rad_s")
 
 
-def _truth(path: str) -> dict[str, np.ndarray]:
-    """The truth columns this needs, as floats (the bridge's CSV has text columns too)."""
+def _truth(path: str, columns: tuple[str, ...] = TRUTH_COLUMNS) -> dict[str, np.ndarray]:
+    """The truth columns asked for, as floats (the bridge's CSV has text columns too)."""
     with open(path, newline="", encoding="utf-8") as fh:
         rows = list(csv.DictReader(fh))
-    return {c: np.array([float(r[c]) for r in rows]) for c in TRUTH_COLUMNS}
+    return {c: np.array([float(r[c]) for r in rows]) for c in columns}
 
 
 def main() -> None:

@@ -188,11 +188,10 @@ class HeadingConfig:
     the autopilot's tilt error wanders (``q``: companion.ibvs.wander, from
     ``tilt_wander_prior_deg2_s``), up to ``tilt_wander_gain_max_1_s min(1,
     (tilt_wander_noise_ref_deg / sigma)^2)``, for the axis' per-fix noise ``sigma``,
-    estimated in flight over ``noise_window_s`` (the
-    prior: the view's noise gain, ``companion.ibvs.tilt.fix_noise_gains``, times
-    ``prior_bearing_noise_rad``); ``tilt_gain_1_s: 0`` keeps the autopilot's roll and
-    pitch. A fix more than ``max_tilt_offset_deg`` off
-    the autopilot's tilt is not used."""
+    estimated in flight over ``noise_window_s`` (the prior: the view's noise gain,
+    ``companion.ibvs.tilt.fix_noise_gains``, times ``prior_bearing_noise_rad``);
+    ``tilt_gain_1_s: 0`` keeps the autopilot's roll and pitch. A fix more than
+    ``max_tilt_offset_deg`` off the autopilot's tilt is not used."""
 
     source: str = "target"
     correction_gain_1_s: float = 0.2

@@ -213,9 +213,10 @@ def frame(inp: TickInput, sp: SessionParams, prev: HeadingState | None
     if prev is None:
         if not fix.ok:
             raise FeatureError(f"no heading relative to the target: {fix.reason}")
-        h = heading_start(inp.t_s, roll_f, pitch_f, inp.omega_B_rad_s, fix, g)
+        h = heading_start(inp.t_s, roll_f, pitch_f, inp.omega_B_rad_s, fix, g, t_cap)
     else:
-        h = heading_update(prev, inp.t_s, roll_f, pitch_f, inp.omega_B_rad_s, fix, g, new)
+        h = heading_update(prev, inp.t_s, roll_f, pitch_f, inp.omega_B_rad_s, fix, g, new,
+                           t_cap)
     if g.tilt is not None:
         b_k, eta_k = view.kernel_args  # the view's arrays as the kernels take them, once
         af = attitude_fix(np.asarray(inp.p_B)[list(fix.match)], b_k, eta_k,
@@ -223,9 +224,7 @@ def frame(inp: TickInput, sp: SessionParams, prev: HeadingState | None
             if fix.ok else AttitudeFix(math.nan, math.nan, math.nan, fix.reason)
         ts = TiltState.start(g.tilt) if prev is None or prev.tilt is None else prev.tilt
         dt = 0.0 if prev is None else inp.t_s - prev.t_s
-        h = replace(h, tilt=tilt_update(ts, dt, af, roll, pitch, g.tilt, new), t_cap_s=t_cap)
-    else:
-        h = replace(h, t_cap_s=t_cap)
+        h = replace(h, tilt=tilt_update(ts, dt, af, roll, pitch, g.tilt, new))
     return h.R_WB(roll, pitch), h
 
 

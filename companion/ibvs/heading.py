@@ -318,9 +318,11 @@ def euler_yaw_rate(roll_rad: float, pitch_rad: float, omega_B_rad_s: Array) -> f
 
 
 def heading_start(t_s: float, roll_rad: float, pitch_rad: float, omega_B_rad_s: Array,
-                  fix: HeadingFix, g: HeadingGains | None = None) -> HeadingState:
-    """The estimate at the first usable fix (ValueError without one); with gains that
-    follow the fix's noise, the noise estimate starts at its prior."""
+                  fix: HeadingFix, g: HeadingGains | None = None,
+                  t_cap_s: float = math.nan) -> HeadingState:
+    """The estimate at the first usable fix (ValueError without one), of the frame
+    captured at ``t_cap_s``; with gains that follow the fix's noise, the noise estimate
+    starts at its prior."""
     if not fix.ok:
         raise ValueError(f"no heading relative to the target: {fix.reason}")
     noise = None
@@ -328,16 +330,17 @@ def heading_start(t_s: float, roll_rad: float, pitch_rad: float, omega_B_rad_s: 
         noise = FixNoise((g.prior_var_rad2,))
     return HeadingState(t_s, fix.yaw_rad, 0.0, euler_yaw_rate(roll_rad, pitch_rad,
                                                                omega_B_rad_s), fix,
-                        noise=noise)
+                        noise=noise, t_cap_s=t_cap_s)
 
 
 def heading_update(s: HeadingState, t_s: float, roll_rad: float, pitch_rad: float,
                    omega_B_rad_s: Array, fix: HeadingFix, g: HeadingGains,
-                   new_frame: bool = True) -> HeadingState:
+                   new_frame: bool = True, t_cap_s: float = math.nan) -> HeadingState:
     """Predict with the gyro over ``[s.t_s, t_s]`` (trapezoid), then correct with ``fix``
-    when it is usable. A negative interval predicts nothing (the law refuses that tick).
-    With gains that follow the fix's noise, the innovation of a new frame updates the
-    noise estimate first (companion.ibvs.fix_noise)."""
+    (of the frame captured at ``t_cap_s``) when it is usable. A negative interval
+    predicts nothing (the law refuses that tick). With gains that follow the fix's noise,
+    the innovation of a new frame updates the noise estimate first
+    (companion.ibvs.fix_noise)."""
     dt = max(0.0, t_s - s.t_s)
     rate = euler_yaw_rate(roll_rad, pitch_rad, omega_B_rad_s)
     yaw = s.yaw_rad + dt * (0.5 * (s.yaw_rate_rad_s + rate) - s.gyro_bias_rad_s)
@@ -354,5 +357,4 @@ def heading_update(s: HeadingState, t_s: float, roll_rad: float, pitch_rad: floa
         # own gain is the larger (a Kalman gain from an uninformed prior falls as 1 / n)
         yaw += min(1.0, max(k_p * dt, 1.0 / n)) * e
         bias = min(max(bias - k_i * dt * e, -g.max_bias_rad_s), g.max_bias_rad_s)
-    return HeadingState(t_s, _wrap(yaw), bias, rate, fix, n, noise=noise,
-                        t_cap_s=s.t_cap_s)
+    return HeadingState(t_s, _wrap(yaw), bias, rate, fix, n, noise=noise, t_cap_s=t_cap_s)

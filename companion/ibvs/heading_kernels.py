@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 
+import companion.ibvs.kernels as kn
 from companion.ibvs.kernels import Seq
 from companion.jit import KernelSet
 
@@ -30,36 +31,6 @@ NH = 4
 #: the nuisance block's regulariser, relative to its trace (a horizontal target makes
 #: two of its columns coincide)
 EPS_REL = 1e-14
-
-
-@kernel
-def solve4x2_k(A: Seq, B: Seq) -> None:
-    """``A X = B`` for ``A`` 4x4 and ``B`` 4x2 (both flat, row-major, overwritten: the
-    solution ends in ``B``) by Gaussian elimination with partial pivoting."""
-    for col in range(4):
-        piv = col
-        big = abs(A[4 * col + col])
-        for r in range(col + 1, 4):
-            if abs(A[4 * r + col]) > big:
-                big, piv = abs(A[4 * r + col]), r
-        if piv != col:
-            for c in range(4):
-                A[4 * col + c], A[4 * piv + c] = A[4 * piv + c], A[4 * col + c]
-            for c in range(2):
-                B[2 * col + c], B[2 * piv + c] = B[2 * piv + c], B[2 * col + c]
-        d = A[4 * col + col]
-        for r in range(col + 1, 4):
-            f = A[4 * r + col] / d
-            for c in range(col, 4):
-                A[4 * r + c] -= f * A[4 * col + c]
-            for c in range(2):
-                B[2 * r + c] -= f * B[2 * col + c]
-    for col in range(3, -1, -1):
-        for c in range(2):
-            acc = B[2 * col + c]
-            for k in range(col + 1, 4):
-                acc -= A[4 * col + k] * B[2 * k + c]
-            B[2 * col + c] = acc / A[4 * col + col]
 
 
 @kernel
@@ -162,7 +133,7 @@ def heading_fix_k(p: Seq, n: int, roll: float, pitch: float, b: Seq, eta: Seq,
             for c in range(4):
                 A[4 * r + c] = G[6 * (2 + r) + 2 + c] + (eps if r == c else 0.0)
             X[2 * r], X[2 * r + 1] = G[2 + r], G[6 + 2 + r]  # Gcn^T
-        solve4x2_k(A, X)
+        kn.solve_k(A, X, 4, 2, -1.0)  # no pivot test: the nuisance block is regularised
         S00, S01, S11 = G[0], G[1], G[7]
         for r in range(4):
             S00 -= G[2 + r] * X[2 * r]

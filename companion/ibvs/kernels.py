@@ -175,6 +175,44 @@ def inv9(A: M9) -> M9:
 
 
 @kernel
+def solve_k(A: Seq, B: Seq, n: int, m: int, pivot_rel: float) -> bool:
+    """``A X = B`` for ``A`` n x n and ``B`` n x m (both flat, row-major, overwritten: the
+    solution ends in ``B``) by Gaussian elimination with partial pivoting; False when a
+    pivot is at most ``pivot_rel`` times the trace (``pivot_rel < 0``: never)."""
+    tr = 0.0
+    for i in range(n):
+        tr += abs(A[(n + 1) * i])
+    tol = pivot_rel * max(tr, 1e-300)
+    for col in range(n):
+        piv = col
+        big = abs(A[n * col + col])
+        for r in range(col + 1, n):
+            if abs(A[n * r + col]) > big:
+                big, piv = abs(A[n * r + col]), r
+        if big <= tol:
+            return False
+        if piv != col:
+            for c in range(n):
+                A[n * col + c], A[n * piv + c] = A[n * piv + c], A[n * col + c]
+            for c in range(m):
+                B[m * col + c], B[m * piv + c] = B[m * piv + c], B[m * col + c]
+        d = A[n * col + col]
+        for r in range(col + 1, n):
+            f = A[n * r + col] / d
+            for c in range(col, n):
+                A[n * r + c] -= f * A[n * col + c]
+            for c in range(m):
+                B[m * r + c] -= f * B[m * col + c]
+    for col in range(n - 1, -1, -1):
+        for c in range(m):
+            acc = B[m * col + c]
+            for k in range(col + 1, n):
+                acc -= A[n * col + k] * B[m * k + c]
+            B[m * col + c] = acc / A[n * col + col]
+    return True
+
+
+@kernel
 def clip(x: float, lo: float, hi: float) -> float:
     return min(max(x, lo), hi)
 

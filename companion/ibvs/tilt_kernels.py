@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 
+import companion.ibvs.kernels as kn
 from companion.ibvs.kernels import Seq
 from companion.jit import KernelSet
 
@@ -40,40 +41,6 @@ A_OK, A_R = 0, 1
 NA = 10
 ITERATIONS = 12
 PIVOT_REL = 1e-13
-
-
-@kernel
-def solve6_k(A: Seq, b: Seq) -> bool:
-    """``A x = b`` for ``A`` 6x6 (flat, row-major) and ``b`` (6), both overwritten (the
-    solution ends in ``b``); False when a pivot is below PIVOT_REL of the trace."""
-    tr = 0.0
-    for i in range(6):
-        tr += abs(A[7 * i])
-    tol = PIVOT_REL * max(tr, 1e-300)
-    for col in range(6):
-        piv = col
-        big = abs(A[6 * col + col])
-        for r in range(col + 1, 6):
-            if abs(A[6 * r + col]) > big:
-                big, piv = abs(A[6 * r + col]), r
-        if big <= tol:
-            return False
-        if piv != col:
-            for c in range(6):
-                A[6 * col + c], A[6 * piv + c] = A[6 * piv + c], A[6 * col + c]
-            b[col], b[piv] = b[piv], b[col]
-        d = A[6 * col + col]
-        for r in range(col + 1, 6):
-            f = A[6 * r + col] / d
-            for c in range(col, 6):
-                A[6 * r + c] -= f * A[6 * col + c]
-            b[r] -= f * b[col]
-    for col in range(5, -1, -1):
-        acc = b[col]
-        for k in range(col + 1, 6):
-            acc -= A[6 * col + k] * b[k]
-        b[col] = acc / A[6 * col + col]
-    return True
 
 
 @kernel
@@ -169,7 +136,7 @@ def attitude_fix_k(p: Seq, n: int, b: Seq, eta: Seq, roll0: float, pitch0: float
         for u in range(6):
             for v in range(u):
                 N[6 * u + v] = N[6 * v + u]
-        if not solve6_k(N, g):
+        if not kn.solve_k(N, g, 6, 1, PIVOT_REL):
             return
         step = 0.0
         for k in range(6):

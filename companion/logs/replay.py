@@ -24,6 +24,7 @@ replay skipped that step, so it may differ from there on.
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,6 +33,7 @@ from numpy.typing import NDArray
 
 from companion.daemon import lawrun, logmsgs
 from companion.ibvs.features import FeatureError
+from companion.ibvs.law import LawOutput
 from companion.logs.reader import read_tlog
 
 Array = NDArray[np.float64]
@@ -164,38 +166,77 @@ def replay(path: str | os.PathLike[str], overrides: dict[str, Any] | None = None
     return _run(p, lg, sp, src, ov)
 
 
-def _run(path: str, lg: _Logged, sp: lawrun.SessionParams, src: str,
-         ov: dict[str, Any]) -> ReplayResult:
+@dataclass(frozen=True)
+class ReplayedTick:
+    """One logged input through the daemon's tick (lawrun): its features, the step's
+    output and the command sent (None: the tick's fault), the session after it, and the
+    output record logged for it (None: lost)."""
+
+    inp: lawrun.TickInput
+    feats: Any
+    out: LawOutput | None
+    cmd: lawrun.Command | None
+    sess: lawrun.Session | None
+    logged: NDArray[np.float32] | None
+    new_session: bool = False
+
+    @property
+    def fault(self) -> bool:
+        return self.cmd is None
+
+
+def _ticks(lg: _Logged, sp: lawrun.SessionParams) -> Iterator[ReplayedTick]:
+    """Every logged input that the replay runs (the ones before the log's first engage
+    are skipped: it starts mid-session)."""
     sess: lawrun.Session | None = None
-    ts, logged, replayed = [], [], []
-    n_sessions = n_faults = 0
-    trip: str | None = None
     for inp, logged_out in zip(lg.inputs, lg.outputs, strict=True):
         try:
             feats = lawrun.features(inp, sp, None if inp.init else sess)
         except FeatureError:
-            n_faults += 1
+            yield ReplayedTick(inp, None, None, None, sess, logged_out)
             continue
         if inp.init:
             sess = lawrun.start(sp, inp, feats)
-            n_sessions += 1
         if sess is None:
             continue  # the log starts mid-session
         out, _, sess = lawrun.step(sp, sess, inp, feats)
-        fs = sess.fs
-        if fs.tripped is not None and trip is None:
-            trip = f"t={fs.tripped_at_s:.2f} s: {fs.tripped}"
         if out is None:  # the step's fault
-            n_faults += 1
+            yield ReplayedTick(inp, feats, None, None, sess, logged_out, inp.init)
             continue
         # the daemon sends every step's command while servoing (a step it does not send
         # ends the session), so the state advances even where the output record was lost
         sess, cmd = lawrun.command(sp, sess, inp, out)
-        if logged_out is None:
+        yield ReplayedTick(inp, feats, out, cmd, sess, logged_out, inp.init)
+
+
+def ticks(path: str | os.PathLike[str]) -> Iterator[ReplayedTick]:
+    """A daemon tlog's ticks replayed with its embedded configuration, one by one (for
+    analyses that need the session's state, e.g. ``benchmarks/sitl_tilt_budget.py``)."""
+    p = os.fspath(path)
+    lg = _load(p)
+    if lg.config_text is None:
+        raise ReplayError(f"{p}: no embedded configuration record; pass --config YAML")
+    return _ticks(lg, lawrun.params_from_json(lg.config_text, p))
+
+
+def _run(path: str, lg: _Logged, sp: lawrun.SessionParams, src: str,
+         ov: dict[str, Any]) -> ReplayResult:
+    ts, logged, replayed = [], [], []
+    n_sessions = n_faults = 0
+    trip: str | None = None
+    for k in _ticks(lg, sp):
+        n_sessions += k.new_session
+        fs = k.sess.fs if k.sess is not None and k.feats is not None else None
+        if fs is not None and fs.tripped is not None and trip is None:
+            trip = f"t={fs.tripped_at_s:.2f} s: {fs.tripped}"
+        if k.cmd is None:
+            n_faults += 1
             continue
-        ts.append(inp.t_s)
-        logged.append(logged_out.astype(np.float64))
-        replayed.append(_vector(cmd, inp, feats))
+        if k.logged is None:
+            continue
+        ts.append(k.inp.t_s)
+        logged.append(k.logged.astype(np.float64))
+        replayed.append(_vector(k.cmd, k.inp, k.feats))
     if not ts:
         raise ReplayError(f"{path}: no logged law output matches a replayed step")
     t = np.asarray(ts)
