@@ -56,6 +56,7 @@ T_TILT = ["tests/test_tilt.py"]
 WANDER = "companion/ibvs/wander.py"
 T_WANDER = ["tests/test_wander.py"]
 T_TRACK = ["tests/test_daemon_states.py"]
+T_DAMP = ["tests/test_damping_filter.py"]
 T_HK = ["tests/test_heading.py", "tests/test_heading_kernels.py"]
 SINK = "companion/daemon/sink.py"
 T_SINK = ["tests/test_sink.py"]
@@ -223,6 +224,19 @@ MUTATIONS: list[Mutation] = [
     _m("wander: a repeated frame counted", WANDER,
        "        if not new_frame:\n            return self.tick(dt_s)\n",
        "        if False:\n            return self.tick(dt_s)\n", T_WANDER),
+    # --- the nonlinear damping's low-passed M3 (docs/derivation.md section 13)
+    _m("damping: this step's M3 (no low-pass)", LK,
+       "    M3d = M3 if w_damp >= 1.0 else kn.lin9(1.0 - w_damp, M3f_prev, w_damp, M3)",
+       "    M3d = M3", T_DAMP),
+    _m("damping: the filtered M3 not turned with the body", LK,
+       "        M3f = kn.mm(kn.mm(Rrel, kn.get9(st, S_M3F)), kn.mtm(kn.get9(st, S_R), R))",
+       "        M3f = kn.get9(st, S_M3F)", T_DAMP),
+    _m("damping: the filter's weight not the step's dt / tau", LK,
+       "        w_damp = min(1.0, max(dt, 0.0) / tau_d)",
+       "        w_damp = min(1.0, 0.5 * max(dt, 0.0) / tau_d)", T_DAMP),
+    _m("damping: the raw M3 in the damping's outer factor", LK,
+       "kn.sc(prm[P_K0], kn.mv(M3d, kn.mtv(M3d, delta3)))",
+       "kn.sc(prm[P_K0], kn.mv(M3, kn.mtv(M3d, delta3)))", T_DAMP),
     # --- the attitude tracking's integral (docs/derivation.md section 12)
     _m("tracking: the integral not applied", "companion/daemon/attitude.py",
        "        c = self.k_1_s * self.e_B_rad + self.i_B_rad_s",

@@ -340,6 +340,10 @@ class ControllerConfig:
     # a frame up to this old (tick time - capture time) is predicted to the tick's time
     # (docs/derivation.md section 9); 0: frames used as if current (the paper)
     frame_prediction_max_s: float = 0.5
+    # the nonlinear damping of (38) takes M3 low-passed with this time constant: the
+    # camera noise of M3 and of delta3 no longer meet in its mean (docs/derivation.md
+    # section 13); 0: this step's M3 (the paper)
+    damping_filter_s: float = 0.3
     unproven: tuple[str, ...] = field(default=(), init=False)
 
     def __post_init__(self) -> None:
@@ -350,6 +354,9 @@ class ControllerConfig:
                 and 0.0 <= self.frame_prediction_max_s <= 2.0):
             raise ValueError(f"frame_prediction_max_s must be in [0, 2] s, got "
                              f"{self.frame_prediction_max_s}")
+        if not (math.isfinite(self.damping_filter_s) and 0.0 <= self.damping_filter_s <= 5.0):
+            raise ValueError(f"damping_filter_s must be in [0, 5] s, got "
+                             f"{self.damping_filter_s}")
         bad = check_conditions_12(self.observer.gains(), self.sigma)
         if bad and not self.allow_unproven_gains:
             raise ValueError(
@@ -475,6 +482,7 @@ class ControllerConfig:
             yaw_sp_rad=yaw_sp,
             nominal_dt_s=1.0 / self.rate_hz,
             max_prediction_s=self.frame_prediction_max_s,
+            damping_filter_s=self.damping_filter_s,
         )
 
 

@@ -40,6 +40,9 @@ controller:
   # would follow the float32 rounding of the attitude and the bearings (1e-7 rad), which
   # moves (41) by 1e-9 per tick (docs/derivation.md section 8)
   heading: {tilt_gain_1_s: 0.0}
+  # the paper's nonlinear damping: this step's M3 (noise-free here, so the low-pass of
+  # docs/derivation.md section 13 would only lag it)
+  damping_filter_s: 0.0
 
 simulation:
   duration_s: 150.0

@@ -360,6 +360,8 @@ def params_from_json(text: str, src: str, overrides: dict[str, Any] | None = Non
     # and one from before the tilt's gain from the estimator's wander with the noise rule
     hd.setdefault("tilt_wander_adaptive", False)
     ctl_raw["heading"] = hd
+    # and one from before the damping's low-passed M3 with this step's
+    ctl_raw.setdefault("damping_filter_s", 0.0)
     ctl = load_controller({"controller": ctl_raw}, ov)
     fsp = build(FailsafeParams, fs_raw, src, "failsafe")
     return SessionParams.from_config(ctl, fsp, bool(top["attitude_tracking"]),

@@ -90,6 +90,12 @@ class LawTerms:
         return self.v[..., kn.T_M3:kn.T_M3 + 9].reshape(self.v.shape[:-1] + (3, 3))
 
     @property
+    def M3_damp(self) -> Array:
+        """The ``M3`` of (38)'s nonlinear damping: low-passed (docs/derivation.md
+        section 13), or this step's."""
+        return self.v[..., kn.T_M3D:kn.T_M3D + 9].reshape(self.v.shape[:-1] + (3, 3))
+
+    @property
     def rho_dot(self) -> Array | float:
         """eq. (29)"""
         r = self.v[..., kn.T_RHODOT]
@@ -137,7 +143,7 @@ def law_terms(
         lk.terms_k(m[i], n_marks, x[i], 0, tuple(qq.reshape(-1, 3)[i]),
                    tuple(qs.reshape(-1, 3)[i]), float(rho.flat[i]), float(a.flat[i]),
                    tuple(As[0][i]), tuple(As[1][i]), tuple(As[2][i]), tuple(As[3][i]), prm,
-                   out[i], 0)
+                   out[i], 0, (0.0,) * 9, 1.0)
     return LawTerms(out.reshape(batch + (kn.NT,)))
 
 

@@ -39,19 +39,21 @@ _Z9 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 # --- packed parameters (LawParams.packed) -------------------------------------------
 (P_K1, P_K2, P_K3, P_KR, P_KA, P_K0, P_AL1, P_BE1, P_AL2, P_BE2, P_AL3, P_BE3, P_C1, P_C2,
  P_C3, P_RATE, P_YAWRATE, P_TMIN, P_TMAX, P_TDOT, P_RHOMIN, P_RHOMAX, P_AMIN, P_AMAX,
- P_YAWGAIN, P_YAWSP, P_HASYAW, P_MAXPRED, P_NOMDT, P_BSTAR) = range(30)
-NP = 32  # b* takes 3
+ P_YAWGAIN, P_YAWSP, P_HASYAW, P_MAXPRED, P_NOMDT, P_DAMPTAU, P_BSTAR) = range(31)
+NP = 33  # b* takes 3
 # --- packed law state (LawState.v) ---------------------------------------------------
 S_T, S_R, S_X, S_RHO, S_A, S_TN, S_Q, S_QM, S_QSTAR, S_OM, S_TDOT, S_RHODOT, S_ADOT = (
     0, 1, 10, 28, 29, 30, 31, 34, 43, 46, 49, 50, 51)
-NS = 52
+# the nonlinear damping's low-passed M3 (law_kernels.terms_k) and whether it holds one
+S_M3F, S_M3V = 52, 61
+NS = 62
 # --- packed measurement --------------------------------------------------------------
 M_T, M_AGE, M_R, M_Q, M_QM, M_Q0, M_N, M_L, M_OMEGA, M_P = 0, 1, 2, 11, 14, 23, 32, 35, 36, 39
 NM0 = 39  # then the bearings (3 N) and a_i = n^T p_i (N)
 # --- packed law terms (LawTerms.v) ---------------------------------------------------
 (T_DELTA1, T_EPS1, T_EPS2, T_DELTA2, T_BDELTA2, T_F2D, T_DELTA3, T_BDELTA3, T_M3, T_U,
- T_RHODOT, T_ADOT) = (0, 3, 6, 9, 12, 15, 18, 21, 24, 33, 36, 37)
-NT = 38
+ T_RHODOT, T_ADOT, T_M3D) = (0, 3, 6, 9, 12, 15, 18, 21, 24, 33, 36, 37, 38)
+NT = 47
 # --- packed step output --------------------------------------------------------------
 O_STATUS, O_STATE = 0, 1
 O_OMEGA = O_STATE + NS
@@ -387,7 +389,7 @@ def outer(a: V3, b: V3) -> M9:
 def pack_params(control: Any, coeffs: Any, limits: Any = None, projection: Any = None,
                 yaw_gain_1_s: float = 0.0, yaw_sp_rad: float | None = None,
                 max_prediction_s: float = 0.0, nominal_dt_s: float = 0.0,
-                b_star_W: Any = (0.0, 0.0, 0.0)) -> Any:
+                b_star_W: Any = (0.0, 0.0, 0.0), damping_filter_s: float = 0.0) -> Any:
     """The packed parameters (``P_*`` layout) of ``ControlGains``, ``GainCoefficients``
     and, for a whole step, ``Limits``, ``Projection`` and the yaw loop (plain Python:
     built once per LawParams)."""
@@ -404,6 +406,6 @@ def pack_params(control: Any, coeffs: Any, limits: Any = None, projection: Any =
     v = np.array([*gains, c.alpha1, c.beta1, c.alpha2, c.beta2, c.alpha3, c.beta3, c.c1, c.c2, c.c3,
                   *lim, *pr, yaw_gain_1_s, 0.0 if yaw_sp_rad is None else yaw_sp_rad,
                   0.0 if yaw_sp_rad is None else 1.0, max_prediction_s, nominal_dt_s,
-                  *np.asarray(b_star_W, dtype=float)], dtype=np.float64)
+                  damping_filter_s, *np.asarray(b_star_W, dtype=float)], dtype=np.float64)
     assert v.shape == (NP,)
     return v

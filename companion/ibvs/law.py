@@ -86,6 +86,9 @@ class LawParams:
     # section 9); 0: used as if current (the paper)
     max_prediction_s: float = 0.0
     nominal_dt_s: float = 0.02  # expected setpoint period (the thrust is sent mid-ramp)
+    # the nonlinear damping of (38) takes M3 low-passed with this time constant
+    # (docs/derivation.md section 13); 0: this step's M3 (the paper)
+    damping_filter_s: float = 0.0
     coeffs: GainCoefficients = field(init=False, repr=False)
     packed: Array = field(init=False, repr=False)  # the kernels' P_* layout
 
@@ -94,7 +97,8 @@ class LawParams:
         object.__setattr__(self, "coeffs", c)
         object.__setattr__(self, "packed", kn.pack_params(
             self.control, c, self.limits, self.projection, self.yaw_gain_1_s,
-            self.yaw_sp_rad, self.max_prediction_s, self.nominal_dt_s, self.b_star_W))
+            self.yaw_sp_rad, self.max_prediction_s, self.nominal_dt_s, self.b_star_W,
+            self.damping_filter_s))
 
     @property
     def hover_thrust_N(self) -> float:
@@ -171,6 +175,12 @@ class LawState:
     @property
     def q_star(self) -> Array:
         return self._vec(kn.S_QSTAR, 3)
+
+    @property
+    def M3_damp(self) -> Array:
+        """The damping's low-passed ``M3`` (docs/derivation.md section 13), in this
+        body frame (zeros before the first step)."""
+        return self._mat(kn.S_M3F)
 
     @property
     def omega_applied_B_rad_s(self) -> Array:

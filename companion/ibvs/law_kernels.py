@@ -45,6 +45,7 @@ from companion.ibvs.kernels import (
     P_BSTAR,
     P_C1,
     P_C2,
+    P_DAMPTAU,
     P_HASYAW,
     P_K0,
     P_K1,
@@ -65,6 +66,8 @@ from companion.ibvs.kernels import (
     P_YAWSP,
     S_A,
     S_ADOT,
+    S_M3F,
+    S_M3V,
     S_OM,
     S_Q,
     S_QM,
@@ -86,6 +89,7 @@ from companion.ibvs.kernels import (
     T_EPS2,
     T_F2D,
     T_M3,
+    T_M3D,
     T_RHODOT,
     T_U,
     V3,
@@ -148,11 +152,13 @@ def pack_measurement(t_s: float, age_s: float, R_WB: Any, f: Any, omega_B_rad_s:
 @kernel
 def terms_k(m: Seq, n_marks: int, x: Seq, ix: int, q: V3, q_star: V3, rho: float,
             a: float, A1: M9, A2: M9, A3: M9, Qi: M9, prm: Seq, out: Seq,
-            io: int) -> None:
+            io: int, M3f_prev: M9, w_damp: float) -> None:
     """Every term of the adaptive backstepping law (backstepping.py's module docstring)
     from the measurement ``m`` (its ``Q`` and bearings), the filter ``x[ix:ix+18]``,
     the measurement ``q`` to use, ``q*``, ``rho^``, ``a^`` and the gains; writes the
-    terms' layout at ``out[io:]``."""
+    terms' layout at ``out[io:]``. The nonlinear damping of (38) takes ``M3d = M3_prev
+    + w_damp (M3 - M3_prev)``, the low-passed ``M3`` (docs/derivation.md section 13;
+    ``w_damp = 1``: this step's ``M3``, the paper's)."""
     Q = kn.get9(m, M_QM)
     k1, k2, kr = prm[P_K1], prm[P_K2], prm[P_KR]
     q1, q2, W1 = kn.get3(x, ix), kn.get3(x, ix + 3), kn.get3(x, ix + 6)
@@ -197,10 +203,13 @@ def terms_k(m: Seq, n_marks: int, x: Seq, ix: int, q: V3, q_star: V3, rho: float
         M3 = kn.lin9(1.0, M3, -cB, kn.mm(Qi, kn.m1_k(m, n_marks, kn.mv(Qi, z))))
 
     M3T_d3 = kn.mtv(M3, delta3)
+    # the damping's M3, low-passed: its noise, correlated with delta3's (both follow
+    # this frame's bearings), would bias the damping's mean by O(noise^2)
+    M3d = M3 if w_damp >= 1.0 else kn.lin9(1.0 - w_damp, M3f_prev, w_damp, M3)
     u = kn.sub(kn.sc(-1.0, delta2), kn.sc(prm[P_K3], delta3))
     u = kn.sub(u, Delta3)
     u = kn.sub(u, kn.mv(M3, kn.add(W1, kn.sc(a, W2))))
-    u = kn.sub(u, kn.sc(prm[P_K0], kn.mv(M3, M3T_d3)))  # (38)
+    u = kn.sub(u, kn.sc(prm[P_K0], kn.mv(M3d, kn.mtv(M3d, delta3))))  # (38)
     kn.put3(out, io + T_DELTA1, delta1)
     kn.put3(out, io + T_EPS1, eps1)
     kn.put3(out, io + T_EPS2, eps2)
@@ -210,6 +219,7 @@ def terms_k(m: Seq, n_marks: int, x: Seq, ix: int, q: V3, q_star: V3, rho: float
     kn.put3(out, io + T_DELTA3, delta3)
     kn.put3(out, io + T_BDELTA3, Delta3)
     kn.put9(out, io + T_M3, M3)
+    kn.put9(out, io + T_M3D, M3d)
     kn.put3(out, io + T_U, u)
     out[io + T_RHODOT] = rho_dot
     out[io + T_ADOT] = prm[P_KA] * kn.dot(M3T_d3, W2)  # (39), sign per ERRATA
@@ -271,10 +281,13 @@ def step_k(st: Seq, m: Seq, prm: Seq, n_marks: int, out: Seq) -> None:
         Rrel = kn.mtm(R, kn.get9(st, S_R))  # v_new = R^T R_prev v
         for j in range(6):
             kn.put3(out, ox + 3 * j, kn.mv(Rrel, kn.get3(out, ox + 3 * j)))
+        # the damping's M3 too: M_new = Rrel M Rrel^T
+        M3f = kn.mm(kn.mm(Rrel, kn.get9(st, S_M3F)), kn.mtm(kn.get9(st, S_R), R))
     else:
         for j in range(18):
             out[ox + j] = st[S_X + j]
         rho, a, T = st[S_RHO], st[S_A], st[S_TN]
+        M3f = kn.get9(st, S_M3F)
     # a delayed frame's measurement, predicted to t (docs/derivation.md section 9)
     age = m[M_AGE]
     tau = min(max(age, 0.0), prm[P_MAXPRED]) if math.isfinite(age) else 0.0
@@ -282,8 +295,15 @@ def step_k(st: Seq, m: Seq, prm: Seq, n_marks: int, out: Seq) -> None:
     q = predict_k(kn.get3(m, M_Q), Q, out, ox, a, tau)
     q_star = kn.mtv(R, kn.get3(prm, P_BSTAR))
     Qi = kn.q_inverse(prm, Q)
+    # the damping's low-pass (time constant P_DAMPTAU; none: this step's M3), from
+    # this step's M3 at the first step
+    tau_d = prm[P_DAMPTAU]
+    w_damp = 1.0
+    if tau_d > 0.0 and st[S_M3V] != 0.0:
+        w_damp = min(1.0, max(dt, 0.0) / tau_d)
     terms_k(m, n_marks, out, ox, q, q_star, rho, a, kn.gain_k(prm, 0, Q, Qi),
-            kn.gain_k(prm, 1, Q, Qi), kn.gain_k(prm, 2, Q, Qi), Qi, prm, out, O_TERMS)
+            kn.gain_k(prm, 1, Q, Qi), kn.gain_k(prm, 2, Q, Qi), Qi, prm, out, O_TERMS,
+            M3f, w_damp)
 
     # input mapping (inverse of eq. 5) and saturation (the rate pair scaled together)
     u = kn.get3(out, O_TERMS + T_U)
@@ -315,6 +335,8 @@ def step_k(st: Seq, m: Seq, prm: Seq, n_marks: int, out: Seq) -> None:
     kn.put9(out, so + S_QM, Q)
     kn.put3(out, so + S_QSTAR, q_star)
     kn.put3(out, so + S_OM, (o1, o2, o3))
+    kn.put9(out, so + S_M3F, kn.get9(out, O_TERMS + T_M3D))
+    out[so + S_M3V] = 1.0
     out[so + S_TDOT] = td
     # the adaptation is frozen (zero) while a command saturates
     out[so + S_RHODOT] = 0.0 if sat else out[O_TERMS + T_RHODOT]
