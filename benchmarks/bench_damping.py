@@ -14,12 +14,11 @@ heading.
 
 from __future__ import annotations
 
-import argparse
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from sim_bridge.scenes import Scene, scenario_dict
+from sim_bridge.scenes import Scene, parse_seeds, scenario_dict, seeds_jobs_parser
 from sim_bridge.simulate import load_scenario, run
 
 
@@ -41,12 +40,8 @@ def one(job: tuple[float, float, bool, int]) -> tuple[tuple[float, float, bool, 
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--jobs", type=int, default=2)
-    a = ap.parse_args()
-    seeds = [int(x) for x in a.seeds.split(",")]
+    a = seeds_jobs_parser(__doc__, "0,1,2", 2).parse_args()
+    seeds = parse_seeds(a.seeds)
     jobs = [(tau, noise, True, s) for noise in (1e-3, 2e-3) for tau in (0.0, 0.3)
             for s in seeds]
     jobs += [(tau, 1e-3, False, s) for tau in (0.0, 0.3) for s in seeds]

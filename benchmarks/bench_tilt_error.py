@@ -14,12 +14,11 @@ std of 1 s means in docs/sitl.md), alone and with the tilt error.
 
 from __future__ import annotations
 
-import argparse
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from sim_bridge.scenes import Scene, scenario_dict
+from sim_bridge.scenes import Scene, parse_seeds, scenario_dict, seeds_jobs_parser
 from sim_bridge.simulate import load_scenario, run
 
 SIH_TILT_STD_DEG = (0.8, 0.5, 0.0)
@@ -52,12 +51,8 @@ def one(job: tuple[bool, int, str]) -> str:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seeds", default="0,1")
-    ap.add_argument("--jobs", type=int, default=2)
-    a = ap.parse_args()
-    seeds = [int(x) for x in a.seeds.split(",")]
+    a = seeds_jobs_parser(__doc__, "0,1", 2).parse_args()
+    seeds = parse_seeds(a.seeds)
     jobs = [(tr, s, err) for err in ("none", "tilt", "rate", "tilt+rate")
             for tr in (True, False) for s in seeds]
     with ProcessPoolExecutor(a.jobs) as ex:

@@ -72,6 +72,10 @@ FIGS: tuple[Figure, ...] = (
     Figure("bench_scenes", _py("benchmarks/bench_scenes.py", "--jobs", "2", "--seeds", "0,1,2"),
            "README.md (issue 11's scene table), docs/derivation.md section 10, "
            "companion/daemon/sink.py (the fastest intended sink)"),
+    Figure("bench_damping", _py("benchmarks/bench_damping.py", "--jobs", "2"),
+           "docs/derivation.md section 13 (the nonlinear damping's noise bias)"),
+    Figure("heading_floor", _py("benchmarks/heading_floor.py"),
+           "docs/derivation.md section 10 (the information floor of the far scenes)"),
     Figure("bench_tilt_error", _py("benchmarks/bench_tilt_error.py"),
            "docs/sitl.md (PX4 SIH's wander: its EKF's tilt error through the attitude "
            "tracking, and its rate error)"),

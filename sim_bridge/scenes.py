@@ -23,6 +23,7 @@ Geometry conventions (NED):
 
 from __future__ import annotations
 
+import argparse
 import copy
 import math
 import os
@@ -280,23 +281,34 @@ def table(results: Sequence[SceneResult]) -> str:
     return "\n".join(lines)
 
 
+def seeds_jobs_parser(description: str, seeds: str, jobs: int) -> argparse.ArgumentParser:
+    """A benchmark's parser with ``--seeds`` (noise seeds, comma-separated: read them
+    with :func:`parse_seeds`) and ``--jobs`` (processes), at the given defaults."""
+    ap = argparse.ArgumentParser(description=description,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", default=seeds, help="noise seeds, comma-separated (each "
+                    "run flown at each)")
+    ap.add_argument("--jobs", type=int, default=jobs)
+    return ap
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0,1,2"`` -> ``[0, 1, 2]``."""
+    return [int(x) for x in text.split(",")]
+
+
 def bench_main(argv: Sequence[str] | None = None) -> int:
     """``benchmarks/bench_scenes.py [--jobs N] [--only SUBSTRING] [--seeds 0,1,2]
     [--design]``: fly
-    the table and print it (progress on stderr)."""
-    import argparse
-
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--jobs", type=int, default=1)
+    the table and print it (progress on stderr; the shipped table is seed 0)."""
+    ap = seeds_jobs_parser(__doc__.splitlines()[0], "0", 1)
     ap.add_argument("--only", default="", help="the rows whose name contains this")
     ap.add_argument("--design", action="store_true",
                     help="the heading filter's design rows instead of the issue's table")
-    ap.add_argument("--seeds", default="0", help="noise seeds, comma-separated (each row "
-                    "flown at each; the shipped table is seed 0)")
     a = ap.parse_args(argv)
     scenes = [s for s in (design_scenes() if a.design else default_scenes())
               if a.only in s.name]
     res = fly_scenes(scenes, a.jobs, progress=lambda m: print(m, file=sys.stderr, flush=True),
-                     seeds=[int(x) for x in a.seeds.split(",")])
+                     seeds=parse_seeds(a.seeds))
     print(table(res))
     return 0 if all(r.passed for r in res) else 1
