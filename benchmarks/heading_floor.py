@@ -9,8 +9,8 @@ is ``g sigma_b`` (``g``: ``companion.ibvs.heading.fix_noise_gain`` of the desire
 ``sigma_b``: the scene's bearing noise), one fix per frame. Between fixes the heading is
 carried by the gyro, whose white noise (``sigma_g`` per tick of ``dt``) integrates to a
 random walk of ``q = sigma_g^2 dt``, and by the estimate of an unknown constant yaw-rate
-bias (both SITL autopilots show one: ArduCopter 6e-4 rad/s, PX4 SIH up to 2.6e-3 rad/s,
-the session-27 logs' replayed heading filter). The bound is the time-varying Kalman
+bias (both SITL autopilots show one: ArduCopter 6e-4 rad/s, PX4 SIH up to 2.7e-3 rad/s,
+the session-27 logs' replayed heading filter, ``benchmarks/sitl_tilt_budget.py OUT``). The bound is the time-varying Kalman
 filter's standard deviation at 120 s for that model (heading from an uninformed prior,
 the bias from a prior of ``sigma_b0``; every fix at the set point's noise from t = 0, so
 the bound is optimistic: the approach's fixes are noisier): the best any estimator can
@@ -45,6 +45,7 @@ from sim_bridge.scenes import (
 
 T_S = 120.0
 #: the yaw-rate bias priors: none (known zero: the simulator), ArduCopter SITL's, PX4 SIH's
+#: (about)
 BIAS_PRIORS_RAD_S = (0.0, 6e-4, 2.6e-3)
 
 

@@ -13,7 +13,8 @@ each tick. Printed per axis (roll, pitch; deg: rms, std of 1 s means, max abs):
 and the autopilot's tilt error as a random walk: ``q`` (rad^2/s) from the means of
 ATTITUDE minus truth over blocks of 0.5, 1 and 2 s (``var(diff of block means) /
 block``; the same for every block length if it is a random walk), with the tilt gain
-``sqrt(q / (r dt))`` it asks for at 0.1 deg fixes at 30 Hz (companion.ibvs.wander).
+``sqrt(q / (r dt))`` it asks for at 0.1 deg fixes at 30 Hz (companion.ibvs.wander);
+last, the compass-free heading filter's estimate of the gyro's yaw-rate bias.
 
     .venv/bin/python benchmarks/sitl_tilt_budget.py OUT_DIR
 """
@@ -34,9 +35,10 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from sitl_wander import _truth  # the truth.csv reader beside
 
 
-def _replayed(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Tick times, ``R_int`` and the frame ``R^`` of each servoing tick."""
-    t, r_int, r_frame = [], [], []
+def _replayed(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Tick times, ``R_int``, the frame ``R^`` and the heading filter's yaw-rate bias
+    estimate (NaN: the autopilot's yaw) of each servoing tick."""
+    t, r_int, r_frame, bias = [], [], [], []
     for k in rp.ticks(path):
         if k.out is None or k.sess is None:
             continue
@@ -45,7 +47,9 @@ def _replayed(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         t.append(k.inp.t_s)
         r_int.append(k.sess.tracker.R_int.copy())
         r_frame.append(k.out.state.R_WB.copy())
-    return np.array(t), np.array(r_int), np.array(r_frame)
+        h = k.sess.heading
+        bias.append(math.nan if h is None else h.gyro_bias_rad_s)
+    return np.array(t), np.array(r_int), np.array(r_frame), np.array(bias)
 
 
 def _rp_deg(A: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -67,7 +71,7 @@ def main() -> None:
                ("t_s", "qw", "qx", "qy", "qz", "roll_rad", "pitch_rad"))
     tt = T["t_s"]
     q = np.stack([T[c] for c in ("qw", "qx", "qy", "qz")], 1)
-    t, r_int, r_frame = _replayed(os.path.join(a.out, "companion.tlog"))
+    t, r_int, r_frame, bias = _replayed(os.path.join(a.out, "companion.tlog"))
     idx = np.clip(np.searchsorted(tt, t), 0, len(tt) - 1)
     r_true = np.array([quat_wxyz_to_R(q[i]) for i in idx])
     m = t > t[0] + 20.0
@@ -80,6 +84,11 @@ def main() -> None:
         print(f"  {name:14s} rms {_fmt(np.sqrt((x ** 2).mean(axis=0)))}   1 s means std "
               f"{_fmt(_one_s_std(x, per_s))}   max {_fmt(np.abs(x).max(axis=0))}")
     _wander(a.out, T)
+    at = [f"{1e3 * bias[min(len(t) - 1, int(np.searchsorted(t, t[0] + x)))]:+.2f}"
+          for x in (30.0, 60.0, 90.0)]
+    print(f"  the heading filter's yaw-rate bias estimate at 30 / 60 / 90 s of servoing: "
+          f"{' / '.join(at)} mrad/s, at the end {1e3 * bias[-1]:+.2f}, range over 20 s on "
+          f"[{1e3 * np.nanmin(bias[m]):+.2f}, {1e3 * np.nanmax(bias[m]):+.2f}] mrad/s")
 
 
 def _fmt(v: np.ndarray) -> str:
