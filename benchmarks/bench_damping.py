@@ -22,7 +22,9 @@ from sim_bridge.scenes import Scene, parse_seeds, scenario_dict, seeds_jobs_pars
 from sim_bridge.simulate import load_scenario, run
 
 
-def one(job: tuple[float, float, bool, int]) -> tuple[tuple[float, float, bool, int], str]:
+def one(job: tuple[float, float, bool, int]
+        ) -> tuple[tuple[float, float, bool, int], str, float]:
+    """One run: its job, its table row and its depth offset (m)."""
     tau_s, noise_rad, ap_heading, seed = job
     sc = scenario_dict(Scene("far", distance_m=8.0, sensing={"feature_noise_rad": noise_rad}))
     sc["simulation"]["seed"] = seed
@@ -36,7 +38,7 @@ def one(job: tuple[float, float, bool, int]) -> tuple[tuple[float, float, bool, 
     e120 = float(np.linalg.norm(d[-1]))
     return job, (f"| {'autopilot' if ap_heading else 'target'} | {noise_rad:g} | {tau_s:g} | "
                  f"{seed} | {mean[0]:+.4f} | {mean[2]:+.4f} | {sd[1]:.4f} | {e120:.4f} | "
-                 f"{r.failsafe_monitor or 'none'} |")
+                 f"{r.failsafe_monitor or 'none'} |"), float(mean[0])
 
 
 def main() -> None:
@@ -48,16 +50,16 @@ def main() -> None:
     print("| heading | bearing noise rad | damping_filter_s | seed | depth x mean 60-120 s m "
           "| height z mean m | lateral y std m | error at 120 s m | failsafe |")
     print("|---|---|---|---|---|---|---|---|---|")
-    rows = {}
+    depth: dict[tuple[float, float, bool, int], float] = {}
     with ProcessPoolExecutor(max_workers=a.jobs) as ex:
-        for job, row in ex.map(one, jobs):
-            rows[job] = row
+        for job, row, x_m in ex.map(one, jobs):
+            depth[job] = x_m
             print(row, flush=True)
     print()
     for ap_h in (True, False):
         for noise in ((1e-3, 2e-3) if ap_h else (1e-3,)):
             for tau in (0.0, 0.3):
-                xs = [float(rows[(tau, noise, ap_h, s)].split("|")[5]) for s in seeds]
+                xs = [round(depth[(tau, noise, ap_h, s)], 4) for s in seeds]
                 print(f"heading {'autopilot' if ap_h else 'target'}, noise {noise:g}, "
                       f"damping_filter_s {tau:g}: depth offset mean over seeds "
                       f"{np.mean(xs):+.4f} m")

@@ -93,12 +93,13 @@ def bench_naive(config: str, n: int = 400) -> tuple[float, float]:
 def bench_tick(source: str, n: int = 3000, age_s: float = 0.0) -> tuple[float, float]:
     """The daemon's tick on the realistic controller, vehicle near (-4.5, -2, -4)."""
     from companion.daemon import lawrun
-    from companion.daemon.failsafe import FailsafeParams
+    from companion.daemon.config import DaemonConfig, LinkConfig
     from companion.frames import euler_to_R_WB
 
     cfg = load_controller(os.path.join(REPO, "configs", "realistic.yaml"),
                           {"heading.source": source})
-    sp = lawrun.SessionParams.from_config(cfg, FailsafeParams(), True, 2.0, 0.0, 0.2)
+    # the daemon's own session parameters at its defaults (tracking 10 / 25)
+    sp = lawrun.SessionParams.from_daemon(cfg, DaemonConfig(), LinkConfig().attitude_stale_s)
     rng = np.random.default_rng(0)
     sess = None
     times = []

@@ -1,6 +1,6 @@
 """What the image and the gyro can tell, per scene of issue 11's table (forward camera):
 the lower bound on the features' frame error at 120 s that any estimator has, and the
-lateral and height errors it implies (distance x angle; docs/derivation.md section 8,
+lateral and height errors it implies (distance x angle; docs/derivation.md section 10,
 "The information floor").
 
 **Heading (lateral).** The image fixes the heading through the keystone only (a yaw and
@@ -10,11 +10,12 @@ is ``g sigma_b`` (``g``: ``companion.ibvs.heading.fix_noise_gain`` of the desire
 carried by the gyro, whose white noise (``sigma_g`` per tick of ``dt``) integrates to a
 random walk of ``q = sigma_g^2 dt``, and by the estimate of an unknown constant yaw-rate
 bias (both SITL autopilots show one: ArduCopter 6e-4 rad/s, PX4 SIH up to 2.7e-3 rad/s,
-the session-27 logs' replayed heading filter, ``benchmarks/sitl_tilt_budget.py OUT``). The bound is the time-varying Kalman
-filter's standard deviation at 120 s for that model (heading from an uninformed prior,
-the bias from a prior of ``sigma_b0``; every fix at the set point's noise from t = 0, so
-the bound is optimistic: the approach's fixes are noisier): the best any estimator can
-do with these measurements if the errors are Gaussian.
+the session-27 logs' replayed heading filter, ``benchmarks/sitl_tilt_budget.py OUT``).
+The bound is the time-varying Kalman filter's standard deviation at 120 s for that
+model (heading from an uninformed prior, the bias from a prior of ``sigma_b0``; every fix
+at the set point's noise from t = 0, so the bound is optimistic: the approach's fixes
+are noisier): the best any estimator can do with these measurements if the errors are
+Gaussian.
 
 **Pitch (height).** The autopilot's pitch is off by a constant (the scene's
 ``attitude_bias_deg``, 0.15 deg); the image's pitch fix has the noise ``g_p sigma_b``
@@ -33,15 +34,10 @@ import math
 
 import numpy as np
 
-from companion.ibvs.heading import DesiredView, desired_bearings_W, fix_noise_gain
+from companion.ibvs.heading import fix_noise_gain
 from companion.ibvs.tilt import fix_noise_gains
-from sim_bridge.scenes import (
-    BOUND_120_M,
-    default_scenes,
-    scenario_dict,
-    set_point_W_m,
-    target_marks,
-)
+from sim_bridge.scenes import BOUND_120_M, default_scenes, scenario_dict
+from sim_bridge.simulate import load_scenario
 
 T_S = 120.0
 #: the yaw-rate bias priors: none (known zero: the simulator), ArduCopter SITL's, PX4 SIH's
@@ -86,14 +82,12 @@ def main() -> None:
     for s in default_scenes():
         if s.camera != "forward" or s.marks < 4 or s.name.startswith("forward,"):
             continue
-        d = scenario_dict(s)
-        sens = d["sensing"]
-        sb = float(sens["feature_noise_rad"])
-        f = float(sens["camera_rate_hz"])
-        q = float(sens["gyro_noise_rad_s"]) ** 2 / float(d["controller"]["rate_hz"])
-        view = DesiredView.of(desired_bearings_W(np.array(target_marks(s)),
-                                                 np.array(set_point_W_m(s))),
-                              np.array(d["controller"]["desired"]["normal_W"]))
+        sc = load_scenario(scenario_dict(s))
+        sens = sc.world.sensing
+        sb, f = sens.feature_noise_rad, sens.camera_rate_hz
+        q = sens.gyro_noise_rad_s ** 2 / sc.controller.rate_hz
+        view = sc.session_params().desired_view  # the daemon's own desired image
+        assert view is not None
         g = fix_noise_gain(view)
         gp = fix_noise_gains(view)[1]
         cells = []
@@ -103,7 +97,7 @@ def main() -> None:
             cells.append(f"{math.degrees(sp):.3f} / {s.distance_m * sp:.4f}")
             if b0 == BIAS_PRIORS_RAD_S[1]:
                 sig_y = s.distance_m * sp
-        pb = pitch_bound_rad(gp * sb, math.radians(float(sens["attitude_bias_deg"][1])), f)
+        pb = pitch_bound_rad(gp * sb, math.radians(sens.attitude_bias_deg[1]), f)
         p_exceed = math.erfc(BOUND_120_M / sig_y / math.sqrt(2.0))
         print(f"| {s.name} | {s.distance_m:g} | {g:.1f} | " + " | ".join(cells) +
               f" | {math.degrees(pb):.3f} / {s.distance_m * pb:.4f} | {p_exceed:.2f} |")

@@ -28,8 +28,6 @@ import yaml
 
 from companion.config import TuningConfig, load_controller
 from companion.configtools import ConfigError, load_yaml
-from companion.daemon.failsafe import FailsafeParams
-from companion.daemon.lawrun import SessionParams
 from companion.ibvs.normalise import M3_at_set_point
 from sim_bridge.scenes import (
     BOUND_60_M,
@@ -40,6 +38,7 @@ from sim_bridge.scenes import (
     SceneResult,
     fly_many,
 )
+from sim_bridge.simulate import load_scenario
 
 WORLD = ("vehicle", "target", "initial", "sensing", "wind")
 
@@ -150,9 +149,9 @@ def tune(config: str, duration_s: float = 120.0, jobs: int = 1,
     tun = load_controller(raw).tuning or TuningConfig()
     d = _scene(raw, tun)
     d.setdefault("simulation", {})["duration_s"] = duration_s
-    ctl = load_controller(d)
-    sp = SessionParams.from_config(ctl, FailsafeParams(**(d.get("daemon") or {}).get(
-        "failsafe", {})), True, 2.0, 0.0, 0.2)
+    scen = load_scenario(d)
+    ctl = scen.controller
+    sp = scen.session_params()  # the daemon's, as the checks fly it
     fs, hg = sp.failsafe, sp.heading_gains
     heading = "the autopilot's" if hg is None else \
         f"k_p = {hg.correction_gain_1_s:.4g} 1/s, k_i = {hg.bias_gain_1_s2:.4g} 1/s^2"

@@ -17,6 +17,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.config import ControllerConfig
 from companion.daemon import lawrun
 from companion.daemon.failsafe import FailsafeParams
 from companion.frames import R_WB_to_euler, rot_x, rot_y, rot_z
@@ -40,6 +41,15 @@ class LoopResult:
         return np.linalg.norm(self.p_W_m - np.asarray(xi_star_W_m), axis=1)
 
 
+def session_params(controller: ControllerConfig, failsafe: FailsafeParams | None = None
+                   ) -> lawrun.SessionParams:
+    """The session parameters the tests fly: ``controller``, ``failsafe`` (default
+    thresholds when None), attitude tracking on at 2 1/s with no integral, the link's
+    0.2 s of ATTITUDE staleness."""
+    return lawrun.SessionParams.from_config(controller, failsafe or FailsafeParams(), True,
+                                            2.0, 0.0, 0.2)
+
+
 def _noisy(p: Array, std: float, rng: np.random.Generator) -> Array:
     if std <= 0.0:
         return p
@@ -60,7 +70,7 @@ def fly(sc: Scenario, duration_s: float, yaw_bias_deg: float = 0.0,
     b = np.radians(sens.attitude_bias_deg)
     R_yaw = rot_z(np.radians(yaw_bias_deg))
     R_rp = rot_y(float(b[1])) @ rot_x(float(b[0]))
-    sp = lawrun.SessionParams.from_config(c, FailsafeParams(), True, 2.0, 0.0, 0.2)
+    sp = session_params(c)
     marks = w.target.marks_W_m
     ps = plant.initial_state(np.asarray(w.initial.p_W_m, dtype=float), w.initial.R_WB,
                              np.asarray(w.initial.v_W_m_s), params=vp)

@@ -13,10 +13,9 @@ import pytest
 
 from companion.configtools import ConfigError, load_yaml
 from companion.daemon import lawrun
-from companion.daemon.failsafe import FailsafeParams
 from companion.frames import R_WB_to_euler, euler_to_R_WB
 from sim_bridge.simulate import load_scenario
-from tests.lawrun_loop import fly
+from tests.lawrun_loop import fly, session_params
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
 REALISTIC = ROOT / "configs" / "realistic.yaml"
@@ -24,7 +23,7 @@ REALISTIC = ROOT / "configs" / "realistic.yaml"
 
 def _params(source: str) -> lawrun.SessionParams:
     sc = load_scenario(REALISTIC, {"heading.source": source})
-    return lawrun.SessionParams.from_config(sc.controller, FailsafeParams(), True, 2.0, 0.0, 0.2)
+    return session_params(sc.controller)
 
 
 def _inputs(sp: lawrun.SessionParams, yaw_of, n: int = 120) -> list[lawrun.TickInput]:
@@ -153,7 +152,7 @@ def test_heading_configuration_is_validated_and_old_logs_replay_with_the_autopil
         load_scenario(REALISTIC, {"desired.b_star_W": [3.9, 0.0, 1.0]})
     with pytest.raises(ConfigError, match="bias_gain_1_s2"):
         load_scenario(REALISTIC, {"heading.bias_gain_1_s2": 1.0})
-    sp = lawrun.SessionParams.from_config(sc.controller, FailsafeParams(), True, 2.0, 0.0, 0.2)
+    sp = session_params(sc.controller)
     text = lawrun.params_json(sp, 0.2)
     assert lawrun.params_from_json(text, "x").controller.heading.source == "target"
     import json

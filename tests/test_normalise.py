@@ -11,13 +11,13 @@ import pytest
 from companion.config import load_controller
 from companion.configtools import ConfigError, load_yaml
 from companion.daemon.failsafe import FailsafeParams
-from companion.daemon.lawrun import SessionParams
 from companion.ibvs.backstepping import law_terms
 from companion.ibvs.features import bearings_from_points, compute_features, image_length_scale
 from companion.ibvs.normalise import M3_at_set_point, linear_closed_loop
 from companion.ibvs.observer import FilterState, gain_matrices
 from sim_bridge.scenes import REALISTIC, Scene, default_scenes, scenario_dict
 from tests.ibvs_fixtures import central_diff
+from tests.lawrun_loop import session_params
 
 SCENES = {s.name: s for s in default_scenes()}
 FAR = Scene("forward 1 m square, set point 8 m", distance_m=8.0)
@@ -140,15 +140,14 @@ def test_monitor_thresholds_follow_the_desired_image_and_raw_gains_keep_raw_ones
     got = {}
     for name, sc in (("realistic", SCENES["realistic.yaml as shipped (1 m, 3 m, hover +1 %)"]),
                      ("far", FAR)):
-        f = SessionParams.from_config(_controller(sc), fp, True, 2.0, 0.0, 0.2).failsafe
+        f = session_params(_controller(sc), fp).failsafe
         got[name] = (f.delta1_max, f.sigma_min, f.sigma_min_floor)
     assert got["realistic"] == pytest.approx((2.5020, 0.14861, 0.080327), abs=1e-4)
     assert got["far"] == pytest.approx((2.6196, 0.047679, 0.025772), abs=1e-4)
-    raw = SessionParams.from_config(_controller(FAR, raw=True), fp, True, 2.0, 0.0, 0.2).failsafe
+    raw = session_params(_controller(FAR, raw=True), fp).failsafe
     assert (raw.sigma_min, raw.delta1_max, raw.sigma_min_floor) == (0.15, 2.5, None)
     assert raw.for_session(0.01) == raw
-    fixed = SessionParams.from_config(_controller(FAR), FailsafeParams(sigma_min=0.05), True,
-                                      2.0, 0.0, 0.2).failsafe
+    fixed = session_params(_controller(FAR), FailsafeParams(sigma_min=0.05)).failsafe
     assert fixed.for_session(0.01).sigma_min == 0.05
 
 
@@ -158,7 +157,7 @@ def test_the_q_bound_of_a_session_follows_its_engage_image() -> None:
     engaged 5.8 m behind (0.117) it is 0.093; at the set point the cap 0.149; a start
     whose image is below the floor 0.080 is below its own bound (refused at engage)."""
     c = _controller(SCENES["realistic.yaml as shipped (1 m, 3 m, hover +1 %)"])
-    fp = SessionParams.from_config(c, FailsafeParams(), True, 2.0, 0.0, 0.2).failsafe
+    fp = session_params(c).failsafe
     assert fp.for_session(0.184).sigma_min == pytest.approx(0.1472)
     assert fp.for_session(0.117).sigma_min == pytest.approx(0.0936)
     assert fp.for_session(0.4016).sigma_min == pytest.approx(0.14861, abs=1e-5)

@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 from companion.daemon import lawrun
-from companion.daemon.failsafe import FailsafeParams
 from companion.frames import R_WB_to_euler, euler_to_R_WB
 from companion.ibvs.fix_noise import PRIOR_DIFFS
 from companion.ibvs.heading import DesiredView, desired_bearings_W
@@ -25,6 +24,7 @@ from companion.ibvs.tilt import (
     tilt_update,
 )
 from sim_bridge.simulate import load_scenario
+from tests.lawrun_loop import session_params
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
 REALISTIC = ROOT / "configs" / "realistic.yaml"
@@ -173,7 +173,7 @@ def _tick(sp: lawrun.SessionParams, sess: lawrun.Session | None, inp: lawrun.Tic
 def _params(tilt_gain: float | None) -> lawrun.SessionParams:
     sc = load_scenario(REALISTIC, {} if tilt_gain is None else
                        {"heading.tilt_gain_1_s": tilt_gain})
-    return lawrun.SessionParams.from_config(sc.controller, FailsafeParams(), True, 2.0, 0.0, 0.2)
+    return session_params(sc.controller)
 
 
 def test_the_frames_tilt_follows_the_target_not_a_biased_autopilot() -> None:

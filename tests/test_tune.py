@@ -11,9 +11,9 @@ import pytest
 from companion.cli import main
 from companion.config import load_controller
 from companion.daemon.failsafe import FailsafeParams
-from companion.daemon.lawrun import SessionParams
 from sim_bridge.scenes import REALISTIC
 from sim_bridge.tune import CHECKS
+from tests.lawrun_loop import session_params
 
 PX4 = os.path.join(os.path.dirname(REALISTIC), "daemon", "emulator_px4.yaml")
 
@@ -42,8 +42,8 @@ def test_tune_writes_the_checked_design_explicitly(tmp_path) -> None:
     import yaml
 
     fs = yaml.safe_load(text)["daemon"]["failsafe"]
-    sp = SessionParams.from_config(tuned, FailsafeParams(**fs), True, 2.0, 0.0, 0.2)
-    ref = SessionParams.from_config(designed, FailsafeParams(), True, 2.0, 0.0, 0.2)
+    sp = session_params(tuned, FailsafeParams(**fs))
+    ref = session_params(designed)
     for lam in (0.07, 0.117, 0.184, 0.4):  # the same per-session Q bound
         assert sp.failsafe.for_session(lam).sigma_min == pytest.approx(
             ref.failsafe.for_session(lam).sigma_min)

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from companion.daemon import lawrun
-from companion.daemon.failsafe import FailsafeParams
 from companion.ibvs.tilt import AttitudeFix, TiltParams, TiltState, noise_rule, tilt_update
 from companion.ibvs.wander import Wander, WanderParams
 from sim_bridge.simulate import load_scenario
+from tests.lawrun_loop import session_params
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
 FPS = 30.0
@@ -135,8 +135,7 @@ def test_a_log_from_before_the_wander_replays_with_the_noise_rule() -> None:
     """The config record keeps ``tilt_wander_adaptive``; a record without it (session
     26's) is read with the noise rule alone, as it flew, so its replay is exact."""
     sc = load_scenario(ROOT / "configs" / "realistic.yaml")
-    sp = lawrun.SessionParams.from_config(sc.controller, FailsafeParams(), True, 2.0, 0.0,
-                                          0.2)
+    sp = session_params(sc.controller)
     assert sp.heading_gains is not None and sp.heading_gains.tilt is not None
     assert sp.heading_gains.tilt.wander is not None
     text = lawrun.params_json(sp, 0.2)

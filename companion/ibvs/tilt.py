@@ -154,18 +154,23 @@ class TiltState:
         a sharp camera) is corrected at ``k_max``. With ``p.wander``, the gain the
         estimator's measured wander asks for (companion.ibvs.wander) where it is
         larger, up to the wander's own ``k_max min(1, noise_ref^2 / var)``."""
-        v = self.noise.var_rad2
-        k = (noise_rule(p.gain_max_1_s, p.noise_ref_rad, v[0]),
-             noise_rule(p.gain_max_1_s, p.noise_ref_rad, v[1]))
-        w = p.wander
-        if w is None or self.wander is None:
-            return k
-        # the estimator's measured wander raises the gain, up to the wander's own noise
-        # rule (a noisy axis' fix errors follow the pose and pass for wander:
-        # companion.ibvs.wander)
-        kw = self.wander.gains_1_s(w, v)
-        return (max(k[0], min(kw[0], noise_rule(w.gain_max_1_s, w.noise_ref_rad, v[0]))),
-                max(k[1], min(kw[1], noise_rule(w.gain_max_1_s, w.noise_ref_rad, v[1]))))
+        return _gains_1_s(self.noise, self.wander, p)
+
+
+def _gains_1_s(noise: FixNoise, wd: Wander | None, p: TiltParams) -> tuple[float, float]:
+    """:meth:`TiltState.gains_1_s` of a state with this noise estimate and wander."""
+    v = noise.var_rad2
+    k = (noise_rule(p.gain_max_1_s, p.noise_ref_rad, v[0]),
+         noise_rule(p.gain_max_1_s, p.noise_ref_rad, v[1]))
+    w = p.wander
+    if w is None or wd is None:
+        return k
+    # the estimator's measured wander raises the gain, up to the wander's own noise
+    # rule (a noisy axis' fix errors follow the pose and pass for wander:
+    # companion.ibvs.wander)
+    kw = wd.gains_1_s(w, v)
+    return (max(k[0], min(kw[0], noise_rule(w.gain_max_1_s, w.noise_ref_rad, v[0]))),
+            max(k[1], min(kw[1], noise_rule(w.gain_max_1_s, w.noise_ref_rad, v[1]))))
 
 
 def noise_rule(k_max_1_s: float, noise_ref_rad: float, var_rad2: float) -> float:
@@ -181,21 +186,21 @@ def tilt_update(s: TiltState, dt_s: float, fix: AttitudeFix, roll_rad: float,
     constant ``noise_window_s``). An unusable fix, or one whose offset exceeds ``max_offset_rad``
     on either axis (a mismatch, not an estimator error), leaves the offsets as they
     are, with the reason."""
-    wd = None if s.wander is None else s.wander.tick(dt_s)
-    if not fix.ok:
-        return replace(s, reason=fix.reason, wander=wd)
-    e = (wrap(fix.roll_rad - roll_rad), wrap(fix.pitch_rad - pitch_rad))
-    if max(abs(e[0]), abs(e[1])) > p.max_offset_rad:
-        return replace(s, wander=wd, reason=(
+    e = (wrap(fix.roll_rad - roll_rad), wrap(fix.pitch_rad - pitch_rad)) if fix.ok else None
+    if e is None or max(abs(e[0]), abs(e[1])) > p.max_offset_rad:
+        reason = fix.reason if e is None else (
             f"the image's tilt is {math.degrees(e[0]):.1f} / {math.degrees(e[1]):.1f} deg "
             f"(roll / pitch) off the autopilot's, beyond "
-            f"{math.degrees(p.max_offset_rad):.1f} deg"))
+            f"{math.degrees(p.max_offset_rad):.1f} deg")
+        # only the time passes for the wander's blocks
+        return replace(s, reason=reason,
+                       wander=None if s.wander is None else s.wander.tick(dt_s))
     dt = max(0.0, dt_s)
     noise = s.noise.update(e, dt, p.noise_window_s, new_frame)
     wd = s.wander
     if p.wander is not None and wd is not None:
         wd = wd.update(dt, e, new_frame, noise.var_rad2, p.wander)
-    k = TiltState(s.offset_rad, noise, "", wd).gains_1_s(p)
+    k = _gains_1_s(noise, wd, p)
     o = s.offset_rad
     return TiltState((o[0] + min(1.0, k[0] * dt) * (e[0] - o[0]),
                       o[1] + min(1.0, k[1] * dt) * (e[1] - o[1])), noise, "", wd)
