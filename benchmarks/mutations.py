@@ -53,6 +53,7 @@ T_HDG = ["tests/test_heading.py", "tests/test_scene_defaults.py"]
 HK = "companion/ibvs/heading_kernels.py"
 TILT = "companion/ibvs/tilt.py"
 T_TILT = ["tests/test_tilt.py"]
+T_TSTART = ["tests/test_tilt_start.py"]
 WANDER = "companion/ibvs/wander.py"
 T_WANDER = ["tests/test_wander.py"]
 T_TRACK = ["tests/test_daemon_states.py"]
@@ -250,6 +251,21 @@ MUTATIONS: list[Mutation] = [
     _m("tilt: the limit on the offset removed", TILT,
        "    if e is None or max(abs(e[0]), abs(e[1])) > p.max_offset_rad:",
        "    if e is None:", T_TILT),
+    # --- the tilt filter's information-weighted start (companion.ibvs.tilt)
+    _m("tilt start: the prior's weight not taken", TILT,
+       "            K[i] = max(K[i], P[i] / (P[i] + r[i]))", "            K[i] = K[i]",
+       T_TSTART),
+    _m("tilt start: the variance not reduced by the fix", TILT,
+       "        P = ((1.0 - K[0]) ** 2 * P[0] + K[0] ** 2 * r[0],",
+       "        P = (P[0] + 0.0 * r[0],", T_TSTART),
+    _m("tilt start: a frame seen again counted as new information", TILT,
+       "    if p.prior_offset_var_rad2 > 0.0 and new_frame:",
+       "    if p.prior_offset_var_rad2 > 0.0:", T_TSTART),
+    _m("tilt start: the configured prior not passed", "companion/config.py",
+       "            wander, math.radians(self.tilt_offset_prior_deg) ** 2))",
+       "            wander))", T_TSTART),
+    _m("tilt start: an old log replayed with the start on", LR,
+       '    hd.setdefault("tilt_offset_prior_deg", 0.0)', "    pass", T_TSTART),
     _m("tilt: the match ignored (marks in the image's order)", LR,
        "np.asarray(inp.p_B)[list(fix.match)]", "np.asarray(inp.p_B)", T_TILT),
     _m("heading: the gains not following the estimated fix noise", HDG,

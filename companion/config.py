@@ -190,8 +190,11 @@ class HeadingConfig:
     (tilt_wander_noise_ref_deg / sigma)^2)``, for the axis' per-fix noise ``sigma``,
     estimated in flight over ``noise_window_s`` (the prior: the view's noise gain,
     ``companion.ibvs.tilt.fix_noise_gains``, times ``prior_bearing_noise_rad``);
-    ``tilt_gain_1_s: 0`` keeps the autopilot's roll and pitch. A fix more than
-    ``max_tilt_offset_deg`` off the autopilot's tilt is not used."""
+    ``tilt_gain_1_s: 0`` keeps the autopilot's roll and pitch. Each axis' fix is weighted
+    at least as a Kalman filter of a constant offset would weigh it, from the prior std
+    ``tilt_offset_prior_deg`` (the autopilot's level error and the camera mount's; 0:
+    the gains alone). A fix more than ``max_tilt_offset_deg`` off the autopilot's tilt
+    is not used."""
 
     source: str = "target"
     correction_gain_1_s: float = 0.2
@@ -217,6 +220,9 @@ class HeadingConfig:
     tilt_wander_block_s: float = 1.0
     tilt_wander_window_s: float = 20.0
     tilt_wander_prior_deg2_s: float = 0.01
+    # the information-weighted start: the prior std of a constant tilt offset (the
+    # autopilot's level error); 0: the gains alone (session 28)
+    tilt_offset_prior_deg: float = 1.0
     max_tilt_offset_deg: float = 10.0
 
     def __post_init__(self) -> None:
@@ -256,6 +262,8 @@ class HeadingConfig:
             raise ValueError("prior_bearing_noise_rad must be in (0, 0.1]")
         if not self.correction_gain_1_s <= self.correction_gain_max_1_s <= 10.0:
             raise ValueError("correction_gain_max_1_s must be in [correction_gain_1_s, 10]")
+        if not 0.0 <= self.tilt_offset_prior_deg <= 10.0:
+            raise ValueError("tilt_offset_prior_deg must be in [0, 10] (0: the gains alone)")
         if not 0.0 < self.max_tilt_offset_deg <= 30.0:
             raise ValueError("max_tilt_offset_deg must be in (0, 30]")
 
@@ -285,7 +293,7 @@ class HeadingConfig:
         return replace(g, tilt=TiltParams(
             self.tilt_gain_1_s, math.radians(self.tilt_noise_ref_deg), self.noise_window_s,
             math.radians(self.max_tilt_offset_deg), ((sb * gr) ** 2, (sb * gp) ** 2),
-            wander))
+            wander, math.radians(self.tilt_offset_prior_deg) ** 2))
 
 
 @dataclass(frozen=True)

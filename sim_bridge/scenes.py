@@ -305,10 +305,23 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--only", default="", help="the rows whose name contains this")
     ap.add_argument("--design", action="store_true",
                     help="the heading filter's design rows instead of the issue's table")
+    ap.add_argument("--attitude-bias-deg", default="",
+                    help="ROLL,PITCH,YAW: the autopilot's attitude error (its level and "
+                    "the camera mount's) instead of configs/realistic.yaml's")
     a = ap.parse_args(argv)
     scenes = [s for s in (design_scenes() if a.design else default_scenes())
               if a.only in s.name]
-    res = fly_scenes(scenes, a.jobs, progress=lambda m: print(m, file=sys.stderr, flush=True),
+    base = None
+    if a.attitude_bias_deg:
+        bias = [float(x) for x in a.attitude_bias_deg.split(",")]
+        if len(bias) != 3:
+            ap.error(f"--attitude-bias-deg needs ROLL,PITCH,YAW, got {a.attitude_bias_deg!r}")
+        base = load_yaml(REALISTIC)
+        base["sensing"]["attitude_bias_deg"] = bias
+    res = fly_scenes(scenes, a.jobs, base,
+                     progress=lambda m: print(m, file=sys.stderr, flush=True),
                      seeds=parse_seeds(a.seeds))
+    if base is not None:
+        print(f"sensing.attitude_bias_deg: {base['sensing']['attitude_bias_deg']}")
     print(table(res))
     return 0 if all(r.passed for r in res) else 1

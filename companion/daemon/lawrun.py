@@ -359,6 +359,8 @@ def params_from_json(text: str, src: str, overrides: dict[str, Any] | None = Non
     hd.setdefault("tilt_gain_1_s", 0.0)
     # and one from before the tilt's gain from the estimator's wander with the noise rule
     hd.setdefault("tilt_wander_adaptive", False)
+    # and one from before the tilt's information-weighted start with the gains alone
+    hd.setdefault("tilt_offset_prior_deg", 0.0)
     ctl_raw["heading"] = hd
     # and one from before the damping's low-passed M3 with this step's
     ctl_raw.setdefault("damping_filter_s", 0.0)

@@ -39,6 +39,17 @@ carries the fast part (its gyro), the image the slow part: a complementary filte
 the heading's. The error of a constant offset decays as ``exp(-k t)``, independent of
 the vehicle's translation, the observer and the law.
 
+**Information-weighted start.** A weak axis' noise rule is slow (a forward camera's
+pitch at 8 m: 0.007 1/s), so a constant offset (the autopilot's level error, the camera
+mount's: a degree is common) would stay for minutes. Each axis therefore also carries
+``P``, the variance of its offset as an estimate of a constant, from the prior
+``prior_offset_var_rad2``: a new frame's fix is weighted by the larger of the rule's
+``k dt`` and the Kalman gain ``P / (P + r)`` (``r`` the fix's estimated noise), and ``P``
+follows the gain taken (Joseph form ``(1 - K)^2 P + K^2 r``). Where the rule's gain is
+the smaller, the offset is the inverse-variance weighted mean of the fixes and the prior
+(the filter's floor); it falls to the rule's gain once that is the larger (a sharp axis
+within a second). A frame seen again adds no information and leaves ``P``.
+
 Pure: no I/O, no clocks.
 """
 
@@ -129,6 +140,10 @@ class TiltParams:
     # the gains from the estimator's measured wander (companion.ibvs.wander); None: the
     # noise rule ``gain_max min(1, noise_ref^2 / var)`` (logs from before session 27)
     wander: WanderParams | None = None
+    # the prior variance of a constant offset (the autopilot's level error and the
+    # camera mount's, rad^2) of the information-weighted start (:func:`tilt_update`); 0:
+    # the gains alone (logs from before session 29)
+    prior_offset_var_rad2: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -141,11 +156,15 @@ class TiltState:
     noise: FixNoise
     reason: str = ""
     wander: Wander | None = None  # with TiltParams.wander
+    # each axis' variance of the offsets as an estimate of a constant offset (the
+    # information-weighted start, TiltParams.prior_offset_var_rad2)
+    offset_var_rad2: tuple[float, float] = (0.0, 0.0)
 
     @staticmethod
     def start(p: TiltParams) -> TiltState:
+        v = p.prior_offset_var_rad2
         return TiltState((0.0, 0.0), FixNoise(p.prior_var_rad2), "",
-                         None if p.wander is None else Wander.start(p.wander))
+                         None if p.wander is None else Wander.start(p.wander), (v, v))
 
     def gains_1_s(self, p: TiltParams) -> tuple[float, float]:
         """Per axis ``k_max min(1, noise_ref^2 / var)``: the filtered offset's noise is
@@ -201,6 +220,15 @@ def tilt_update(s: TiltState, dt_s: float, fix: AttitudeFix, roll_rad: float,
     if p.wander is not None and wd is not None:
         wd = wd.update(dt, e, new_frame, noise.var_rad2, p.wander)
     k = _gains_1_s(noise, wd, p)
-    o = s.offset_rad
-    return TiltState((o[0] + min(1.0, k[0] * dt) * (e[0] - o[0]),
-                      o[1] + min(1.0, k[1] * dt) * (e[1] - o[1])), noise, "", wd)
+    o, P = s.offset_rad, s.offset_var_rad2
+    K = [min(1.0, k[0] * dt), min(1.0, k[1] * dt)]
+    if p.prior_offset_var_rad2 > 0.0 and new_frame:
+        # the information-weighted start: a constant offset's Kalman gain P / (P + r)
+        # where it is the larger, r the fix's noise; P after the gain taken (Joseph)
+        r = noise.var_rad2
+        for i in (0, 1):
+            K[i] = max(K[i], P[i] / (P[i] + r[i]))
+        P = ((1.0 - K[0]) ** 2 * P[0] + K[0] ** 2 * r[0],
+             (1.0 - K[1]) ** 2 * P[1] + K[1] ** 2 * r[1])
+    return TiltState((o[0] + K[0] * (e[0] - o[0]), o[1] + K[1] * (e[1] - o[1])), noise,
+                     "", wd, P)
