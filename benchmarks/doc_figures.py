@@ -72,6 +72,15 @@ FIGS: tuple[Figure, ...] = (
     Figure("bench_scenes", _py("benchmarks/bench_scenes.py", "--jobs", "2", "--seeds", "0,1,2"),
            "README.md (issue 11's scene table), docs/derivation.md section 10, "
            "companion/daemon/sink.py (the fastest intended sink)"),
+    Figure("bench_scenes_level", _py("benchmarks/bench_scenes.py", "--jobs", "2", "--seeds",
+                                     "0,1,2", "--attitude-bias-deg", "1,1,0"),
+           "docs/derivation.md sections 8 and 10 (the table with a 1 deg level or mount "
+           "error)"),
+    Figure("bench_scenes_level_off", _py("benchmarks/bench_scenes.py", "--jobs", "2",
+                                         "--seeds", "0,1,2", "--attitude-bias-deg", "1,1,0",
+                                         "--set", "heading.tilt_offset_prior_deg=0"),
+           "docs/derivation.md sections 8 and 10 (the same without the tilt's "
+           "information-weighted start: session 28's filter)"),
     Figure("bench_damping", _py("benchmarks/bench_damping.py", "--jobs", "2"),
            "docs/derivation.md section 13 (the nonlinear damping's noise bias)"),
     Figure("heading_floor", _py("benchmarks/heading_floor.py"),

@@ -31,10 +31,11 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
+import yaml
 
 from companion.configtools import load_yaml
 from sim_bridge.sim_metrics import position_error
@@ -308,8 +309,18 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--attitude-bias-deg", default="",
                     help="ROLL,PITCH,YAW: the autopilot's attitude error (its level and "
                     "the camera mount's) instead of configs/realistic.yaml's")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a dotted controller key for every row (YAML value), e.g. "
+                    "heading.tilt_offset_prior_deg=0")
     a = ap.parse_args(argv)
-    scenes = [s for s in (design_scenes() if a.design else default_scenes())
+    extra: dict[str, Any] = {}
+    for kv in a.set:
+        key, sep, val = kv.partition("=")
+        if not sep or not key:
+            ap.error(f"--set needs KEY=VALUE, got {kv!r}")
+        extra[key] = yaml.safe_load(val)
+    scenes = [replace(s, overrides={**s.overrides, **extra})
+              for s in (design_scenes() if a.design else default_scenes())
               if a.only in s.name]
     base = None
     if a.attitude_bias_deg:
@@ -323,5 +334,7 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
                      seeds=parse_seeds(a.seeds))
     if base is not None:
         print(f"sensing.attitude_bias_deg: {base['sensing']['attitude_bias_deg']}")
+    for key, val in extra.items():
+        print(f"controller.{key}: {val}")
     print(table(res))
     return 0 if all(r.passed for r in res) else 1
