@@ -81,6 +81,17 @@ FIGS: tuple[Figure, ...] = (
                                          "--set", "heading.tilt_offset_prior_deg=0"),
            "docs/derivation.md sections 8 and 10 (the same without the tilt's "
            "information-weighted start: session 28's filter)"),
+    Figure("bench_scenes_far12", _py("benchmarks/bench_scenes.py", "--jobs", "2", "--seeds",
+                                     ",".join(str(i) for i in range(12)), "--only",
+                                     "set point 8 m", "--only", "0.3 m square, set point 3 m"),
+           "docs/derivation.md section 10 (the far scenes' misses over 12 seeds, against "
+           "the information floor)"),
+    Figure("bench_scenes_far12_off", _py("benchmarks/bench_scenes.py", "--jobs", "2",
+                                         "--seeds", ",".join(str(i) for i in range(12)),
+                                         "--only", "set point 8 m", "--only",
+                                         "0.3 m square, set point 3 m", "--set",
+                                         "heading.tilt_offset_prior_deg=0"),
+           "docs/derivation.md section 10 (the same without the tilt's start)"),
     Figure("bench_damping", _py("benchmarks/bench_damping.py", "--jobs", "2"),
            "docs/derivation.md section 13 (the nonlinear damping's noise bias)"),
     Figure("heading_floor", _py("benchmarks/heading_floor.py"),

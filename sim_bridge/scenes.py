@@ -299,11 +299,12 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def bench_main(argv: Sequence[str] | None = None) -> int:
-    """``benchmarks/bench_scenes.py [--jobs N] [--only SUBSTRING] [--seeds 0,1,2]
+    """``benchmarks/bench_scenes.py [--jobs N] [--only SUBSTRING ...] [--seeds 0,1,2]
     [--design]``: fly
     the table and print it (progress on stderr; the shipped table is seed 0)."""
     ap = seeds_jobs_parser(__doc__.splitlines()[0], "0", 1)
-    ap.add_argument("--only", default="", help="the rows whose name contains this")
+    ap.add_argument("--only", action="append", default=[],
+                    help="the rows whose name contains this (repeated: any of them)")
     ap.add_argument("--design", action="store_true",
                     help="the heading filter's design rows instead of the issue's table")
     ap.add_argument("--attitude-bias-deg", default="",
@@ -321,7 +322,7 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
         extra[key] = yaml.safe_load(val)
     scenes = [replace(s, overrides={**s.overrides, **extra})
               for s in (design_scenes() if a.design else default_scenes())
-              if a.only in s.name]
+              if not a.only or any(o in s.name for o in a.only)]
     base = None
     if a.attitude_bias_deg:
         bias = [float(x) for x in a.attitude_bias_deg.split(",")]

@@ -179,8 +179,9 @@ def _params(tilt_gain: float | None) -> lawrun.SessionParams:
 def test_the_frames_tilt_follows_the_target_not_a_biased_autopilot() -> None:
     """The realistic scene's view, a still vehicle at the set point whose autopilot
     reports roll 1 deg and pitch 0.5 deg off the truth, the marks out of the view's
-    order: the frame's offsets follow each axis' first-order filter from 0, at the
-    shipped defaults. The gains start at the prior's (roll ``10 (0.05 deg / (2.18 x 1e-3
+    order: the frame's offsets follow each axis' filter from 0, at the shipped defaults
+    (the rule's first-order gain, or the information-weighted start's where larger:
+    tests/test_tilt_start.py). The gains start at the prior's (roll ``10 (0.05 deg / (2.18 x 1e-3
     rad))^2`` = 1.6 1/s, pitch 0.02 1/s) and rise as the fixes show their scatter (1e-4
     rad of bearing noise: 0.013 / 0.11 deg per fix; the prior's weight falls as
     ``3 / (n + 3)``, so roll is at k_max 10 1/s within a second and pitch passes 1 1/s
