@@ -325,11 +325,20 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
               if not a.only or any(o in s.name for o in a.only)]
     base = None
     if a.attitude_bias_deg:
-        bias = [float(x) for x in a.attitude_bias_deg.split(",")]
-        if len(bias) != 3:
-            ap.error(f"--attitude-bias-deg needs ROLL,PITCH,YAW, got {a.attitude_bias_deg!r}")
+        try:
+            bias = [float(x) for x in a.attitude_bias_deg.split(",")]
+        except ValueError:
+            bias = []
+        if len(bias) != 3 or not all(math.isfinite(x) for x in bias):
+            ap.error(f"--attitude-bias-deg needs ROLL,PITCH,YAW in degrees, got "
+                     f"{a.attitude_bias_deg!r}")
         base = load_yaml(REALISTIC)
         base["sensing"]["attitude_bias_deg"] = bias
+    if scenes:  # a wrong key or value is refused by name before any row flies
+        try:
+            load_scenario(scenario_dict(scenes[0], base), scenes[0].overrides or None)
+        except ValueError as exc:
+            ap.error(str(exc))
     res = fly_scenes(scenes, a.jobs, base,
                      progress=lambda m: print(m, file=sys.stderr, flush=True),
                      seeds=parse_seeds(a.seeds))
