@@ -89,8 +89,14 @@ def test_the_heading_offset_is_logged_and_the_frame_keeps_roll_and_pitch() -> No
     inputs = _inputs(sp, lambda k, y: y + math.radians(10.0), n=3)
     f = lawrun.features(inputs[0], sp, None)
     assert abs(math.degrees(f.heading_offset_rad) + 10.0) < 0.5  # estimate - autopilot
+    # the frame's roll and pitch are the autopilot's plus the tilt filter's offsets
+    # (companion.ibvs.tilt: its information-weighted start fuses this first fix too);
+    # the heading adds nothing to them
+    assert f.heading is not None
+    off = f.heading.tilt_offset_rad
     r, p, _ = R_WB_to_euler(f.R_WB)
-    assert abs(r - inputs[0].rpy_rad[0]) < 1e-12 and abs(p - inputs[0].rpy_rad[1]) < 1e-12
+    assert abs(r - inputs[0].rpy_rad[0] - off[0]) < 1e-12
+    assert abs(p - inputs[0].rpy_rad[1] - off[1]) < 1e-12
 
 
 @pytest.fixture(scope="module")
