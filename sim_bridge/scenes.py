@@ -309,7 +309,7 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
                     help="the heading filter's design rows instead of the issue's table")
     ap.add_argument("--attitude-bias-deg", default="",
                     help="ROLL,PITCH,YAW: the autopilot's attitude error (its level and "
-                    "the camera mount's) instead of configs/realistic.yaml's")
+                    "the camera mount's) for every row, instead of configs/realistic.yaml's")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a dotted controller key for every row (YAML value), e.g. "
                     "heading.tilt_offset_prior_deg=0")
@@ -320,10 +320,7 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
         if not sep or not key:
             ap.error(f"--set needs KEY=VALUE, got {kv!r}")
         extra[key] = yaml.safe_load(val)
-    scenes = [replace(s, overrides={**s.overrides, **extra})
-              for s in (design_scenes() if a.design else default_scenes())
-              if not a.only or any(o in s.name for o in a.only)]
-    base = None
+    sensing: dict[str, Any] = {}
     if a.attitude_bias_deg:
         try:
             bias = [float(x) for x in a.attitude_bias_deg.split(",")]
@@ -332,18 +329,20 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
         if len(bias) != 3 or not all(math.isfinite(x) for x in bias):
             ap.error(f"--attitude-bias-deg needs ROLL,PITCH,YAW in degrees, got "
                      f"{a.attitude_bias_deg!r}")
-        base = load_yaml(REALISTIC)
-        base["sensing"]["attitude_bias_deg"] = bias
+        sensing["attitude_bias_deg"] = bias
+    # the options ride on each row's own overrides and sensing (Scene)
+    scenes = [replace(s, overrides={**s.overrides, **extra}, sensing={**s.sensing, **sensing})
+              for s in (design_scenes() if a.design else default_scenes())
+              if not a.only or any(o in s.name for o in a.only)]
     if scenes:  # a wrong key or value is refused by name before any row flies
         try:
-            load_scenario(scenario_dict(scenes[0], base), scenes[0].overrides or None)
+            load_scenario(scenario_dict(scenes[0]), scenes[0].overrides or None)
         except ValueError as exc:
             ap.error(str(exc))
-    res = fly_scenes(scenes, a.jobs, base,
-                     progress=lambda m: print(m, file=sys.stderr, flush=True),
+    res = fly_scenes(scenes, a.jobs, progress=lambda m: print(m, file=sys.stderr, flush=True),
                      seeds=parse_seeds(a.seeds))
-    if base is not None:
-        print(f"sensing.attitude_bias_deg: {base['sensing']['attitude_bias_deg']}")
+    for key, val in sensing.items():
+        print(f"sensing.{key}: {val}")
     for key, val in extra.items():
         print(f"controller.{key}: {val}")
     print(table(res))

@@ -16,7 +16,7 @@ import pytest
 from companion.config import HeadingConfig
 from companion.daemon import lawrun
 from companion.ibvs.fix_noise import FixNoise
-from companion.ibvs.tilt import AttitudeFix, TiltParams, TiltState, _gains_1_s, tilt_update
+from companion.ibvs.tilt import AttitudeFix, TiltParams, TiltState, tilt_update
 from sim_bridge.scenes import BOUND_120_M, Scene, fly, scenario_dict
 from tests.lawrun_loop import session_params
 
@@ -64,7 +64,7 @@ def test_the_larger_gain_is_taken_and_its_variance_kept_honest() -> None:
                   offset_var_rad2=(1e-12, 1e-6))
     s1 = tilt_update(s, 0.02, AttitudeFix(0.0012, 0.003, 0.0), 0.0, 0.0, fast)
     r = s1.noise.var_rad2
-    k = _gains_1_s(s1.noise, None, fast)
+    k = s1.gains_1_s(fast)
     K = (min(1.0, k[0] * 0.02), 1e-6 / (1e-6 + r[1]))
     assert K[0] == 0.2 and 1e-12 / (1e-12 + r[0]) < 0.2  # roll: the rule's
     assert min(1.0, k[1] * 0.02) < K[1]  # pitch: the prior's weight
@@ -74,7 +74,7 @@ def test_the_larger_gain_is_taken_and_its_variance_kept_honest() -> None:
         rel=1e-12)
     again = tilt_update(s1, 0.02, AttitudeFix(0.0012, 0.003, 0.0), 0.0, 0.0, fast, False)
     assert again.offset_var_rad2 == s1.offset_var_rad2
-    k = _gains_1_s(again.noise, None, fast)
+    k = again.gains_1_s(fast)
     assert again.offset_rad == pytest.approx(tuple(
         o + min(1.0, kk * 0.02) * (e - o)
         for o, kk, e in zip(s1.offset_rad, k, (0.0012, 0.003), strict=True)), rel=1e-12)
@@ -84,7 +84,7 @@ def test_the_larger_gain_is_taken_and_its_variance_kept_honest() -> None:
     off = replace(fast, prior_offset_var_rad2=0.0)
     s0 = tilt_update(replace(s, offset_var_rad2=(0.0, 0.0)), 0.02,
                      AttitudeFix(0.0012, 0.003, 0.0), 0.0, 0.0, off)
-    k = _gains_1_s(s0.noise, None, off)
+    k = s0.gains_1_s(off)
     assert s0.offset_var_rad2 == (0.0, 0.0)
     assert s0.offset_rad == pytest.approx(
         (min(1.0, k[0] * 0.02) * 0.0012, min(1.0, k[1] * 0.02) * 0.003), rel=1e-12)

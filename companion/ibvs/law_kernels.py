@@ -205,11 +205,14 @@ def terms_k(m: Seq, n_marks: int, x: Seq, ix: int, q: V3, q_star: V3, rho: float
     M3T_d3 = kn.mtv(M3, delta3)
     # the damping's M3, low-passed: its noise, correlated with delta3's (both follow
     # this frame's bearings), would bias the damping's mean by O(noise^2)
-    M3d = M3 if w_damp >= 1.0 else kn.lin9(1.0 - w_damp, M3f_prev, w_damp, M3)
+    M3d, M3dT_d3 = M3, M3T_d3
+    if w_damp < 1.0:
+        M3d = kn.lin9(1.0 - w_damp, M3f_prev, w_damp, M3)
+        M3dT_d3 = kn.mtv(M3d, delta3)
     u = kn.sub(kn.sc(-1.0, delta2), kn.sc(prm[P_K3], delta3))
     u = kn.sub(u, Delta3)
     u = kn.sub(u, kn.mv(M3, kn.add(W1, kn.sc(a, W2))))
-    u = kn.sub(u, kn.sc(prm[P_K0], kn.mv(M3d, kn.mtv(M3d, delta3))))  # (38)
+    u = kn.sub(u, kn.sc(prm[P_K0], kn.mv(M3d, M3dT_d3)))  # (38)
     kn.put3(out, io + T_DELTA1, delta1)
     kn.put3(out, io + T_EPS1, eps1)
     kn.put3(out, io + T_EPS2, eps2)
@@ -282,7 +285,7 @@ def step_k(st: Seq, m: Seq, prm: Seq, n_marks: int, out: Seq) -> None:
         for j in range(6):
             kn.put3(out, ox + 3 * j, kn.mv(Rrel, kn.get3(out, ox + 3 * j)))
         # the damping's M3 too: M_new = Rrel M Rrel^T
-        M3f = kn.mm(kn.mm(Rrel, kn.get9(st, S_M3F)), kn.mtm(kn.get9(st, S_R), R))
+        M3f = kn.mmt(kn.mm(Rrel, kn.get9(st, S_M3F)), Rrel)
     else:
         for j in range(18):
             out[ox + j] = st[S_X + j]

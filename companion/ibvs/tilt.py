@@ -221,13 +221,12 @@ def tilt_update(s: TiltState, dt_s: float, fix: AttitudeFix, roll_rad: float,
         wd = wd.update(dt, e, new_frame, noise.var_rad2, p.wander)
     k = _gains_1_s(noise, wd, p)
     o, P = s.offset_rad, s.offset_var_rad2
-    K = [min(1.0, k[0] * dt), min(1.0, k[1] * dt)]
+    K = (min(1.0, k[0] * dt), min(1.0, k[1] * dt))
     if p.prior_offset_var_rad2 > 0.0 and new_frame:
         # the information-weighted start: a constant offset's Kalman gain P / (P + r)
         # where it is the larger, r the fix's noise; P after the gain taken (Joseph)
         r = noise.var_rad2
-        for i in (0, 1):
-            K[i] = max(K[i], P[i] / (P[i] + r[i]))
+        K = (max(K[0], P[0] / (P[0] + r[0])), max(K[1], P[1] / (P[1] + r[1])))
         P = ((1.0 - K[0]) ** 2 * P[0] + K[0] ** 2 * r[0],
              (1.0 - K[1]) ** 2 * P[1] + K[1] ** 2 * r[1])
     return TiltState((o[0] + K[0] * (e[0] - o[0]), o[1] + K[1] * (e[1] - o[1])), noise,
