@@ -201,7 +201,10 @@ class HeadingConfig:
     bias_gain_1_s2: float = 0.01
     max_misfit: float = 0.1
     fix_noise_gain_ref: float = 20.0
-    fix_noise_exponent: float = 0.5  # gains x (ref / noise gain) ** this, beyond ref
+    # gains x (ref / noise gain) ** this, beyond ref: 1, the white-noise optimum, with
+    # the gyro's bias from the autopilot's heading; 0.5 without it (the image's
+    # integrator must then reject the bias: docs/derivation.md section 10)
+    fix_noise_exponent: float = 1.0
     # the gains follow the fixes' noise, estimated in flight (companion.ibvs.fix_noise)
     fix_noise_adaptive: bool = True
     correction_gain_max_1_s: float = 1.0
@@ -224,6 +227,11 @@ class HeadingConfig:
     # autopilot's level error); 0: the gains alone (session 28)
     tilt_offset_prior_deg: float = 1.0
     max_tilt_offset_deg: float = 10.0
+    # the gyro's yaw-rate bias from the autopilot's heading (companion.ibvs.yaw_bias):
+    # the low-pass time constant; 0: the image's integrator alone (an autopilot whose
+    # heading has no compass or GPS yaw drifts at its own residual bias: set 0 there,
+    # with fix_noise_exponent 0.5)
+    autopilot_bias_time_s: float = 120.0
 
     def __post_init__(self) -> None:
         if self.source not in HEADING_SOURCES:
@@ -266,10 +274,14 @@ class HeadingConfig:
             raise ValueError("tilt_offset_prior_deg must be in [0, 10] (0: the gains alone)")
         if not 0.0 < self.max_tilt_offset_deg <= 30.0:
             raise ValueError("max_tilt_offset_deg must be in (0, 30]")
+        if not (self.autopilot_bias_time_s == 0.0 or 1.0 <= self.autopilot_bias_time_s <=
+                600.0):
+            raise ValueError("autopilot_bias_time_s must be 0 (off) or in [1, 600] s")
 
     def gains(self, view: DesiredView) -> HeadingGains:
         """The filter's gains for the desired image ``view``."""
-        g = HeadingGains(self.correction_gain_1_s, self.bias_gain_1_s2, self.max_misfit)
+        g = HeadingGains(self.correction_gain_1_s, self.bias_gain_1_s2, self.max_misfit,
+                         autopilot_bias_time_s=self.autopilot_bias_time_s)
         sb = self.prior_bearing_noise_rad
         gh = fix_noise_gain(view)
         if self.fix_noise_adaptive:

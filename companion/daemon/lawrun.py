@@ -213,10 +213,10 @@ def frame(inp: TickInput, sp: SessionParams, prev: HeadingState | None
     if prev is None:
         if not fix.ok:
             raise FeatureError(f"no heading relative to the target: {fix.reason}")
-        h = heading_start(inp.t_s, roll_f, pitch_f, inp.omega_B_rad_s, fix, g, t_cap)
+        h = heading_start(inp.t_s, roll_f, pitch_f, inp.omega_B_rad_s, fix, g, t_cap, yaw_ap)
     else:
         h = heading_update(prev, inp.t_s, roll_f, pitch_f, inp.omega_B_rad_s, fix, g, new,
-                           t_cap)
+                           t_cap, yaw_ap)
     if g.tilt is not None:
         b_k, eta_k = view.kernel_args  # the view's arrays as the kernels take them, once
         af = attitude_fix(np.asarray(inp.p_B)[list(fix.match)], b_k, eta_k,
@@ -361,6 +361,10 @@ def params_from_json(text: str, src: str, overrides: dict[str, Any] | None = Non
     hd.setdefault("tilt_wander_adaptive", False)
     # and one from before the tilt's information-weighted start with the gains alone
     hd.setdefault("tilt_offset_prior_deg", 0.0)
+    # and one from before the gyro's bias from the autopilot's heading with the image's
+    # integrator alone, at the gains' square-root rule
+    hd.setdefault("autopilot_bias_time_s", 0.0)
+    hd.setdefault("fix_noise_exponent", 0.5)
     ctl_raw["heading"] = hd
     # and one from before the damping's low-passed M3 with this step's
     ctl_raw.setdefault("damping_filter_s", 0.0)

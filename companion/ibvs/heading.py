@@ -75,6 +75,7 @@ from numpy.typing import NDArray
 from companion.frames import euler_to_R_WB
 from companion.ibvs import heading_kernels as hk
 from companion.ibvs.fix_noise import FixNoise
+from companion.ibvs.yaw_bias import NO_AUTOPILOT_BIAS, AutopilotBias
 from companion.jit import kernel_array
 
 if TYPE_CHECKING:  # companion.ibvs.tilt builds on this module
@@ -259,6 +260,10 @@ class HeadingGains:
     max_scale: float = 1.0
     noise_window_s: float = 5.0
     prior_var_rad2: float = 0.0
+    # the gyro's bias from the autopilot's heading (companion.ibvs.yaw_bias): the time
+    # constant of its low-pass; 0: the image's integrator alone (logs from before
+    # session 30)
+    autopilot_bias_time_s: float = 0.0
 
     def scaled(self, noise: FixNoise | None) -> tuple[float, float]:
         """``(k_p, k_i)`` for the estimated fix noise (as given without an estimate)."""
@@ -297,6 +302,8 @@ class HeadingState:
     # time of the frame last fused (a tick that sees it again gives no noise sample)
     noise: FixNoise | None = None
     t_cap_s: float = math.nan
+    # the gyro's bias from the autopilot's heading (HeadingGains.autopilot_bias_time_s)
+    ap_bias: AutopilotBias = NO_AUTOPILOT_BIAS
 
     @property
     def tilt_offset_rad(self) -> tuple[float, float]:
@@ -319,31 +326,44 @@ def euler_yaw_rate(roll_rad: float, pitch_rad: float, omega_B_rad_s: Array) -> f
 
 def heading_start(t_s: float, roll_rad: float, pitch_rad: float, omega_B_rad_s: Array,
                   fix: HeadingFix, g: HeadingGains | None = None,
-                  t_cap_s: float = math.nan) -> HeadingState:
+                  t_cap_s: float = math.nan, yaw_ap_rad: float = math.nan) -> HeadingState:
     """The estimate at the first usable fix (ValueError without one), of the frame
     captured at ``t_cap_s``; with gains that follow the fix's noise, the noise estimate
-    starts at its prior."""
+    starts at its prior; with the bias from the autopilot's heading, its first anchor
+    is ``yaw_ap_rad``."""
     if not fix.ok:
         raise ValueError(f"no heading relative to the target: {fix.reason}")
     noise = None
     if g is not None and g.noise_ref_rad > 0.0:
         noise = FixNoise((g.prior_var_rad2,))
+    ap = NO_AUTOPILOT_BIAS
+    if g is not None and g.autopilot_bias_time_s > 0.0:
+        ap = AutopilotBias(yaw_prev_rad=yaw_ap_rad)
     return HeadingState(t_s, fix.yaw_rad, 0.0, euler_yaw_rate(roll_rad, pitch_rad,
                                                                omega_B_rad_s), fix,
-                        noise=noise, t_cap_s=t_cap_s)
+                        noise=noise, t_cap_s=t_cap_s, ap_bias=ap)
 
 
 def heading_update(s: HeadingState, t_s: float, roll_rad: float, pitch_rad: float,
                    omega_B_rad_s: Array, fix: HeadingFix, g: HeadingGains,
-                   new_frame: bool = True, t_cap_s: float = math.nan) -> HeadingState:
-    """Predict with the gyro over ``[s.t_s, t_s]`` (trapezoid), then correct with ``fix``
-    (of the frame captured at ``t_cap_s``) when it is usable. A negative interval
-    predicts nothing (the law refuses that tick). With gains that follow the fix's noise,
-    the innovation of a new frame updates the noise estimate first
-    (companion.ibvs.fix_noise)."""
+                   new_frame: bool = True, t_cap_s: float = math.nan,
+                   yaw_ap_rad: float = math.nan) -> HeadingState:
+    """Predict with the gyro over ``[s.t_s, t_s]`` (trapezoid), less the image's bias
+    estimate and the bias from the autopilot's heading ``yaw_ap_rad`` (with
+    ``g.autopilot_bias_time_s``: companion.ibvs.yaw_bias, the estimate before this
+    tick), then correct with ``fix`` (of the frame captured at ``t_cap_s``) when it is
+    usable. A negative interval predicts nothing (the law refuses that tick). With gains
+    that follow the fix's noise, the innovation of a new frame updates the noise
+    estimate first (companion.ibvs.fix_noise)."""
     dt = max(0.0, t_s - s.t_s)
     rate = euler_yaw_rate(roll_rad, pitch_rad, omega_B_rad_s)
-    yaw = s.yaw_rad + dt * (0.5 * (s.yaw_rate_rad_s + rate) - s.gyro_bias_rad_s)
+    gyro = 0.5 * (s.yaw_rate_rad_s + rate)  # the gyro's Euler yaw rate (trapezoid)
+    ap = s.ap_bias
+    # (less 0.0 without the autopilot's bias: the old logs' arithmetic, bit for bit)
+    yaw = s.yaw_rad + dt * (gyro - s.gyro_bias_rad_s - ap.bias_rad_s)
+    if g.autopilot_bias_time_s > 0.0:
+        ap = ap.update(dt, dt * gyro, yaw_ap_rad, g.autopilot_bias_time_s,
+                       g.max_bias_rad_s)
     bias = s.gyro_bias_rad_s
     n = s.n_fixes
     noise = s.noise
@@ -357,4 +377,5 @@ def heading_update(s: HeadingState, t_s: float, roll_rad: float, pitch_rad: floa
         # own gain is the larger (a Kalman gain from an uninformed prior falls as 1 / n)
         yaw += min(1.0, max(k_p * dt, 1.0 / n)) * e
         bias = min(max(bias - k_i * dt * e, -g.max_bias_rad_s), g.max_bias_rad_s)
-    return HeadingState(t_s, _wrap(yaw), bias, rate, fix, n, noise=noise, t_cap_s=t_cap_s)
+    return HeadingState(t_s, _wrap(yaw), bias, rate, fix, n, noise=noise, t_cap_s=t_cap_s,
+                        ap_bias=ap)
