@@ -92,13 +92,13 @@ FIGS: tuple[Figure, ...] = (
                                          "0.3 m square, set point 3 m", "--set",
                                          "heading.tilt_offset_prior_deg=0"),
            "docs/derivation.md section 10 (the same without the tilt's start)"),
-    Figure("bench_scenes_far12_heading29", _py(
+    Figure("bench_scenes_far12_autopilot_bias", _py(
         "benchmarks/bench_scenes.py", "--jobs", "2", "--seeds",
         ",".join(str(i) for i in range(12)), "--only", "set point 8 m", "--only",
-        "0.3 m square, set point 3 m", "--set", "heading.autopilot_bias_time_s=0",
-        "--set", "heading.fix_noise_exponent=0.5"),
-           "docs/derivation.md section 10 (the same with session 29's heading: the "
-           "image's bias alone, the square-root rule)"),
+        "0.3 m square, set point 3 m", "--set", "heading.autopilot_bias_time_s=120",
+        "--set", "heading.fix_noise_exponent=1"),
+           "docs/derivation.md sections 8 and 10 (the same with the gyro's bias from the "
+           "autopilot's heading and the white-noise gains: the option)"),
     Figure("bench_scenes_design", _py("benchmarks/bench_scenes.py", "--jobs", "2",
                                       "--design", "--seeds", "0,1,2"),
            "docs/derivation.md sections 8 and 10 (the heading filter's design rows)"),

@@ -54,6 +54,8 @@ HK = "companion/ibvs/heading_kernels.py"
 TILT = "companion/ibvs/tilt.py"
 T_TILT = ["tests/test_tilt.py"]
 T_TSTART = ["tests/test_tilt_start.py"]
+YB = "companion/ibvs/yaw_bias.py"
+T_YB = ["tests/test_yaw_bias.py"]
 WANDER = "companion/ibvs/wander.py"
 T_WANDER = ["tests/test_wander.py"]
 T_TRACK = ["tests/test_daemon_states.py"]
@@ -267,6 +269,29 @@ MUTATIONS: list[Mutation] = [
        "            wander))", T_TSTART),
     _m("tilt start: an old log replayed with the start on", LR,
        '    hd.setdefault("tilt_offset_prior_deg", 0.0)', "    pass", T_TSTART),
+    # --- the gyro's bias from the autopilot's heading (companion.ibvs.yaw_bias, option)
+    _m("autopilot bias: not subtracted in the heading's propagation", HDG,
+       "    yaw = s.yaw_rad + dt * (gyro - s.gyro_bias_rad_s - ap.bias_rad_s)",
+       "    yaw = s.yaw_rad + dt * (gyro - s.gyro_bias_rad_s)", T_YB),
+    _m("autopilot bias: its sample's sign flipped", YB,
+       "            d = gyro_inc_rad - _wrap(yaw_ap_rad - self.yaw_prev_rad)",
+       "            d = _wrap(yaw_ap_rad - self.yaw_prev_rad) - gyro_inc_rad", T_YB),
+    _m("autopilot bias: the gate removed", YB,
+       "            if abs(d) > max_bias_rad_s * dt_s + JITTER_RAD:",
+       "            if False:", T_YB),
+    _m("autopilot bias: the zero prior removed", YB,
+       "                w = min(1.0, max(dt_s / time_const_s, dt_s / (t + PRIOR_S)))",
+       "                w = min(1.0, max(dt_s / time_const_s, dt_s / t))", T_YB),
+    _m("autopilot bias: the low-pass removed (a mean of all time)", YB,
+       "                w = min(1.0, max(dt_s / time_const_s, dt_s / (t + PRIOR_S)))",
+       "                w = min(1.0, dt_s / (t + PRIOR_S))", T_YB),
+    _m("autopilot bias: the anchor kept on a left-out tick", YB,
+       "        return AutopilotBias(b, yaw_ap_rad, t, n)",
+       "        return AutopilotBias(b, yaw_ap_rad if n == self.resets else self.yaw_prev_rad,"
+       " t, n)", T_YB),
+    _m("autopilot bias: the configured time not passed", "companion/config.py",
+       "                         autopilot_bias_time_s=self.autopilot_bias_time_s)",
+       "                         autopilot_bias_time_s=0.0)", T_YB),
     _m("tilt: the match ignored (marks in the image's order)", LR,
        "np.asarray(inp.p_B)[list(fix.match)]", "np.asarray(inp.p_B)", T_TILT),
     _m("heading: the gains not following the estimated fix noise", HDG,

@@ -14,7 +14,9 @@ and the autopilot's tilt error as a random walk: ``q`` (rad^2/s) from the means 
 ATTITUDE minus truth over blocks of 0.5, 1 and 2 s (``var(diff of block means) /
 block``; the same for every block length if it is a random walk), with the tilt gain
 ``sqrt(q / (r dt))`` it asks for at 0.1 deg fixes at 30 Hz (companion.ibvs.wander);
-last, the compass-free heading filter's estimate of the gyro's yaw-rate bias.
+last, the compass-free heading filter's estimates of the gyro's yaw-rate bias: the
+image's integrator and the bias from the autopilot's heading (companion.ibvs.yaw_bias;
+the ticks it left out).
 
     .venv/bin/python benchmarks/sitl_tilt_budget.py OUT_DIR
 """
@@ -35,10 +37,12 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from sitl_wander import _truth  # the truth.csv reader beside
 
 
-def _replayed(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Tick times, ``R_int``, the frame ``R^`` and the heading filter's yaw-rate bias
-    estimate (NaN: the autopilot's yaw) of each servoing tick."""
-    t, r_int, r_frame, bias = [], [], [], []
+def _replayed(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                  np.ndarray, int]:
+    """Tick times, ``R_int``, the frame ``R^``, the heading filter's yaw-rate bias
+    estimates (the image's and the autopilot's; NaN: the autopilot's yaw) of each
+    servoing tick, and the autopilot's yaw increments left out at the end."""
+    t, r_int, r_frame, bias, ap_bias, left_out = [], [], [], [], [], 0
     for k in rp.ticks(path):
         if k.out is None or k.sess is None:
             continue
@@ -49,7 +53,10 @@ def _replayed(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray
         r_frame.append(k.out.state.R_WB.copy())
         h = k.sess.heading
         bias.append(math.nan if h is None else h.gyro_bias_rad_s)
-    return np.array(t), np.array(r_int), np.array(r_frame), np.array(bias)
+        ap_bias.append(math.nan if h is None else h.ap_bias.bias_rad_s)
+        left_out = 0 if h is None else h.ap_bias.resets
+    return (np.array(t), np.array(r_int), np.array(r_frame), np.array(bias),
+            np.array(ap_bias), left_out)
 
 
 def _rp_deg(A: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -68,10 +75,11 @@ def main() -> None:
     ap.add_argument("out")
     a = ap.parse_args()
     T = _truth(os.path.join(a.out, "truth.csv"),
-               ("t_s", "qw", "qx", "qy", "qz", "roll_rad", "pitch_rad"))
+               ("t_s", "qw", "qx", "qy", "qz", "roll_rad", "pitch_rad", "yaw_rad"))
     tt = T["t_s"]
     q = np.stack([T[c] for c in ("qw", "qx", "qy", "qz")], 1)
-    t, r_int, r_frame, bias = _replayed(os.path.join(a.out, "companion.tlog"))
+    t, r_int, r_frame, bias, ap_bias, left_out = _replayed(
+        os.path.join(a.out, "companion.tlog"))
     idx = np.clip(np.searchsorted(tt, t), 0, len(tt) - 1)
     r_true = np.array([quat_wxyz_to_R(q[i]) for i in idx])
     m = t > t[0] + 20.0
@@ -84,11 +92,14 @@ def main() -> None:
         print(f"  {name:14s} rms {_fmt(np.sqrt((x ** 2).mean(axis=0)))}   1 s means std "
               f"{_fmt(_one_s_std(x, per_s))}   max {_fmt(np.abs(x).max(axis=0))}")
     _wander(a.out, T)
-    at = [f"{1e3 * bias[min(len(t) - 1, int(np.searchsorted(t, t[0] + x)))]:+.2f}"
-          for x in (30.0, 60.0, 90.0)]
-    print(f"  the heading filter's yaw-rate bias estimate at 30 / 60 / 90 s of servoing: "
-          f"{' / '.join(at)} mrad/s, at the end {1e3 * bias[-1]:+.2f}, range over 20 s on "
-          f"[{1e3 * np.nanmin(bias[m]):+.2f}, {1e3 * np.nanmax(bias[m]):+.2f}] mrad/s")
+    for name, b in (("the image's integrator", bias),
+                    ("the bias from the autopilot's heading", ap_bias)):
+        at = [f"{1e3 * b[min(len(t) - 1, int(np.searchsorted(t, t[0] + x)))]:+.2f}"
+              for x in (30.0, 60.0, 90.0)]
+        print(f"  yaw-rate bias, {name}, at 30 / 60 / 90 s of servoing: "
+              f"{' / '.join(at)} mrad/s, at the end {1e3 * b[-1]:+.2f}, range over 20 s on "
+              f"[{1e3 * np.nanmin(b[m]):+.2f}, {1e3 * np.nanmax(b[m]):+.2f}] mrad/s")
+    print(f"  the autopilot's yaw increments left out (reset, stale or noise): {left_out}")
 
 
 def _fmt(v: np.ndarray) -> str:
@@ -102,7 +113,7 @@ def _wander(out: str, T: dict[str, np.ndarray]) -> None:
     m = mavutil.mavlink_connection(os.path.join(out, "companion.tlog"), dialect="ardupilotmega")
     att = []
     while (x := m.recv_match(type="ATTITUDE")):
-        att.append((x.time_boot_ms * 1e-3, x.roll, x.pitch))
+        att.append((x.time_boot_ms * 1e-3, x.roll, x.pitch, x.yaw))
     A = np.array(att)
     _, first = np.unique(A[:, 0], return_index=True)
     A = A[first]
@@ -117,6 +128,15 @@ def _wander(out: str, T: dict[str, np.ndarray]) -> None:
         gains = [math.sqrt(x * 30.0) / math.radians(0.1) for x in qs]
         print(f"  autopilot's tilt error, {block:g} s blocks: q {qs[0]:.2e} / {qs[1]:.2e} "
               f"rad^2/s -> gain at 0.1 deg fixes, 30 Hz: {gains[0]:.0f} / {gains[1]:.0f} 1/s")
+    # the heading: is the autopilot's yaw rate bias-free (companion.ibvs.yaw_bias)?
+    yaw = np.degrees(np.remainder(np.interp(g, A[:, 0], np.unwrap(A[:, 3])) - np.interp(
+        g, T["t_s"], np.unwrap(T["yaw_rad"])) + np.pi, 2 * np.pi) - np.pi)
+    k = len(g) // 300
+    means = yaw[:k * 300].reshape(k, 300).mean(axis=1)
+    print("  autopilot's yaw - truth, 10 s means (deg): " +
+          " ".join(f"{x:+.2f}" for x in means) +
+          f"; its rate over the last {10 * (k - 1)} s: "
+          f"{1e3 * math.radians(means[-1] - means[0]) / max(10.0 * (k - 1), 1e-9):+.2f} mrad/s")
 
 
 if __name__ == "__main__":

@@ -201,10 +201,10 @@ class HeadingConfig:
     bias_gain_1_s2: float = 0.01
     max_misfit: float = 0.1
     fix_noise_gain_ref: float = 20.0
-    # gains x (ref / noise gain) ** this, beyond ref: 1, the white-noise optimum, with
-    # the gyro's bias from the autopilot's heading; 0.5 without it (the image's
-    # integrator must then reject the bias: docs/derivation.md section 10)
-    fix_noise_exponent: float = 1.0
+    # gains x (ref / noise gain) ** this, beyond ref: 0.5, so that the image's integrator
+    # rejects a gyro bias (docs/derivation.md section 10); 1, the white-noise optimum,
+    # only with the bias from a stable autopilot heading (autopilot_bias_time_s)
+    fix_noise_exponent: float = 0.5
     # the gains follow the fixes' noise, estimated in flight (companion.ibvs.fix_noise)
     fix_noise_adaptive: bool = True
     correction_gain_max_1_s: float = 1.0
@@ -228,10 +228,11 @@ class HeadingConfig:
     tilt_offset_prior_deg: float = 1.0
     max_tilt_offset_deg: float = 10.0
     # the gyro's yaw-rate bias from the autopilot's heading (companion.ibvs.yaw_bias):
-    # the low-pass time constant; 0: the image's integrator alone (an autopilot whose
-    # heading has no compass or GPS yaw drifts at its own residual bias: set 0 there,
-    # with fix_noise_exponent 0.5)
-    autopilot_bias_time_s: float = 120.0
+    # the low-pass time constant (e.g. 120, with fix_noise_exponent 1); 0, the default:
+    # the image's integrator alone. Only for an autopilot heading whose rate is steady
+    # (a GPS yaw, a settled compass): the SITL EKFs' headings still moved by 0.5-1.4
+    # mrad/s in the first minutes of flight (docs/derivation.md section 8)
+    autopilot_bias_time_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.source not in HEADING_SOURCES:

@@ -145,29 +145,30 @@ def default_scenes() -> list[Scene]:
 
 
 def design_scenes() -> list[Scene]:
-    """The rows behind the heading filter's design choices (docs/derivation.md section
-    10), not part of the issue's table, all the 1 m square at 8 m: a yaw gyro bias of
-    0.001 rad/s with the image's integrator alone (``heading.autopilot_bias_time_s:
-    0``) at the square-root rule (exponent 0.5, session 29's default) and at the
-    white-noise gain (1), and with the bias from the autopilot's heading (the default);
-    no gyro bias with the image's integrator alone at 0.5; the autopilot's yaw wandering
-    (1 deg, 10 s: PX4 SIH's EKF, docs/sitl.md) with and without the bias from it; and
-    without the scene's roll/pitch bias."""
-    alone = {"heading.autopilot_bias_time_s": 0.0}
+    """The rows behind the heading filter's design choices (docs/derivation.md sections
+    8 and 10), not part of the issue's table, all the 1 m square at 8 m: a yaw gyro bias
+    of 0.001 rad/s with the image's integrator alone at the square-root rule (exponent
+    0.5, the default) and at the white-noise gain (1), and with the bias from the
+    autopilot's heading (the option: ``heading.autopilot_bias_time_s`` 120 s, exponent
+    1); the option without a gyro bias; the autopilot's heading wandering by 2 deg over
+    a minute (what both SITL EKFs' headings did after take-off, docs/sitl.md) with the
+    option and with the defaults; and without the scene's roll/pitch bias."""
+    option = {"heading.autopilot_bias_time_s": 120.0, "heading.fix_noise_exponent": 1.0}
     gyro = {"gyro_bias_rad_s": [0.0, 0.0, 0.001]}
-    wander = {"attitude_error_std_deg": [0.0, 0.0, 1.0], "attitude_error_tau_s": 10.0}
+    wander = {"attitude_error_std_deg": [0.0, 0.0, 2.0], "attitude_error_tau_s": 60.0}
     rows = [Scene(f"forward 1 m at 8 m, yaw gyro bias 0.001 rad/s, image's bias alone, "
                   f"gain exponent {e:g}", distance_m=8.0, sensing=gyro,
-                  overrides={**alone, "heading.fix_noise_exponent": e}) for e in (0.5, 1.0)]
+                  overrides={"heading.fix_noise_exponent": e}) for e in (0.5, 1.0)]
     rows.append(Scene("forward 1 m at 8 m, yaw gyro bias 0.001 rad/s, bias from the "
-                      "autopilot", distance_m=8.0, sensing=gyro))
-    rows.append(Scene("forward 1 m at 8 m, image's bias alone, gain exponent 0.5",
-                      distance_m=8.0, overrides={**alone, "heading.fix_noise_exponent": 0.5}))
-    rows.append(Scene("forward 1 m at 8 m, autopilot yaw wandering 1 deg, bias from the "
-                      "autopilot", distance_m=8.0, sensing=wander))
-    rows.append(Scene("forward 1 m at 8 m, autopilot yaw wandering 1 deg, image's bias "
-                      "alone, gain exponent 0.5", distance_m=8.0, sensing=wander,
-                      overrides={**alone, "heading.fix_noise_exponent": 0.5}))
+                      "autopilot's heading, gain exponent 1", distance_m=8.0, sensing=gyro,
+                      overrides=option))
+    rows.append(Scene("forward 1 m at 8 m, bias from the autopilot's heading, gain "
+                      "exponent 1", distance_m=8.0, overrides=option))
+    rows.append(Scene("forward 1 m at 8 m, autopilot heading wandering 2 deg (60 s), bias "
+                      "from it, gain exponent 1", distance_m=8.0, sensing=wander,
+                      overrides=option))
+    rows.append(Scene("forward 1 m at 8 m, autopilot heading wandering 2 deg (60 s), "
+                      "image's bias alone, gain exponent 0.5", distance_m=8.0, sensing=wander))
     rows.append(Scene("forward 1 m at 8 m, no roll/pitch bias", distance_m=8.0,
                       sensing={"attitude_bias_deg": [0.0, 0.0, 0.0]}))
     return rows

@@ -297,13 +297,13 @@ def test_fix_noise_gain_of_a_pad_below_is_the_rotation_of_its_image() -> None:
 def test_the_filter_gains_shrink_as_the_square_root_of_the_fix_noise_beyond_the_ref() -> None:
     """Up to the reference the gains stay; at 4x the reference k_p halves and k_i drops
     by 4 (the damping ratio kept); a non-finite noise gain is refused by name. Through
-    the config with fixed gains and the square-root rule (exponent 0.5, the rule without
-    the autopilot's bias): a 1 m square from 3 m (gain 18.7 < 20) keeps 0.2 / 0.01;
+    the config with fixed gains and the square-root rule (exponent 0.5, the default): a
+    1 m square from 3 m (gain 18.7 < 20) keeps 0.2 / 0.01;
     from 8 m (128.7) gets 0.0788 / 0.00155. With the gains following the estimated fix
     noise, its prior (the view's gain x 1e-3 rad) gives the same at 8 m, 0.2 (20 /
-    18.7)^0.5 at 3 m, and a fix 100 times sharper the cap, 1.0 / 0.25. The shipped
-    exponent is 1 (the white-noise optimum, with the gyro's bias from the autopilot's
-    heading): 0.2 x 20 / 128.75 = 0.0311 at 8 m."""
+    18.7)^0.5 at 3 m, and a fix 100 times sharper the cap, 1.0 / 0.25. Exponent 1 (the
+    white-noise optimum, for use with the gyro's bias from the autopilot's heading):
+    0.2 x 20 / 128.75 = 0.0311 at 8 m."""
     from companion.config import HeadingConfig
 
     g = HeadingGains(0.2, 0.01, 0.1)
@@ -327,9 +327,9 @@ def test_the_filter_gains_shrink_as_the_square_root_of_the_fix_noise_beyond_the_
         assert kp == pytest.approx(k_p, rel=1e-3) and ki == pytest.approx(kp**2 / 4.0)
     sharp = ga.scaled(FixNoise((ga.prior_var_rad2 * 1e-4,)))
     assert sharp == pytest.approx((1.0, 0.25))
-    gd = HeadingConfig().gains(_square_view("forward", 1.0, 8.0))
+    assert HeadingConfig().fix_noise_exponent == 0.5
+    gd = HeadingConfig(fix_noise_exponent=1.0).gains(_square_view("forward", 1.0, 8.0))
     kp, ki = gd.scaled(FixNoise((gd.prior_var_rad2,)))
     assert kp == pytest.approx(0.2 * 20.0 / 128.75, rel=1e-3) and ki == pytest.approx(kp**2 / 4)
-    assert gd.autopilot_bias_time_s == 120.0
     with pytest.raises(ValueError, match="fix_noise_gain_ref"):
         HeadingConfig(fix_noise_gain_ref=0.0)

@@ -69,43 +69,19 @@ def _run(sp: lawrun.SessionParams, inputs: list[lawrun.TickInput]) -> np.ndarray
 
 def test_the_autopilot_yaw_does_not_reach_the_features_or_the_commands() -> None:
     """The same flight with the ATTITUDE yaw replaced by a constant 15 deg offset, or by
-    noise of +-180 deg at every tick. The autopilot's yaw is used among a symmetric
-    target's matches (this one has none) and, through its increments, for the gyro's
-    bias (companion.ibvs.yaw_bias): the offset changes the features and commands by at
-    most 1e-7 (the float32 yaw's rounding of each increment, 3e-8 rad, over 120 ticks),
-    and the noise gives no bias sample at all (each increment is beyond the gate: every
-    tick counted out), so within 1e-4 (the base flight's own bias estimate, 2e-6 rad/s,
-    is what differs). With ``heading.source: autopilot`` the same change moves them: the
-    test sees a leak."""
+    noise of +-180 deg at every tick: bit-identical features and commands (the autopilot's
+    yaw is used only among a symmetric target's matches, and this one has none). With
+    ``heading.source: autopilot`` the same change moves them: the test sees a leak."""
     sp = _params("target")
     rng = np.random.default_rng(1)
     base = _run(sp, _inputs(sp, lambda k, y: y))
     biased = _run(sp, _inputs(sp, lambda k, y: y + math.radians(15.0)))
-    noisy_inputs = _inputs(sp, lambda k, y: rng.uniform(-math.pi, math.pi))
-    noise = _run(sp, noisy_inputs)
-    assert np.max(np.abs(base - biased)) < 1e-7
-    assert np.max(np.abs(base - noise)) < 1e-4
-    h = _last_heading(sp, noisy_inputs)
-    assert h.ap_bias.resets == len(noisy_inputs) - 1 and h.ap_bias.bias_rad_s == 0.0
+    noise = _run(sp, _inputs(sp, lambda k, y: rng.uniform(-math.pi, math.pi)))
+    assert np.array_equal(base, biased) and np.array_equal(base, noise)
     spa = _params("autopilot")
     a0 = _run(spa, _inputs(spa, lambda k, y: y))
     a15 = _run(spa, _inputs(spa, lambda k, y: y + math.radians(15.0)))
     assert np.max(np.abs(a15[:, 7:10] - a0[:, 7:10])) > 0.1  # q* turned by 15 deg
-
-
-def _last_heading(sp: lawrun.SessionParams, inputs: list[lawrun.TickInput]):
-    """The heading estimate after the flight of :func:`_run`."""
-    sess = None
-    for inp in inputs:
-        f = lawrun.features(inp, sp, None if inp.init else sess)
-        if inp.init:
-            sess = lawrun.start(sp, inp, f)
-        assert sess is not None
-        out, fault, sess = lawrun.step(sp, sess, inp, f)
-        assert out is not None, fault
-        sess, _ = lawrun.command(sp, sess, inp, out)
-    assert sess is not None and sess.heading is not None
-    return sess.heading
 
 
 def test_the_heading_offset_is_logged_and_the_frame_keeps_roll_and_pitch() -> None:

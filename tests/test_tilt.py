@@ -215,13 +215,11 @@ def test_the_frames_tilt_follows_the_target_not_a_biased_autopilot() -> None:
             f, sess = _tick(sp, sess, inp)
         assert f.heading is not None
         results[gain] = (R_WB_to_euler(f.R_WB), f.heading.tilt_offset_rad)
-        # the heading's gain follows its fixes' noise too (0.14 deg per fix here, 8
-        # times sharper than the prior's 18.7 mrad: k_p 0.2 (20 x 1e-3 / 2.4e-3) = 1.7 at
-        # the shipped exponent 1, capped at correction_gain_max_1_s = 1)
+        # the heading's gain follows its fixes' noise too (0.1 deg per fix here, 10
+        # times sharper than the prior's: k_p 0.2 (20 x 1e-3 / 1.9e-3)^0.5 = 0.65)
         hn = f.heading.noise
         assert hn is not None and hn.n > 300
-        assert math.sqrt(hn.var_rad2[0]) == pytest.approx(2.4e-3, rel=0.15)
-        assert g.scaled(hn)[0] == 1.0
+        assert g.scaled(hn)[0] == pytest.approx(0.65, rel=0.15)
     (r1, p1, _), _off = results[None]
     assert abs(math.degrees(r1 - roll)) < 0.03 and abs(math.degrees(p1 - pitch)) < 0.03
     (r0, p0, _), off0 = results[0.0]

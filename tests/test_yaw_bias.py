@@ -20,6 +20,8 @@ from tests.lawrun_loop import session_params
 
 DT = 0.02
 MAXB = 0.05
+#: the option as docs/derivation.md section 8 gives it
+ON = {"heading.autopilot_bias_time_s": 120.0, "heading.fix_noise_exponent": 1.0}
 
 
 def _flight(n: int, bias: float, seed: int, offset_rad: float = 0.3,
@@ -62,11 +64,20 @@ def test_it_converges_to_the_gyro_bias_and_leaves_resets_out() -> None:
     white noise, 2e-3 rad/s per tick, low-passed at 30 s leaves 2e-3 sqrt(0.02 / 60) =
     3.7e-5 rad/s; the prior's weight has decayed to exp(-170 / 30)). A 10 deg reset of
     the autopilot's yaw at 60 s is one tick left out and counted, and the estimate is
-    then the same as without it to 1e-6 rad/s (one tick's sample of 1e4 missing)."""
+    then the same as without it to 1e-6 rad/s (one tick's sample of 1e4 missing); and
+    a bias that stops is forgotten at the low-pass's pace."""
     s, _, _ = _flight(10000, 0.004, 0)
     assert abs(s.bias_rad_s - 0.004) < 1.5e-4 and s.resets == 0
     r, _, _ = _flight(10000, 0.004, 0, jump_at=3000)
     assert r.resets == 1 and abs(r.bias_rad_s - s.bias_rad_s) < 1e-6
+    # past the start it is a low-pass, not a mean of all time: the bias gone after
+    # 100 s is forgotten within 150 s to 0.004 exp(-5) = 3e-5 (+ the noise's 4 sd),
+    # where the mean of the whole flight would still hold 0.004 x 100 / 250 = 1.6e-3
+    b = _flight(5000, 0.004, 1)[0]
+    yaw = b.yaw_prev_rad
+    for _ in range(7500):  # 150 s: the gyro now unbiased, the vehicle still
+        b = b.update(DT, 0.0, yaw, 30.0, MAXB)
+    assert abs(b.bias_rad_s) < 3e-5 + 1.5e-4
 
 
 def test_a_sample_beyond_the_gate_or_a_bad_yaw_changes_nothing() -> None:
@@ -109,25 +120,55 @@ def test_the_heading_keeps_its_course_through_a_gyro_bias_without_fixes() -> Non
 
 
 def test_the_key_is_configured_validated_and_off_for_old_logs() -> None:
-    """``heading.autopilot_bias_time_s`` (default 120 s) reaches the filter; 0 is off,
-    0.5, 601 and NaN are refused by name; a log whose heading record has neither this
-    key nor the gain exponent replays as it flew before session 30: the image's
-    integrator alone at the square-root rule (exponent 0.5)."""
+    """``heading.autopilot_bias_time_s`` is off by default (0: the SITL EKFs' headings
+    were not steady enough, docs/derivation.md section 8) and reaches the filter when
+    set, and is logged; 0.5, 601 and NaN are refused by name; a log whose heading record
+    has no such key replays as it flew before session 30, without it (a default turned
+    on would need lawrun.params_from_json to keep old logs off: this fails then)."""
     from sim_bridge.simulate import load_scenario
     from tests.test_tilt import REALISTIC
 
     sp = session_params(load_scenario(REALISTIC).controller)
-    assert sp.heading_gains is not None and sp.heading_gains.autopilot_bias_time_s == 120.0
-    assert HeadingConfig(autopilot_bias_time_s=0.0).autopilot_bias_time_s == 0.0
+    assert sp.heading_gains is not None and sp.heading_gains.autopilot_bias_time_s == 0.0
+    on = session_params(load_scenario(REALISTIC, ON).controller)
+    assert on.heading_gains is not None and on.heading_gains.autopilot_bias_time_s == 120.0
     for bad in (0.5, 601.0, math.nan):
         with pytest.raises(ValueError, match="autopilot_bias_time_s"):
             HeadingConfig(autopilot_bias_time_s=bad)
-    d = json.loads(lawrun.params_json(sp, 0.2))
+    d = json.loads(lawrun.params_json(on, 0.2))
+    assert d["controller"]["heading"]["autopilot_bias_time_s"] == 120.0  # logged
     del d["controller"]["heading"]["autopilot_bias_time_s"]
-    del d["controller"]["heading"]["fix_noise_exponent"]
     old = lawrun.params_from_json(json.dumps(d), "x")
     assert old.heading_gains is not None and old.heading_gains.autopilot_bias_time_s == 0.0
-    assert old.controller.heading.fix_noise_exponent == 0.5
+
+
+def test_in_the_tick_a_noise_yaw_gives_no_sample_and_an_offset_changes_nothing() -> None:
+    """With the option on, the daemon's tick (lawrun) on test_lawrun_heading's flight:
+    the ATTITUDE yaw as noise of +-180 deg at every tick gives no bias sample (every
+    tick left out by the gate, the estimate stays 0); a constant 15 deg offset changes
+    the commands by at most 1e-7 (the float32 yaw's rounding of each increment, 3e-8
+    rad, through 120 ticks: the offset itself cancels)."""
+    from sim_bridge.simulate import load_scenario
+    from tests.test_lawrun_heading import REALISTIC, _inputs, _run
+
+    sp = session_params(load_scenario(REALISTIC, {"heading.source": "target", **ON}).controller)
+    rng = np.random.default_rng(1)
+    noisy = _inputs(sp, lambda k, y: rng.uniform(-math.pi, math.pi))
+    sess = None
+    for inp in noisy:
+        f = lawrun.features(inp, sp, None if inp.init else sess)
+        if inp.init:
+            sess = lawrun.start(sp, inp, f)
+        assert sess is not None
+        out, fault, sess = lawrun.step(sp, sess, inp, f)
+        assert out is not None, fault
+        sess, _ = lawrun.command(sp, sess, inp, out)
+    assert sess is not None and sess.heading is not None
+    ap = sess.heading.ap_bias
+    assert ap.resets == len(noisy) - 1 and ap.bias_rad_s == 0.0 and ap.time_s == 0.0
+    base = _run(sp, _inputs(sp, lambda k, y: y))
+    biased = _run(sp, _inputs(sp, lambda k, y: y + math.radians(15.0)))
+    assert np.max(np.abs(base - biased)) < 1e-7
 
 
 BIASED_5_M = Scene("forward 1 m square at 5 m, yaw gyro bias 0.002 rad/s", distance_m=5.0,
@@ -135,16 +176,18 @@ BIASED_5_M = Scene("forward 1 m square at 5 m, yaw gyro bias 0.002 rad/s", dista
 
 
 def test_a_gyro_bias_at_5_m_costs_nothing_with_the_autopilot_heading() -> None:
-    """The 1 m square at 5 m (fix noise gain 51: k_p 0.079 1/s and k_i 0.0016 1/s^2 at
-    the shipped exponent 1), the gyro's yaw rate 0.002 rad/s off, monitors on: with the
-    bias from the autopilot's heading the vehicle is within 0.03 m already at 60 s
-    (measured 0.016 m; 0.009 m at 120 s, below the issue's bound); with it off the
-    image's integrator is still learning the bias at 60 s (the heading b / k_p = 1.5 deg
-    off at first, decaying over k_p / k_i = 50 s) and the vehicle is more than 0.04 m
-    off (measured 0.063 m; 0.013 m at 120 s)."""
-    on = fly(BIASED_5_M.name, scenario_dict(BIASED_5_M))
+    """The 1 m square at 5 m (fix noise gain 51), the gyro's yaw rate 0.002 rad/s off,
+    the simulator's autopilot heading steady (a constant offset), monitors on: with the
+    option (the bias from the autopilot's heading, 120 s, and the white-noise gains,
+    exponent 1) the vehicle is within 0.03 m already at 60 s (measured 0.016 m) and
+    below the issue's bound at 120 s (0.009 m); exponent 1 without the autopilot's bias
+    (k_p 0.031 x 2.5, k_i 0.0006) leaves the image's integrator still learning the bias
+    at 60 s, more than 0.04 m off (0.063 m): the autopilot's bias is what makes the
+    white-noise gains usable. (The shipped square-root rule handles this bias itself:
+    0.008 / 0.008 m.)"""
+    on = fly(BIASED_5_M.name, scenario_dict(BIASED_5_M), ON)
     off = fly(BIASED_5_M.name, scenario_dict(BIASED_5_M),
-              {"heading.autopilot_bias_time_s": 0.0})
+              {**ON, "heading.autopilot_bias_time_s": 0.0})
     for r in (on, off):
         assert r.failsafe_monitor is None and r.fault is None, (r.failsafe_monitor, r.fault)
     assert on.error_at_m[60.0] is not None and on.error_at_m[60.0] < 0.03

@@ -361,10 +361,6 @@ def params_from_json(text: str, src: str, overrides: dict[str, Any] | None = Non
     hd.setdefault("tilt_wander_adaptive", False)
     # and one from before the tilt's information-weighted start with the gains alone
     hd.setdefault("tilt_offset_prior_deg", 0.0)
-    # and one from before the gyro's bias from the autopilot's heading with the image's
-    # integrator alone, at the gains' square-root rule
-    hd.setdefault("autopilot_bias_time_s", 0.0)
-    hd.setdefault("fix_noise_exponent", 0.5)
     ctl_raw["heading"] = hd
     # and one from before the damping's low-passed M3 with this step's
     ctl_raw.setdefault("damping_filter_s", 0.0)

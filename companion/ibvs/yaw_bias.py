@@ -22,10 +22,13 @@ stale tick, or a yaw that is noise; it is left out, and the anchor moves on, so 
 stay consistent. A garbage yaw therefore passes a sample only by chance (about 0.2 % of
 uniform noise), each worth ``dt / (sum dt + PRIOR_S)``.
 
-What it needs: an autopilot heading whose rate is bias-free, that is, aided by a compass
-or GPS yaw (its constant error does not matter). An estimator without yaw aiding drifts
-at its own residual bias: then ``heading.autopilot_bias_time_s: 0`` (the image's
-integrator alone) and ``heading.fix_noise_exponent: 0.5``.
+What it needs: an autopilot heading whose error is steady, so that its rate is
+bias-free (a GPS yaw, a compass long settled). It is therefore an option, off by
+default (``heading.autopilot_bias_time_s: 0``): both SITL EKFs' headings moved by
+0.5-1.7 mrad/s in the first minute of flight, the size of the gyro biases, and a
+heading that wanders costs a far target more than this gives (docs/derivation.md
+section 8). An estimator without yaw aiding drifts at its own residual bias: never
+with it. Used with ``heading.fix_noise_exponent: 1`` (the white-noise gains).
 
 Pure: no I/O, no clocks.
 """
