@@ -274,8 +274,8 @@ MUTATIONS: list[Mutation] = [
        "    yaw = s.yaw_rad + dt * (gyro - s.gyro_bias_rad_s - ap.bias_rad_s)",
        "    yaw = s.yaw_rad + dt * (gyro - s.gyro_bias_rad_s)", T_YB),
     _m("autopilot bias: its sample's sign flipped", YB,
-       "            d = gyro_inc_rad - _wrap(yaw_ap_rad - self.yaw_prev_rad)",
-       "            d = _wrap(yaw_ap_rad - self.yaw_prev_rad) - gyro_inc_rad", T_YB),
+       "            d = gyro_inc_rad - wrap_pi(yaw_ap_rad - self.yaw_prev_rad)",
+       "            d = wrap_pi(yaw_ap_rad - self.yaw_prev_rad) - gyro_inc_rad", T_YB),
     _m("autopilot bias: the gate removed", YB,
        "            if abs(d) > max_bias_rad_s * dt_s + JITTER_RAD:",
        "            if False:", T_YB),
@@ -287,7 +287,7 @@ MUTATIONS: list[Mutation] = [
        "                w = min(1.0, dt_s / (t + PRIOR_S))", T_YB),
     _m("autopilot bias: the anchor kept on a left-out tick", YB,
        "        return AutopilotBias(b, yaw_ap_rad, t, n)",
-       "        return AutopilotBias(b, yaw_ap_rad if n == self.resets else self.yaw_prev_rad,"
+       "        return AutopilotBias(b, yaw_ap_rad if n == self.left_out else self.yaw_prev_rad,"
        " t, n)", T_YB),
     _m("autopilot bias: the configured time not passed", "companion/config.py",
        "                         autopilot_bias_time_s=self.autopilot_bias_time_s)",

@@ -54,7 +54,7 @@ def _replayed(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray
         h = k.sess.heading
         bias.append(math.nan if h is None else h.gyro_bias_rad_s)
         ap_bias.append(math.nan if h is None else h.ap_bias.bias_rad_s)
-        left_out = 0 if h is None else h.ap_bias.resets
+        left_out = 0 if h is None else h.ap_bias.left_out
     return (np.array(t), np.array(r_int), np.array(r_frame), np.array(bias),
             np.array(ap_bias), left_out)
 

@@ -230,8 +230,8 @@ class HeadingConfig:
     # the gyro's yaw-rate bias from the autopilot's heading (companion.ibvs.yaw_bias):
     # the low-pass time constant (e.g. 120, with fix_noise_exponent 1); 0, the default:
     # the image's integrator alone. Only for an autopilot heading whose rate is steady
-    # (a GPS yaw, a settled compass): the SITL EKFs' headings still moved by 0.5-1.4
-    # mrad/s in the first minutes of flight (docs/derivation.md section 8)
+    # (a GPS yaw, a settled compass): the SITL EKFs' headings still moved by 0.5-1.7
+    # mrad/s in the first minute of servoing (docs/derivation.md section 8)
     autopilot_bias_time_s: float = 0.0
 
     def __post_init__(self) -> None:

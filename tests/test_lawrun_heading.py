@@ -51,8 +51,10 @@ def _inputs(sp: lawrun.SessionParams, yaw_of, n: int = 120) -> list[lawrun.TickI
     return out
 
 
-def _run(sp: lawrun.SessionParams, inputs: list[lawrun.TickInput]) -> np.ndarray:
-    """Commands, q, q* and the features' normal of every tick, as one array."""
+def flown(sp: lawrun.SessionParams, inputs: list[lawrun.TickInput]
+          ) -> tuple[np.ndarray, lawrun.Session]:
+    """Commands, q, q* and the features' normal of every tick, as one array, and the
+    session after the last tick."""
     sess = None
     rows = []
     for inp in inputs:
@@ -64,7 +66,12 @@ def _run(sp: lawrun.SessionParams, inputs: list[lawrun.TickInput]) -> np.ndarray
         assert out is not None, fault
         sess, cmd = lawrun.command(sp, sess, inp, out)
         rows.append(np.r_[cmd.omega_sent_B_rad_s, cmd.throttle, f.q, out.state.q_star, f.n_B])
-    return np.asarray(rows)
+    assert sess is not None
+    return np.asarray(rows), sess
+
+
+def _run(sp: lawrun.SessionParams, inputs: list[lawrun.TickInput]) -> np.ndarray:
+    return flown(sp, inputs)[0]
 
 
 def test_the_autopilot_yaw_does_not_reach_the_features_or_the_commands() -> None:

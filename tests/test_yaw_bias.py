@@ -54,7 +54,7 @@ def test_the_start_is_the_time_weighted_mean_against_the_zero_prior(seed: int) -
     s, g, a = _flight(1000, 0.004, seed)
     want = sum(gi - ai for gi, ai in zip(g, a, strict=True)) / (1000 * DT + PRIOR_S)
     assert s.bias_rad_s == pytest.approx(want, rel=1e-12)
-    assert s.time_s == pytest.approx(1000 * DT) and s.resets == 0
+    assert s.time_s == pytest.approx(1000 * DT) and s.left_out == 0
     s2, _, _ = _flight(1000, 0.004, seed, offset_rad=-1.1)
     assert s2.bias_rad_s == pytest.approx(s.bias_rad_s, abs=1e-12)
 
@@ -67,9 +67,9 @@ def test_it_converges_to_the_gyro_bias_and_leaves_resets_out() -> None:
     then the same as without it to 1e-6 rad/s (one tick's sample of 1e4 missing); and
     a bias that stops is forgotten at the low-pass's pace."""
     s, _, _ = _flight(10000, 0.004, 0)
-    assert abs(s.bias_rad_s - 0.004) < 1.5e-4 and s.resets == 0
+    assert abs(s.bias_rad_s - 0.004) < 1.5e-4 and s.left_out == 0
     r, _, _ = _flight(10000, 0.004, 0, jump_at=3000)
-    assert r.resets == 1 and abs(r.bias_rad_s - s.bias_rad_s) < 1e-6
+    assert r.left_out == 1 and abs(r.bias_rad_s - s.bias_rad_s) < 1e-6
     # past the start it is a low-pass, not a mean of all time: the bias gone after
     # 100 s is forgotten within 150 s to 0.004 exp(-5) = 3e-5 (+ the noise's 4 sd),
     # where the mean of the whole flight would still hold 0.004 x 100 / 250 = 1.6e-3
@@ -87,9 +87,9 @@ def test_a_sample_beyond_the_gate_or_a_bad_yaw_changes_nothing() -> None:
     gate = MAXB * DT + JITTER_RAD
     s0 = AutopilotBias(yaw_prev_rad=0.0)
     inside = s0.update(DT, 0.99 * gate, 0.0, 30.0, MAXB)
-    assert inside.resets == 0 and inside.time_s == DT and inside.bias_rad_s > 0.0
+    assert inside.left_out == 0 and inside.time_s == DT and inside.bias_rad_s > 0.0
     outside = s0.update(DT, 1.01 * gate, 0.0, 30.0, MAXB)
-    assert (outside.resets, outside.time_s, outside.bias_rad_s) == (1, 0.0, 0.0)
+    assert (outside.left_out, outside.time_s, outside.bias_rad_s) == (1, 0.0, 0.0)
     assert s0.update(DT, 0.0, math.nan, 30.0, MAXB) == s0
     assert s0.update(0.0, 0.0, 0.5, 30.0, MAXB) == AutopilotBias(yaw_prev_rad=0.5)
 
@@ -149,25 +149,17 @@ def test_in_the_tick_a_noise_yaw_gives_no_sample_and_an_offset_changes_nothing()
     the commands by at most 1e-7 (the float32 yaw's rounding of each increment, 3e-8
     rad, through 120 ticks: the offset itself cancels)."""
     from sim_bridge.simulate import load_scenario
-    from tests.test_lawrun_heading import REALISTIC, _inputs, _run
+    from tests.test_lawrun_heading import REALISTIC, _inputs, flown
 
     sp = session_params(load_scenario(REALISTIC, {"heading.source": "target", **ON}).controller)
     rng = np.random.default_rng(1)
     noisy = _inputs(sp, lambda k, y: rng.uniform(-math.pi, math.pi))
-    sess = None
-    for inp in noisy:
-        f = lawrun.features(inp, sp, None if inp.init else sess)
-        if inp.init:
-            sess = lawrun.start(sp, inp, f)
-        assert sess is not None
-        out, fault, sess = lawrun.step(sp, sess, inp, f)
-        assert out is not None, fault
-        sess, _ = lawrun.command(sp, sess, inp, out)
-    assert sess is not None and sess.heading is not None
+    _, sess = flown(sp, noisy)
+    assert sess.heading is not None
     ap = sess.heading.ap_bias
-    assert ap.resets == len(noisy) - 1 and ap.bias_rad_s == 0.0 and ap.time_s == 0.0
-    base = _run(sp, _inputs(sp, lambda k, y: y))
-    biased = _run(sp, _inputs(sp, lambda k, y: y + math.radians(15.0)))
+    assert ap.left_out == len(noisy) - 1 and ap.bias_rad_s == 0.0 and ap.time_s == 0.0
+    base, _ = flown(sp, _inputs(sp, lambda k, y: y))
+    biased, _ = flown(sp, _inputs(sp, lambda k, y: y + math.radians(15.0)))
     assert np.max(np.abs(base - biased)) < 1e-7
 
 

@@ -56,7 +56,10 @@ gyro-bias estimation:
 rates, trapezoid between ticks). Its error obeys ``[psi~, b~]' = [[-k_p, -1], [k_i, 0]]
 [psi~, b~]`` (poles of ``s^2 + k_p s + k_i``): exponentially stable, independent of the
 vehicle's translation, and a constant gyro bias leaves no offset. Ticks without a usable
-fix (a rejected image) only predict with the gyro.
+fix (a rejected image) only predict with the gyro. As an option
+(``HeadingGains.autopilot_bias_time_s``, off by default) the propagation also subtracts
+the gyro's bias taken from the autopilot's yaw rate (companion.ibvs.yaw_bias), and ``b``
+learns what that misses.
 
 Pure numpy: no I/O, no clocks.
 """

@@ -38,15 +38,13 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from companion.frames import wrap_pi
+
 #: the gyro's and the autopilot's yaw increments may differ by this within a tick
 #: beyond the bias (their estimators' jitter; ATTITUDE's yaw is a float)
 JITTER_RAD = math.radians(0.2)
 #: the prior of zero bias, worth this many seconds of samples
 PRIOR_S = 1.0
-
-
-def _wrap(a: float) -> float:
-    return math.remainder(a, 2.0 * math.pi)
 
 
 @dataclass(frozen=True)
@@ -58,7 +56,7 @@ class AutopilotBias:
     bias_rad_s: float = 0.0
     yaw_prev_rad: float = math.nan
     time_s: float = 0.0
-    resets: int = 0
+    left_out: int = 0
 
     def update(self, dt_s: float, gyro_inc_rad: float, yaw_ap_rad: float,
                time_const_s: float, max_bias_rad_s: float) -> AutopilotBias:
@@ -67,9 +65,9 @@ class AutopilotBias:
         estimate and the anchor as they are."""
         if not math.isfinite(yaw_ap_rad):
             return self
-        b, t, n = self.bias_rad_s, self.time_s, self.resets
+        b, t, n = self.bias_rad_s, self.time_s, self.left_out
         if math.isfinite(self.yaw_prev_rad) and dt_s > 0.0:
-            d = gyro_inc_rad - _wrap(yaw_ap_rad - self.yaw_prev_rad)
+            d = gyro_inc_rad - wrap_pi(yaw_ap_rad - self.yaw_prev_rad)
             if abs(d) > max_bias_rad_s * dt_s + JITTER_RAD:
                 n += 1
             else:
