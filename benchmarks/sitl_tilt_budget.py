@@ -91,7 +91,9 @@ def main() -> None:
         x = x[m]
         print(f"  {name:14s} rms {_fmt(np.sqrt((x ** 2).mean(axis=0)))}   1 s means std "
               f"{_fmt(_one_s_std(x, per_s))}   max {_fmt(np.abs(x).max(axis=0))}")
-    _wander(a.out, T)
+    _, err = _attitude_minus_truth(a.out, T)
+    _wander(err)
+    _heading_drift(err)
     for name, b in (("the image's integrator", bias),
                     ("the bias from the autopilot's heading", ap_bias)):
         at = [f"{1e3 * b[min(len(t) - 1, int(np.searchsorted(t, t[0] + x)))]:+.2f}"
@@ -106,8 +108,10 @@ def _fmt(v: np.ndarray) -> str:
     return " / ".join(f"{x:.3f}" for x in v)
 
 
-def _wander(out: str, T: dict[str, np.ndarray]) -> None:
-    """The autopilot's tilt error's random-walk intensity, from ATTITUDE minus truth."""
+def _attitude_minus_truth(out: str, T: dict[str, np.ndarray]
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """ATTITUDE minus truth (roll, pitch, yaw; rad, yaw wrapped) on a 30 Hz grid from 5 s
+    after the first ATTITUDE to 5 s before the last: the grid and the errors."""
     from pymavlink import mavutil
 
     m = mavutil.mavlink_connection(os.path.join(out, "companion.tlog"), dialect="ardupilotmega")
@@ -118,20 +122,31 @@ def _wander(out: str, T: dict[str, np.ndarray]) -> None:
     _, first = np.unique(A[:, 0], return_index=True)
     A = A[first]
     g = np.arange(A[0, 0] + 5.0, A[-1, 0] - 5.0, 1.0 / 30.0)
-    err = np.stack([np.interp(g, A[:, 0], A[:, k]) - np.interp(
-        g, T["t_s"], T[c]) for k, c in ((1, "roll_rad"), (2, "pitch_rad"))], 1)
+    err = [np.interp(g, A[:, 0], A[:, k]) - np.interp(g, T["t_s"], T[c])
+           for k, c in ((1, "roll_rad"), (2, "pitch_rad"))]
+    yaw = np.interp(g, A[:, 0], np.unwrap(A[:, 3])) - np.interp(
+        g, T["t_s"], np.unwrap(T["yaw_rad"]))
+    err.append(np.remainder(yaw + np.pi, 2 * np.pi) - np.pi)
+    return g, np.stack(err, 1)
+
+
+def _wander(err: np.ndarray) -> None:
+    """The autopilot's tilt error's random-walk intensity, from ATTITUDE minus truth."""
     for block in (0.5, 1.0, 2.0):
         n = round(block * 30)
-        k = len(g) // n
-        means = err[:k * n].reshape(k, n, 2).mean(axis=1)
+        k = len(err) // n
+        means = err[:k * n, :2].reshape(k, n, 2).mean(axis=1)
         qs = np.mean(np.diff(means, axis=0) ** 2, axis=0) / block
         gains = [math.sqrt(x * 30.0) / math.radians(0.1) for x in qs]
         print(f"  autopilot's tilt error, {block:g} s blocks: q {qs[0]:.2e} / {qs[1]:.2e} "
               f"rad^2/s -> gain at 0.1 deg fixes, 30 Hz: {gains[0]:.0f} / {gains[1]:.0f} 1/s")
-    # the heading: is the autopilot's yaw rate bias-free (companion.ibvs.yaw_bias)?
-    yaw = np.degrees(np.remainder(np.interp(g, A[:, 0], np.unwrap(A[:, 3])) - np.interp(
-        g, T["t_s"], np.unwrap(T["yaw_rad"])) + np.pi, 2 * np.pi) - np.pi)
-    k = len(g) // 300
+
+
+def _heading_drift(err: np.ndarray) -> None:
+    """Is the autopilot's yaw rate bias-free (companion.ibvs.yaw_bias)? Its error's 10 s
+    means, and the rate between the first and the last."""
+    yaw = np.degrees(err[:, 2])
+    k = len(yaw) // 300
     means = yaw[:k * 300].reshape(k, 300).mean(axis=1)
     print("  autopilot's yaw - truth, 10 s means (deg): " +
           " ".join(f"{x:+.2f}" for x in means) +

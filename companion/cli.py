@@ -14,19 +14,15 @@ import argparse  # noqa: E402
 import sys  # noqa: E402
 from typing import Any  # noqa: E402
 
-import yaml  # noqa: E402
-
-from companion.configtools import ConfigError  # noqa: E402
+from companion.configtools import ConfigError, parse_overrides  # noqa: E402
 
 
 def _overrides(pairs: list[str]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for p in pairs:
-        k, sep, v = p.partition("=")
-        if not sep or not k:
-            raise SystemExit(f"companion: error: --set wants key=value, got {p!r}")
-        out[k] = yaml.safe_load(v)
-    return out
+    try:
+        return parse_overrides(pairs)
+    except ValueError as exc:
+        raise SystemExit(f"companion: error: --set wants key=value, got {str(exc)!r}") \
+            from None
 
 
 def _config_args(p: argparse.ArgumentParser) -> None:

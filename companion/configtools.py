@@ -16,7 +16,7 @@ import math
 import os
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any, TypeVar
 
 import numpy as np
@@ -264,3 +264,28 @@ def _split_index(leaf: str, src: str, name: str) -> tuple[str, int | None]:
         return key, int(idx)
     except ValueError:
         raise ConfigError(src, name, "want KEY or KEY[INDEX]") from None
+
+
+# ------------------------------------------------------------ command-line values
+def parse_overrides(pairs: Sequence[str]) -> dict[str, Any]:
+    """``--set KEY=VALUE`` pairs as dotted keys to YAML values (for
+    :func:`apply_overrides`); ValueError naming the first pair that is not ``KEY=VALUE``
+    (the caller words the message)."""
+    out: dict[str, Any] = {}
+    for p in pairs:
+        k, sep, v = p.partition("=")
+        if not sep or not k:
+            raise ValueError(p)
+        out[k] = yaml.safe_load(v)
+    return out
+
+
+def parse_triple(text: str, name: str) -> tuple[float, float, float]:
+    """``"x,y,z"``: three finite numbers, or ValueError naming ``name`` and the text."""
+    try:
+        v = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise ValueError(f"{name} {text!r}: three comma-separated numbers") from None
+    if len(v) != 3 or not all(math.isfinite(x) for x in v):
+        raise ValueError(f"{name} {text!r}: three comma-separated finite numbers")
+    return v  # type: ignore[return-value]

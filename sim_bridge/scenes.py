@@ -35,9 +35,8 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-import yaml
 
-from companion.configtools import load_yaml
+from companion.configtools import load_yaml, parse_overrides, parse_triple
 from sim_bridge.sim_metrics import position_error
 from sim_bridge.simulate import load_scenario, run
 
@@ -329,22 +328,18 @@ def bench_main(argv: Sequence[str] | None = None) -> int:
                     help="a dotted controller key for every row (YAML value), e.g. "
                     "heading.tilt_offset_prior_deg=0")
     a = ap.parse_args(argv)
-    extra: dict[str, Any] = {}
-    for kv in a.set:
-        key, sep, val = kv.partition("=")
-        if not sep or not key:
-            ap.error(f"--set needs KEY=VALUE, got {kv!r}")
-        extra[key] = yaml.safe_load(val)
+    try:
+        extra = parse_overrides(a.set)
+    except ValueError as exc:
+        ap.error(f"--set needs KEY=VALUE, got {str(exc)!r}")
     sensing: dict[str, Any] = {}
     if a.attitude_bias_deg:
         try:
-            bias = [float(x) for x in a.attitude_bias_deg.split(",")]
+            sensing["attitude_bias_deg"] = list(parse_triple(a.attitude_bias_deg,
+                                                             "--attitude-bias-deg"))
         except ValueError:
-            bias = []
-        if len(bias) != 3 or not all(math.isfinite(x) for x in bias):
             ap.error(f"--attitude-bias-deg needs ROLL,PITCH,YAW in degrees, got "
                      f"{a.attitude_bias_deg!r}")
-        sensing["attitude_bias_deg"] = bias
     # the options ride on each row's own overrides and sensing (Scene)
     scenes = [replace(s, overrides={**s.overrides, **extra}, sensing={**s.sensing, **sensing})
               for s in (design_scenes() if a.design else default_scenes())

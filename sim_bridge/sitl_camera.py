@@ -29,6 +29,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from companion.configtools import parse_triple
 from companion.frames import R_to_quat_wxyz
 from companion.link.clock import ClockMap
 from sim_bridge.emulator import FrameJob
@@ -336,16 +337,6 @@ def run_sitl_camera(world: WorldConfig, cam: CameraConfig, opts: BridgeOptions, 
             print("sim-bridge sitl-camera STATUS " + json.dumps(bridge.status()), flush=True)
             bridge.close()
         link.close()
-
-
-def parse_triple(text: str, name: str) -> tuple[float, float, float]:
-    try:
-        v = tuple(float(x) for x in text.split(","))
-    except ValueError:
-        raise ValueError(f"{name} {text!r}: three comma-separated numbers") from None
-    if len(v) != 3 or not all(math.isfinite(x) for x in v):
-        raise ValueError(f"{name} {text!r}: three comma-separated finite numbers")
-    return v  # type: ignore[return-value]
 
 
 def add_parser(sub: Any) -> None:

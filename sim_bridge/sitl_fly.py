@@ -35,12 +35,12 @@ from typing import Any
 
 import numpy as np
 
+from companion.configtools import parse_triple
 from companion.frames import R_to_quat_wxyz, R_WB_to_euler, euler_to_R_WB
 from sim_bridge.sitl_camera import (
     MAV_COMP_ID_CAMERA,
     BridgeOptions,
     SitlCamera,
-    parse_triple,
     request_truth,
 )
 from sim_bridge.sitl_daemon import (
